@@ -1,0 +1,1 @@
+"""Calibration: pose and camera estimation."""

@@ -1,0 +1,458 @@
+"""Camera models: pinhole with Brown-Conrady (and rational) distortion.
+
+Frames and units
+----------------
+* Camera frame: OpenCV's, x right, y down, z forward; millimetres.
+* Normalised image coordinates: ``(X/Z, Y/Z)``, unitless.
+* Pixels: ``(x, y)`` = (column, row), the centre of the top-left pixel is ``(0, 0)``.
+
+The projection of a camera-frame point ``(X, Y, Z)`` is
+
+    x, y   = X/Z, Y/Z
+    r2     = x^2 + y^2
+    rad    = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3)
+    xd     = x rad + 2 p1 x y + p2 (r2 + 2 x^2)
+    yd     = y rad + p1 (r2 + 2 y^2) + 2 p2 x y
+    u      = fx xd + skew yd + cx
+    v      = fy yd + cy
+
+which is OpenCV's model with the coefficient order ``(k1, k2, p1, p2, k3, k4, k5, k6)``; with
+``skew = 0`` it matches ``cv2.projectPoints`` exactly.
+
+Valid domain
+------------
+The distortion map is invertible only where it does not fold over: where the radial factor is
+positive and ``d(r rad)/dr > 0`` from the centre out to the point. :func:`valid_radius` finds the
+first radius where this fails; :func:`undistort` reports points beyond it, or where the Newton
+iteration does not converge, as invalid rather than returning a wrong ray.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .rotations import rotate_with_jacobian, rotation_matrix
+
+#: Names of the 13 intrinsic parameters, in the order used by every Jacobian.
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "skew",
+                   "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+#: Names of the distortion coefficients, OpenCV's order.
+DIST_NAMES = INTRINSIC_NAMES[5:]
+
+#: Lens models and the distortion coefficients each one may have non-zero.
+MODELS = {
+    "pinhole": (),
+    "radial2": ("k1", "k2"),
+    "brown5": ("k1", "k2", "p1", "p2", "k3"),
+    "rational8": DIST_NAMES,
+}
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A pinhole camera with Brown-Conrady / rational distortion.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size in pixels.
+    fx, fy : float
+        Focal lengths in pixels.
+    cx, cy : float
+        Principal point in pixels (0-based, pixel centres at integers).
+    skew : float
+        Skew term of K (pixels); ``u = fx xd + skew yd + cx``.
+    dist : (8,) array
+        ``(k1, k2, p1, p2, k3, k4, k5, k6)``; shorter inputs are zero-padded.
+    model : str
+        One of :data:`MODELS`; says which coefficients a calibration may free.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    skew: float = 0.0
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(8))
+    model: str = "brown5"
+
+    def __post_init__(self) -> None:
+        d = np.zeros(8)
+        given = np.asarray(self.dist, dtype=float).ravel()
+        if given.size > 8:
+            raise InputError(f"distortion has {given.size} coefficients; at most 8 are supported")
+        d[: given.size] = given
+        object.__setattr__(self, "dist", d)
+        if self.model not in MODELS:
+            raise InputError(f"unknown camera model {self.model!r}; expected one of "
+                             + ", ".join(MODELS))
+        vals = np.array([self.fx, self.fy, self.cx, self.cy, self.skew, *d])
+        if not np.all(np.isfinite(vals)):
+            raise InputError("camera parameters must be finite numbers")
+        if self.fx <= 0 or self.fy <= 0:
+            raise InputError("camera focal lengths fx and fy must be positive")
+        if int(self.width) != self.width or int(self.height) != self.height or \
+                self.width <= 0 or self.height <= 0:
+            raise InputError("camera width and height must be positive integers")
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_K(cls, K: np.ndarray, dist=(), width: int = 0, height: int = 0,
+               model: str | None = None) -> CameraModel:
+        """Build from a 3x3 camera matrix and OpenCV distortion coefficients."""
+        K = np.asarray(K, dtype=float)
+        if K.shape != (3, 3):
+            raise InputError("K must be a 3x3 matrix")
+        if not np.allclose([K[1, 0], K[2, 0], K[2, 1], K[2, 2]], [0, 0, 0, 1]):
+            raise InputError("K must be upper triangular with K[2][2] = 1")
+        d = np.asarray(dist, dtype=float).ravel()
+        return cls(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], d,
+                   model or model_for_dist(d))
+
+    @classmethod
+    def from_vector(cls, params: np.ndarray, width: int, height: int,
+                    model: str = "brown5") -> CameraModel:
+        """Build from the 13-vector of :data:`INTRINSIC_NAMES`."""
+        p = np.asarray(params, dtype=float)
+        return cls(width, height, p[0], p[1], p[2], p[3], p[4], p[5:13].copy(), model)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CameraModel:
+        """Build from a ``circlecal.camera/1`` dictionary (keys width, height, K, dist, model)."""
+        if not isinstance(d, dict):
+            raise InputError("a camera file must hold a JSON object")
+        missing = [k for k in ("width", "height", "K") if k not in d]
+        if missing:
+            raise InputError("camera file lacks " + ", ".join(missing))
+        try:
+            K = np.asarray(d["K"], dtype=float)
+            dist = np.asarray(d.get("dist", []), dtype=float).ravel()
+            w, h = d["width"], d["height"]
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"camera file has a malformed value: {exc}") from None
+        if not isinstance(w, int) or not isinstance(h, int):
+            raise InputError("camera width and height must be integers")
+        if dist.size not in (0, 4, 5, 8):
+            raise InputError(f"camera dist must have 0, 4, 5 or 8 coefficients, not {dist.size}")
+        return cls.from_K(K, dist, w, h, d.get("model"))
+
+    # ------------------------------------------------------------------ views
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 camera matrix."""
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0, 0, 1.0]])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """Image size ``(width, height)``."""
+        return (int(self.width), int(self.height))
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """The 13-vector of :data:`INTRINSIC_NAMES`."""
+        return np.array([self.fx, self.fy, self.cx, self.cy, self.skew, *self.dist])
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist != 0))
+
+    def dist_opencv(self) -> np.ndarray:
+        """Distortion coefficients trimmed to OpenCV's shortest faithful length (5 or 8)."""
+        return self.dist.copy() if np.any(self.dist[5:] != 0) else self.dist[:5].copy()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``circlecal.camera/1`` core keys."""
+        return {"schema": "circlecal.camera/1", "width": int(self.width),
+                "height": int(self.height), "model": self.model,
+                "K": self.K.tolist(), "dist": self.dist_opencv().tolist()}
+
+    def without_distortion(self) -> CameraModel:
+        """The same camera with all distortion coefficients zero (an ideal pinhole)."""
+        return CameraModel(self.width, self.height, self.fx, self.fy, self.cx, self.cy,
+                           self.skew, np.zeros(8), self.model)
+
+
+def model_for_dist(dist: np.ndarray) -> str:
+    """The smallest model of :data:`MODELS` that holds these coefficients."""
+    d = np.zeros(8)
+    d[: len(dist)] = dist
+    if np.any(d[5:] != 0):
+        return "rational8"
+    if np.any(d[2:5] != 0):
+        return "brown5"
+    if np.any(d[:2] != 0):
+        return "radial2"
+    return "pinhole"
+
+
+# ---------------------------------------------------------------------- distortion
+def _radial(r2: np.ndarray, dist: np.ndarray):
+    """Radial factor, its derivative w.r.t. r2, numerator and denominator."""
+    k1, k2, _, _, k3, k4, k5, k6 = dist
+    num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    dnum = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    dden = k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2)
+    rad = num / den
+    drad = (dnum * den - num * dden) / (den * den)
+    return rad, drad, num, den
+
+
+def distort(xy: np.ndarray, dist: np.ndarray, jacobians: bool = False,
+            coefficient_jacobian: bool = True):
+    """Apply the distortion to normalised coordinates.
+
+    Parameters
+    ----------
+    xy : (N, 2) normalised (undistorted) coordinates
+    dist : (8,) coefficients ``(k1, k2, p1, p2, k3, k4, k5, k6)``
+    jacobians : bool
+        Also return d xd / d xy (N, 2, 2) and d xd / d dist (N, 2, 8).
+    coefficient_jacobian : bool
+        With ``jacobians``, whether to compute d xd / d dist (None otherwise).
+
+    Returns
+    -------
+    xd : (N, 2) distorted normalised coordinates, and the Jacobians if asked for.
+    """
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    dist = np.asarray(dist, dtype=float)
+    p1, p2 = dist[2], dist[3]
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    rad, drad, num, den = _radial(r2, dist)
+    xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    out = np.stack([xd, yd], axis=1)
+    if not jacobians:
+        return out
+    J = np.empty((len(x), 2, 2))
+    J[:, 0, 0] = rad + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+    J[:, 0, 1] = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+    J[:, 1, 0] = J[:, 0, 1]
+    J[:, 1, 1] = rad + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+    if not coefficient_jacobian:
+        return out, J, None
+    Jd = np.empty((len(x), 2, 8))
+    r4, r6 = r2 * r2, r2 * r2 * r2
+    for col, rp in ((0, r2), (1, r4), (4, r6)):  # k1, k2, k3: d rad = r^p / den
+        Jd[:, 0, col] = x * rp / den
+        Jd[:, 1, col] = y * rp / den
+    for col, rp in ((5, r2), (6, r4), (7, r6)):  # k4, k5, k6: d rad = -num r^p / den^2
+        g = -num * rp / (den * den)
+        Jd[:, 0, col] = x * g
+        Jd[:, 1, col] = y * g
+    Jd[:, 0, 2] = 2.0 * x * y
+    Jd[:, 1, 2] = r2 + 2.0 * y * y
+    Jd[:, 0, 3] = r2 + 2.0 * x * x
+    Jd[:, 1, 3] = 2.0 * x * y
+    return out, J, Jd
+
+
+def valid_radius(dist: np.ndarray, r_max: float = 20.0) -> float:
+    """Largest normalised radius out to which the radial distortion is invertible.
+
+    It is the first radius where the radial factor stops being positive or ``r * rad(r)``
+    stops increasing, found by a dense scan and bisection; ``inf`` if none up to ``r_max``.
+    Tangential terms are small and are checked pointwise in :func:`undistort`.
+    """
+    dist = np.asarray(dist, dtype=float)
+
+    def ok(r):
+        rad, drad, _, den = _radial(r * r, dist)
+        return (rad > 0) & (rad + 2.0 * r * r * drad > 0) & (den > 0)
+
+    r = np.linspace(0.0, r_max, 200001)
+    good = ok(r)
+    if good.all():
+        return float("inf")
+    i = int(np.argmin(good))
+    lo, hi = r[i - 1], r[i]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if ok(np.array([mid]))[0]:
+            lo = mid
+        else:
+            hi = mid
+    return float(lo)
+
+
+# ---------------------------------------------------------------------- projection
+def project(camera: CameraModel, points: np.ndarray, rvec=None, tvec=None,
+            jacobians: bool = False):
+    """Project 3-D points to pixels.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    points : (N, 3) points in mm, in the target frame when a pose is given, else in the
+        camera frame.
+    rvec, tvec : (3,) optional pose, ``X_cam = R(rvec) @ X + tvec`` (radians, mm).
+    jacobians : bool
+        Also return a dict of analytic Jacobians: ``"point"`` (N, 2, 3) with respect to
+        ``points`` (in their own frame), ``"rvec"`` (N, 2, 3), ``"tvec"`` (N, 2, 3) and
+        ``"intrinsics"`` (N, 2, 13) in the order of :data:`INTRINSIC_NAMES`.
+
+    Returns
+    -------
+    uv : (N, 2) pixels. Points with Z <= 0 give NaN.
+    """
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    if rvec is not None:
+        Xc, dX_dr = rotate_with_jacobian(rvec, P)
+        R = rotation_matrix(rvec)
+        Xc = Xc + np.asarray(tvec, dtype=float).reshape(1, 3)
+    else:
+        Xc, dX_dr, R = P, None, np.eye(3)
+    Z = Xc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iz = np.where(Z > 0, 1.0 / Z, np.nan)
+    xy = Xc[:, :2] * iz[:, None]
+    if not jacobians:
+        xd = distort(xy, camera.dist)
+        return _to_pixels(camera, xd)
+    xd, Jdist, Jdd = distort(xy, camera.dist, jacobians=True)
+    uv = _to_pixels(camera, xd)
+    n = len(P)
+    # d(x, y)/d Xc
+    Jn = np.zeros((n, 2, 3))
+    Jn[:, 0, 0] = iz
+    Jn[:, 1, 1] = iz
+    Jn[:, 0, 2] = -xy[:, 0] * iz
+    Jn[:, 1, 2] = -xy[:, 1] * iz
+    Kp = np.array([[camera.fx, camera.skew], [0.0, camera.fy]])
+    J_uv_xc = Kp @ Jdist @ Jn  # (n, 2, 3): d uv / d Xc
+    jac = {"tvec": J_uv_xc, "point": J_uv_xc @ R}
+    jac["rvec"] = J_uv_xc @ dX_dr if dX_dr is not None else np.zeros((n, 2, 3))
+    Ji = np.zeros((n, 2, 13))
+    Ji[:, 0, 0] = xd[:, 0]
+    Ji[:, 1, 1] = xd[:, 1]
+    Ji[:, 0, 2] = 1.0
+    Ji[:, 1, 3] = 1.0
+    Ji[:, 0, 4] = xd[:, 1]
+    Ji[:, :, 5:] = Kp @ Jdd
+    jac["intrinsics"] = Ji
+    return uv, jac
+
+
+def _to_pixels(camera: CameraModel, xd: np.ndarray) -> np.ndarray:
+    u = camera.fx * xd[:, 0] + camera.skew * xd[:, 1] + camera.cx
+    v = camera.fy * xd[:, 1] + camera.cy
+    return np.stack([u, v], axis=1)
+
+
+def pixels_to_distorted(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
+    """Invert K: pixels to distorted normalised coordinates (exact, linear)."""
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    yd = (uv[:, 1] - camera.cy) / camera.fy
+    xd = (uv[:, 0] - camera.cx - camera.skew * yd) / camera.fx
+    return np.stack([xd, yd], axis=1)
+
+
+def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
+              max_iter: int = 60, initial: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels to undistorted normalised coordinates (the ray is ``(x, y, 1)``).
+
+    Newton's method on ``distort(xy) = xd`` with the analytic 2x2 Jacobian, started at
+    ``xy = xd`` and damped by step halving whenever a step would increase the residual.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    uv : (N, 2) pixels
+    tol_px : float
+        Convergence threshold on the reprojection residual, in pixels.
+    max_iter : int
+    initial : (N, 2) optional starting values (normalised); non-finite rows start at ``xd``.
+        A good start (e.g. interpolated from neighbours) saves most iterations.
+
+    Returns
+    -------
+    xy : (N, 2) normalised coordinates; NaN where invalid.
+    valid : (N,) bool. False where the iteration did not converge to ``tol_px``, where the
+        solution lies beyond :func:`valid_radius` (the model folds over there, so a pixel has
+        no unique ray), or where the local Jacobian is not positive definite in orientation.
+    """
+    xd = pixels_to_distorted(camera, uv)
+    n = len(xd)
+    if not camera.has_distortion:
+        return xd, np.all(np.isfinite(xd), axis=1)
+    scale = max(camera.fx, camera.fy)  # normalised -> px, for the tolerance
+    xy = xd.copy()
+    if initial is not None:
+        initial = np.asarray(initial, dtype=float).reshape(-1, 2)
+        good = np.all(np.isfinite(initial), axis=1)
+        xy[good] = initial[good]
+    res = distort(xy, camera.dist) - xd
+    err = np.linalg.norm(res, axis=1) * scale
+    active = np.isfinite(err) & (err > tol_px)
+    for _ in range(max_iter):
+        if not active.any():
+            break
+        idx = np.nonzero(active)[0]
+        _, J, _ = distort(xy[idx], camera.dist, jacobians=True, coefficient_jacobian=False)
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        r = res[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.stack([(J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det,
+                             (-J[:, 1, 0] * r[:, 0] + J[:, 0, 0] * r[:, 1]) / det], axis=1)
+        lam = np.ones(len(idx))
+        base = err[idx]
+        new_xy = xy[idx] - step
+        new_res = distort(new_xy, camera.dist) - xd[idx]
+        new_err = np.linalg.norm(new_res, axis=1) * scale
+        for _ in range(20):  # halve the steps that did not reduce the residual
+            worse = ~((new_err < base) | (new_err <= tol_px)) & (lam > 1e-6)
+            if not worse.any():
+                break
+            lam[worse] *= 0.5
+            new_xy[worse] = xy[idx[worse]] - lam[worse, None] * step[worse]
+            new_res[worse] = distort(new_xy[worse], camera.dist) - xd[idx[worse]]
+            new_err[worse] = np.linalg.norm(new_res[worse], axis=1) * scale
+        improved = (new_err < base) | (new_err <= tol_px)
+        upd = idx[improved]
+        xy[upd], res[upd], err[upd] = new_xy[improved], new_res[improved], new_err[improved]
+        stalled = idx[~improved]
+        active[stalled] = False
+        active[upd] = np.isfinite(err[upd]) & (err[upd] > tol_px)
+    converged = np.isfinite(err) & (err <= tol_px)
+    r_ok = np.hypot(xy[:, 0], xy[:, 1]) < valid_radius(camera.dist)
+    _, J, _ = distort(np.nan_to_num(xy), camera.dist, jacobians=True,
+                      coefficient_jacobian=False)
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    valid = converged & r_ok & (det > 0) & (J[:, 0, 0] > 0) & (J[:, 1, 1] > 0)
+    xy[~valid] = np.nan
+    assert xy.shape == (n, 2)
+    return xy, valid
+
+
+def unproject(camera: CameraModel, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels to unit rays in the camera frame.
+
+    Returns
+    -------
+    rays : (N, 3) unit vectors, NaN where invalid.
+    valid : (N,) bool, as in :func:`undistort`.
+    """
+    xy, valid = undistort(camera, uv)
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True), valid
+
+
+def undistort_pixels(camera: CameraModel, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted pixels to the pixels of the same camera without distortion (ideal pinhole)."""
+    xy, valid = undistort(camera, uv)
+    return _to_pixels(camera, xy), valid
+
+
+def distort_pixels(camera: CameraModel, uv_ideal: np.ndarray) -> np.ndarray:
+    """Ideal pinhole pixels to the distorted pixels of this camera."""
+    xy = pixels_to_distorted(camera, uv_ideal)  # with no distortion, K^-1 is the whole inverse
+    return _to_pixels(camera, distort(xy, camera.dist))

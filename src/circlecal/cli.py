@@ -1,0 +1,201 @@
+"""The ``circlecal`` command line: argument parsing, errors and output. No mathematics here.
+
+Error contract (DESIGN.md): bad input prints one line ``circlecal: error: ...`` to stderr,
+exits non-zero, prints no traceback and leaves no partial output file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CirclecalError, InputError
+
+EXIT_USAGE = 2
+EXIT_INPUT = 1
+EXIT_INTERNAL = 70
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line, as the contract requires."""
+
+    def error(self, message: str):  # noqa: D401 - argparse's signature
+        raise _UsageError(message)
+
+
+class _UsageError(Exception):
+    pass
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"{what} must be {n} comma-separated numbers, not {text!r}") from None
+    if len(vals) != n or not np.all(np.isfinite(vals)):
+        raise InputError(f"{what} must be {n} comma-separated finite numbers, not {text!r}")
+    return vals
+
+
+# ---------------------------------------------------------------------- commands
+def cmd_target(args) -> int:
+    from .io import write_files
+    from .targets import load_target, target_pdf, target_svg
+
+    target = load_target(args.target)
+    out = Path(args.output)
+    ext = out.suffix.lower()
+    if ext == ".svg":
+        content: bytes | str = target_svg(target)
+    elif ext == ".pdf":
+        content = target_pdf(target)
+    else:
+        raise InputError(f"output must end in .svg or .pdf, not {out.name!r}")
+    write_files({out: content})
+    print(f"wrote {out} ({target.name}, {len(target)} circles, 1:1 mm scale)")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .io import encode_image, json_dumps, read_camera, read_json, write_files
+    from .simulate.poses import pose_from_dict
+    from .simulate.render import RenderSettings, render
+    from .targets import load_target
+
+    target = load_target(args.target)
+    camera = read_camera(args.camera)
+    R, t = pose_from_dict(read_json(args.pose, "pose file"))
+    out = Path(args.output)
+    if out.suffix.lower() not in (".png", ".tif", ".tiff", ".pgm"):
+        raise InputError("the rendered image must be .png, .tif or .pgm (lossless)")
+    settings = RenderSettings(
+        supersample=args.supersample, psf_sigma=args.blur, paper=args.paper, ink=args.ink,
+        gradient=_floats(args.gradient, 2, "--gradient"), vignetting=args.vignetting,
+        read_noise=args.noise, electrons_per_level=args.electrons, gamma=args.gamma,
+        bit_depth=args.bits, seed=args.seed)
+    t0 = time.perf_counter()
+    result = render(target, camera, R, t, settings)
+    if not np.any(result.coverage > 0):
+        print("circlecal: warning: no part of the target is in view", file=sys.stderr)
+    outputs: dict = {out: encode_image(result.image, out)}
+    if args.truth:
+        outputs[Path(args.truth)] = json_dumps(result.truth_document(target, camera, settings))
+    write_files(outputs)
+    vis = [c["visibility"] for c in result.truth]
+    print(f"wrote {out} ({camera.width}x{camera.height}, {time.perf_counter() - t0:.2f} s); "
+          f"circles fully visible: {vis.count('full')}/{len(vis)}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import origin_scene, truth_table, write_scene
+    from .io import write_files
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    scene = origin_scene()
+    files = write_scene(scene, out)
+    write_files(files)
+    print("circlecal demo: the origin problem (CUMCM 2008 A), f = 1577 px, 1024x768")
+    print(f"pose solved from the published tangent centres: distance "
+          f"{np.linalg.norm(scene.pose.t):.1f} mm, fit RMS {scene.pose.rms_px:.3f} px")
+    print()
+    print(truth_table(scene))
+    print()
+    print("bias = ellipse centre - true image of the circle centre (what a conic-centre "
+          "method gets wrong)")
+    print(f"wrote {', '.join(str(p) for p in files)} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+# ---------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="circlecal",
+                description="Bias-free camera calibration and binocular positioning from "
+                            "planar circle targets. Units: mm and degrees; pixels (x, y) = "
+                            "(column, row) with the top-left pixel centre at (0, 0).")
+    p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    t = sub.add_parser("target", help="write a printable target (SVG or PDF, 1:1 scale)",
+                       description="Write a printable target at exact 1:1 millimetre scale, "
+                                   "with its name and a 50 mm scale bar.")
+    t.add_argument("target", help="built-in name (cumcm2008) or a YAML/JSON target file")
+    t.add_argument("-o", "--output", required=True, help="output FILE.svg or FILE.pdf")
+    t.set_defaults(func=cmd_target)
+
+    r = sub.add_parser("render", help="render a target seen by a camera, with ground truth",
+                       description="Render a target seen by a camera at a pose (supersampled "
+                                   "through the lens model), and optionally write the ground "
+                                   "truth of every circle (TRUTH.json, circlecal.truth/1).")
+    r.add_argument("--target", required=True, help="built-in name or target file")
+    r.add_argument("--camera", required=True, help="CAMERA.json (circlecal.camera/1)")
+    r.add_argument("--pose", required=True,
+                   help="POSE.json: {R, t} (X_cam = R X_target + t, mm) or a look-at "
+                        "{distance (mm), tilt, tilt_axis, roll (degrees), look_at [x, y] mm}")
+    r.add_argument("-o", "--output", required=True, help="output image (.png, .tif)")
+    r.add_argument("--truth", help="output TRUTH.json")
+    r.add_argument("--blur", type=float, default=0.0, help="Gaussian PSF sigma, px")
+    r.add_argument("--noise", type=float, default=0.0, help="read noise sigma, grey levels")
+    r.add_argument("--electrons", type=float, default=0.0,
+                   help="photo-electrons per grey level for shot noise (0: none)")
+    r.add_argument("--gradient", default="0,0",
+                   help="illumination gradient GX,GY: fractional change across width, height")
+    r.add_argument("--vignetting", type=float, default=0.0,
+                   help="fractional fall-off at the corners")
+    r.add_argument("--gamma", type=float, default=1.0, help="output gamma")
+    r.add_argument("--bits", type=int, choices=(8, 16), default=8, help="bit depth")
+    r.add_argument("--paper", type=float, default=220.0, help="paper grey level (8-bit scale)")
+    r.add_argument("--ink", type=float, default=30.0, help="ink grey level (8-bit scale)")
+    r.add_argument("--supersample", type=int, default=16, help="samples per pixel side")
+    r.add_argument("--seed", type=int, default=0, help="noise seed")
+    r.set_defaults(func=cmd_render)
+
+    d = sub.add_parser("demo", help="solve the origin problem (CUMCM 2008 A) on a rendered "
+                                    "scene", description="Render the origin problem's scene "
+                                                         "and print its ground truth.")
+    d.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    try:
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_USAGE
+        return args.func(args)
+    except _UsageError as exc:
+        print(f"circlecal: error: {exc} (see circlecal --help)", file=sys.stderr)
+        return EXIT_USAGE
+    except CirclecalError as exc:
+        print(f"circlecal: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("circlecal: error: interrupted", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("circlecal: error: out of memory (is the input too large?)", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as exc:  # a bug: still one line, unless --debug
+        if debug:
+            raise
+        print(f"circlecal: error: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              "(rerun with --debug for details)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+if __name__ == "__main__":
+    sys.exit(main())

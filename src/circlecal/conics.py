@@ -1,0 +1,540 @@
+"""Conic algebra: fitting, ellipse parameters, transforms, pole-polar, common tangents.
+
+A conic is a symmetric 3x3 matrix ``C``; a point ``x = (u, v, 1)`` lies on it when
+``x^T C x = 0``. Ellipses are normalised so that ``x^T C x < 0`` inside. The dual conic, the
+set of tangent lines ``l`` with ``l^T C* l = 0``, is ``C* = C^-1`` (up to scale).
+
+Under a point map ``x' = H x`` a conic maps to ``C' = H^-T C H^-1`` and a line to
+``l' = H^-T l``; incidence and tangency are preserved. Hence the two facts the product rests on:
+
+* **Pole of the vanishing line.** The centre ``c`` of a circle ``Q`` is the pole of the line at
+  infinity: ``c ~ Q^-1 (0, 0, 1)``. Mapping everything by the plane-to-image homography ``H``,
+  the image of the centre is the pole of the image's vanishing line ``l = H^-T (0, 0, 1)`` with
+  respect to the image conic: ``c' ~ C'^-1 l``. The ellipse's own centre is the pole of the
+  image's line at infinity instead, which is why it is biased.
+* **Common tangents.** Tangent lines of two circles map to tangent lines of their images, so
+  constructions from common tangents (and their intersections) commute with projection.
+
+Coordinates are pixels unless said otherwise; every routine that solves a polynomial system
+first moves the data to a well-conditioned frame (centroid at 0, unit scale).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .errors import InputError
+
+
+# ---------------------------------------------------------------------- basics
+def symmetrize(C: np.ndarray) -> np.ndarray:
+    C = np.asarray(C, dtype=float)
+    return 0.5 * (C + C.T)
+
+
+def normalize_conic(C: np.ndarray) -> np.ndarray:
+    """Scale to unit Frobenius norm with the sign that makes an ellipse's inside negative."""
+    C = symmetrize(C)
+    C = C / np.linalg.norm(C)
+    if C[0, 0] + C[1, 1] < 0:
+        C = -C
+    return C
+
+
+def is_ellipse(C: np.ndarray) -> bool:
+    """True for a real, non-degenerate ellipse."""
+    C = normalize_conic(C)
+    A = C[:2, :2]
+    if np.linalg.det(A) <= 0:
+        return False
+    # real: the value at the centre is negative (inside), with trace(A) > 0
+    c = conic_center(C)
+    h = np.append(c, 1.0)
+    return bool(h @ C @ h < 0)
+
+
+def circle_conic(center, radius: float) -> np.ndarray:
+    """Conic of the circle ``|x - center| = radius``."""
+    cx, cy = center
+    return np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [-cx, -cy, cx * cx + cy * cy - radius**2]])
+
+
+def ellipse_to_conic(center, axes, angle: float) -> np.ndarray:
+    """Conic of an ellipse.
+
+    Parameters
+    ----------
+    center : (2,) centre
+    axes : (2,) semi-axes (a, b), a along the direction ``angle``
+    angle : float, radians, from the x axis to the a axis
+    """
+    a, b = axes
+    c, s = np.cos(angle), np.sin(angle)
+    Rm = np.array([[c, -s], [s, c]])
+    A = Rm @ np.diag([1.0 / a**2, 1.0 / b**2]) @ Rm.T
+    x0 = np.asarray(center, dtype=float)
+    C = np.zeros((3, 3))
+    C[:2, :2] = A
+    C[:2, 2] = C[2, :2] = -A @ x0
+    C[2, 2] = x0 @ A @ x0 - 1.0
+    return C
+
+
+def conic_center(C: np.ndarray) -> np.ndarray:
+    """Centre of a central conic: the pole of the line at infinity, ``C^-1 (0, 0, 1)``."""
+    C = symmetrize(C)
+    return np.linalg.solve(C[:2, :2], -C[:2, 2])
+
+
+def conic_to_ellipse(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Ellipse parameters of a conic.
+
+    Returns
+    -------
+    center : (2,)
+    axes : (2,) semi-axes (a >= b)
+    angle : float, radians in (-pi/2, pi/2], direction of the a axis
+    """
+    if not is_ellipse(C):
+        raise InputError("the conic is not a real ellipse")
+    C = normalize_conic(C)
+    c = conic_center(C)
+    h = np.append(c, 1.0)
+    k = -(h @ C @ h)  # A-normalised: (x-c)^T A (x-c) = k on the ellipse
+    w, V = np.linalg.eigh(C[:2, :2])  # ascending: w[0] is the long axis
+    axes = np.sqrt(k / w)
+    v = V[:, 0]
+    angle = float(np.arctan2(v[1], v[0]))
+    if angle <= -np.pi / 2:
+        angle += np.pi
+    elif angle > np.pi / 2:
+        angle -= np.pi
+    return c, axes, angle
+
+
+def transform_conic(C: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Image of a conic under the point map ``x' = H x``: ``H^-T C H^-1``."""
+    Hi = np.linalg.inv(np.asarray(H, dtype=float))
+    return symmetrize(Hi.T @ symmetrize(C) @ Hi)
+
+
+def transform_line(l: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Image of a line under the point map ``x' = H x``: ``H^-T l``."""
+    return np.linalg.solve(np.asarray(H, dtype=float).T, np.asarray(l, dtype=float))
+
+
+def dehomogenize(x: np.ndarray) -> np.ndarray:
+    """(..., 3) homogeneous points to (..., 2)."""
+    x = np.asarray(x, dtype=float)
+    return x[..., :2] / x[..., 2:3]
+
+
+def pole(C: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Pole of a line with respect to a conic, homogeneous: ``C^-1 l``."""
+    return np.linalg.solve(symmetrize(C), np.asarray(line, dtype=float))
+
+
+def polar(C: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Polar line of a point (homogeneous (3,) or Euclidean (2,)): ``C x``."""
+    p = np.asarray(point, dtype=float)
+    if p.shape == (2,):
+        p = np.append(p, 1.0)
+    return symmetrize(C) @ p
+
+
+def center_from_vanishing_line(C: np.ndarray, vanishing_line: np.ndarray) -> np.ndarray:
+    """Image of a circle's centre: the pole of the plane's vanishing line w.r.t. its image.
+
+    Parameters
+    ----------
+    C : (3, 3) image conic of the circle (pixels, or any frame the line is in)
+    vanishing_line : (3,) the target plane's vanishing line in the same frame
+
+    Returns
+    -------
+    (2,) the image of the circle's centre.
+    """
+    return dehomogenize(pole(C, vanishing_line))
+
+
+def vanishing_line(H: np.ndarray) -> np.ndarray:
+    """Vanishing line of a plane mapped by ``H`` (plane to image): ``H^-T (0, 0, 1)``."""
+    return transform_line(np.array([0.0, 0.0, 1.0]), H)
+
+
+def line_through(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Homogeneous line through two Euclidean points."""
+    return np.cross(np.append(p, 1.0), np.append(q, 1.0))
+
+
+def intersect_lines(l1: np.ndarray, l2: np.ndarray) -> np.ndarray:
+    """Euclidean intersection of two homogeneous lines."""
+    return dehomogenize(np.cross(l1, l2))
+
+
+def intersect_line_conic(C: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Real intersection points of a line and a conic.
+
+    The line is parametrised by two points on it, ``x(s) = p + s q``; ``x^T C x = 0`` is a
+    quadratic in s.
+
+    Returns
+    -------
+    (k, 3) homogeneous points, k in {0, 1, 2}, each of unit norm.
+    """
+    C = symmetrize(C)
+    l = np.asarray(line, dtype=float)
+    l = l / np.linalg.norm(l)
+    # two orthonormal points spanning the line (vectors orthogonal to l)
+    _, _, Vt = np.linalg.svd(l[None, :])
+    p, q = Vt[1], Vt[2]
+    a = q @ C @ q
+    b = 2.0 * (p @ C @ q)
+    c = p @ C @ p
+    scale = max(abs(a), abs(b), abs(c))
+    if scale == 0:
+        return np.zeros((0, 3))
+    a, b, c = a / scale, b / scale, c / scale
+    disc = b * b - 4 * a * c
+    if disc < -1e-14:
+        return np.zeros((0, 3))
+    disc = max(disc, 0.0)
+    pts = []
+    if abs(a) < 1e-14:  # one root at infinity in s: x = q
+        pts.append(q)
+        if abs(b) > 1e-14:
+            pts.append(p - (c / b) * q)
+    else:
+        sq = np.sqrt(disc)
+        # numerically stable roots of a s^2 + b s + c
+        t = -0.5 * (b + np.copysign(sq, b))
+        roots = [t / a] + ([c / t] if t != 0 else [])
+        for s in roots[: 1 if disc == 0 else 2]:
+            pts.append(p + s * q)
+    pts = np.array(pts)
+    return pts / np.linalg.norm(pts, axis=1, keepdims=True)
+
+
+# ---------------------------------------------------------------------- fitting
+def _normalizing_similarity(points: np.ndarray) -> np.ndarray:
+    """Similarity T with T x having centroid 0 and RMS distance sqrt(2)."""
+    c = points.mean(axis=0)
+    s = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1))), 1e-300)
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+
+def fit_ellipse_direct(points: np.ndarray) -> np.ndarray:
+    """Direct least-squares ellipse fit (Fitzgibbon, in Halir and Flusser's stable form).
+
+    Minimises the algebraic distance subject to ``4 a c - b^2 = 1``, which guarantees an
+    ellipse. The data are first normalised (centroid 0, unit scale) so that the scatter
+    matrices are well conditioned, and the conic is mapped back.
+
+    Parameters
+    ----------
+    points : (N, 2), N >= 5
+
+    Returns
+    -------
+    (3, 3) normalised conic.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) < 5 or not np.all(np.isfinite(pts)):
+        raise InputError("an ellipse fit needs at least 5 finite points")
+    T = _normalizing_similarity(pts)
+    q = pts @ T[:2, :2].T + T[:2, 2]
+    x, y = q[:, 0], q[:, 1]
+    D1 = np.stack([x * x, x * y, y * y], axis=1)
+    D2 = np.stack([x, y, np.ones_like(x)], axis=1)
+    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    try:
+        Tm = -np.linalg.solve(S3, S2.T)
+    except np.linalg.LinAlgError:
+        raise InputError("degenerate points for an ellipse fit (collinear?)") from None
+    M = S1 + S2 @ Tm
+    M = np.array([M[2] / 2.0, -M[1], M[0] / 2.0])  # C1^-1 M with C1 the constraint matrix
+    w, V = np.linalg.eig(M)
+    V = np.real(V)
+    cond = 4 * V[0] * V[2] - V[1] ** 2
+    ok = np.nonzero(cond > 0)[0]
+    if len(ok) == 0:
+        raise InputError("the points do not determine an ellipse")
+    a1 = V[:, ok[np.argmin(np.abs(np.real(w[ok])))]]
+    a = np.concatenate([a1, Tm @ a1])
+    Cn = np.array([[a[0], a[1] / 2, a[3] / 2], [a[1] / 2, a[2], a[4] / 2],
+                   [a[3] / 2, a[4] / 2, a[5]]])
+    return normalize_conic(T.T @ Cn @ T)
+
+
+def _ellipse_params(C: np.ndarray) -> np.ndarray:
+    c, axes, ang = conic_to_ellipse(C)
+    return np.array([c[0], c[1], axes[0], axes[1], ang])
+
+
+def _params_conic(p: np.ndarray) -> np.ndarray:
+    return normalize_conic(ellipse_to_conic(p[:2], p[2:4], p[4]))
+
+
+def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30):
+    """Orthogonal projections of points onto an ellipse.
+
+    Newton's method on the foot-point condition in the ellipse's own frame,
+    ``f(t) = (a^2 - b^2) sin t cos t - a px sin t + b py cos t = 0``, started from the
+    point's eccentric angle. Suited to points near the ellipse (edge points).
+
+    Parameters
+    ----------
+    params : (5,) ``(xc, yc, a, b, angle)``
+    points : (N, 2)
+
+    Returns
+    -------
+    t : (N,) eccentric angles of the foot points
+    local : (N, 2) the points in the ellipse frame
+    signed_distance : (N,) positive outside
+    normal : (N, 2) outward unit normals at the foot points (ellipse frame)
+    """
+    xc, yc, a, b, ang = params
+    c, s = np.cos(ang), np.sin(ang)
+    d = np.asarray(points, dtype=float) - np.array([xc, yc])
+    px = c * d[:, 0] + s * d[:, 1]
+    py = -s * d[:, 0] + c * d[:, 1]
+    t = np.arctan2(a * py, b * px)
+    e = a * a - b * b
+    for _ in range(iters):
+        st, ct = np.sin(t), np.cos(t)
+        f = e * st * ct - a * px * st + b * py * ct
+        fp = e * (ct * ct - st * st) - a * px * ct - b * py * st
+        fp = np.where(np.abs(fp) < 1e-300, 1e-300, fp)
+        dt = np.clip(f / fp, -0.5, 0.5)
+        t = t - dt
+        if np.max(np.abs(dt)) < 1e-15:
+            break
+    st, ct = np.sin(t), np.cos(t)
+    n = np.stack([b * ct, a * st], axis=1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    diff = np.stack([px - a * ct, py - b * st], axis=1)
+    sd = np.sum(n * diff, axis=1)
+    return t, np.stack([px, py], axis=1), sd, n
+
+
+def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Signed orthogonal distances of points to an ellipse (positive outside)."""
+    return ellipse_foot_points(_ellipse_params(C), points)[2]
+
+
+@dataclass(frozen=True)
+class EllipseFit:
+    """Result of a geometric ellipse fit.
+
+    Attributes
+    ----------
+    conic : (3, 3) normalised conic
+    rms : float, RMS orthogonal residual of the inliers (same unit as the points)
+    inliers : (N,) bool
+    residuals : (N,) signed orthogonal residuals of all points
+    """
+
+    conic: np.ndarray
+    rms: float
+    inliers: np.ndarray
+    residuals: np.ndarray
+
+
+def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
+                          loss: str = "linear", f_scale: float = 1.0,
+                          outlier_sigma: float | None = None, max_rounds: int = 3) -> EllipseFit:
+    """Orthogonal-distance ellipse fit (Gauss-Newton / Levenberg-Marquardt).
+
+    The residual of a point is its signed distance to the ellipse along the normal at its
+    foot point. By the envelope theorem its derivative w.r.t. a parameter is
+    ``n . (d p_local - d X)`` at the fixed foot point, so the Jacobian is analytic.
+
+    Parameters
+    ----------
+    points : (N, 2)
+    C0 : initial conic; the direct fit if None
+    loss, f_scale : passed to ``scipy.optimize.least_squares`` (a robust loss such as
+        ``"soft_l1"`` reduces the pull of outliers)
+    outlier_sigma : if given, points farther than ``outlier_sigma`` times the robust residual
+        spread (1.4826 MAD) are dropped and the fit repeated, up to ``max_rounds`` times.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    C = fit_ellipse_direct(pts) if C0 is None else normalize_conic(C0)
+    p0 = _ellipse_params(C)
+    inl = np.ones(len(pts), dtype=bool)
+
+    def residual(p, q):
+        return ellipse_foot_points(p, q)[2]
+
+    def jac(p, q):
+        xc, yc, a, b, ang = p
+        t, loc, _, n = ellipse_foot_points(p, q)
+        c, s = np.cos(ang), np.sin(ang)
+        J = np.empty((len(q), 5))
+        J[:, 0] = n[:, 0] * (-c) + n[:, 1] * s
+        J[:, 1] = n[:, 0] * (-s) + n[:, 1] * (-c)
+        J[:, 2] = -n[:, 0] * np.cos(t)
+        J[:, 3] = -n[:, 1] * np.sin(t)
+        J[:, 4] = n[:, 0] * loc[:, 1] - n[:, 1] * loc[:, 0]
+        return J
+
+    p = p0
+    for _ in range(max_rounds):
+        q = pts[inl]
+        if len(q) < 5:
+            raise InputError("too few inlier points for an ellipse fit")
+        sol = least_squares(residual, p, jac=jac, args=(q,), loss=loss, f_scale=f_scale,
+                            method="trf" if loss != "linear" else "lm", x_scale="jac",
+                            xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        p = sol.x
+        p[2:4] = np.abs(p[2:4])
+        if outlier_sigma is None:
+            break
+        r_all = residual(p, pts)
+        spread = 1.4826 * np.median(np.abs(r_all[inl] - np.median(r_all[inl])))
+        new_inl = np.abs(r_all) <= outlier_sigma * max(spread, 1e-12)
+        if np.array_equal(new_inl, inl):
+            break
+        inl = new_inl
+    r_all = residual(p, pts)
+    rms = float(np.sqrt(np.mean(r_all[inl] ** 2)))
+    return EllipseFit(_params_conic(p), rms, inl, r_all)
+
+
+# ---------------------------------------------------------------------- intersections
+def _det_cubic(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Coefficients (highest first) of the cubic det(A + lam B), exact by interpolation."""
+    lams = np.array([-1.0, 0.0, 1.0, 2.0])
+    dets = np.array([np.linalg.det(A + lam * B) for lam in lams])
+    return np.linalg.solve(np.vander(lams, 4), dets)
+
+
+def _split_degenerate(G: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Split a rank-2 degenerate conic ``g h^T + h g^T`` into its two real lines.
+
+    adj(G) = -(g x h)(g x h)^T gives the lines' meeting point p = g x h, and
+    G + [p]_x = 2 h g^T has rank one (Richter-Gebert, Perspectives on Projective Geometry,
+    11.3). Returns None when the lines are complex.
+    """
+    G = symmetrize(G)
+    Badj = np.array([[np.linalg.det(np.delete(np.delete(G, i, 0), j, 1)) * (-1) ** (i + j)
+                      for j in range(3)] for i in range(3)])
+    i = int(np.argmax(np.abs(np.diag(Badj))))
+    if Badj[i, i] > 1e-12 * np.abs(Badj).max():
+        return None  # complex conjugate line pair
+    beta = np.sqrt(max(-Badj[i, i], 0.0))
+    if beta == 0:  # a double line: G = g g^T
+        w, V = np.linalg.eigh(G)
+        k = int(np.argmax(np.abs(w)))
+        g = V[:, k] * np.sqrt(abs(w[k]))
+        return g, g
+    p = Badj[:, i] / beta
+    px = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+    M = G + px
+    r, c = np.unravel_index(np.argmax(np.abs(M)), M.shape)
+    return M[r, :].copy(), M[:, c].copy()
+
+
+def intersect_conics(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Real intersection points of two conics (homogeneous, unit norm, up to 4).
+
+    A degenerate member ``A + lam B`` of the pencil is split into two lines, each of which is
+    intersected with ``A``. Every real root ``lam`` of the cubic is tried and the candidate set
+    with the smallest algebraic residual on both conics is kept. Inputs should be well scaled
+    (see :func:`common_tangents` for how they are normalised there).
+    """
+    A = normalize_conic(A)
+    B = normalize_conic(B)
+    best, best_err = np.zeros((0, 3)), np.inf
+    roots = np.roots(_det_cubic(A, B))
+    for lam in roots:
+        if abs(lam.imag) > 1e-7 * max(1.0, abs(lam)):
+            continue
+        split = _split_degenerate(A + lam.real * B)
+        if split is None:
+            continue
+        pts = [x for line in split for x in intersect_line_conic(A, line)]
+        if not pts:
+            continue
+        pts = np.array(pts)
+        err = max(np.max(np.abs(np.einsum("ni,ij,nj->n", pts, A, pts))),
+                  np.max(np.abs(np.einsum("ni,ij,nj->n", pts, B, pts))))
+        if len(pts) > len(best) or (len(pts) == len(best) and err < best_err):
+            best, best_err = pts, err
+    return _polish_intersections(A, B, best)
+
+
+def _polish_intersections(A: np.ndarray, B: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Newton steps on (x^T A x, x^T B x, |x|^2 - 1) = 0 for each point."""
+    out = []
+    for x in pts:
+        x = x / np.linalg.norm(x)
+        for _ in range(8):
+            F = np.array([x @ A @ x, x @ B @ x, x @ x - 1.0])
+            J = np.stack([2 * A @ x, 2 * B @ x, 2 * x])
+            try:
+                dx = np.linalg.solve(J, F)
+            except np.linalg.LinAlgError:
+                break
+            x = x - dx
+            if np.linalg.norm(dx) < 1e-16:
+                break
+        out.append(x / np.linalg.norm(x))
+    return np.array(out).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class CommonTangents:
+    """The common tangents of two ellipses.
+
+    Attributes
+    ----------
+    lines : (k, 3) homogeneous lines (unit norm), k = 4 for disjoint ellipses
+    points1, points2 : (k, 2) the tangent points on the first and on the second ellipse
+    outer : (k,) bool, True for the outer (direct) tangents, which keep both ellipses on one
+        side; False for the inner (transverse) ones, which pass between them.
+    """
+
+    lines: np.ndarray
+    points1: np.ndarray
+    points2: np.ndarray
+    outer: np.ndarray
+
+
+def common_tangents(C1: np.ndarray, C2: np.ndarray) -> CommonTangents:
+    """All real common tangents of two ellipses, with their tangent points.
+
+    A line ``l`` is tangent to both when ``l^T C1^-1 l = 0`` and ``l^T C2^-1 l = 0``: the common
+    tangents are the intersections of the two dual conics, found by :func:`intersect_conics`.
+    The tangent point of ``l`` on ``Ci`` is its pole, ``Ci^-1 l``. Two disjoint ellipses, each
+    outside the other, have four; two ellipses that cross have two.
+
+    Computation happens in a frame where both ellipses have unit size and the midpoint of their
+    centres is the origin; results are mapped back to the input frame.
+    """
+    if not (is_ellipse(C1) and is_ellipse(C2)):
+        raise InputError("common tangents need two real ellipses")
+    c1, c2 = conic_center(C1), conic_center(C2)
+    _, ax1, _ = conic_to_ellipse(C1)
+    _, ax2, _ = conic_to_ellipse(C2)
+    s = 1.0 / max(np.linalg.norm(c1 - c2), ax1[0], ax2[0])
+    m = 0.5 * (c1 + c2)
+    T = np.array([[s, 0, -s * m[0]], [0, s, -s * m[1]], [0, 0, 1.0]])
+    N1, N2 = transform_conic(C1, T), transform_conic(C2, T)
+    D1, D2 = normalize_conic(np.linalg.inv(N1)), normalize_conic(np.linalg.inv(N2))
+    lines_n = intersect_conics(D1, D2)
+    lines, p1, p2, outer = [], [], [], []
+    h1, h2 = np.append(c1, 1.0), np.append(c2, 1.0)
+    for ln in lines_n:
+        l = T.T @ ln  # lines map by H^-T; here H = T^-1
+        l = l / np.linalg.norm(l)
+        lines.append(l)
+        p1.append(dehomogenize(pole(C1, l)))
+        p2.append(dehomogenize(pole(C2, l)))
+        outer.append(np.sign(l @ h1) == np.sign(l @ h2))
+    return CommonTangents(np.array(lines).reshape(-1, 3), np.array(p1).reshape(-1, 2),
+                          np.array(p2).reshape(-1, 2), np.array(outer, dtype=bool))

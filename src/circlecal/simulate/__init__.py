@@ -1,0 +1,1 @@
+"""Simulation: the ground-truth renderer and validation studies."""

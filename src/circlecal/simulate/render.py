@@ -1,0 +1,501 @@
+"""Ground-truth renderer of a circle target seen by a camera.
+
+Image formation, in this order (the physical order):
+
+1. **Area coverage** of each pixel by the circles, by supersampling. A sample's value is found
+   by going backwards through the lens: pixel -> :func:`circlecal.camera.undistort` -> ray ->
+   intersection with the target plane -> inside test against the true circles. No ellipse is
+   ever drawn: under distortion the image of a circle is not one.
+2. A Gaussian **PSF** blur (sigma in px).
+3. **Illumination**: a linear gradient and a radial vignetting fall-off (multiplicative).
+4. **Noise**: shot noise (Poisson in electrons) and read noise (Gaussian, grey levels).
+5. An optional **gamma**.
+6. **Quantisation** to 8 or 16 bits (or none: a float image).
+
+Adaptive supersampling
+----------------------
+Each pixel's centre and corners are mapped to the target plane. The signed distance from the
+centre to the nearest circle edge is exact (KD-tree over the centres) and 1-Lipschitz, so if it
+exceeds the pixel's footprint radius (plus a bound on the bending of the pixel-to-plane map)
+the whole pixel is inside or outside and its coverage is exactly 1 or 0.
+Only the remaining pixels are supersampled on an S x S grid. Because both paths use the same
+samples, the result is bit-identical to supersampling every pixel (a self-test checks it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.ndimage import binary_dilation, gaussian_filter
+from scipy.spatial import cKDTree
+
+from ..camera import CameraModel, project, undistort, valid_radius
+from ..conics import circle_conic, conic_to_ellipse, is_ellipse, transform_conic
+from ..errors import InputError
+from ..rotations import rotation_vector
+from ..targets import Target
+
+#: Footprint safety factor on the footprint radius (see :func:`render_coverage`).
+FOOTPRINT_SAFETY = 1.05
+#: Block size (px) of the first, coarse classification level.
+BLOCK = 8
+#: Most samples held in memory at once.
+_CHUNK_SAMPLES = 1 << 21
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Settings of :func:`render`.
+
+    Attributes
+    ----------
+    supersample : int, samples per pixel side at edge pixels (S x S samples)
+    psf_sigma : float, Gaussian PSF sigma, px (0 = none)
+    paper, ink : float, grey levels (8-bit scale) of the light ground and the dark print
+    gradient : (gx, gy), fractional change of the illumination across the image width and
+        height (0.3 = 30% brighter at the right edge than at the left)
+    vignetting : float, fractional fall-off at the image corners (quadratic in radius)
+    read_noise : float, Gaussian read noise, grey levels (8-bit scale)
+    electrons_per_level : float, shot noise: photo-electrons per grey level (0 = no shot noise)
+    gamma : float, output = 255 (I/255)^(1/gamma); 1 = linear
+    bit_depth : 8, 16 or None (float64 output, 8-bit scale)
+    seed : int, noise seed
+    """
+
+    supersample: int = 16
+    psf_sigma: float = 0.0
+    paper: float = 220.0
+    ink: float = 30.0
+    gradient: tuple[float, float] = (0.0, 0.0)
+    vignetting: float = 0.0
+    read_noise: float = 0.0
+    electrons_per_level: float = 0.0
+    gamma: float = 1.0
+    bit_depth: int | None = 8
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.supersample, int) and 1 <= self.supersample <= 64):
+            raise InputError("supersample must be an integer from 1 to 64")
+        vals = [self.psf_sigma, self.paper, self.ink, *self.gradient, self.vignetting,
+                self.read_noise, self.electrons_per_level, self.gamma]
+        if not np.all(np.isfinite(vals)):
+            raise InputError("render settings must be finite")
+        if self.psf_sigma < 0 or self.read_noise < 0 or self.electrons_per_level < 0:
+            raise InputError("psf_sigma, read_noise and electrons_per_level must be >= 0")
+        if self.gamma <= 0:
+            raise InputError("gamma must be positive")
+        if not 0 <= self.vignetting < 1:
+            raise InputError("vignetting must be in [0, 1)")
+        if self.bit_depth not in (8, 16, None):
+            raise InputError("bit_depth must be 8, 16 or None")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# ---------------------------------------------------------------------- geometry
+def normalized_to_plane(xy: np.ndarray, valid: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """Intersect camera rays ``(x, y, 1)`` with the target plane z = 0.
+
+    Returns target-frame points (N, 2), mm, and validity: the ray exists and meets the plane in
+    front of the camera.
+    """
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    n = R[:, 2]  # plane normal in the camera frame
+    denom = rays @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (n @ t) / denom
+    valid = valid & np.isfinite(s) & (s > 0)
+    X = rays * s[:, None] - t[None, :]
+    out = (X @ R)[:, :2]  # rows of R^T (X - t)
+    out[~valid] = np.nan
+    return out, valid
+
+
+def pixels_to_plane(camera: CameraModel, R: np.ndarray, t: np.ndarray, uv: np.ndarray,
+                    initial: np.ndarray | None = None):
+    """Target-plane points (mm) seen at pixels, through the lens model.
+
+    Parameters
+    ----------
+    uv : (N, 2) pixels
+    initial : optional (N, 2) starting normalised coordinates for the undistortion
+
+    Returns
+    -------
+    xy : (N, 2) target-frame points on the plane z = 0 (NaN where invalid)
+    valid : (N,) bool: the pixel has a ray (see :func:`undistort`) and the ray meets the
+        plane in front of the camera.
+    """
+    ray_xy, valid = undistort(camera, uv, initial=initial)
+    return normalized_to_plane(ray_xy, valid, np.asarray(R, float), np.asarray(t, float))
+
+
+def _bilinear(coarse: np.ndarray, xs: np.ndarray, ys: np.ndarray, qx: np.ndarray,
+              qy: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of a (len(ys), len(xs), 2) grid at integer grid positions."""
+    fx = np.interp(qx, xs, np.arange(len(xs)))
+    fy = np.interp(qy, ys, np.arange(len(ys)))
+    ix = np.clip(fx.astype(int), 0, max(len(xs) - 2, 0))
+    iy = np.clip(fy.astype(int), 0, max(len(ys) - 2, 0))
+    ix1 = np.minimum(ix + 1, len(xs) - 1)
+    iy1 = np.minimum(iy + 1, len(ys) - 1)
+    ax = (fx - ix)[:, None]
+    ay = (fy - iy)[:, None]
+    return ((1 - ay) * ((1 - ax) * coarse[iy, ix] + ax * coarse[iy, ix1])
+            + ay * ((1 - ax) * coarse[iy1, ix] + ax * coarse[iy1, ix1]))
+
+
+class _CircleField:
+    """Exact nearest-edge distance and inside tests for a set of disjoint circles."""
+
+    def __init__(self, target: Target):
+        self.c = target.centers
+        self.r = target.radii
+        self.rmax = float(self.r.max())
+        self.equal = bool(np.all(self.r == self.r[0]))
+        self.tree = cKDTree(self.c)
+        self.k = 1 if self.equal else min(len(self.c), 8)
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (mm) to the nearest circle edge, negative inside."""
+        d, idx = self.tree.query(p, k=self.k)
+        if self.k == 1:
+            return d - self.r[idx]
+        sd = (d - self.r[np.minimum(idx, len(self.r) - 1)]).min(axis=1)
+        # circles not among the k nearest are at least d_k - rmax away
+        unsure = sd > d[:, -1] - self.rmax
+        if unsure.any():
+            q = p[unsure]
+            sd[unsure] = (np.linalg.norm(q[:, None, :] - self.c[None], axis=2) - self.r).min(1)
+        return sd
+
+    def inside(self, p: np.ndarray) -> np.ndarray:
+        """True where p is inside a circle (strictly)."""
+        d, idx = self.tree.query(p, k=self.k, distance_upper_bound=self.rmax)
+        if self.k == 1:
+            ok = np.isfinite(d)
+            return ok & (d < self.r[np.where(ok, idx, 0)])
+        ok = np.isfinite(d)
+        rr = self.r[np.where(ok, idx, 0)]
+        res = np.any(ok & (d < rr), axis=1)
+        full = ok[:, -1]  # all k within rmax: there may be more
+        if full.any():
+            q = p[full]
+            res[full] = np.any(np.linalg.norm(q[:, None, :] - self.c[None], axis=2) < self.r,
+                               axis=1)
+        return res
+
+
+def sample_offsets(S: int) -> np.ndarray:
+    """The S*S sample offsets within a pixel, in (-1/2, 1/2).
+
+    A rotated grid: sample (k, l) sits at ``((k + (l + 1/2)/S)/S, (l + (k + 1/2)/S)/S)``, so all
+    S^2 samples have distinct x and distinct y. Axis-aligned edges, which a circle has at four
+    places, are then resolved to 1/S^2 of a pixel instead of 1/S.
+    """
+    k, l = np.meshgrid(np.arange(S), np.arange(S), indexing="ij")
+    x = (k + (l + 0.5) / S) / S - 0.5
+    y = (l + (k + 0.5) / S) / S - 0.5
+    return np.stack([x.ravel(), y.ravel()], axis=1)
+
+
+def _supersample(camera, R, t, field: _CircleField, pix: np.ndarray, S: int,
+                 corner_xy: np.ndarray) -> np.ndarray:
+    """Coverage of the given pixels ((M, 2) integer x, y) by S x S point samples.
+
+    Each sample's undistortion starts from the bilinear interpolation of its pixel's corner
+    rays (``corner_xy``, (H+1, W+1, 2) normalised), so both render paths do the same arithmetic.
+    """
+    off = sample_offsets(S)
+    wx = (off[:, 0] + 0.5)[None, :, None]
+    wy = (off[:, 1] + 0.5)[None, :, None]
+    out = np.empty(len(pix))
+    per = max(1, _CHUNK_SAMPLES // (S * S))
+    for a in range(0, len(pix), per):
+        block = pix[a: a + per]
+        x, y = block[:, 0], block[:, 1]
+        c00, c01 = corner_xy[y, x][:, None], corner_xy[y, x + 1][:, None]
+        c10, c11 = corner_xy[y + 1, x][:, None], corner_xy[y + 1, x + 1][:, None]
+        init = (1 - wy) * ((1 - wx) * c00 + wx * c01) + wy * ((1 - wx) * c10 + wx * c11)
+        uv = (block.astype(float)[:, None, :] + off[None, :, :]).reshape(-1, 2)
+        xy, valid = pixels_to_plane(camera, R, t, uv, initial=init.reshape(-1, 2))
+        hit = np.zeros(len(uv), dtype=bool)
+        hit[valid] = field.inside(xy[valid])
+        out[a: a + per] = hit.reshape(len(block), S * S).sum(axis=1) / (S * S)
+    return out
+
+
+def _second_difference_bound(P: np.ndarray) -> np.ndarray:
+    """Bound on how far the map bends inside a cell, from second differences of the
+    cell-centre plane points P (h, w, 2): max over |d|_inf <= 1/2 of |d^T H d| / 2.
+    Non-finite entries (invalid cells) give an infinite bound.
+    """
+    h, w = P.shape[:2]
+    dxx = np.zeros((h, w))
+    dyy = np.zeros((h, w))
+    dxy = np.zeros((h, w))
+    if w > 2:
+        dxx = np.pad(np.linalg.norm(P[:, 2:] - 2 * P[:, 1:-1] + P[:, :-2], axis=2),
+                     [(0, 0), (1, 1)], mode="edge")
+    if h > 2:
+        dyy = np.pad(np.linalg.norm(P[2:] - 2 * P[1:-1] + P[:-2], axis=2),
+                     [(1, 1), (0, 0)], mode="edge")
+    if h > 1 and w > 1:
+        cross = np.linalg.norm(P[1:, 1:] - P[1:, :-1] - P[:-1, 1:] + P[:-1, :-1], axis=2)
+        dxy = np.pad(cross, [(0, 1), (0, 1)], mode="edge")
+    k = 0.5 * (0.25 * dxx + 0.5 * dxy + 0.25 * dyy)
+    return np.where(np.isfinite(k), k, np.inf)
+
+
+def _classify(sd, P, corners, valid_c, valid_k):
+    """Cells sure to be outside / inside every circle (see :func:`render_coverage`).
+
+    sd, P: signed distance and plane point at cell centres; corners: (h+1, w+1, 2) plane points.
+    """
+    rho = np.zeros(sd.shape)
+    for c in (corners[:-1, :-1], corners[:-1, 1:], corners[1:, :-1], corners[1:, 1:]):
+        rho = np.maximum(rho, np.linalg.norm(c - P, axis=2))
+    kappa = _second_difference_bound(P)
+    allvalid = valid_c & valid_k[:-1, :-1] & valid_k[:-1, 1:] & valid_k[1:, :-1] & valid_k[1:, 1:]
+    anyvalid = valid_c | valid_k[:-1, :-1] | valid_k[:-1, 1:] | valid_k[1:, :-1] | valid_k[1:, 1:]
+    margin = FOOTPRINT_SAFETY * rho + 3.0 * kappa + 1e-12
+    with np.errstate(invalid="ignore"):
+        sure_out = allvalid & (sd > margin)
+        sure_in = allvalid & (sd < -margin)
+    return sure_out, sure_in, anyvalid
+
+
+def _plane_and_distance(camera, R, t, field, uv, initial):
+    P, ok = pixels_to_plane(camera, R, t, uv, initial=initial)
+    sd = np.full(len(P), np.nan)
+    sd[ok] = field.signed_distance(P[ok])
+    return P, ok, sd
+
+
+def render_coverage(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
+                    supersample: int = 16, adaptive: bool = True) -> np.ndarray:
+    """Fraction of each pixel covered by the target's circles.
+
+    Parameters
+    ----------
+    target, camera : the scene
+    R, t : pose, ``X_cam = R X_target + t`` (mm)
+    supersample : S, samples per pixel side (S^2 samples, see :func:`sample_offsets`)
+    adaptive : if False, supersample every pixel (the reference the adaptive path must equal)
+
+    Returns
+    -------
+    (height, width) float array in [0, 1].
+
+    Notes
+    -----
+    Two levels, blocks of ``BLOCK`` x ``BLOCK`` pixels and then pixels. A cell (block or pixel)
+    is uniform when the signed distance of its centre's plane point to the nearest circle edge
+    exceeds ``1.05 rho + 3 kappa``: ``rho`` is the largest distance from the centre's plane
+    point to a corner's (the exact footprint radius of an affine map) and ``kappa`` bounds the
+    map's bending over the cell (from second differences of neighbouring centres). The
+    distance is 1-Lipschitz, so no sample of a uniform cell can disagree with it.
+    """
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float).reshape(3)
+    W, H = camera.size
+    field = _CircleField(target)
+    B = BLOCK
+    nbx, nby = -(-W // B), -(-H // B)
+    # block corners (pixel coordinates) and centres, solved from scratch
+    bxs = np.minimum(np.arange(nbx + 1) * B, W) - 0.5
+    bys = np.minimum(np.arange(nby + 1) * B, H) - 0.5
+    gx, gy = np.meshgrid(bxs, bys)
+    bk_xy, bk_ok = undistort(camera, np.stack([gx.ravel(), gy.ravel()], axis=1))
+    bk_xy = bk_xy.reshape(nby + 1, nbx + 1, 2)
+    # every pixel corner starts Newton from the bilinear interpolation of the block corners;
+    # it is a function of position only, so both paths compute identical corner rays
+    need_block = np.ones((nby, nbx), dtype=bool)
+    if adaptive:
+        bP_k, bvalid_k = normalized_to_plane(bk_xy.reshape(-1, 2), bk_ok, R, t)
+        bcx = 0.5 * (bxs[:-1] + bxs[1:])
+        bcy = 0.5 * (bys[:-1] + bys[1:])
+        gx, gy = np.meshgrid(bcx, bcy)
+        binit = 0.25 * (bk_xy[:-1, :-1] + bk_xy[:-1, 1:] + bk_xy[1:, :-1] + bk_xy[1:, 1:])
+        bP, bok, bsd = _plane_and_distance(camera, R, t, field,
+                                           np.stack([gx.ravel(), gy.ravel()], 1),
+                                           binit.reshape(-1, 2))
+        b_out, b_in, _ = _classify(bsd.reshape(nby, nbx), bP.reshape(nby, nbx, 2),
+                                   bP_k.reshape(nby + 1, nbx + 1, 2), bok.reshape(nby, nbx),
+                                   bvalid_k.reshape(nby + 1, nbx + 1))
+        need_block = ~(b_out | b_in)
+    else:
+        b_in = np.zeros((nby, nbx), dtype=bool)
+    cov = np.zeros((H, W))
+    for by, bx in zip(*np.nonzero(b_in)):
+        cov[by * B:(by + 1) * B, bx * B:(bx + 1) * B] = 1.0
+    # pixel corners of the blocks that need work
+    need_px = np.repeat(np.repeat(need_block, B, 0), B, 1)[:H, :W]
+    need_k = np.zeros((H + 1, W + 1), dtype=bool)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            need_k[dy:H + dy, dx:W + dx] |= need_px
+    ky, kx = np.nonzero(need_k)
+    corner_xy = np.full((H + 1, W + 1, 2), np.nan)
+    corner_ok = np.zeros((H + 1, W + 1), dtype=bool)
+    if len(ky):
+        init = _bilinear(bk_xy, bxs, bys, kx - 0.5, ky - 0.5)
+        kxy, kok = undistort(camera, np.stack([kx - 0.5, ky - 0.5], axis=1), initial=init)
+        corner_xy[ky, kx] = kxy
+        corner_ok[ky, kx] = kok
+    if not adaptive:
+        yy, xx = np.mgrid[0:H, 0:W]
+        pix = np.stack([xx.ravel(), yy.ravel()], axis=1)
+        return _supersample(camera, R, t, field, pix, supersample, corner_xy).reshape(H, W)
+    cP, cvalid = normalized_to_plane(corner_xy.reshape(-1, 2), corner_ok.ravel(), R, t)
+    cP = cP.reshape(H + 1, W + 1, 2)
+    cvalid = cvalid.reshape(H + 1, W + 1)
+    # pixel centres of those blocks, and a ring of one pixel around them so that the second
+    # differences of every needed pixel exist; plane points elsewhere stay NaN
+    need_c = binary_dilation(need_px, np.ones((3, 3), dtype=bool))
+    py, px = np.nonzero(need_c)
+    P = np.full((H, W, 2), np.nan)
+    pvalid = np.zeros((H, W), dtype=bool)
+    sd = np.full((H, W), np.nan)
+    if len(py):
+        init = _bilinear(bk_xy, bxs, bys, px, py)
+        Pv, okv, sdv = _plane_and_distance(camera, R, t, field,
+                                           np.stack([px, py], 1).astype(float), init)
+        P[py, px], pvalid[py, px], sd[py, px] = Pv, okv, sdv
+    sure_out, sure_in, anyvalid = _classify(sd, P, cP, pvalid, cvalid)
+    cov[need_px & sure_in] = 1.0
+    cov[need_px & sure_out] = 0.0
+    # pixels with no valid centre or corner (beyond the lens model's domain, or looking away
+    # from the plane) stay background
+    ey, ex = np.nonzero(need_px & ~(sure_out | sure_in) & anyvalid)
+    if len(ey):
+        cov[ey, ex] = _supersample(camera, R, t, field, np.stack([ex, ey], axis=1),
+                                   supersample, corner_xy)
+    return cov
+
+
+# ---------------------------------------------------------------------- photometry
+def form_image(coverage: np.ndarray, settings: RenderSettings, dark_on_light: bool = True):
+    """Turn a coverage map into an image: PSF, illumination, noise, gamma, quantisation."""
+    s = settings
+    bg, fg = (s.paper, s.ink) if dark_on_light else (s.ink, s.paper)
+    img = bg + (fg - bg) * coverage
+    if s.psf_sigma > 0:
+        img = gaussian_filter(img, s.psf_sigma, mode="nearest", truncate=5.0)
+    H, W = img.shape
+    if any(s.gradient) or s.vignetting:
+        yy, xx = np.mgrid[0:H, 0:W].astype(float)
+        xc, yc = (W - 1) / 2.0, (H - 1) / 2.0
+        gain = 1.0 + s.gradient[0] * (xx - xc) / W + s.gradient[1] * (yy - yc) / H
+        if s.vignetting:
+            r2 = ((xx - xc) ** 2 + (yy - yc) ** 2) / (xc**2 + yc**2)
+            gain *= 1.0 - s.vignetting * r2
+        img = img * gain
+    rng = np.random.default_rng(s.seed)
+    if s.electrons_per_level > 0:
+        img = rng.poisson(np.clip(img, 0, None) * s.electrons_per_level) / s.electrons_per_level
+    if s.read_noise > 0:
+        img = img + rng.normal(0.0, s.read_noise, img.shape)
+    if s.gamma != 1.0:
+        img = 255.0 * (np.clip(img, 0, None) / 255.0) ** (1.0 / s.gamma)
+    if s.bit_depth == 8:
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    if s.bit_depth == 16:
+        return np.clip(np.rint(img * 257.0), 0, 65535).astype(np.uint16)
+    return img
+
+
+# ---------------------------------------------------------------------- truth
+def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
+                 boundary_samples: int = 720) -> list[dict]:
+    """Ground truth of each circle's image.
+
+    For each circle: ``center_px``, the exact (distorted) image of its centre;
+    ``center_ideal_px``, the same through the ideal pinhole (no distortion); the image
+    ellipse of the ideal pinhole (``ellipse_ideal``: centre, semi-axes, angle) and the
+    perspective bias ``bias_ideal_px = ellipse centre - centre image``; without distortion the
+    same values as ``ellipse_center_px`` and ``bias_px`` (``None`` with distortion, where the
+    image is not an ellipse); ``visibility``: ``"full"``, ``"partial"`` or ``"none"``.
+    """
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float).reshape(3)
+    ideal = camera.without_distortion()
+    Hm = camera.K @ np.column_stack([R[:, 0], R[:, 1], t])  # plane -> ideal pixels
+    centers = project(camera, target.points3d, rotation_vector(R), t)
+    centers_ideal = project(ideal, target.points3d, rotation_vector(R), t)
+    W, Hh = camera.size
+    rlim = valid_radius(camera.dist)
+    ang = np.linspace(0, 2 * np.pi, boundary_samples, endpoint=False)
+    out = []
+    for k, cid in enumerate(target.ids):
+        cx, cy = target.centers[k]
+        r = target.radii[k]
+        ring = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang), np.zeros_like(ang)], 1)
+        Xc = ring @ R.T + t
+        front = Xc[:, 2] > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rn = np.hypot(Xc[:, 0], Xc[:, 1]) / Xc[:, 2]
+        inlens = front & (rn < rlim)
+        uv = project(camera, ring, rotation_vector(R), t)
+        inimg = inlens & (uv[:, 0] >= -0.5) & (uv[:, 0] <= W - 0.5) & \
+            (uv[:, 1] >= -0.5) & (uv[:, 1] <= Hh - 0.5)
+        vis = "full" if inimg.all() else ("none" if not inimg.any() else "partial")
+        rec = {"id": cid, "target_mm": [float(cx), float(cy)], "radius_mm": float(r),
+               "center_px": centers[k].tolist(), "center_ideal_px": centers_ideal[k].tolist(),
+               "visibility": vis}
+        C = transform_conic(circle_conic((cx, cy), r), Hm)
+        if front.all() and is_ellipse(C):
+            ec, axes, angle = conic_to_ellipse(C)
+            bias = ec - centers_ideal[k]
+            rec["ellipse_ideal"] = {"center_px": ec.tolist(), "axes_px": axes.tolist(),
+                                    "angle_deg": float(np.degrees(angle))}
+            rec["bias_ideal_px"] = bias.tolist()
+            rec["ellipse_center_px"] = None if camera.has_distortion else ec.tolist()
+            rec["bias_px"] = None if camera.has_distortion else bias.tolist()
+        else:
+            rec["ellipse_ideal"] = rec["ellipse_center_px"] = rec["bias_px"] = None
+            rec["bias_ideal_px"] = None
+        out.append(rec)
+    return out
+
+
+@dataclass(frozen=True)
+class Rendering:
+    """A rendered image with its ground truth."""
+
+    image: np.ndarray
+    coverage: np.ndarray
+    truth: list[dict]
+    R: np.ndarray
+    t: np.ndarray
+
+    def truth_document(self, target: Target, camera: CameraModel,
+                       settings: RenderSettings) -> dict:
+        """The ``circlecal.truth/1`` JSON document."""
+        camera_center = -(self.R.T @ self.t)  # in the target frame; the front is +z
+        return {"schema": "circlecal.truth/1", "target": target.name,
+                "width": camera.size[0], "height": camera.size[1],
+                "camera": camera.to_dict(), "pose": {"R": self.R.tolist(), "t": self.t.tolist()},
+                "seen_from_front": bool(camera_center[2] > 0),
+                "settings": settings.to_dict(), "circles": self.truth}
+
+
+def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
+           settings: RenderSettings | None = None) -> Rendering:
+    """Render a target seen by a camera at a pose, with its ground truth.
+
+    Parameters
+    ----------
+    target, camera
+    R, t : pose, ``X_cam = R X_target + t`` (mm)
+    settings : :class:`RenderSettings`
+    """
+    settings = settings or RenderSettings()
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float).reshape(3)
+    cov = render_coverage(target, camera, R, t, settings.supersample)
+    img = form_image(cov, settings, target.dark_on_light)
+    return Rendering(img, cov, circle_truth(target, camera, R, t), R, t)
