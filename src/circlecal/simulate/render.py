@@ -27,7 +27,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.ndimage import binary_dilation, gaussian_filter
+from scipy.ndimage import binary_dilation, convolve1d
+from scipy.special import ndtr
 from scipy.spatial import cKDTree
 
 from ..camera import CameraModel, project, undistort, valid_radius
@@ -204,15 +205,19 @@ def sample_offsets(S: int) -> np.ndarray:
 
 def _supersample(camera, R, t, field: _CircleField, pix: np.ndarray, S: int,
                  corner_xy: np.ndarray) -> np.ndarray:
-    """Coverage of the given pixels ((M, 2) integer x, y) by S x S point samples.
+    """Inside flags of the S x S point samples of the given pixels ((M, 2) integer x, y).
 
     Each sample's undistortion starts from the bilinear interpolation of its pixel's corner
     rays (``corner_xy``, (H+1, W+1, 2) normalised), so both render paths do the same arithmetic.
+
+    Returns
+    -------
+    (M, S*S) bool, in the order of :func:`sample_offsets`.
     """
     off = sample_offsets(S)
     wx = (off[:, 0] + 0.5)[None, :, None]
     wy = (off[:, 1] + 0.5)[None, :, None]
-    out = np.empty(len(pix))
+    out = np.zeros((len(pix), S * S), dtype=bool)
     per = max(1, _CHUNK_SAMPLES // (S * S))
     for a in range(0, len(pix), per):
         block = pix[a: a + per]
@@ -224,7 +229,7 @@ def _supersample(camera, R, t, field: _CircleField, pix: np.ndarray, S: int,
         xy, valid = pixels_to_plane(camera, R, t, uv, initial=init.reshape(-1, 2))
         hit = np.zeros(len(uv), dtype=bool)
         hit[valid] = field.inside(xy[valid])
-        out[a: a + per] = hit.reshape(len(block), S * S).sum(axis=1) / (S * S)
+        out[a: a + per] = hit.reshape(len(block), S * S)
     return out
 
 
@@ -275,9 +280,36 @@ def _plane_and_distance(camera, R, t, field, uv, initial):
     return P, ok, sd
 
 
+@dataclass(frozen=True)
+class Coverage:
+    """Pixel coverage and the point samples of the pixels that were supersampled.
+
+    Attributes
+    ----------
+    values : (H, W) fraction of each pixel covered by circles
+    edge_xy : (M, 2) int pixel (x, y) of the supersampled pixels
+    edge_hits : (M, S*S) bool, their samples (order of :func:`sample_offsets`)
+    supersample : S
+    """
+
+    values: np.ndarray
+    edge_xy: np.ndarray
+    edge_hits: np.ndarray
+    supersample: int
+
+
 def render_coverage(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
                     supersample: int = 16, adaptive: bool = True) -> np.ndarray:
-    """Fraction of each pixel covered by the target's circles.
+    """Fraction of each pixel covered by the target's circles, (H, W) in [0, 1].
+
+    See :func:`coverage_samples` for the parameters and the method.
+    """
+    return coverage_samples(target, camera, R, t, supersample, adaptive).values
+
+
+def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
+                     supersample: int = 16, adaptive: bool = True) -> Coverage:
+    """Coverage of each pixel by the target's circles, with the samples of edge pixels.
 
     Parameters
     ----------
@@ -288,7 +320,7 @@ def render_coverage(target: Target, camera: CameraModel, R: np.ndarray, t: np.nd
 
     Returns
     -------
-    (height, width) float array in [0, 1].
+    :class:`Coverage`
 
     Notes
     -----
@@ -349,7 +381,8 @@ def render_coverage(target: Target, camera: CameraModel, R: np.ndarray, t: np.nd
     if not adaptive:
         yy, xx = np.mgrid[0:H, 0:W]
         pix = np.stack([xx.ravel(), yy.ravel()], axis=1)
-        return _supersample(camera, R, t, field, pix, supersample, corner_xy).reshape(H, W)
+        hits = _supersample(camera, R, t, field, pix, supersample, corner_xy)
+        return Coverage(hits.mean(axis=1).reshape(H, W), pix, hits, supersample)
     cP, cvalid = normalized_to_plane(corner_xy.reshape(-1, 2), corner_ok.ravel(), R, t)
     cP = cP.reshape(H + 1, W + 1, 2)
     cvalid = cvalid.reshape(H + 1, W + 1)
@@ -371,20 +404,89 @@ def render_coverage(target: Target, camera: CameraModel, R: np.ndarray, t: np.nd
     # pixels with no valid centre or corner (beyond the lens model's domain, or looking away
     # from the plane) stay background
     ey, ex = np.nonzero(need_px & ~(sure_out | sure_in) & anyvalid)
+    edge = np.stack([ex, ey], axis=1)
+    hits = _supersample(camera, R, t, field, edge, supersample, corner_xy)
     if len(ey):
-        cov[ey, ex] = _supersample(camera, R, t, field, np.stack([ex, ey], axis=1),
-                                   supersample, corner_xy)
-    return cov
+        cov[ey, ex] = hits.mean(axis=1)
+    return Coverage(cov, edge, hits, supersample)
 
 
 # ---------------------------------------------------------------------- photometry
-def form_image(coverage: np.ndarray, settings: RenderSettings, dark_on_light: bool = True):
-    """Turn a coverage map into an image: PSF, illumination, noise, gamma, quantisation."""
+def psf_margin(sigma: float) -> int:
+    """Pixels of scene outside the image that reach it through the PSF (5 sigma + 1)."""
+    return int(np.ceil(5.0 * sigma)) + 1 if sigma > 0 else 0
+
+
+def _pixel_psf_kernel(sigma: float, offsets: np.ndarray, M: int) -> np.ndarray:
+    """1-D response of pixels -M..M to a unit line source at ``offsets`` (px from the centre
+    of pixel 0): the PSF integrated over each pixel, Phi((m - o + 1/2)/s) - Phi((m - o - 1/2)/s).
+    """
+    m = np.arange(-M, M + 1)[None, :] - np.asarray(offsets, dtype=float)[:, None]
+    return ndtr((m + 0.5) / sigma) - ndtr((m - 0.5) / sigma)
+
+
+def _pixel_pixel_kernel(sigma: float, M: int) -> np.ndarray:
+    """1-D response of pixels -M..M to a uniformly lit pixel at 0: box * box * Gaussian.
+
+    With Phi_s(z) = Phi(z/s) and its antiderivative F(z) = z Phi_s(z) + s^2 g_s(z) (g_s the
+    Gaussian density), the response is F(m + 1) - 2 F(m) + F(m - 1).
+    """
+    def F(z):
+        return z * ndtr(z / sigma) + sigma * np.exp(-0.5 * (z / sigma) ** 2) / np.sqrt(2 * np.pi)
+
+    m = np.arange(-M, M + 1, dtype=float)
+    return F(m + 1) - 2 * F(m) + F(m - 1)
+
+
+def blur_coverage(cov: Coverage, sigma: float) -> np.ndarray:
+    """The coverage seen through a Gaussian PSF and integrated over each pixel, exactly.
+
+    The scene is 1 inside circles and 0 outside; the pixel value is its integral against the
+    pixel box convolved with the PSF. Uniform pixels contribute the closed-form
+    box * box * Gaussian kernel (separable); supersampled pixels contribute each sample as a
+    point of area 1/S^2 through box * Gaussian. Sampling the blurred image after blurring the
+    sampled one (a discrete Gaussian filter) would alias: 2-4% of the contrast at sigma 0.5-0.7.
+    """
+    if sigma <= 0:
+        return cov.values.copy()
+    H, W = cov.values.shape
+    M = psf_margin(sigma)
+    uniform = cov.values.copy()
+    ex, ey = cov.edge_xy[:, 0], cov.edge_xy[:, 1]
+    uniform[ey, ex] = 0.0
+    k2 = _pixel_pixel_kernel(sigma, M)
+    out = convolve1d(convolve1d(uniform, k2, axis=0, mode="constant"), k2, axis=1,
+                     mode="constant")
+    if len(ex):
+        S = cov.supersample
+        off = sample_offsets(S)
+        KX = _pixel_psf_kernel(sigma, off[:, 0], M)  # (S^2, 2M+1)
+        KY = _pixel_psf_kernel(sigma, off[:, 1], M)
+        padded = np.zeros((H + 2 * M, W + 2 * M))
+        per = max(1, (1 << 22) // (S * S * (2 * M + 1)))
+        my, mx = np.mgrid[0:2 * M + 1, 0:2 * M + 1]
+        for a in range(0, len(ex), per):
+            h = cov.edge_hits[a: a + per].astype(float) / (S * S)
+            patches = np.einsum("es,sy,sx->eyx", h, KY, KX, optimize=True)
+            np.add.at(padded, (ey[a: a + per, None, None] + my[None],
+                               ex[a: a + per, None, None] + mx[None]), patches)
+        out += padded[M:M + H, M:M + W]
+    return out
+
+
+def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = True,
+               crop: int = 0):
+    """Turn coverage into an image: PSF, illumination, noise, gamma, quantisation.
+
+    ``crop`` pixels are removed from every side after the blur (the margin rendered so that
+    the scene just outside the image reaches it through the PSF).
+    """
     s = settings
     bg, fg = (s.paper, s.ink) if dark_on_light else (s.ink, s.paper)
-    img = bg + (fg - bg) * coverage
-    if s.psf_sigma > 0:
-        img = gaussian_filter(img, s.psf_sigma, mode="nearest", truncate=5.0)
+    blurred = blur_coverage(cov, s.psf_sigma)
+    if crop:
+        blurred = blurred[crop:-crop, crop:-crop]
+    img = bg + (fg - bg) * blurred
     H, W = img.shape
     if any(s.gradient) or s.vignetting:
         yy, xx = np.mgrid[0:H, 0:W].astype(float)
@@ -496,6 +598,10 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
     settings = settings or RenderSettings()
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float).reshape(3)
-    cov = render_coverage(target, camera, R, t, settings.supersample)
-    img = form_image(cov, settings, target.dark_on_light)
-    return Rendering(img, cov, circle_truth(target, camera, R, t), R, t)
+    m = psf_margin(settings.psf_sigma)
+    padded = CameraModel(camera.width + 2 * m, camera.height + 2 * m, camera.fx, camera.fy,
+                         camera.cx + m, camera.cy + m, camera.skew, camera.dist, camera.model)
+    cov = coverage_samples(target, padded, R, t, settings.supersample)
+    img = form_image(cov, settings, target.dark_on_light, crop=m)
+    values = cov.values[m:m + camera.height, m:m + camera.width] if m else cov.values
+    return Rendering(img, values, circle_truth(target, camera, R, t), R, t)

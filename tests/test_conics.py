@@ -1,0 +1,180 @@
+"""Conic algebra against closed forms."""
+
+import numpy as np
+import pytest
+
+from circlecal import conics as cn
+from circlecal.errors import InputError
+
+
+def _random_homography(rng):
+    """A plane-to-image homography of a real camera view (K [r1 r2 t])."""
+    from circlecal.rotations import rotation_matrix
+
+    R = rotation_matrix(rng.uniform(-0.8, 0.8, 3))
+    t = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(300, 900)])
+    K = np.array([[1500.0, 0, 512], [0, 1500.0, 384], [0, 0, 1]])
+    return K @ np.column_stack([R[:, 0], R[:, 1], t])
+
+
+def _ellipse_points(center, axes, angle, n=100, start=0.0, span=2 * np.pi):
+    t = start + np.linspace(0, span, n, endpoint=span < 2 * np.pi)
+    c, s = np.cos(angle), np.sin(angle)
+    x = axes[0] * np.cos(t)
+    y = axes[1] * np.sin(t)
+    return np.stack([center[0] + c * x - s * y, center[1] + s * x + c * y], axis=1)
+
+
+def test_ellipse_parameters_round_trip():
+    C = cn.ellipse_to_conic((120.5, -33.2), (40.0, 17.5), 0.7)
+    c, axes, ang = cn.conic_to_ellipse(C)
+    np.testing.assert_allclose(c, [120.5, -33.2], atol=1e-10)
+    np.testing.assert_allclose(axes, [40.0, 17.5], rtol=1e-12)
+    assert ang == pytest.approx(0.7, abs=1e-12)
+    pts = _ellipse_points((120.5, -33.2), (40.0, 17.5), 0.7)
+    h = np.c_[pts, np.ones(len(pts))]
+    assert np.abs(np.einsum("ni,ij,nj->n", h, cn.normalize_conic(C), h)).max() < 1e-12
+
+
+def test_non_ellipses_are_refused():
+    hyperbola = np.diag([1.0, -1.0, -1.0])
+    imaginary = np.diag([1.0, 1.0, 1.0])
+    assert not cn.is_ellipse(hyperbola) and not cn.is_ellipse(imaginary)
+    with pytest.raises(InputError):
+        cn.conic_to_ellipse(imaginary)
+
+
+def test_pole_of_vanishing_line_is_the_centre_image():
+    """The exactness the product rests on: c' = C'^-1 l_inf equals H c to 1e-9 px."""
+    rng = np.random.default_rng(7)
+    worst_pole, worst_ellipse_centre = 0.0, 0.0
+    for _ in range(200):
+        H = _random_homography(rng)
+        centre = rng.uniform(-60, 60, 2)
+        C = cn.transform_conic(cn.circle_conic(centre, rng.uniform(3, 20)), H)
+        truth = cn.dehomogenize(H @ np.append(centre, 1.0))
+        got = cn.center_from_vanishing_line(C, cn.vanishing_line(H))
+        worst_pole = max(worst_pole, np.abs(got - truth).max())
+        worst_ellipse_centre = max(worst_ellipse_centre,
+                                   np.abs(cn.conic_center(C) - truth).max())
+    assert worst_pole < 1e-9
+    assert worst_ellipse_centre > 0.05  # the conic's own centre is biased
+
+
+def test_transform_conic_maps_points():
+    rng = np.random.default_rng(8)
+    H = _random_homography(rng)
+    pts = _ellipse_points((5.0, -7.0), (12.0, 12.0), 0.0, 50)
+    img = cn.dehomogenize(np.c_[pts, np.ones(50)] @ H.T)
+    C = cn.normalize_conic(cn.transform_conic(cn.circle_conic((5.0, -7.0), 12.0), H))
+    h = np.c_[img, np.ones(50)]
+    # x^T C x = 0 for every mapped point; distances are the honest measure
+    assert np.abs(cn.ellipse_distances(C, img)).max() < 1e-9
+    assert np.abs(np.einsum("ni,ij,nj->n", h, C, h)).max() < 1e-9
+    lhs = cn.transform_line(cn.polar(cn.circle_conic((5.0, -7.0), 12.0), pts[0]), H)
+    rhs = cn.polar(C, img[0])
+    assert abs(abs(lhs @ rhs) / np.linalg.norm(lhs) / np.linalg.norm(rhs) - 1) < 1e-12
+
+
+def test_pole_and_polar_are_inverse():
+    C = cn.ellipse_to_conic((3.0, 4.0), (5.0, 2.0), 0.3)
+    p = np.array([10.0, -2.0, 1.0])
+    back = cn.pole(C, cn.polar(C, p))
+    np.testing.assert_allclose(back / back[2], p, atol=1e-12)
+
+
+def test_line_conic_intersection_closed_form():
+    C = cn.circle_conic((1.0, 2.0), 5.0)
+    pts = cn.intersect_line_conic(C, np.array([0.0, 1.0, -2.0]))  # y = 2
+    xs = sorted(cn.dehomogenize(pts)[:, 0])
+    np.testing.assert_allclose(xs, [-4.0, 6.0], atol=1e-12)
+    assert len(cn.intersect_line_conic(C, np.array([0.0, 1.0, -9.0]))) == 0  # misses
+    tangent = cn.intersect_line_conic(C, np.array([1.0, 0.0, -6.0]))  # x = 6
+    np.testing.assert_allclose(cn.dehomogenize(tangent)[:, 1], 2.0, atol=1e-6)
+
+
+def test_conic_intersection_of_two_circles():
+    a = cn.circle_conic((0.0, 0.0), 5.0)
+    b = cn.circle_conic((6.0, 0.0), 5.0)
+    pts = cn.dehomogenize(cn.intersect_conics(a, b))
+    finite = pts[np.all(np.isfinite(pts), axis=1) & (np.abs(pts).max(axis=1) < 1e6)]
+    got = sorted(map(tuple, np.round(finite, 9)))
+    assert got == [(3.0, -4.0), (3.0, 4.0)]
+
+
+def test_common_tangents_of_two_circles_closed_form():
+    # equal circles of radius r at (0,0) and (d,0): outer tangents y = +-r, inner tangents
+    # through (d/2, 0) with slope +-r/sqrt((d/2)^2 - r^2)
+    r, d = 2.0, 10.0
+    ct = cn.common_tangents(cn.circle_conic((0, 0), r), cn.circle_conic((d, 0), r))
+    assert len(ct.lines) == 4 and ct.outer.sum() == 2
+    outer = ct.lines[ct.outer]
+    ys = sorted(-l[2] / l[1] for l in outer)
+    np.testing.assert_allclose(ys, [-r, r], atol=1e-12)
+    slope = r / np.sqrt((d / 2) ** 2 - r**2)
+    for l in ct.lines[~ct.outer]:
+        assert abs(l @ [d / 2, 0, 1]) < 1e-12
+        assert abs(abs(-l[0] / l[1]) - slope) < 1e-12
+    # tangent points lie on both the line and their circle
+    for l, p1, p2 in zip(ct.lines, ct.points1, ct.points2):
+        assert abs(l @ np.append(p1, 1)) < 1e-12 and abs(l @ np.append(p2, 1)) < 1e-12
+        assert abs(np.linalg.norm(p1) - r) < 1e-12
+        assert abs(np.linalg.norm(p2 - [d, 0]) - r) < 1e-12
+
+
+def test_common_tangents_commute_with_projection():
+    """Tangents of the images = images of the tangents, to 1e-9 px at the tangent points."""
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        H = _random_homography(rng)
+        c1, c2 = np.array([-30.0, 10.0]), np.array([rng.uniform(0, 40), rng.uniform(-30, 30)])
+        r1, r2 = 12.0, rng.uniform(5, 12)
+        if np.linalg.norm(c1 - c2) < r1 + r2 + 1:
+            continue
+        plane = cn.common_tangents(cn.circle_conic(c1, r1), cn.circle_conic(c2, r2))
+        image = cn.common_tangents(cn.transform_conic(cn.circle_conic(c1, r1), H),
+                                   cn.transform_conic(cn.circle_conic(c2, r2), H))
+        assert len(image.lines) == 4
+        mapped = cn.dehomogenize(np.c_[plane.points1, np.ones(4)] @ H.T)
+        for p in mapped:  # each mapped tangent point is one of the image's tangent points
+            assert np.linalg.norm(image.points1 - p, axis=1).min() < 1e-9
+
+
+def test_direct_fit_is_exact_on_exact_points():
+    pts = _ellipse_points((400.0, 300.0), (35.0, 20.0), -0.4, 40)
+    c, axes, ang = cn.conic_to_ellipse(cn.fit_ellipse_direct(pts))
+    np.testing.assert_allclose(c, [400.0, 300.0], atol=1e-9)
+    np.testing.assert_allclose(axes, [35.0, 20.0], atol=1e-9)
+    assert ang == pytest.approx(-0.4, abs=1e-11)
+
+
+def test_geometric_fit_beats_the_direct_fit_on_a_short_arc():
+    """On a partial arc with noise, the algebraic fit is biased; the orthogonal one is not."""
+    rng = np.random.default_rng(10)
+    errs_direct, errs_geo = [], []
+    for _ in range(30):
+        pts = _ellipse_points((0.0, 0.0), (30.0, 18.0), 0.2, 120, start=0.3, span=2.6)
+        pts = pts + rng.normal(0, 0.3, pts.shape)
+        d = cn.conic_to_ellipse(cn.fit_ellipse_direct(pts))
+        g = cn.fit_ellipse_geometric(pts)
+        gg = cn.conic_to_ellipse(g.conic)
+        errs_direct.append(np.abs(d[1] - [30.0, 18.0]).max())
+        errs_geo.append(np.abs(gg[1] - [30.0, 18.0]).max())
+        assert g.rms == pytest.approx(0.3, rel=0.25)
+    assert np.mean(errs_geo) < 0.7 * np.mean(errs_direct)
+
+
+def test_geometric_fit_rejects_outliers():
+    rng = np.random.default_rng(11)
+    pts = _ellipse_points((50.0, 60.0), (25.0, 15.0), 1.0, 200)
+    pts += rng.normal(0, 0.05, pts.shape)
+    pts[::20] += rng.normal(0, 4.0, (10, 2))
+    fit = cn.fit_ellipse_geometric(pts, loss="soft_l1", f_scale=0.1, outlier_sigma=4.0)
+    c, axes, _ = cn.conic_to_ellipse(fit.conic)
+    assert np.abs(c - [50.0, 60.0]).max() < 0.02
+    assert (~fit.inliers).sum() >= 8 and fit.rms < 0.08
+
+
+def test_fit_needs_five_points():
+    with pytest.raises(InputError):
+        cn.fit_ellipse_direct(np.zeros((4, 2)))
