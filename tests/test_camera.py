@@ -9,11 +9,11 @@ from hypothesis import strategies as st
 from circlecal.camera import (
     CameraModel,
     distort,
+    distort_pixels,
     model_for_dist,
     project,
     undistort,
     undistort_pixels,
-    distort_pixels,
     valid_radius,
 )
 from circlecal.errors import InputError
@@ -93,7 +93,7 @@ def test_distortion_jacobian_matches_finite_differences():
     for n in range(len(xy)):
         num = _numeric_jacobian(lambda p: distort(p[None], dist)[0], xy[n], 1e-7)
         np.testing.assert_allclose(J[n], num, rtol=1e-6, atol=1e-8)
-        numd = _numeric_jacobian(lambda d: distort(xy[n][None], d)[0], dist, 1e-7)
+        numd = _numeric_jacobian(lambda d, n=n: distort(xy[n][None], d)[0], dist, 1e-7)
         np.testing.assert_allclose(Jd[n], numd, rtol=1e-6, atol=1e-8)
 
 
@@ -189,5 +189,5 @@ def test_rotation_jacobian_matches_finite_differences(angle):
     p = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 2.0]])
     _, J = rotate_with_jacobian(r, p)
     for n in range(len(p)):
-        num = _numeric_jacobian(lambda v: rotation_matrix(v) @ p[n], r, 1e-7)
+        num = _numeric_jacobian(lambda v, n=n: rotation_matrix(v) @ p[n], r, 1e-7)
         np.testing.assert_allclose(J[n], num, atol=1e-8)

@@ -170,7 +170,7 @@ def test_geometric_fit_rejects_outliers():
     pts += rng.normal(0, 0.05, pts.shape)
     pts[::20] += rng.normal(0, 4.0, (10, 2))
     fit = cn.fit_ellipse_geometric(pts, loss="soft_l1", f_scale=0.1, outlier_sigma=4.0)
-    c, axes, _ = cn.conic_to_ellipse(fit.conic)
+    c, _axes, _ = cn.conic_to_ellipse(fit.conic)
     assert np.abs(c - [50.0, 60.0]).max() < 0.02
     assert (~fit.inliers).sum() >= 8 and fit.rms < 0.08
 

@@ -23,7 +23,7 @@ EXIT_INTERNAL = 70
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line, as the contract requires."""
 
-    def error(self, message: str):  # noqa: D401 - argparse's signature
+    def error(self, message: str):
         raise _UsageError(message)
 
 

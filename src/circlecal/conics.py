@@ -371,7 +371,7 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
         return ellipse_foot_points(p, q)[2]
 
     def jac(p, q):
-        xc, yc, a, b, ang = p
+        ang = p[4]
         t, loc, _, n = ellipse_foot_points(p, q)
         c, s = np.cos(ang), np.sin(ang)
         J = np.empty((len(q), 5))

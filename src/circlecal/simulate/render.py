@@ -28,8 +28,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.ndimage import binary_dilation, convolve1d
-from scipy.special import ndtr
 from scipy.spatial import cKDTree
+from scipy.special import ndtr
 
 from ..camera import CameraModel, project, undistort, valid_radius
 from ..conics import circle_conic, conic_to_ellipse, is_ellipse, transform_conic
