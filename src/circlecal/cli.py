@@ -91,8 +91,51 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_detect(args) -> int:
+    from .detect.pipeline import detect_target, detection_document
+    from .io import json_dumps, read_camera, read_image
+    from .targets import load_target
+
+    target = load_target(args.target)
+    camera = read_camera(args.camera) if args.camera else None
+    if args.method == "pole-polar" and camera is None:
+        print("circlecal: warning: pole-polar without --camera ignores lens distortion",
+              file=sys.stderr)
+    img = read_image(args.image)
+    det = detect_target(img, target, args.method, camera)
+    doc = detection_document(det, target, Path(args.image).name, camera)
+    if args.json:
+        sys.stdout.write(json_dumps(doc))
+        return 0
+    missing = [i for i in target.ids if i not in det.ids]
+    print(f"{args.image}: {len(det.ids)}/{len(target)} circles of {target.name} found; "
+          f"method {det.centers.method} ({det.centers.detail})")
+    head = f"{'id':>6}  {'centre x':>10} {'centre y':>10}   {'ellipse x':>10} {'ellipse y':>10}" \
+           f"  {'fit rms':>8}  edge pts"
+    if camera is not None:
+        head += "   problem frame (mm)"
+    print(head)
+    for rec in doc["circles"]:
+        c, e = rec["center_px"], rec["ellipse"]["center_px"]
+        line = (f"{rec['id']:>6}  {c[0]:10.3f} {c[1]:10.3f}   {e[0]:10.3f} {e[1]:10.3f}  "
+                f"{rec['fit_rms_px']:8.4f}  {rec['edge_points']:8d}")
+        if camera is not None:
+            m = rec["center_problem_mm"]
+            line += f"   ({m[0]:.3f}, {m[1]:.3f}, {m[2]:.3f})"
+        print(line)
+    if missing:
+        print("not found: " + ", ".join(missing))
+    return 0
+
+
 def cmd_demo(args) -> int:
-    from .demo import origin_scene, truth_table, write_scene
+    from .demo import (
+        detection_table,
+        origin_scene,
+        problem_image_table,
+        truth_table,
+        write_scene,
+    )
     from .io import write_files
 
     out = Path(args.out)
@@ -109,6 +152,13 @@ def cmd_demo(args) -> int:
     print()
     print("bias = ellipse centre - true image of the circle centre (what a conic-centre "
           "method gets wrong)")
+    print()
+    print(detection_table(scene))
+    real = problem_image_table()
+    if real:
+        print()
+        print("the problem's own image (0-based px; published values converted from 1-based):")
+        print(real)
     print(f"wrote {', '.join(str(p) for p in files)} in {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -155,6 +205,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--supersample", type=int, default=16, help="samples per pixel side")
     r.add_argument("--seed", type=int, default=0, help="noise seed")
     r.set_defaults(func=cmd_render)
+
+    dt = sub.add_parser("detect", help="find the target's circles and their centre images",
+                        description="Detect the target's circles with sub-pixel edges, "
+                                    "identify them, and estimate the image of each circle's "
+                                    "centre (not the ellipse centre, unless --method "
+                                    "conic-center). --json prints circlecal.detection/1.")
+    dt.add_argument("image", help="input image (any format OpenCV reads)")
+    dt.add_argument("--target", required=True, help="built-in name or target file")
+    dt.add_argument("--camera", help="CAMERA.json; edge points are undistorted first, and "
+                                     "centres are also given in the origin problem's frame")
+    dt.add_argument("--method", default="exact",
+                    choices=("exact", "conic-center", "tangent", "homography", "pole-polar"),
+                    help="centre estimator (default exact: the most accurate available)")
+    dt.add_argument("--json", action="store_true", help="print one JSON document")
+    dt.set_defaults(func=cmd_detect)
 
     d = sub.add_parser("demo", help="solve the origin problem (CUMCM 2008 A) on a rendered "
                                     "scene", description="Render the origin problem's scene "

@@ -16,38 +16,9 @@ import numpy as np
 
 from .calibrate.pose import PoseEstimate, solve_pose
 from .camera import CameraModel
+from .cumcm import cumcm_camera, published_tangent_px
 from .simulate.render import Rendering, RenderSettings, render
 from .targets import Target, load_target
-
-#: Published tangent-construction centres (forum post madio.net thread-17736, 2008),
-#: MATLAB 1-based pixel indices.
-PUBLISHED_TANGENT_1BASED = {
-    "A": (323.22, 189.90), "B": (423.28, 197.35), "C": (640.15, 213.51),
-    "D": (582.97, 503.24), "E": (284.94, 502.09),
-}
-#: The problem's image distance (px) and pixel pitch (px per mm).
-IMAGE_DISTANCE_PX = 1577.0
-PX_PER_MM = 3.78
-
-
-def cumcm_camera() -> CameraModel:
-    """The origin problem's camera: 1024 x 768, f = 1577 px, principal point at the centre."""
-    return CameraModel(1024, 768, IMAGE_DISTANCE_PX, IMAGE_DISTANCE_PX, 511.5, 383.5,
-                       model="pinhole")
-
-
-def published_tangent_px() -> dict[str, np.ndarray]:
-    """The published tangent centres in our 0-based pixel convention."""
-    return {k: np.array(v) - 1.0 for k, v in PUBLISHED_TANGENT_1BASED.items()}
-
-
-def problem_frame_mm(uv: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """Pixels to the origin problem's frame: mm, origin at the optical centre, x right, y up,
-    image plane at z = -f (f = image distance in mm)."""
-    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
-    x = (uv[:, 0] - camera.cx) / PX_PER_MM
-    y = -(uv[:, 1] - camera.cy) / PX_PER_MM
-    return np.stack([x, y, np.full(len(x), -camera.fx / PX_PER_MM)], axis=1)
 
 
 @dataclass(frozen=True)
@@ -108,3 +79,59 @@ def write_scene(scene: DemoScene, out_dir: Path) -> dict[Path, bytes | str]:
         out_dir / "cumcm2008_camera.json": json_dumps(scene.camera.to_dict()),
         out_dir / "cumcm2008_pose.json": json_dumps({"R": scene.pose.R, "t": scene.pose.t}),
     }
+
+
+#: The origin problem's image, when ../shared/data is beside the checkout.
+PROBLEM_IMAGE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "cumcm2008a" \
+    / "cumcm2008a.jpg"
+#: Seed 000's published centres (MATLAB 1-based): model 1 (conic centres) and model 2
+#: (common tangents).
+SEED000_MODEL1_1BASED = {"A": (322.89682, 189.61023), "B": (423.00273, 197.06280),
+                         "C": (639.91289, 213.26380), "D": (582.75218, 503.07979),
+                         "E": (284.67960, 501.87983)}
+SEED000_MODEL2_1BASED = {"A": (323.30371, 189.87734), "B": (423.29359, 197.51240),
+                         "C": (640.08497, 213.70159), "D": (582.23246, 503.31215),
+                         "E": (285.03296, 502.26962)}
+
+
+def detection_table(scene: DemoScene) -> str:
+    """Every centre method on the rendered scene, against the renderer's truth."""
+    from .centers import METHODS
+    from .detect.pipeline import detect_target
+
+    truth = {c["id"]: np.array(c["center_px"]) for c in scene.rendering.truth}
+    lines = ["method         RMS error px   max error px   (rendered scene, vs truth)"]
+    for m in METHODS:
+        det = detect_target(scene.rendering.image, scene.target, m)
+        err = np.array([np.linalg.norm(c - truth[i])
+                        for i, c in zip(det.ids, det.centers.centers)])
+        lines.append(f"{m:<14} {np.sqrt(np.mean(err**2)):12.4f}   {err.max():12.4f}")
+    return "\n".join(lines)
+
+
+def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
+    """Every centre method on the problem's own image beside the published values, 0-based."""
+    from .centers import METHODS
+    from .detect.pipeline import detect_target
+    from .io import read_image
+
+    if not Path(path).is_file():
+        return None
+    img = read_image(path)
+    target = load_target("cumcm2008")
+    cols = {m: detect_target(img, target, m) for m in METHODS}
+    pub = published_tangent_px()
+    s1 = {k: np.array(v) - 1 for k, v in SEED000_MODEL1_1BASED.items()}
+    s2 = {k: np.array(v) - 1 for k, v in SEED000_MODEL2_1BASED.items()}
+    head = "id  " + "".join(f"{m:>20}" for m in METHODS) + \
+        f"{'seed000 m1':>20}{'seed000 m2':>20}{'forum tangent':>20}"
+    lines = [head]
+    for cid in target.ids:
+        row = f"{cid:<4}"
+        for m in METHODS:
+            c = cols[m].centers.centers[cols[m].ids.index(cid)]
+            row += f"  ({c[0]:7.2f},{c[1]:7.2f})"
+        for ref in (s1, s2, pub):
+            row += f"  ({ref[cid][0]:7.2f},{ref[cid][1]:7.2f})"
+        lines.append(row)
+    return "\n".join(lines)

@@ -20,6 +20,11 @@ import numpy as np
 from .camera import CameraModel
 from .errors import InputError
 
+try:  # the environment variable covers import time; this covers a cv2 imported earlier
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+except AttributeError:
+    pass
+
 #: Largest JSON input (bytes) and largest image file (bytes) and image area (pixels) read.
 MAX_JSON_BYTES = 64 * 1024 * 1024
 MAX_IMAGE_BYTES = 512 * 1024 * 1024

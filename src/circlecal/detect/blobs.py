@@ -1,0 +1,95 @@
+"""Candidate blobs: a local threshold that survives illumination gradients and vignetting.
+
+A pixel is ink when it is darker (or, for light-on-dark targets, lighter) than its local mean
+by a margin of a few noise sigmas. The local window is large against the smallest circles but
+may be smaller than the largest: a big blob then thresholds as a ring along its edge, whose
+outer contour is still the blob's outline, so each blob is its external contour, filled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BlobConfig:
+    """Settings of :func:`find_blobs` (pixels, grey levels of the input's scale)."""
+
+    min_radius: float = 4.0
+    max_radius: float = 400.0
+    window: int | None = None  # local-mean window (odd); None: 1/8 of the smaller image side
+    border: int = 2  # blobs closer than this to the image border are clipped: rejected
+    min_solidity: float = 0.9  # area / convex-hull area
+    max_ellipse_misfit: float = 0.12  # |area / (pi a b) - 1| of the contour's own ellipse
+
+
+@dataclass(frozen=True)
+class Blob:
+    """A candidate blob: its outer contour and the ellipse OpenCV fits to it (pixels)."""
+
+    contour: np.ndarray  # (K, 2) int pixel coordinates
+    center: np.ndarray  # (2,) ellipse centre
+    axes: np.ndarray  # (2,) semi-axes, a >= b
+    angle: float  # radians, direction of the a axis
+    area: float
+
+
+def noise_sigma(img: np.ndarray) -> float:
+    """Robust noise estimate: MAD of the difference of neighbouring pixels / sqrt(2)."""
+    d = np.diff(img.astype(np.float64), axis=1).ravel()
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = None
+               ) -> list[Blob]:
+    """Elliptic blobs of ink.
+
+    Parameters
+    ----------
+    img : (H, W) grey image, any numeric type
+    dark : look for dark blobs on a light ground (else light on dark)
+
+    Returns
+    -------
+    Blobs, largest first; clipped blobs (touching the border), non-convex or non-elliptic
+    shapes and shapes outside the radius range are left out.
+    """
+    cfg = config or BlobConfig()
+    f = img.astype(np.float32)
+    if not dark:
+        f = -f
+    H, W = f.shape
+    win = cfg.window or max(15, (min(H, W) // 8) | 1)
+    win |= 1
+    local = cv2.boxFilter(f, -1, (win, win), borderType=cv2.BORDER_REFLECT)
+    spread = float(np.percentile(f, 99) - np.percentile(f, 1))
+    margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
+    mask = (f < local - margin).astype(np.uint8)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    blobs = []
+    amin, amax = np.pi * cfg.min_radius**2, np.pi * cfg.max_radius**2
+    for c in contours:
+        if len(c) < 8:
+            continue
+        area = cv2.contourArea(c)
+        if not amin <= area <= amax:
+            continue
+        x, y, w, h = cv2.boundingRect(c)
+        if x < cfg.border or y < cfg.border or x + w > W - cfg.border or \
+                y + h > H - cfg.border:
+            continue
+        hull = cv2.convexHull(c)
+        if area < cfg.min_solidity * cv2.contourArea(hull):
+            continue
+        (cx, cy), (d1, d2), ang = cv2.fitEllipse(c)
+        a, b = 0.5 * max(d1, d2), 0.5 * min(d1, d2)
+        if b <= 0 or abs(area / (np.pi * a * b) - 1.0) > cfg.max_ellipse_misfit:
+            continue
+        theta = np.radians(ang) + (0.0 if d1 >= d2 else np.pi / 2)
+        blobs.append(Blob(c.reshape(-1, 2), np.array([cx, cy]), np.array([a, b]),
+                          float(np.arctan2(np.sin(theta), np.cos(theta))), float(area)))
+    blobs.sort(key=lambda b: -b.area)
+    return blobs

@@ -1,0 +1,187 @@
+"""Sub-pixel edge points of a blob, from the grey levels of the pixels at its edge.
+
+Model: across the edge, the pixel-integrated, PSF-blurred step is close to
+``u(d) = Phi((d0 - d) / w)``, where ``d`` is a pixel's signed distance (px, positive outside)
+to an initial ellipse, ``d0`` the true edge's offset and ``u`` the pixel's level normalised by
+the local ink and paper levels. Each transition pixel inverts the model to one estimate
+``d0 = d + w Phi^-1(u)`` at its exact position, so no image interpolation enters. Estimates are
+averaged per angular bin, weighted by the model's information ``phi(Phi^-1(u))^2``; the width w
+is the one that makes the estimates within each bin agree best. Local levels are medians over
+angular sectors, so illumination gradients and neighbours do not bias them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtri
+
+from ..conics import ellipse_foot_points
+
+
+@dataclass(frozen=True)
+class EdgePoints:
+    """Sub-pixel edge points of one blob.
+
+    Attributes
+    ----------
+    points : (K, 2) pixels
+    weights : (K,) relative information of each point
+    width : float, the fitted edge width w (px)
+    contrast : float, median |ink - paper| at the edge (grey levels)
+    """
+
+    points: np.ndarray
+    weights: np.ndarray
+    width: float
+    contrast: float
+
+
+def _sector_levels(t_pix, vals, sel, nsec):
+    """Median level per angular sector; empty sectors borrow the overall median."""
+    sec = np.floor((t_pix[sel] % (2 * np.pi)) / (2 * np.pi) * nsec).astype(int) % nsec
+    v = vals[sel]
+    med = np.median(v) if v.size else np.nan
+    out = np.full(nsec, med)
+    for k in range(nsec):
+        m = sec == k
+        if m.sum() >= 3:
+            out[k] = np.median(v[m])
+    return out
+
+
+def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
+                band: float = 4.0, bins: int | None = None) -> EdgePoints | None:
+    """Sub-pixel edge points around an initial ellipse.
+
+    Parameters
+    ----------
+    img : (H, W) grey image
+    center, axes, angle : the initial ellipse (pixels, semi-axes, radians); within ~1.5 px
+    dark : ink darker than paper
+    band : half-width (px) of the band of pixels used on each side of the initial edge
+    bins : number of angular bins (edge points); default about one per pixel of perimeter
+
+    Returns
+    -------
+    :class:`EdgePoints`, or None when the blob has no usable edge.
+    """
+    H, W = img.shape
+    a, b = float(axes[0]), float(axes[1])
+    band_in = min(band, 0.6 * b)
+    x0, x1 = int(np.floor(center[0] - a - band)), int(np.ceil(center[0] + a + band))
+    y0, y1 = int(np.floor(center[1] - a - band)), int(np.ceil(center[1] + a + band))
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return None
+    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    pix = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(float)
+    vals = img[y0:y1 + 1, x0:x1 + 1].astype(float).ravel()
+    params = np.array([center[0], center[1], a, b, angle])
+    # cheap pre-selection by the algebraic distance, then exact orthogonal distances
+    c, s = np.cos(angle), np.sin(angle)
+    dx, dy = pix[:, 0] - center[0], pix[:, 1] - center[1]
+    px, py = c * dx + s * dy, -s * dx + c * dy
+    rho = np.sqrt((px / (a + band)) ** 2 + (py / (b + band)) ** 2)
+    rho_in = np.sqrt((px / max(a - band_in, 1e-6)) ** 2 + (py / max(b - band_in, 1e-6)) ** 2)
+    pre = (rho <= 1.0) & (rho_in >= 1.0)
+    pix, vals = pix[pre], vals[pre]
+    t, _, d, normal_local = ellipse_foot_points(params, pix)
+    keep = (d <= band) & (d >= -band_in)
+    pix, vals, t, d, normal_local = pix[keep], vals[keep], t[keep], d[keep], normal_local[keep]
+    if len(d) < 20:
+        return None
+    nsec = int(np.clip(round(np.pi * (a + b) / 12.0), 4, 32))
+    deep_in = d <= -band_in + min(1.5, 0.5 * band_in)
+    far_out = d >= band - 1.5
+    ink = _sector_levels(t, vals, deep_in, nsec)
+    paper = _sector_levels(t, vals, far_out, nsec)
+    sec = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nsec).astype(int) % nsec
+    lo_in, hi_out = ink[sec], paper[sec]
+    contrast = float(np.nanmedian(np.abs(paper - ink)))
+    if not np.isfinite(contrast) or contrast <= 0:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
+    trans = (u > 0.04) & (u < 0.96) & np.isfinite(u)
+    if trans.sum() < 12:
+        return None
+    u, d, t, pix = u[trans], d[trans], t[trans], pix[trans]
+    normal_local = normal_local[trans]
+    z = ndtri(u)
+    info = np.exp(-z * z)  # phi(z)^2 up to a constant
+    nb = bins or int(np.clip(round(np.pi * (a + b)), 16, 1440))
+    bin_id = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb).astype(int) % nb
+
+    def per_bin(w):
+        d0 = d + w * z
+        sw = np.bincount(bin_id, info, nb)
+        m = np.bincount(bin_id, info * d0, nb) / np.where(sw > 0, sw, 1)
+        var = np.bincount(bin_id, info * (d0 - m[bin_id]) ** 2, nb).sum() / info.sum()
+        return var, d0, sw
+
+    widths = np.linspace(0.3, 3.0, 28)
+    costs = np.array([per_bin(w)[0] for w in widths])
+    k = int(np.argmin(costs))
+    w = widths[k]
+    if 0 < k < len(widths) - 1:  # parabolic refinement
+        c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
+        den = c0 - 2 * c1 + c2
+        if den > 0:
+            w += 0.5 * (c0 - c2) / den * (widths[1] - widths[0])
+    _, d0, sw = per_bin(w)
+    # each estimate as a point: the pixel moved along its normal onto the edge
+    ca, sa = np.cos(angle), np.sin(angle)
+    n_img = np.stack([ca * normal_local[:, 0] - sa * normal_local[:, 1],
+                      sa * normal_local[:, 0] + ca * normal_local[:, 1]], axis=1)
+    edge = pix + (d0 - d)[:, None] * n_img
+    ex = np.bincount(bin_id, info * edge[:, 0], nb)
+    ey = np.bincount(bin_id, info * edge[:, 1], nb)
+    ok = sw > 0
+    pts = np.stack([ex[ok] / sw[ok], ey[ok] / sw[ok]], axis=1)
+    return EdgePoints(pts, sw[ok], float(w), contrast)
+
+
+def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3.0
+                    ) -> EdgePoints | None:
+    """Edge points where the grey level crosses the local mid-level between neighbours.
+
+    For sharp (unblurred, aliased) edges, where the blurred-edge model of :func:`edge_points`
+    has too few transition pixels: every horizontal or vertical pair of neighbouring pixels
+    near the ellipse whose levels straddle the mid-level between ink and paper gives one
+    point, linearly interpolated between the two pixel centres.
+    """
+    H, W = img.shape
+    a, b = float(axes[0]), float(axes[1])
+    x0, x1 = max(int(center[0] - a - band) - 1, 0), min(int(center[0] + a + band) + 2, W - 1)
+    y0, y1 = max(int(center[1] - a - band) - 1, 0), min(int(center[1] + a + band) + 2, H - 1)
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return None
+    patch = img[y0:y1 + 1, x0:x1 + 1].astype(float)
+    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    params = np.array([center[0], center[1], a, b, angle])
+    _, _, d, _ = ellipse_foot_points(params, np.stack([xx.ravel(), yy.ravel()], 1).astype(float))
+    d = d.reshape(patch.shape)
+    inner = patch[d < -band]
+    outer = patch[(d > band) & (d < band + 3)]
+    if inner.size < 5 or outer.size < 5:
+        return None
+    ink, paper = np.median(inner), np.median(outer)
+    mid = 0.5 * (ink + paper)
+    pts = []
+    for axis in (0, 1):
+        v1 = patch[:-1, :] if axis == 0 else patch[:, :-1]
+        v2 = patch[1:, :] if axis == 0 else patch[:, 1:]
+        dd = d[:-1, :] if axis == 0 else d[:, :-1]
+        m = ((v1 - mid) * (v2 - mid) < 0) & (np.abs(dd) < band)
+        f = (mid - v1[m]) / (v2[m] - v1[m])
+        py, px = np.nonzero(m)
+        if axis == 0:
+            pts.append(np.stack([px + x0, py + y0 + f], axis=1))
+        else:
+            pts.append(np.stack([px + x0 + f, py + y0], axis=1))
+    pts = np.vstack(pts)
+    if len(pts) < 12:
+        return None
+    return EdgePoints(pts, np.ones(len(pts)), 0.0, float(abs(paper - ink)))

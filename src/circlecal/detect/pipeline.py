@@ -1,0 +1,81 @@
+"""The whole detection stage: image -> identified circles with centre estimates."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import CameraModel
+from ..centers import CenterEstimate, estimate_centers
+from ..errors import InputError
+from ..targets import Target
+from .ellipses import DetectedEllipse, EllipseConfig, detect_ellipses
+from .identify import identify
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Identified circles of one image.
+
+    Attributes
+    ----------
+    ids : list of str, the circles found, in target order
+    ellipses : list of :class:`DetectedEllipse`, same order
+    centers : :class:`CenterEstimate`
+    width, height : image size
+    """
+
+    ids: list[str]
+    ellipses: list[DetectedEllipse]
+    centers: CenterEstimate
+    width: int
+    height: int
+
+
+def detect_target(img: np.ndarray, target: Target, method: str = "exact",
+                  camera: CameraModel | None = None,
+                  config: EllipseConfig | None = None) -> Detection:
+    """Detect, identify and locate the target's circles in a grey image.
+
+    Raises
+    ------
+    InputError when no circle of the target can be identified.
+    """
+    H, W = img.shape
+    if camera is not None and camera.size != (W, H):
+        raise InputError(f"the camera is {camera.width}x{camera.height} but the image is "
+                         f"{W}x{H}")
+    ellipses = detect_ellipses(img, target.dark_on_light, config)
+    if not ellipses:
+        raise InputError("no target in view: no elliptic blob was found")
+    assignment = identify(ellipses, target)
+    if not assignment:
+        raise InputError(f"no target in view: {len(ellipses)} ellipses found, but none "
+                         f"could be identified as circles of {target.name!r}")
+    ids = [i for i in target.ids if i in assignment]
+    chosen = [ellipses[assignment[i]] for i in ids]
+    est = estimate_centers(ids, [e.edge_points for e in chosen], target, method, camera,
+                           conics=[e.conic for e in chosen])
+    return Detection(ids, chosen, est, W, H)
+
+
+def detection_document(det: Detection, target: Target, image_name: str,
+                       camera: CameraModel | None = None) -> dict:
+    """The ``circlecal.detection/1`` JSON document (DESIGN.md)."""
+    from ..cumcm import problem_frame_mm
+
+    circles = []
+    for k, (cid, e) in enumerate(zip(det.ids, det.ellipses)):
+        rec = {"id": cid, "target_mm": target.centers[target.index_of(cid)].tolist(),
+               "center_px": det.centers.centers[k].tolist(),
+               "ellipse": {"center_px": e.center.tolist(), "axes_px": e.axes.tolist(),
+                           "angle_deg": float(np.degrees(e.angle))},
+               "edge_points": len(e.edge_points), "fit_rms_px": e.fit_rms}
+        if camera is not None:
+            rec["center_problem_mm"] = problem_frame_mm(det.centers.centers[k][None],
+                                                        camera)[0].tolist()
+        circles.append(rec)
+    return {"schema": "circlecal.detection/1", "image": image_name, "width": det.width,
+            "height": det.height, "target": target.name, "method": det.centers.method,
+            "method_detail": det.centers.detail, "circles": circles}

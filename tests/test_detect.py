@@ -1,0 +1,144 @@
+"""Detection, identification and centre estimators against the renderer's ground truth."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from circlecal.camera import CameraModel
+from circlecal.centers import METHODS, estimate_centers
+from circlecal.cli import main
+from circlecal.cumcm import cumcm_camera, published_tangent_px
+from circlecal.detect import detect_ellipses
+from circlecal.detect.pipeline import detect_target
+from circlecal.errors import InputError
+from circlecal.io import read_image
+from circlecal.simulate.poses import look_at_pose
+from circlecal.simulate.render import RenderSettings, render
+from circlecal.targets import load_target
+
+CUMCM = load_target("cumcm2008")
+
+
+def _scene(distance, tilt, roll, blur=0.7, noise=1.0, camera=None, **kw):
+    cam = camera or cumcm_camera()
+    R, t = look_at_pose(distance, tilt, 20 + roll, roll)
+    r = render(CUMCM, cam, R, t, RenderSettings(psf_sigma=blur, read_noise=noise, seed=3, **kw))
+    return r, {c["id"]: np.array(c["center_px"]) for c in r.truth}
+
+
+@pytest.mark.parametrize("distance, tilt, roll", [
+    (487, 30, 10), (300, 55, 200), (1500, 70, 300), (600, 65, 135), (350, 70, 270),
+])
+def test_identification_under_rotation_and_tilt(distance, tilt, roll):
+    r, truth = _scene(distance, tilt, roll)
+    det = detect_target(r.image, CUMCM, "conic-center")
+    assert det.ids == list("ABCDE")
+    for cid, e in zip(det.ids, det.ellipses):
+        assert np.linalg.norm(e.center - truth[cid]) < 3.0
+
+
+def test_identification_ignores_extra_dark_blobs():
+    r, truth = _scene(487, 30, 10)
+    img = r.image.copy()
+    yy, xx = np.mgrid[0:768, 0:1024]
+    for cx, cy, rad in ((900, 650, 30), (120, 100, 25), (800, 120, 18)):
+        img[(xx - cx) ** 2 + (yy - cy) ** 2 < rad**2] = 30
+    det = detect_target(img, CUMCM, "exact")
+    assert det.ids == list("ABCDE")
+    assert np.abs(det.centers.centers - np.array([truth[i] for i in det.ids])).max() < 0.02
+
+
+def test_exact_methods_against_ground_truth_noise_free():
+    r, truth = _scene(300, 55, 200, noise=0.0)
+    ells = detect_target(r.image, CUMCM, "conic-center").ellipses
+    edges = [e.edge_points for e in ells]
+    ids = list("ABCDE")
+    true = np.array([truth[i] for i in ids])
+    errs = {}
+    for m in METHODS:
+        c = estimate_centers(ids, edges, CUMCM, m).centers
+        errs[m] = np.abs(c - true).max()
+    assert errs["pole-polar"] < 3e-3 and errs["exact"] < 3e-3 and errs["tangent"] < 4e-3
+    assert errs["homography"] < 0.02
+    assert errs["conic-center"] > 1.0  # 300 mm and 55 degrees: the bias is large
+
+
+def test_ellipse_centres_match_the_truth_ellipse():
+    r, _ = _scene(400, 40, 45, blur=1.5, noise=2.0, gradient=(0.5, 0.25), vignetting=0.25)
+    found = detect_ellipses(r.image)
+    assert len(found) == 5
+    for e in found:
+        near = min(r.truth, key=lambda q: np.linalg.norm(np.subtract(q["ellipse_center_px"],
+                                                                     e.center)))
+        assert np.linalg.norm(e.center - near["ellipse_center_px"]) < 0.03
+
+
+def test_distortion_aware_centres_with_a_known_camera():
+    cam = CameraModel(1024, 768, 1577.0, 1577.0, 511.5, 383.5, 0.0,
+                      np.array([-0.3, 0.1, 0.0005, -0.0005]))
+    r, truth = _scene(450, 40, 30, camera=cam)
+    with_cam = detect_target(r.image, CUMCM, "exact", cam)
+    without = detect_target(r.image, CUMCM, "exact")
+    true = np.array([truth[i] for i in with_cam.ids])
+    err_cam = np.sqrt(np.mean(np.sum((with_cam.centers.centers - true) ** 2, axis=1)))
+    err_no = np.sqrt(np.mean(np.sum((without.centers.centers - true) ** 2, axis=1)))
+    assert err_cam < 0.015 and err_no > 3 * err_cam
+
+
+def test_no_target_in_view_is_an_error():
+    blank = np.full((300, 400), 200, np.uint8)
+    with pytest.raises(InputError, match="no target in view"):
+        detect_target(blank, CUMCM)
+    img = blank.copy()
+    img[100:150, 100:150] = 20  # a square blob is not an ellipse of the target
+    with pytest.raises(InputError, match="no target in view"):
+        detect_target(img, CUMCM)
+
+
+def test_detect_json_schema(tmp_path, capsys):
+    r, truth = _scene(487, 30, 10)
+    cv2.imwrite(str(tmp_path / "scene.png"), r.image)
+    (tmp_path / "cam.json").write_text(json.dumps(cumcm_camera().to_dict()))
+    assert main(["detect", str(tmp_path / "scene.png"), "--target", "cumcm2008", "--camera",
+                 str(tmp_path / "cam.json"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["schema"] == "circlecal.detection/1" and doc["method"] == "exact"
+    assert [c["id"] for c in doc["circles"]] == list("ABCDE")
+    for c in doc["circles"]:
+        assert np.linalg.norm(np.subtract(c["center_px"], truth[c["id"]])) < 0.02
+        assert set(c) >= {"target_mm", "ellipse", "edge_points", "fit_rms_px",
+                          "center_problem_mm"}
+        assert c["center_problem_mm"][2] == pytest.approx(-1577 / 3.78)
+
+
+def test_detect_cli_errors(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "trunc.png").write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((100, 100), 200, np.uint8))
+    for img, frag in (("trunc.png", "cannot be decoded"), ("blank.png", "no target in view"),
+                      ("none.png", "does not exist")):
+        r = subprocess.run([sys.executable, "-m", "circlecal", "detect", str(tmp_path / img),
+                            "--target", "cumcm2008"], capture_output=True, text=True)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode != 0 and len(lines) == 1 and frag in lines[0], r.stderr
+
+
+def test_origin_problem_image(shared_data):
+    """conic-center is seed 000's model 1 (within 0.3 px); the exact methods land on the
+    published tangent solution."""
+    img = read_image(shared_data / "cumcm2008a" / "cumcm2008a.jpg")
+    seed000_model1 = {"A": (322.89682, 189.61023), "B": (423.00273, 197.06280),
+                      "C": (639.91289, 213.26380), "D": (582.75218, 503.07979),
+                      "E": (284.67960, 501.87983)}  # MATLAB 1-based
+    conic = detect_target(img, CUMCM, "conic-center")
+    for cid, c in zip(conic.ids, conic.centers.centers):
+        assert np.linalg.norm(c - (np.array(seed000_model1[cid]) - 1.0)) < 0.3
+    pub = published_tangent_px()
+    for m in ("tangent", "pole-polar"):
+        est = detect_target(img, CUMCM, m)
+        for cid, c in zip(est.ids, est.centers.centers):
+            assert np.linalg.norm(c - pub[cid]) < 0.1, (m, cid)
