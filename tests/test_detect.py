@@ -10,6 +10,7 @@ from circlecal.camera import CameraModel
 from circlecal.centers import METHODS, estimate_centers
 from circlecal.cli import main
 from circlecal.cumcm import cumcm_camera, published_tangent_px
+from circlecal.demo import SEED000_MODEL1_1BASED
 from circlecal.detect import detect_ellipses
 from circlecal.detect.pipeline import detect_target
 from circlecal.errors import InputError
@@ -131,9 +132,7 @@ def test_origin_problem_image(shared_data):
     """conic-center is seed 000's model 1 (within 0.3 px); the exact methods land on the
     published tangent solution."""
     img = read_image(shared_data / "cumcm2008a" / "cumcm2008a.jpg")
-    seed000_model1 = {"A": (322.89682, 189.61023), "B": (423.00273, 197.06280),
-                      "C": (639.91289, 213.26380), "D": (582.75218, 503.07979),
-                      "E": (284.67960, 501.87983)}  # MATLAB 1-based
+    seed000_model1 = SEED000_MODEL1_1BASED  # MATLAB 1-based
     conic = detect_target(img, CUMCM, "conic-center")
     for cid, c in zip(conic.ids, conic.centers.centers):
         assert np.linalg.norm(c - (np.array(seed000_model1[cid]) - 1.0)) < 0.3
