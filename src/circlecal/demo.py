@@ -97,14 +97,14 @@ SEED000_MODEL2_1BASED = {"A": (323.30371, 189.87734), "B": (423.29359, 197.51240
 def detection_table(scene: DemoScene) -> str:
     """Every centre method on the rendered scene, against the renderer's truth."""
     from .centers import METHODS
-    from .detect.pipeline import detect_target
+    from .detect.pipeline import detect_target, reestimate
 
     truth = {c["id"]: np.array(c["center_px"]) for c in scene.rendering.truth}
     lines = ["method         RMS error px   max error px   (rendered scene, vs truth)"]
+    det = detect_target(scene.rendering.image, scene.target)
     for m in METHODS:
-        det = detect_target(scene.rendering.image, scene.target, m)
-        err = np.array([np.linalg.norm(c - truth[i])
-                        for i, c in zip(det.ids, det.centers.centers)])
+        est = reestimate(det, scene.target, m)
+        err = np.array([np.linalg.norm(c - truth[i]) for i, c in zip(est.ids, est.centers)])
         lines.append(f"{m:<14} {np.sqrt(np.mean(err**2)):12.4f}   {err.max():12.4f}")
     return "\n".join(lines)
 
@@ -112,14 +112,15 @@ def detection_table(scene: DemoScene) -> str:
 def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
     """Every centre method on the problem's own image beside the published values, 0-based."""
     from .centers import METHODS
-    from .detect.pipeline import detect_target
+    from .detect.pipeline import detect_target, reestimate
     from .io import read_image
 
     if not Path(path).is_file():
         return None
     img = read_image(path)
     target = load_target("cumcm2008")
-    cols = {m: detect_target(img, target, m) for m in METHODS}
+    det = detect_target(img, target)
+    cols = {m: reestimate(det, target, m) for m in METHODS}
     pub = published_tangent_px()
     s1 = {k: np.array(v) - 1 for k, v in SEED000_MODEL1_1BASED.items()}
     s2 = {k: np.array(v) - 1 for k, v in SEED000_MODEL2_1BASED.items()}
@@ -129,7 +130,7 @@ def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
     for cid in target.ids:
         row = f"{cid:<4}"
         for m in METHODS:
-            c = cols[m].centers.centers[cols[m].ids.index(cid)]
+            c = cols[m].centers[cols[m].ids.index(cid)]
             row += f"  ({c[0]:7.2f},{c[1]:7.2f})"
         for ref in (s1, s2, pub):
             row += f"  ({ref[cid][0]:7.2f},{ref[cid][1]:7.2f})"

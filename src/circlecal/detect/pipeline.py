@@ -55,9 +55,18 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
                          f"could be identified as circles of {target.name!r}")
     ids = [i for i in target.ids if i in assignment]
     chosen = [ellipses[assignment[i]] for i in ids]
-    est = estimate_centers(ids, [e.edge_points for e in chosen], target, method, camera,
-                           conics=[e.conic for e in chosen])
-    return Detection(ids, chosen, est, W, H)
+    return Detection(ids, chosen, _estimate(ids, chosen, target, method, camera), W, H)
+
+
+def _estimate(ids, ellipses, target, method, camera):
+    return estimate_centers(ids, [e.edge_points for e in ellipses], target, method, camera,
+                            conics=[e.conic for e in ellipses])
+
+
+def reestimate(det: Detection, target: Target, method: str,
+               camera: CameraModel | None = None) -> CenterEstimate:
+    """Centres of an existing detection by another method, without detecting again."""
+    return _estimate(det.ids, det.ellipses, target, method, camera)
 
 
 def detection_document(det: Detection, target: Target, image_name: str,
