@@ -29,6 +29,7 @@ iteration does not converge, as invalid rather than returning a wrong ray.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -260,9 +261,16 @@ def valid_radius(dist: np.ndarray, r_max: float = 20.0) -> float:
 
     It is the first radius where the radial factor stops being positive or ``r * rad(r)``
     stops increasing, found by a dense scan and bisection; ``inf`` if none up to ``r_max``.
-    Tangential terms are small and are checked pointwise in :func:`undistort`.
+    Tangential terms are small and are checked pointwise in :func:`undistort`. Cached per
+    coefficient set: undistortion asks for it on every call.
     """
-    dist = np.asarray(dist, dtype=float)
+    return _valid_radius(tuple(float(v) for v in np.asarray(dist, dtype=float).ravel()),
+                         float(r_max))
+
+
+@functools.lru_cache(maxsize=64)
+def _valid_radius(dist_key: tuple, r_max: float) -> float:
+    dist = np.array(dist_key)
 
     def ok(r):
         rad, drad, _, den = _radial(r * r, dist)

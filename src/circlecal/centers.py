@@ -72,16 +72,22 @@ class CenterEstimate:
     detail: str
 
 
-def _ideal_edges(edge_sets, camera: CameraModel | None):
+def _ideal_edges(edge_sets, camera: CameraModel | None, weights=None):
+    """Edge points (and their weights) in ideal pixels; points outside the lens model's
+    valid domain are dropped."""
+    weights = weights or [np.ones(len(e)) for e in edge_sets]
     if camera is None or not camera.has_distortion:
-        return [np.asarray(e, float) for e in edge_sets]
-    out = []
-    for e in edge_sets:
-        p, ok = undistort_pixels(camera, e)
-        if ok.sum() < 5:
+        return [np.asarray(e, float) for e in edge_sets], [np.asarray(w) for w in weights]
+    sets = [np.asarray(e, float).reshape(-1, 2) for e in edge_sets]
+    p, ok = undistort_pixels(camera, np.vstack(sets))  # one call: the overhead is per call
+    out, wout = [], []
+    for rows, w in zip(np.split(np.arange(len(p)), np.cumsum([len(e) for e in sets])[:-1]),
+                       weights):
+        if ok[rows].sum() < 5:
             raise InputError("edge points lie outside the lens model's valid domain")
-        out.append(p[ok])
-    return out
+        out.append(p[rows][ok[rows]])
+        wout.append(np.asarray(w)[ok[rows]])
+    return out, wout
 
 
 def _to_image(points_ideal: np.ndarray, camera: CameraModel | None) -> np.ndarray:
@@ -90,13 +96,15 @@ def _to_image(points_ideal: np.ndarray, camera: CameraModel | None) -> np.ndarra
     return distort_pixels(camera, points_ideal)
 
 
-def _fit_conics(edges):
-    return [fit_ellipse_geometric(e, fit_ellipse_direct(e), loss="soft_l1", f_scale=0.1).conic
-            for e in edges]
+def _fit_conics(edges, weights=None):
+    weights = weights or [None] * len(edges)
+    return [fit_ellipse_geometric(e, fit_ellipse_direct(e), loss="soft_l1", f_scale=0.1,
+                                  weights=w).conic for e, w in zip(edges, weights)]
 
 
 def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_mm: np.ndarray,
-                         H0: np.ndarray | None = None) -> np.ndarray:
+                         H0: np.ndarray | None = None,
+                         weights: list[np.ndarray] | None = None) -> np.ndarray:
     """Plane-to-image homography fitted jointly to the edge points of several circles.
 
     Parameters
@@ -104,6 +112,7 @@ def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_
     edges : per circle, (K_i, 2) edge points in ideal (undistorted) pixels
     centers_mm, radii_mm : the circles on the target plane
     H0 : starting value; by default the DLT homography of the conic centres
+    weights : per circle, relative inverse variances of its edge points
 
     Returns
     -------
@@ -122,7 +131,7 @@ def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_
     s = 1.0 / np.sqrt(np.mean(np.sum((allpts - c0) ** 2, axis=1)))
     T = np.array([[s, 0, -s * c0[0]], [0, s, -s * c0[1]], [0, 0, 1.0]])
     if H0 is None:
-        conic_centres = np.array([conic_center(C) for C in _fit_conics(edges)])
+        conic_centres = np.array([conic_center(C) for C in _fit_conics(edges, weights)])
         if len(edges) >= 4:
             H0 = fit_homography(centers_mm, conic_centres)
         else:
@@ -132,17 +141,19 @@ def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_
     Hn0 = Hn0 / Hn0[2, 2]
     Qs = [circle_conic(c, r) for c, r in zip(centers_mm, radii_mm)]
     hom = [np.c_[e @ T[:2, :2].T + T[:2, 2], np.ones(len(e))] for e in edges]
+    sqw = [np.ones(len(e)) if weights is None else np.sqrt(np.asarray(w) / np.mean(w))
+           for e, w in zip(edges, weights or [None] * len(edges))]
 
     def residuals(p):
         Hn = np.append(p, 1.0).reshape(3, 3)
         Hi = np.linalg.inv(Hn)
         out = []
-        for Q, X in zip(Qs, hom):
+        for Q, X, sw in zip(Qs, hom, sqw):
             C = Hi.T @ Q @ Hi
             CX = X @ C
             val = np.sum(CX * X, axis=1)
             grad = 2.0 * np.hypot(CX[:, 0], CX[:, 1])
-            out.append(val / grad / s)  # back to pixels
+            out.append(sw * val / grad / s)  # back to pixels
         return np.concatenate(out)
 
     sol = least_squares(residuals, Hn0.ravel()[:8], method="lm", xtol=1e-14, ftol=1e-14)
@@ -194,7 +205,8 @@ def tangent_centers(conics: list[np.ndarray]) -> np.ndarray:
 
 def estimate_centers(ids: list[str], edge_sets: list[np.ndarray], target: Target,
                      method: str = "exact", camera: CameraModel | None = None,
-                     conics: list[np.ndarray] | None = None) -> CenterEstimate:
+                     conics: list[np.ndarray] | None = None,
+                     weights: list[np.ndarray] | None = None) -> CenterEstimate:
     """Centre images of identified circles by one method.
 
     Parameters
@@ -205,15 +217,16 @@ def estimate_centers(ids: list[str], edge_sets: list[np.ndarray], target: Target
     method : one of :data:`METHODS`
     camera : optional lens model; edge points are undistorted first and results redistorted
     conics : the fitted conics in image pixels, if already known (used without a camera)
+    weights : per circle, the edge points' relative inverse variances (default: equal)
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; expected one of " + ", ".join(METHODS))
     idx = [target.index_of(i) for i in ids]
     centers_mm, radii_mm = target.centers[idx], target.radii[idx]
-    edges = _ideal_edges(edge_sets, camera)
+    edges, weights = _ideal_edges(edge_sets, camera, weights)
     ideal = camera is not None and camera.has_distortion
     if conics is None or ideal:
-        conics = _fit_conics(edges)
+        conics = _fit_conics(edges, weights)
     conics = [normalize_conic(C) for C in conics]
     H = None
     if method == "conic-center":
@@ -223,7 +236,7 @@ def estimate_centers(ids: list[str], edge_sets: list[np.ndarray], target: Target
         c = tangent_centers(conics)
         detail = "meeting point of the centre lines from common tangents"
     else:
-        H = fit_plane_homography(edges, centers_mm, radii_mm)
+        H = fit_plane_homography(edges, centers_mm, radii_mm, weights=weights)
         if method in ("pole-polar", "exact"):
             lv = vanishing_line(H)
             c = np.array([center_from_vanishing_line(C, lv) for C in conics])

@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .errors import InputError
 
@@ -311,7 +310,7 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30)
         fp = np.where(np.abs(fp) < 1e-300, 1e-300, fp)
         dt = np.clip(f / fp, -0.5, 0.5)
         t = t - dt
-        if np.max(np.abs(dt)) < 1e-15:
+        if np.max(np.abs(dt)) < 1e-12:
             break
     st, ct = np.sin(t), np.cos(t)
     n = np.stack([b * ct, a * st], axis=1)
@@ -324,6 +323,70 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30)
 def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Signed orthogonal distances of points to an ellipse (positive outside)."""
     return ellipse_foot_points(_ellipse_params(C), points)[2]
+
+
+def _loss_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
+    """IRLS weights rho'(z), z = (r / f_scale)^2, of scipy's robust losses.
+
+    Minimising sum rho(z_i) by iteratively reweighted least squares with these weights has the
+    same stationary points as the robust problem itself.
+    """
+    z = (r / f_scale) ** 2
+    if loss == "linear":
+        return np.ones_like(r)
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    raise ValueError(f"unknown loss {loss!r}")
+
+
+def _robust_lm(residual_jac, p, q, loss: str, f_scale: float, max_iter: int = 50,
+               step_tol: float = 1e-9, weights: np.ndarray | None = None) -> np.ndarray:
+    """Levenberg-Marquardt with IRLS weights for a small dense problem.
+
+    Hand-written rather than ``scipy.optimize.least_squares`` because detection fits hundreds of
+    small ellipses, where scipy's per-call overhead dominates. ``residual_jac(p, q)`` returns the
+    residuals and their Jacobian from one evaluation; the iteration stops once the step is below
+    ``step_tol`` (units of p) or the cost stops falling. ``weights`` are per-residual inverse
+    variances (relative); the robust loss acts on the standardised residuals.
+    """
+    p = np.array(p, dtype=float)
+    prior = np.ones(len(q)) if weights is None else np.asarray(weights, float)
+    sq = np.sqrt(prior)
+    lam = 1e-4
+    r, J = residual_jac(p, q)
+    w = prior * _loss_weights(sq * r, loss, f_scale)
+    cost = float(np.sum(w * r * r))
+    for _ in range(max_iter):
+        JW = J * w[:, None]
+        A = JW.T @ J
+        g = JW.T @ r
+        D = np.diag(np.diag(A) + 1e-12)
+        for _ in range(12):
+            try:
+                step = -np.linalg.solve(A + lam * D, g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            p_new = p + step
+            r_new, J_new = residual_jac(p_new, q)
+            cost_new = float(np.sum(w * r_new * r_new))
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            lam *= 10.0
+        else:
+            return p
+        p, r, J = p_new, r_new, J_new
+        lam = max(lam / 10.0, 1e-9)
+        w = prior * _loss_weights(sq * r, loss, f_scale)
+        drop = cost - cost_new
+        cost = float(np.sum(w * r * r))
+        if np.max(np.abs(step)) < step_tol or drop <= 1e-14 * max(cost, 1e-300):
+            break
+    return p
 
 
 @dataclass(frozen=True)
@@ -346,7 +409,9 @@ class EllipseFit:
 
 def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
                           loss: str = "linear", f_scale: float = 1.0,
-                          outlier_sigma: float | None = None, max_rounds: int = 3) -> EllipseFit:
+                          outlier_sigma: float | None = None, max_rounds: int = 3,
+                          step_tol: float = 1e-9, weights: np.ndarray | None = None
+                          ) -> EllipseFit:
     """Orthogonal-distance ellipse fit (Gauss-Newton / Levenberg-Marquardt).
 
     The residual of a point is its signed distance to the ellipse along the normal at its
@@ -357,10 +422,14 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
     ----------
     points : (N, 2)
     C0 : initial conic; the direct fit if None
-    loss, f_scale : passed to ``scipy.optimize.least_squares`` (a robust loss such as
-        ``"soft_l1"`` reduces the pull of outliers)
+    loss, f_scale : ``"linear"``, or a robust loss as in ``scipy.optimize.least_squares``
+        (``"soft_l1"``, ``"huber"``, ``"cauchy"``) with scale ``f_scale``, solved by IRLS
     outlier_sigma : if given, points farther than ``outlier_sigma`` times the robust residual
         spread (1.4826 MAD) are dropped and the fit repeated, up to ``max_rounds`` times.
+    step_tol : the iteration stops when no parameter moves by more than this (px, rad); a
+        coarse value suffices for intermediate fits.
+    weights : (N,) optional relative inverse variances of the points (normalised to mean 1);
+        outliers are judged on the standardised residuals.
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     C = fit_ellipse_direct(pts) if C0 is None else normalize_conic(C0)
@@ -370,9 +439,9 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
     def residual(p, q):
         return ellipse_foot_points(p, q)[2]
 
-    def jac(p, q):
+    def residual_jac(p, q):
         ang = p[4]
-        t, loc, _, n = ellipse_foot_points(p, q)
+        t, loc, d, n = ellipse_foot_points(p, q)
         c, s = np.cos(ang), np.sin(ang)
         J = np.empty((len(q), 5))
         J[:, 0] = n[:, 0] * (-c) + n[:, 1] * s
@@ -380,21 +449,24 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
         J[:, 2] = -n[:, 0] * np.cos(t)
         J[:, 3] = -n[:, 1] * np.sin(t)
         J[:, 4] = n[:, 0] * loc[:, 1] - n[:, 1] * loc[:, 0]
-        return J
+        return d, J
 
+    wts = np.ones(len(pts)) if weights is None else np.asarray(weights, float).reshape(-1)
+    if len(wts) != len(pts) or not np.all(np.isfinite(wts)) or np.any(wts < 0) or \
+            wts.sum() <= 0:
+        raise InputError("ellipse-fit weights must be finite, non-negative and not all zero")
+    wts = wts / wts.mean()
+    sq = np.sqrt(wts)
     p = p0
     for _ in range(max_rounds):
         q = pts[inl]
         if len(q) < 5:
             raise InputError("too few inlier points for an ellipse fit")
-        sol = least_squares(residual, p, jac=jac, args=(q,), loss=loss, f_scale=f_scale,
-                            method="trf" if loss != "linear" else "lm", x_scale="jac",
-                            xtol=1e-14, ftol=1e-14, gtol=1e-14)
-        p = sol.x
+        p = _robust_lm(residual_jac, p, q, loss, f_scale, step_tol=step_tol, weights=wts[inl])
         p[2:4] = np.abs(p[2:4])
         if outlier_sigma is None:
             break
-        r_all = residual(p, pts)
+        r_all = sq * residual(p, pts)
         spread = 1.4826 * np.median(np.abs(r_all[inl] - np.median(r_all[inl])))
         new_inl = np.abs(r_all) <= outlier_sigma * max(spread, 1e-12)
         if np.array_equal(new_inl, inl):

@@ -6,8 +6,9 @@ to an initial ellipse, ``d0`` the true edge's offset and ``u`` the pixel's level
 the local ink and paper levels. Each transition pixel inverts the model to one estimate
 ``d0 = d + w Phi^-1(u)`` at its exact position, so no image interpolation enters. Estimates are
 averaged per angular bin, weighted by the model's information ``phi(Phi^-1(u))^2``; the width w
-is the one that makes the estimates within each bin agree best. Local levels are medians over
-angular sectors, so illumination gradients and neighbours do not bias them.
+is the one that makes the estimates within each bin agree best. The ink and paper levels are
+robust low-order surfaces fitted to the pixels just inside and just outside the edge, so
+illumination gradients and neighbours do not bias them and their noise averages out.
 """
 
 from __future__ import annotations
@@ -38,17 +39,49 @@ class EdgePoints:
     contrast: float
 
 
-def _sector_levels(t_pix, vals, sel, nsec):
-    """Median level per angular sector; empty sectors borrow the overall median."""
-    sec = np.floor((t_pix[sel] % (2 * np.pi)) / (2 * np.pi) * nsec).astype(int) % nsec
-    v = vals[sel]
-    med = np.median(v) if v.size else np.nan
-    out = np.full(nsec, med)
-    for k in range(nsec):
-        m = sec == k
-        if m.sum() >= 3:
-            out[k] = np.median(v[m])
-    return out
+#: chi-square 99% points for 2 and 5 extra degrees of freedom (plane, quadric)
+_CHI2_99 = {2: 9.21, 5: 15.09}
+
+
+def _paper_surface(pix, vals, center, scale, degree):
+    """Robust fit of the paper level around a blob: a constant, or a plane (a quadric for big
+    blobs) when the data demand it.
+
+    A level gradient across a blob mimics a shift of its centre, so fitting one that is not
+    there costs accuracy: on small, noisy blobs a plane fitted everywhere doubled the centre
+    error. The slope terms are kept only when they lower the residual sum of squares by more
+    than the 99% chi-square point of pure noise. Two passes drop pixels beyond 3 robust sigmas
+    (a neighbouring blob in the band). Returns a function of pixel positions, or None.
+    """
+    q = (pix - center) / scale
+    v = vals
+
+    def design(x, deg):
+        cols = [np.ones(len(x))]
+        if deg >= 1:
+            cols += [x[:, 0], x[:, 1]]
+        if deg == 2:
+            cols += [x[:, 0] ** 2, x[:, 0] * x[:, 1], x[:, 1] ** 2]
+        return np.column_stack(cols)
+
+    A = design(q, degree)
+    if len(v) < 3 * A.shape[1]:
+        return None
+    keep = np.ones(len(v), bool)
+    floor = max(1e-3 * np.abs(v).max(), 1e-9)  # quantised noise-free levels have zero MAD
+    for _ in range(2):
+        coef, *_ = np.linalg.lstsq(A[keep], v[keep], rcond=None)
+        res = v - A @ coef
+        spread = max(1.4826 * np.median(np.abs(res[keep])), floor)
+        keep = np.abs(res) <= 3.0 * spread
+        if keep.sum() < 3 * A.shape[1]:
+            return None
+    rss_full = float(np.sum((v[keep] - A[keep] @ coef) ** 2))
+    mean = float(np.mean(v[keep]))
+    rss_const = float(np.sum((v[keep] - mean) ** 2))
+    if rss_const - rss_full < _CHI2_99[A.shape[1] - 1] * spread**2:
+        return lambda x: np.full(len(x), mean)
+    return lambda x: design((x - center) / scale, degree) @ coef
 
 
 def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
@@ -86,20 +119,38 @@ def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
     rho = np.sqrt((px / (a + band)) ** 2 + (py / (b + band)) ** 2)
     rho_in = np.sqrt((px / max(a - band_in, 1e-6)) ** 2 + (py / max(b - band_in, 1e-6)) ** 2)
     pre = (rho <= 1.0) & (rho_in >= 1.0)
+    # the blob's deep interior is pure ink: it joins the ink level's fit (a small blob's ring
+    # alone has too few pixels), subsampled on big blobs
+    interior = np.nonzero(rho_in < 1.0)[0][::max(1, int(np.sum(rho_in < 1.0)) // 4000 + 1)]
+    pix_int, vals_int = pix[interior], vals[interior]
     pix, vals = pix[pre], vals[pre]
     t, _, d, normal_local = ellipse_foot_points(params, pix)
     keep = (d <= band) & (d >= -band_in)
     pix, vals, t, d, normal_local = pix[keep], vals[keep], t[keep], d[keep], normal_local[keep]
     if len(d) < 20:
         return None
-    nsec = int(np.clip(round(np.pi * (a + b) / 12.0), 4, 32))
     deep_in = d <= -band_in + min(1.5, 0.5 * band_in)
     far_out = d >= band - 1.5
-    ink = _sector_levels(t, vals, deep_in, nsec)
-    paper = _sector_levels(t, vals, far_out, nsec)
-    sec = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nsec).astype(int) % nsec
-    lo_in, hi_out = ink[sec], paper[sec]
-    contrast = float(np.nanmedian(np.abs(paper - ink)))
+    centre, degree = np.asarray(center, float), 2 if a > 40 else 1
+    paper_at = _paper_surface(pix[far_out], vals[far_out], centre, a + band, degree)
+    if paper_at is None:
+        return None
+    # illumination is a multiplicative field: ink = kappa * paper level, one robust kappa
+    ink_pix = np.vstack([pix[deep_in], pix_int])
+    ink_vals = np.concatenate([vals[deep_in], vals_int])
+    if len(ink_vals) < 3:
+        return None
+    base = paper_at(ink_pix)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = float(np.median(ink_vals / base)) if np.all(base != 0) else np.nan
+    if not np.isfinite(kappa):
+        return None
+
+    def ink_at(x):
+        return kappa * paper_at(x)
+
+    lo_in, hi_out = ink_at(pix), paper_at(pix)
+    contrast = float(np.median(np.abs(hi_out - lo_in)))
     if not np.isfinite(contrast) or contrast <= 0:
         return None
     with np.errstate(divide="ignore", invalid="ignore"):

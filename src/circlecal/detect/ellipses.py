@@ -40,6 +40,7 @@ class DetectedEllipse:
     conic : (3, 3) normalised conic, pixels
     center, axes, angle : its parameters (pixels, semi-axes a >= b, radians)
     edge_points : (K, 2) the inlier sub-pixel edge points used
+    edge_weights : (K,) their relative inverse variances (mean 1)
     fit_rms : float, RMS orthogonal residual of the inliers, px
     edge_width : float, fitted width of the edge profile, px
     contrast : float, grey levels
@@ -50,18 +51,23 @@ class DetectedEllipse:
     axes: np.ndarray
     angle: float
     edge_points: np.ndarray
+    edge_weights: np.ndarray
     fit_rms: float
     edge_width: float
     contrast: float
 
 
-def _fit(e, cfg: EllipseConfig):
-    """Robust orthogonal fit of edge points, or None."""
+def _fit(e, cfg: EllipseConfig, final: bool = True):
+    """Robust orthogonal fit of edge points, or None.
+
+    Intermediate fits only place the next band of pixels, so they stop at 1e-3 px.
+    """
     if e is None or len(e.points) < cfg.min_edge_points:
         return None
     try:
         fit = fit_ellipse_geometric(e.points, fit_ellipse_direct(e.points), loss="soft_l1",
-                                    f_scale=0.1, outlier_sigma=cfg.outlier_sigma)
+                                    f_scale=0.1, outlier_sigma=cfg.outlier_sigma,
+                                    step_tol=1e-9 if final else 1e-3, weights=e.weights)
         conic_to_ellipse(fit.conic)
     except (InputError, np.linalg.LinAlgError, ValueError):
         return None
@@ -75,13 +81,13 @@ def refine_ellipse(img: np.ndarray, center, axes, angle: float, dark: bool = Tru
     band = 4.0
     ell = (np.asarray(center, float), np.asarray(axes, float), float(angle))
     result = None
-    for _ in range(cfg.iterations):
+    for it in range(cfg.iterations):
         candidates = [edge_points(img, ell[0], ell[1], ell[2], dark=dark, band=band)]
-        fits = [_fit(candidates[0], cfg)]
+        fits = [_fit(candidates[0], cfg, final=False)]
         if fits[0] is None or fits[0].rms > POOR_FIT_RMS:
             # a sharp, aliased edge has few pixels in transition: try mid-level crossings
             candidates.append(crossing_points(img, ell[0], ell[1], ell[2]))
-            fits.append(_fit(candidates[1], cfg))
+            fits.append(_fit(candidates[1], cfg, final=False))
         scored = [(f.rms, k) for k, f in enumerate(fits) if f is not None]
         if not scored:
             return None
@@ -90,10 +96,17 @@ def refine_ellipse(img: np.ndarray, center, axes, angle: float, dark: bool = Tru
         c, ax, ang = conic_to_ellipse(fit.conic)
         moved = np.linalg.norm(c - ell[0]) + np.abs(ax - ell[1]).max()
         ell = (c, ax, ang)
-        result = DetectedEllipse(fit.conic, c, ax, ang, e.points[fit.inliers], fit.rms,
-                                 e.width, e.contrast)
         band = max(3.0, 3.0 * e.width + 1.5)
-        if moved < 1e-4:
+        # an edge point depends on the ellipse only through its normal and its bin, so once the
+        # ellipse stops moving by more than a few hundredths of a pixel the points are final
+        if moved < 0.03 or it == cfg.iterations - 1:
+            fit = _fit(e, cfg, final=True)
+            if fit is None:
+                return None
+            c, ax, ang = conic_to_ellipse(fit.conic)
+            w = e.weights[fit.inliers]
+            result = DetectedEllipse(fit.conic, c, ax, ang, e.points[fit.inliers], w / w.mean(),
+                                     fit.rms, e.width, e.contrast)
             break
     if result is None or result.fit_rms > cfg.max_fit_rms:
         return None

@@ -16,7 +16,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..homography import apply_homography, fit_homography
-from ..targets import Target
+from ..targets import GRID_LAYOUTS, Target
+from .grid import identify_grid
 
 #: Most candidate ellipses searched for the 5 circles of ``cumcm2008`` (largest first).
 MAX_CANDIDATES = 14
@@ -104,16 +105,26 @@ def _is_cumcm(target: Target) -> bool:
                     for k, i in enumerate(ref.ids)))
 
 
-def identify(ellipses, target: Target) -> dict[str, int]:
+def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str, int]:
     """Assign target ids to detected ellipses (dict id -> index).
+
+    Parameters
+    ----------
+    ellipses : detected ellipses (``center``, ``axes``, ``angle``)
+    target : the target
+    image_size : (width, height), px
 
     Raises
     ------
-    InputError for targets whose identification is not implemented yet.
+    InputError for an ambiguous partial grid, and for explicit-circle targets other than
+    ``cumcm2008``, whose identification is not implemented.
     """
     centers = np.array([e.center for e in ellipses]).reshape(-1, 2)
-    sizes = np.array([np.sqrt(e.axes[0] * e.axes[1]) for e in ellipses])
+    axes = np.array([e.axes for e in ellipses]).reshape(-1, 2)
+    angles = np.array([e.angle for e in ellipses])
+    if target.layout in GRID_LAYOUTS:
+        return identify_grid(centers, axes, angles, target, *image_size)
     if _is_cumcm(target):
-        return identify_cumcm(centers, sizes, target)
+        return identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
     raise InputError(f"identification of {target.layout} targets like {target.name!r} is not "
-                     "implemented yet (only cumcm2008)")
+                     "implemented (cumcm2008 and grids are)")

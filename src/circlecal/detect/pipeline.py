@@ -49,7 +49,7 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
     ellipses = detect_ellipses(img, target.dark_on_light, config)
     if not ellipses:
         raise InputError("no target in view: no elliptic blob was found")
-    assignment = identify(ellipses, target)
+    assignment = identify(ellipses, target, (W, H))
     if not assignment:
         raise InputError(f"no target in view: {len(ellipses)} ellipses found, but none "
                          f"could be identified as circles of {target.name!r}")
@@ -60,7 +60,8 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
 
 def _estimate(ids, ellipses, target, method, camera):
     return estimate_centers(ids, [e.edge_points for e in ellipses], target, method, camera,
-                            conics=[e.conic for e in ellipses])
+                            conics=[e.conic for e in ellipses],
+                            weights=[e.edge_weights for e in ellipses])
 
 
 def reestimate(det: Detection, target: Target, method: str,

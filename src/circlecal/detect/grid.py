@@ -1,0 +1,338 @@
+"""Identification of circle grids: symmetric, asymmetric and hexagonal, whole or in part.
+
+Three stages, each a pure function:
+
+1. :func:`target_lattice`: every grid circle as integer coordinates ``(a, b)`` on a lattice with
+   a nearest-neighbour basis ``(u, v)``, ``v`` being ``u`` turned by +90 degrees (square
+   lattices: the symmetric grid, and the asymmetric grid, which is a square lattice of spacing
+   ``sqrt(2) s`` turned by 45 degrees) or +60 degrees (the hexagonal grid).
+2. :func:`grow_lattice`: image ellipses -> integer lattice coordinates. A seed ellipse's own
+   shape tells the local affine foreshortening of the plane (a circle images to an ellipse
+   ``c + A (cos t, sin t)``), so in coordinates whitened by ``A^-1`` its neighbours form the
+   lattice's true shape and the nearest-neighbour basis is found without guessing. The lattice
+   then grows outwards; each new point is predicted by an affine map fitted to the already
+   assigned points around it, so perspective and lens distortion, which bend the grid globally,
+   stay small locally.
+3. :func:`place_lattice`: the grown coordinates are a rotated and shifted copy of a subset of the
+   target's. Every rotation of the lattice and every shift that puts all the grown points on
+   target circles is a candidate. A candidate that predicts a target circle well inside the image
+   where no ellipse was found is contradicted by the image. If the survivors differ only by a
+   symmetry of the whole target (a full 7x6 grid turned by 180 degrees looks the same), the one
+   nearest the upright view is taken (the target's +x axis nearest the image's +x axis, as
+   OpenCV orders grids); otherwise the assignment is ambiguous and refused.
+
+Only views of the print's front are accepted: the orientation of the basis is fixed by the
+image's y-down frame (seen from the front, target +y points up when +x points right).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import InputError
+from ..homography import apply_homography, fit_homography
+from ..targets import Target
+
+#: A grid point is accepted when an ellipse centre lies this close to its prediction, as a
+#: fraction of the local spacing.
+MATCH_TOLERANCE = 0.3
+#: Neighbouring circles of one grid differ in apparent size by less than this factor.
+MAX_SIZE_RATIO = 1.6
+#: Most seeds tried before giving up on a bigger lattice.
+MAX_SEEDS = 8
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """A grid target as a lattice.
+
+    Attributes
+    ----------
+    basis : (2, 2) rows u and v, mm, target frame; v is u turned by ``turn`` radians
+    origin : (2,) mm, the target position of lattice point (0, 0)
+    coords : (N, 2) int, lattice coordinates of the target's circles, in target order
+    turn : float, radians, pi/2 (square lattices) or pi/3 (hexagonal)
+    """
+
+    basis: np.ndarray
+    origin: np.ndarray
+    coords: np.ndarray
+    turn: float
+
+    @property
+    def rotations(self) -> list[np.ndarray]:
+        """The lattice's rotations as integer 2x2 matrices acting on coordinate columns."""
+        step = (np.array([[0, -1], [1, 0]]) if np.isclose(self.turn, np.pi / 2)
+                else np.array([[0, -1], [1, 1]]))  # (a, b) -> (-b, a + b): +60 degrees
+        out, g = [], np.eye(2, dtype=int)
+        for _ in range(round(2 * np.pi / self.turn)):
+            out.append(g)
+            g = step @ g
+        return out
+
+    @property
+    def neighbours(self) -> np.ndarray:
+        """Lattice offsets tried while growing: nearest neighbours and the next ring."""
+        if np.isclose(self.turn, np.pi / 2):
+            return np.array([(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1),
+                             (1, -1)])
+        return np.array([(1, 0), (0, 1), (-1, 1), (-1, 0), (0, -1), (1, -1), (1, 1), (-1, 2),
+                         (-2, 1), (-1, -1), (1, -2), (2, -1)])
+
+
+def target_lattice(target: Target) -> Lattice:
+    """The lattice description of a grid target (DESIGN.md's three layouts)."""
+    s = target.spacing
+    if target.layout == "symmetric":
+        basis, turn = np.array([[s, 0.0], [0.0, s]]), np.pi / 2
+    elif target.layout == "asymmetric":
+        basis, turn = np.array([[s, -s], [s, s]]), np.pi / 2
+    elif target.layout == "hexagonal":
+        basis, turn = np.array([[s, 0.0], [s / 2, s * np.sqrt(3) / 2]]), np.pi / 3
+    else:
+        raise InputError(f"{target.name!r} is not a grid target")
+    origin = target.centers[0]
+    ab = np.linalg.solve(basis.T, (target.centers - origin).T).T
+    coords = np.rint(ab).astype(int)
+    if np.abs(ab - coords).max() > 1e-6:  # cannot happen for DESIGN's layouts
+        raise InputError(f"the circles of {target.name!r} are not on a lattice")
+    return Lattice(basis, origin, coords, turn)
+
+
+def _whitening(axes, angle) -> np.ndarray:
+    """A^-1 for the ellipse c + A (cos t, sin t), A = R(angle) diag(a, b)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.diag(1.0 / np.asarray(axes, float)) @ np.array([[c, s], [-s, c]])
+
+
+def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
+    """Image basis vectors (e1, e2) at ellipse k, or None.
+
+    In coordinates whitened by the seed ellipse the lattice is (locally) similar to the true one.
+    e1 is the nearest neighbour; e2 the neighbour nearest to e1 turned by -turn (the target's
+    +turn seen from the front in the image's y-down frame).
+    """
+    W = _whitening(axes[k], angles[k])
+    nn = min(12, len(centers))
+    _, idx = tree.query(centers[k], k=nn)
+    idx = [i for i in np.atleast_1d(idx) if i != k and i < len(centers)]
+    if len(idx) < 2:
+        return None
+    d = centers[idx] - centers[k]
+    w = d @ W.T
+    r = np.linalg.norm(w, axis=1)
+    first = int(np.argmin(r))
+    c, s = np.cos(-turn), np.sin(-turn)
+    want = np.array([[c, -s], [s, c]]) @ w[first]
+    miss = np.linalg.norm(w - want, axis=1)
+    second = int(np.argmin(miss))
+    if second == first or miss[second] > 0.35 * r[first]:
+        return None
+    return d[first], d[second]
+
+
+def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
+    """Image position of lattice point q from the assigned points near it (local affine)."""
+    near = [(p, xy) for p, xy in assigned.items()
+            if abs(p[0] - q[0]) <= 2 and abs(p[1] - q[1]) <= 2]
+    if len(near) >= 4:
+        P = np.array([p for p, _ in near], float)
+        X = np.array([xy for _, xy in near])
+        M = np.column_stack([P, np.ones(len(P))])
+        if np.linalg.matrix_rank(M) == 3:
+            # weight the nearest most: the grid's bending is a second-order effect
+            w = 1.0 / (1.0 + np.abs(P - q).sum(axis=1))
+            coef, *_ = np.linalg.lstsq(M * w[:, None], X * w[:, None], rcond=None)
+            return np.array([q[0], q[1], 1.0]) @ coef
+    e1, e2, origin = seed_affine
+    return origin + q[0] * e1 + q[1] * e2
+
+
+def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, lattice: Lattice,
+                 seed: int) -> dict[tuple[int, int], int]:
+    """Grow a lattice from one seed ellipse.
+
+    Parameters
+    ----------
+    centers : (N, 2) ellipse centres, px
+    axes : (N, 2) semi-axes, px
+    angles : (N,) radians
+    lattice : the target's lattice (its turn and neighbour offsets)
+    seed : index of the seed ellipse
+
+    Returns
+    -------
+    dict lattice coordinates (a, b) -> ellipse index; coordinates relative to the seed, in a
+    basis that equals the target's up to a lattice rotation.
+    """
+    tree = cKDTree(centers)
+    basis = _seed_basis(seed, centers, axes, angles, tree, lattice.turn)
+    if basis is None:
+        return {(0, 0): seed}
+    seed_affine = (basis[0], basis[1], centers[seed])
+    size = np.sqrt(axes[:, 0] * axes[:, 1])
+    assigned = {(0, 0): centers[seed]}
+    index = {(0, 0): seed}
+    used = {seed}
+    tried: dict[tuple[int, int], int] = {}
+    frontier = True
+    while frontier:
+        frontier = False
+        for p in list(index):
+            for off in lattice.neighbours:
+                q = (p[0] + int(off[0]), p[1] + int(off[1]))
+                if q in index:
+                    continue
+                support = sum(1 for r in index if abs(r[0] - q[0]) <= 2 and abs(r[1] - q[1]) <= 2)
+                if tried.get(q, -1) >= support:
+                    continue  # nothing new to predict it from
+                tried[q] = support
+                xy = _predict(q, assigned, seed_affine)
+                if not np.all(np.isfinite(xy)):
+                    continue
+                # local spacing: distance to the nearest assigned lattice neighbour's prediction
+                ref = index[p]
+                step = np.linalg.norm(xy - centers[ref]) / max(np.hypot(*off), 1.0)
+                dist, j = tree.query(xy)
+                if j in used or dist > MATCH_TOLERANCE * step:
+                    continue
+                ratio = size[j] / size[ref]
+                if not 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO:
+                    continue
+                assigned[q] = centers[j]
+                index[q] = int(j)
+                used.add(int(j))
+                frontier = True
+    return index
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A candidate assignment of grown lattice points to target circles."""
+
+    rotation: np.ndarray
+    shift: np.ndarray
+    assignment: dict[int, int]  # target circle index -> ellipse index
+
+
+def _fits(lattice: Lattice, grown: dict) -> list[Placement]:
+    """Every rotation and shift putting all grown points onto target circles."""
+    where = {tuple(c): n for n, c in enumerate(lattice.coords)}
+    pts = np.array(list(grown.keys()))
+    ell = list(grown.values())
+    out = []
+    for g in lattice.rotations:
+        rot = pts @ g.T
+        for shift in {tuple(c - rot[0]) for c in lattice.coords}:
+            moved = rot + np.array(shift)
+            hit = [where.get(tuple(m)) for m in moved]
+            if all(h is not None for h in hit):
+                out.append(Placement(g, np.array(shift), dict(zip(hit, ell))))
+    return out
+
+
+def _predicted_inside(target: Target, found: dict[int, int], centers, width, height,
+                      margin: float) -> tuple[np.ndarray, set[int]]:
+    """Homography target -> image from the found circles; which missing circles it puts well
+    inside the image (their whole outline ``margin`` px from the border)."""
+    src = target.centers[list(found)]
+    dst = centers[list(found.values())]
+    H = fit_homography(src, dst)
+    t = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    ring = np.column_stack([np.cos(t), np.sin(t)])
+    inside = set()
+    for n in range(len(target)):
+        if n in found:
+            continue
+        outline = apply_homography(H, target.centers[n] + target.radii[n] * ring)
+        if np.all(np.isfinite(outline)) and outline[:, 0].min() > margin and \
+                outline[:, 1].min() > margin and outline[:, 0].max() < width - 1 - margin and \
+                outline[:, 1].max() < height - 1 - margin:
+            inside.add(n)
+    return H, inside
+
+
+def _is_symmetry(lattice: Lattice, a: Placement, b: Placement) -> bool:
+    """True when the two placements differ by a map taking the whole target onto itself."""
+    # x -> g_b g_a^-1 (x - s_a) + s_b maps a's target coordinates to b's
+    g = b.rotation @ np.round(np.linalg.inv(a.rotation)).astype(int)
+    mapped = (lattice.coords - a.shift) @ g.T + b.shift
+    return {tuple(c) for c in mapped} == {tuple(c) for c in lattice.coords}
+
+
+def _upright_angle(H: np.ndarray, target: Target) -> float:
+    """|angle| between the image of the target's +x axis at its centre and the image +x axis."""
+    c = target.centers.mean(axis=0)
+    p = apply_homography(H, np.array([c, c + np.array([1.0, 0.0])]))
+    d = p[1] - p[0]
+    return abs(np.arctan2(d[1], d[0]))
+
+
+def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.ndarray,
+                  width: int, height: int, margin: float = 3.0) -> dict[str, int]:
+    """Target ids for a grown lattice (dict id -> ellipse index).
+
+    Raises
+    ------
+    InputError when the grown points fit the target nowhere, or in several places that the image
+    cannot tell apart.
+    """
+    cands = _fits(lattice, grown)
+    if not cands:
+        raise InputError(f"found a grid of {len(grown)} circles, but it does not fit the "
+                         f"{target.grid_shape[0]}x{target.grid_shape[1]} {target.layout} grid "
+                         f"of {target.name!r}")
+    scored = []
+    for c in cands:
+        try:
+            H, inside = _predicted_inside(target, c.assignment, centers, width, height, margin)
+        except InputError:  # collinear points: no homography, nothing to contradict
+            H, inside = None, set()
+        scored.append((len(inside), c, H))
+    best = min(s[0] for s in scored)
+    alive = [s for s in scored if s[0] == best]
+    if any(not _is_symmetry(lattice, alive[0][1], s[1]) for s in alive[1:]):
+        raise InputError(f"{len(grown)} circles of {target.name!r} found, but the grid is only "
+                         f"partly visible and its position on the target is ambiguous "
+                         f"({len(alive)} placements fit)")
+    if len(alive) > 1 and all(s[2] is not None for s in alive):
+        alive.sort(key=lambda s: _upright_angle(s[2], target))
+    chosen = alive[0][1]
+    return {target.ids[n]: e for n, e in chosen.assignment.items()}
+
+
+def identify_grid(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, target: Target,
+                  width: int, height: int) -> dict[str, int]:
+    """Assign a grid target's ids to ellipses (dict id -> ellipse index).
+
+    Parameters
+    ----------
+    centers, axes, angles : the ellipses (px, px, radians)
+    target : a grid target
+    width, height : image size, px (for the visibility argument of :func:`place_lattice`)
+    """
+    lattice = target_lattice(target)
+    n = len(centers)
+    if n == 0:
+        return {}
+    if n == 1:
+        grown = {(0, 0): 0}
+    else:
+        # seeds: the ellipses whose size is most typical, nearest the ellipses' median first
+        size = np.sqrt(axes[:, 0] * axes[:, 1])
+        typical = np.abs(np.log(size / np.median(size)))
+        spread = np.linalg.norm(centers - np.median(centers, axis=0), axis=1)
+        order = np.lexsort((spread, np.round(typical, 1)))
+        grown = {}
+        for seed in order[:MAX_SEEDS]:
+            g = grow_lattice(centers, axes, angles, lattice, int(seed))
+            if len(g) > len(grown):
+                grown = g
+            if len(grown) >= min(len(target), 0.9 * n):
+                break
+    if len(grown) < min(4, len(target)):
+        return {}
+    return place_lattice(target, lattice, grown, centers, width, height)
