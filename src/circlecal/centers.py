@@ -19,12 +19,14 @@ edge points are first undistorted to ideal pinhole pixels and results are distor
     predicted image conic is ``H^-T Q_i H^-1``; residuals are Sampson distances (px). The
     centres are ``H (x_i, y_i, 1)``. Needs no intrinsics, only the target geometry.
 ``pole-polar``
-    With the plane's vanishing line ``l = H^-T (0, 0, 1)`` from the joint homography, each
-    circle's own fitted conic gives its centre image as the pole ``C^-1 l``.
+    Each circle's own fitted conic gives its centre image as the pole ``C^-1 l`` of the plane's
+    vanishing line l; l comes from the homography of the centres themselves, found as a fixed
+    point (:func:`pole_polar_centers`). Needs at least 4 circles.
 ``exact``
-    The default: pole-polar, which measured best on rendered CUMCM scenes (0.001-0.007 px RMS
-    against 0.003-0.034 px for the joint homography's own centres); with ``--camera`` on
-    undistorted edge points (distortion-aware), redistorted at the end.
+    The default: pole-polar, which measured best in ``bench/centers.py`` (0.002-0.005 px RMS
+    on the CUMCM sweep and on grids, against 0.006-0.010 px for the joint homography's own
+    centres); with ``--camera`` on undistorted edge points (distortion-aware), redistorted at
+    the end.
 """
 
 from __future__ import annotations
@@ -162,6 +164,44 @@ def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_
     return H / H[2, 2]
 
 
+def pole_polar_centers(conics: list[np.ndarray], centers_mm: np.ndarray,
+                       max_iter: int = 20, tol_px: float = 1e-9
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Centre images as poles of the plane's vanishing line, the line found by a fixed point.
+
+    The image of a circle's centre is the pole of the vanishing line l w.r.t. its image conic C:
+    ``c ~ C^-1 l``. l itself is the vanishing line of the plane-to-image homography, and the
+    homography follows from the centres' images by the DLT. Starting from the conic centres
+    (the poles of the line at infinity), centres -> H -> l -> centres is iterated; the
+    perspective bias is a small perturbation, so this converges in a few steps. On rendered
+    scenes it matches the joint fit of H to all edge points to 1e-5 px RMS at a hundredth of
+    the cost.
+
+    Parameters
+    ----------
+    conics : image conics (ideal pixels) of at least 4 circles, not all collinear
+    centers_mm : (N, 2) their centres on the target
+
+    Returns
+    -------
+    H : (3, 3) target (mm) -> ideal pixels, from the final centres
+    centres : (N, 2) ideal pixels
+    """
+    if len(conics) < 4:
+        raise InputError("pole-polar centres need at least 4 circles for the vanishing line")
+    c = np.array([conic_center(C) for C in conics])
+    H = fit_homography(centers_mm, c)
+    for _ in range(max_iter):
+        lv = vanishing_line(H)
+        new = np.array([center_from_vanishing_line(C, lv) for C in conics])
+        moved = np.abs(new - c).max()
+        c = new
+        H = fit_homography(centers_mm, c)
+        if moved < tol_px:
+            break
+    return H, c
+
+
 def tangent_centers(conics: list[np.ndarray]) -> np.ndarray:
     """Centre images by the common-tangent construction (see the module notes).
 
@@ -236,12 +276,13 @@ def estimate_centers(ids: list[str], edge_sets: list[np.ndarray], target: Target
         c = tangent_centers(conics)
         detail = "meeting point of the centre lines from common tangents"
     else:
-        H = fit_plane_homography(edges, centers_mm, radii_mm, weights=weights)
         if method in ("pole-polar", "exact"):
-            lv = vanishing_line(H)
-            c = np.array([center_from_vanishing_line(C, lv) for C in conics])
+            H, c = pole_polar_centers(conics, centers_mm)
             detail = "pole of the plane's vanishing line w.r.t. each conic"
         else:
+            H0 = fit_homography(centers_mm, np.array([conic_center(C) for C in conics])) \
+                if len(conics) >= 4 else None
+            H = fit_plane_homography(edges, centers_mm, radii_mm, H0=H0, weights=weights)
             c = apply_homography(H, centers_mm)
             detail = "joint homography fit to all edge points"
     if ideal:

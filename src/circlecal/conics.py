@@ -277,7 +277,8 @@ def _params_conic(p: np.ndarray) -> np.ndarray:
     return normalize_conic(ellipse_to_conic(p[:2], p[2:4], p[4]))
 
 
-def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30):
+def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
+                        t0: np.ndarray | None = None):
     """Orthogonal projections of points onto an ellipse.
 
     Newton's method on the foot-point condition in the ellipse's own frame,
@@ -286,8 +287,9 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30)
 
     Parameters
     ----------
-    params : (5,) ``(xc, yc, a, b, angle)``
+    params : (5,) ``(xc, yc, a, b, angle)``, or (N, 5), one ellipse per point (batched fits)
     points : (N, 2)
+    t0 : (N,) optional starting angles (e.g. the previous iteration's foot points)
 
     Returns
     -------
@@ -296,12 +298,12 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30)
     signed_distance : (N,) positive outside
     normal : (N, 2) outward unit normals at the foot points (ellipse frame)
     """
-    xc, yc, a, b, ang = params
+    xc, yc, a, b, ang = np.asarray(params, dtype=float).T
     c, s = np.cos(ang), np.sin(ang)
-    d = np.asarray(points, dtype=float) - np.array([xc, yc])
+    d = np.asarray(points, dtype=float) - np.stack([xc, yc], axis=-1)
     px = c * d[:, 0] + s * d[:, 1]
     py = -s * d[:, 0] + c * d[:, 1]
-    t = np.arctan2(a * py, b * px)
+    t = np.arctan2(a * py, b * px) if t0 is None else np.array(t0, dtype=float)
     e = a * a - b * b
     for _ in range(iters):
         st, ct = np.sin(t), np.cos(t)
@@ -475,6 +477,171 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
     r_all = residual(p, pts)
     rms = float(np.sqrt(np.mean(r_all[inl] ** 2)))
     return EllipseFit(_params_conic(p), rms, inl, r_all)
+
+
+def _foot_residual_jacobian(params: np.ndarray, points: np.ndarray, t0=None):
+    """Signed orthogonal distances and their Jacobian w.r.t. (xc, yc, a, b, angle).
+
+    By the envelope theorem the foot point may be held fixed when differentiating, so
+    ``d r / d p = n . (d p_local / d p)`` at the foot point; params may be per point (N, 5).
+    """
+    P = np.asarray(params, dtype=float)
+    t, loc, d, n = ellipse_foot_points(P, points, t0=t0)
+    ang = P[..., 4]
+    c, s = np.cos(ang), np.sin(ang)
+    J = np.empty((len(points), 5))
+    J[:, 0] = n[:, 0] * (-c) + n[:, 1] * s
+    J[:, 1] = n[:, 0] * (-s) + n[:, 1] * (-c)
+    J[:, 2] = -n[:, 0] * np.cos(t)
+    J[:, 3] = -n[:, 1] * np.sin(t)
+    J[:, 4] = n[:, 0] * loc[:, 1] - n[:, 1] * loc[:, 0]
+    return d, J, t
+
+
+def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarray] | None = None,
+                           weights: list[np.ndarray] | None = None, loss: str = "linear",
+                           f_scale: float = 1.0, outlier_sigma: float | None = None,
+                           max_rounds: int = 3, step_tol: float = 1e-9,
+                           max_iter: int = 50) -> list[EllipseFit | None]:
+    """:func:`fit_ellipse_geometric` for many ellipses at once.
+
+    The same estimator (orthogonal distances, IRLS robust loss, MAD outlier rounds), but every
+    Levenberg-Marquardt step treats all ellipses together: the points are concatenated, the
+    5x5 normal equations are summed per ellipse with ``np.add.reduceat`` and solved as one
+    batch, and each ellipse keeps its own damping and stops on its own. Detection fits dozens
+    of small ellipses, where one fit at a time spends its time in Python overhead.
+
+    Parameters
+    ----------
+    point_sets : per ellipse, (K_i, 2) points, K_i >= 5
+    initial : per ellipse, an initial conic; the direct fit if None
+    weights : per ellipse, (K_i,) relative inverse variances (each set normalised to mean 1)
+
+    Returns
+    -------
+    per ellipse, an :class:`EllipseFit`, or None where the fit failed (too few points, no
+    ellipse).
+    """
+    m = len(point_sets)
+    out: list[EllipseFit | None] = [None] * m
+    pts, p0, wts, owner = [], [], [], []
+    for k, P in enumerate(point_sets):
+        P = np.asarray(P, dtype=float).reshape(-1, 2)
+        try:
+            C = fit_ellipse_direct(P) if initial is None or initial[k] is None else \
+                normalize_conic(initial[k])
+            p0.append(_ellipse_params(C))
+        except (InputError, np.linalg.LinAlgError, ValueError):
+            continue
+        w = np.ones(len(P)) if weights is None or weights[k] is None else \
+            np.asarray(weights[k], dtype=float).reshape(-1)
+        if len(w) != len(P) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise InputError("ellipse-fit weights must be finite, non-negative, not all zero")
+        pts.append(P)
+        wts.append(w / w.mean())
+        owner.append(k)
+    if not owner:
+        return out
+    sizes = np.array([len(P) for P in pts])
+    seg = np.repeat(np.arange(len(pts)), sizes)
+    X = np.vstack(pts)
+    prior = np.concatenate(wts)
+    params = np.array(p0)
+    inl = np.ones(len(X), bool)
+    alive = np.ones(len(pts), bool)
+
+    todo = np.ones(len(pts), bool)
+    for _ in range(max_rounds):
+        params = _batched_lm(params, X, seg, prior * inl, loss, f_scale, step_tol, max_iter,
+                             active=todo)
+        params[:, 2:4] = np.abs(params[:, 2:4])
+        if outlier_sigma is None:
+            break
+        r = np.sqrt(prior) * ellipse_foot_points(params[seg], X)[2]
+        todo = np.zeros(len(pts), bool)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        for e in range(len(pts)):
+            sl = slice(starts[e], starts[e] + sizes[e])
+            ri, ii = r[sl], inl[sl]
+            if ii.sum() < 5:
+                alive[e] = False
+                continue
+            spread = 1.4826 * np.median(np.abs(ri[ii] - np.median(ri[ii])))
+            new = np.abs(ri) <= outlier_sigma * max(spread, 1e-12)
+            if new.sum() < 5:
+                alive[e] = False
+                continue
+            if not np.array_equal(new, ii):
+                inl[sl] = new
+                todo[e] = True
+        if not todo.any():
+            break
+    r_all = ellipse_foot_points(params[seg], X)[2]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    for e, k in enumerate(owner):
+        sl = slice(starts[e], starts[e] + sizes[e])
+        if not alive[e] or not np.all(np.isfinite(params[e])) or min(params[e][2:4]) <= 0:
+            continue
+        ri, ii = r_all[sl], inl[sl].copy()
+        out[k] = EllipseFit(_params_conic(params[e]), float(np.sqrt(np.mean(ri[ii] ** 2))),
+                            ii, ri)
+    return out
+
+
+def _batched_lm(params, X, seg, prior, loss, f_scale, step_tol, max_iter, active=None):
+    """Levenberg-Marquardt over many independent ellipses (see fit_ellipses_geometric).
+
+    Each iteration works on the points of the ellipses still active only, so the few slow
+    ones do not make the converged ones pay.
+    """
+    params = params.copy()
+    n = len(params)
+    sq = np.sqrt(prior)
+    lam = np.full(n, 1e-4)
+    r, J, T = _foot_residual_jacobian(params[seg], X)
+    w = prior * _loss_weights(sq * r, loss, f_scale)
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(seg)) + 1])
+    cost = np.add.reduceat(w * r * r, starts)
+    active = np.ones(n, bool) if active is None else active.copy()
+    eye = np.eye(5)
+    for _ in range(max_iter):
+        act = np.flatnonzero(active)
+        if len(act) == 0:
+            break
+        idx = np.flatnonzero(active[seg])
+        sg = seg[idx]
+        st = np.concatenate([[0], np.flatnonzero(np.diff(sg)) + 1])
+        Ja, ra, wa = J[idx], r[idx], w[idx]
+        JW = Ja * wa[:, None]
+        A = np.add.reduceat(JW[:, :, None] * Ja[:, None, :], st)
+        g = np.add.reduceat(JW * ra[:, None], st)
+        D = np.einsum("kii->ki", A)[:, :, None] * eye + 1e-12 * eye
+        try:
+            step = -np.linalg.solve(A + lam[act, None, None] * D, g[:, :, None])[..., 0]
+        except np.linalg.LinAlgError:
+            lam[act] *= 10.0
+            active &= lam < 1e8
+            continue
+        trial = params[act] + step
+        pos = np.searchsorted(act, sg)  # each active point's row in act
+        r_new, J_new, T_new = _foot_residual_jacobian(trial[pos], X[idx], T[idx])
+        cost_new = np.add.reduceat(wa * r_new * r_new, st)
+        ok = np.isfinite(cost_new) & (cost_new <= cost[act])
+        okp = ok[pos]
+        params[act[ok]] = trial[ok]
+        r[idx[okp]] = r_new[okp]
+        J[idx[okp]] = J_new[okp]
+        T[idx[okp]] = T_new[okp]
+        w[idx[okp]] = prior[idx[okp]] * _loss_weights(sq[idx[okp]] * r_new[okp], loss, f_scale)
+        drop = cost[act] - cost_new
+        new_cost = np.add.reduceat(w[idx] * r[idx] ** 2, st)
+        lam[act] = np.where(ok, np.maximum(lam[act] / 10.0, 1e-9), lam[act] * 10.0)
+        cost[act] = np.where(ok, new_cost, cost[act])
+        small = np.abs(step).max(axis=1) < step_tol
+        done = ok & (small | (drop <= 1e-12 * np.maximum(new_cost, 1e-300)))
+        active[act[done]] = False
+        active &= lam < 1e8  # no descent left
+    return params
 
 
 # ---------------------------------------------------------------------- intersections

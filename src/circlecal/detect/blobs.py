@@ -38,8 +38,12 @@ class Blob:
 
 
 def noise_sigma(img: np.ndarray) -> float:
-    """Robust noise estimate: MAD of the difference of neighbouring pixels / sqrt(2)."""
-    d = np.diff(img.astype(np.float64), axis=1).ravel()
+    """Robust noise estimate: MAD of the difference of neighbouring pixels / sqrt(2).
+
+    Every fourth row is enough for a robust scale (a quarter of a million differences on a
+    megapixel image) and a quarter of the cost.
+    """
+    d = np.diff(img[::4].astype(np.float64), axis=1).ravel()
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
@@ -65,7 +69,8 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     win = cfg.window or max(15, (min(H, W) // 8) | 1)
     win |= 1
     local = cv2.boxFilter(f, -1, (win, win), borderType=cv2.BORDER_REFLECT)
-    spread = float(np.percentile(f, 99) - np.percentile(f, 1))
+    sub = f[::4, ::4]  # the grey range needs no full-resolution percentile
+    spread = float(np.percentile(sub, 99) - np.percentile(sub, 1))
     margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
     mask = (f < local - margin).astype(np.uint8)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)

@@ -165,23 +165,16 @@ def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
     nb = bins or int(np.clip(round(np.pi * (a + b)), 16, 1440))
     bin_id = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb).astype(int) % nb
 
-    def per_bin(w):
-        d0 = d + w * z
-        sw = np.bincount(bin_id, info, nb)
-        m = np.bincount(bin_id, info * d0, nb) / np.where(sw > 0, sw, 1)
-        var = np.bincount(bin_id, info * (d0 - m[bin_id]) ** 2, nb).sum() / info.sum()
-        return var, d0, sw
-
-    widths = np.linspace(0.3, 3.0, 28)
-    costs = np.array([per_bin(w)[0] for w in widths])
-    k = int(np.argmin(costs))
-    w = widths[k]
-    if 0 < k < len(widths) - 1:  # parabolic refinement
-        c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
-        den = c0 - 2 * c1 + c2
-        if den > 0:
-            w += 0.5 * (c0 - c2) / den * (widths[1] - widths[0])
-    _, d0, sw = per_bin(w)
+    # The within-bin weighted variance of d0 = d + w z is a quadratic in w,
+    # S_dd + 2 w S_dz + w^2 S_zz (within-bin covariances), so the width that makes the
+    # estimates agree best is -S_dz / S_zz in closed form.
+    sw = np.bincount(bin_id, info, nb)
+    inv = 1.0 / np.where(sw > 0, sw, 1)
+    dc = d - (np.bincount(bin_id, info * d, nb) * inv)[bin_id]
+    zc = z - (np.bincount(bin_id, info * z, nb) * inv)[bin_id]
+    s_zz = float(np.sum(info * zc * zc))
+    w = float(np.clip(-np.sum(info * dc * zc) / s_zz, 0.3, 3.0)) if s_zz > 0 else 1.0
+    d0 = d + w * z
     # each estimate as a point: the pixel moved along its normal onto the edge
     ca, sa = np.cos(angle), np.sin(angle)
     n_img = np.stack([ca * normal_local[:, 0] - sa * normal_local[:, 1],

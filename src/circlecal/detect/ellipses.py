@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..conics import conic_to_ellipse, fit_ellipse_direct, fit_ellipse_geometric
+from ..conics import conic_to_ellipse, fit_ellipses_geometric, is_ellipse
 from ..errors import InputError
 from .blobs import BlobConfig, find_blobs
 from .edges import crossing_points, edge_points
@@ -57,60 +57,90 @@ class DetectedEllipse:
     contrast: float
 
 
-def _fit(e, cfg: EllipseConfig, final: bool = True):
-    """Robust orthogonal fit of edge points, or None.
+def _fit_all(edge_sets, cfg: EllipseConfig, final: bool) -> list:
+    """Robust orthogonal fits of many edge-point sets in one batch (None where one fails).
 
     Intermediate fits only place the next band of pixels, so they stop at 1e-3 px.
     """
-    if e is None or len(e.points) < cfg.min_edge_points:
-        return None
+    use = [k for k, e in enumerate(edge_sets)
+           if e is not None and len(e.points) >= cfg.min_edge_points]
+    out = [None] * len(edge_sets)
+    if not use:
+        return out
     try:
-        fit = fit_ellipse_geometric(e.points, fit_ellipse_direct(e.points), loss="soft_l1",
-                                    f_scale=0.1, outlier_sigma=cfg.outlier_sigma,
-                                    step_tol=1e-9 if final else 1e-3, weights=e.weights)
-        conic_to_ellipse(fit.conic)
+        fits = fit_ellipses_geometric([edge_sets[k].points for k in use],
+                                      weights=[edge_sets[k].weights for k in use],
+                                      loss="soft_l1", f_scale=0.1,
+                                      outlier_sigma=cfg.outlier_sigma,
+                                      step_tol=1e-9 if final else 1e-3)
     except (InputError, np.linalg.LinAlgError, ValueError):
-        return None
-    return fit
+        return out
+    for k, f in zip(use, fits):
+        if f is not None and is_ellipse(f.conic):
+            out[k] = f
+    return out
+
+
+def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
+                    config: EllipseConfig | None = None) -> list[DetectedEllipse | None]:
+    """Refine many ellipses from initial guesses (centre, semi-axes, angle), all at once.
+
+    Each round extracts edge points around every pending ellipse and fits them in one batch;
+    where the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels),
+    mid-level crossings are tried as well and the better fit is kept. An ellipse whose fit
+    moved by less than 0.03 px is final: an edge point depends on the ellipse only through its
+    normal and its angular bin, so its points would not change. Returns None where an ellipse
+    does not hold up.
+    """
+    cfg = config or EllipseConfig()
+    n = len(initial)
+    ell = [(np.asarray(c, float), np.asarray(a, float), float(t)) for c, a, t in initial]
+    band = [4.0] * n
+    result: list[DetectedEllipse | None] = [None] * n
+    done_edges: dict[int, object] = {}
+    pending = list(range(n))
+    for it in range(cfg.iterations):
+        if not pending:
+            break
+        edges = [edge_points(img, *ell[k], dark=dark, band=band[k]) for k in pending]
+        fits = _fit_all(edges, cfg, final=False)
+        poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
+        if poor:
+            cross = [crossing_points(img, *ell[pending[i]]) for i in poor]
+            cfits = _fit_all(cross, cfg, final=False)
+            for i, e, f in zip(poor, cross, cfits):
+                if f is not None and (fits[i] is None or f.rms < fits[i].rms):
+                    edges[i], fits[i] = e, f
+        still = []
+        for k, e, f in zip(pending, edges, fits):
+            if f is None:
+                continue
+            c, ax, ang = conic_to_ellipse(f.conic)
+            moved = np.linalg.norm(c - ell[k][0]) + np.abs(ax - ell[k][1]).max()
+            ell[k] = (c, ax, ang)
+            band[k] = max(3.0, 3.0 * e.width + 1.5)
+            if moved < 0.03 or it == cfg.iterations - 1:
+                done_edges[k] = e
+            else:
+                still.append(k)
+        pending = still
+    keys = list(done_edges)
+    finals = _fit_all([done_edges[k] for k in keys], cfg, final=True)
+    for k, f in zip(keys, finals):
+        if f is None or f.rms > cfg.max_fit_rms:
+            continue
+        e = done_edges[k]
+        c, ax, ang = conic_to_ellipse(f.conic)
+        w = e.weights[f.inliers]
+        result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),
+                                    f.rms, e.width, e.contrast)
+    return result
 
 
 def refine_ellipse(img: np.ndarray, center, axes, angle: float, dark: bool = True,
                    config: EllipseConfig | None = None) -> DetectedEllipse | None:
     """Refine one ellipse from an initial guess; None if it does not hold up as an ellipse."""
-    cfg = config or EllipseConfig()
-    band = 4.0
-    ell = (np.asarray(center, float), np.asarray(axes, float), float(angle))
-    result = None
-    for it in range(cfg.iterations):
-        candidates = [edge_points(img, ell[0], ell[1], ell[2], dark=dark, band=band)]
-        fits = [_fit(candidates[0], cfg, final=False)]
-        if fits[0] is None or fits[0].rms > POOR_FIT_RMS:
-            # a sharp, aliased edge has few pixels in transition: try mid-level crossings
-            candidates.append(crossing_points(img, ell[0], ell[1], ell[2]))
-            fits.append(_fit(candidates[1], cfg, final=False))
-        scored = [(f.rms, k) for k, f in enumerate(fits) if f is not None]
-        if not scored:
-            return None
-        k = min(scored)[1]
-        e, fit = candidates[k], fits[k]
-        c, ax, ang = conic_to_ellipse(fit.conic)
-        moved = np.linalg.norm(c - ell[0]) + np.abs(ax - ell[1]).max()
-        ell = (c, ax, ang)
-        band = max(3.0, 3.0 * e.width + 1.5)
-        # an edge point depends on the ellipse only through its normal and its bin, so once the
-        # ellipse stops moving by more than a few hundredths of a pixel the points are final
-        if moved < 0.03 or it == cfg.iterations - 1:
-            fit = _fit(e, cfg, final=True)
-            if fit is None:
-                return None
-            c, ax, ang = conic_to_ellipse(fit.conic)
-            w = e.weights[fit.inliers]
-            result = DetectedEllipse(fit.conic, c, ax, ang, e.points[fit.inliers], w / w.mean(),
-                                     fit.rms, e.width, e.contrast)
-            break
-    if result is None or result.fit_rms > cfg.max_fit_rms:
-        return None
-    return result
+    return refine_ellipses(img, [(center, axes, angle)], dark, config)[0]
 
 
 def detect_ellipses(img: np.ndarray, dark: bool = True,
@@ -126,13 +156,14 @@ def detect_ellipses(img: np.ndarray, dark: bool = True,
         raise InputError("detection needs a single-channel image")
     cfg = config or EllipseConfig()
     H, W = img.shape
+    blobs = find_blobs(img, dark, cfg.blobs)
+    refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], dark, cfg)
     out = []
-    for blob in find_blobs(img, dark, cfg.blobs):
-        e = refine_ellipse(img, blob.center, blob.axes, blob.angle, dark, cfg)
+    m = cfg.blobs.border
+    for e in refined:
         if e is None:
             continue
         pts = e.edge_points
-        m = cfg.blobs.border
         if pts[:, 0].min() < m or pts[:, 1].min() < m or pts[:, 0].max() > W - 1 - m or \
                 pts[:, 1].max() > H - 1 - m:
             continue
