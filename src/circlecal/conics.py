@@ -345,52 +345,6 @@ def _loss_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
     raise ValueError(f"unknown loss {loss!r}")
 
 
-def _robust_lm(residual_jac, p, q, loss: str, f_scale: float, max_iter: int = 50,
-               step_tol: float = 1e-9, weights: np.ndarray | None = None) -> np.ndarray:
-    """Levenberg-Marquardt with IRLS weights for a small dense problem.
-
-    Hand-written rather than ``scipy.optimize.least_squares`` because detection fits hundreds of
-    small ellipses, where scipy's per-call overhead dominates. ``residual_jac(p, q)`` returns the
-    residuals and their Jacobian from one evaluation; the iteration stops once the step is below
-    ``step_tol`` (units of p) or the cost stops falling. ``weights`` are per-residual inverse
-    variances (relative); the robust loss acts on the standardised residuals.
-    """
-    p = np.array(p, dtype=float)
-    prior = np.ones(len(q)) if weights is None else np.asarray(weights, float)
-    sq = np.sqrt(prior)
-    lam = 1e-4
-    r, J = residual_jac(p, q)
-    w = prior * _loss_weights(sq * r, loss, f_scale)
-    cost = float(np.sum(w * r * r))
-    for _ in range(max_iter):
-        JW = J * w[:, None]
-        A = JW.T @ J
-        g = JW.T @ r
-        D = np.diag(np.diag(A) + 1e-12)
-        for _ in range(12):
-            try:
-                step = -np.linalg.solve(A + lam * D, g)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            p_new = p + step
-            r_new, J_new = residual_jac(p_new, q)
-            cost_new = float(np.sum(w * r_new * r_new))
-            if np.isfinite(cost_new) and cost_new <= cost:
-                break
-            lam *= 10.0
-        else:
-            return p
-        p, r, J = p_new, r_new, J_new
-        lam = max(lam / 10.0, 1e-9)
-        w = prior * _loss_weights(sq * r, loss, f_scale)
-        drop = cost - cost_new
-        cost = float(np.sum(w * r * r))
-        if np.max(np.abs(step)) < step_tol or drop <= 1e-14 * max(cost, 1e-300):
-            break
-    return p
-
-
 @dataclass(frozen=True)
 class EllipseFit:
     """Result of a geometric ellipse fit.
@@ -414,7 +368,8 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
                           outlier_sigma: float | None = None, max_rounds: int = 3,
                           step_tol: float = 1e-9, weights: np.ndarray | None = None
                           ) -> EllipseFit:
-    """Orthogonal-distance ellipse fit (Gauss-Newton / Levenberg-Marquardt).
+    """Orthogonal-distance ellipse fit (Levenberg-Marquardt; one-set form of
+    :func:`fit_ellipses_geometric`).
 
     The residual of a point is its signed distance to the ellipse along the normal at its
     foot point. By the envelope theorem its derivative w.r.t. a parameter is
@@ -435,48 +390,11 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     C = fit_ellipse_direct(pts) if C0 is None else normalize_conic(C0)
-    p0 = _ellipse_params(C)
-    inl = np.ones(len(pts), dtype=bool)
-
-    def residual(p, q):
-        return ellipse_foot_points(p, q)[2]
-
-    def residual_jac(p, q):
-        ang = p[4]
-        t, loc, d, n = ellipse_foot_points(p, q)
-        c, s = np.cos(ang), np.sin(ang)
-        J = np.empty((len(q), 5))
-        J[:, 0] = n[:, 0] * (-c) + n[:, 1] * s
-        J[:, 1] = n[:, 0] * (-s) + n[:, 1] * (-c)
-        J[:, 2] = -n[:, 0] * np.cos(t)
-        J[:, 3] = -n[:, 1] * np.sin(t)
-        J[:, 4] = n[:, 0] * loc[:, 1] - n[:, 1] * loc[:, 0]
-        return d, J
-
-    wts = np.ones(len(pts)) if weights is None else np.asarray(weights, float).reshape(-1)
-    if len(wts) != len(pts) or not np.all(np.isfinite(wts)) or np.any(wts < 0) or \
-            wts.sum() <= 0:
-        raise InputError("ellipse-fit weights must be finite, non-negative and not all zero")
-    wts = wts / wts.mean()
-    sq = np.sqrt(wts)
-    p = p0
-    for _ in range(max_rounds):
-        q = pts[inl]
-        if len(q) < 5:
-            raise InputError("too few inlier points for an ellipse fit")
-        p = _robust_lm(residual_jac, p, q, loss, f_scale, step_tol=step_tol, weights=wts[inl])
-        p[2:4] = np.abs(p[2:4])
-        if outlier_sigma is None:
-            break
-        r_all = sq * residual(p, pts)
-        spread = 1.4826 * np.median(np.abs(r_all[inl] - np.median(r_all[inl])))
-        new_inl = np.abs(r_all) <= outlier_sigma * max(spread, 1e-12)
-        if np.array_equal(new_inl, inl):
-            break
-        inl = new_inl
-    r_all = residual(p, pts)
-    rms = float(np.sqrt(np.mean(r_all[inl] ** 2)))
-    return EllipseFit(_params_conic(p), rms, inl, r_all)
+    fit = fit_ellipses_geometric([pts], [C], None if weights is None else [weights], loss,
+                                 f_scale, outlier_sigma, max_rounds, step_tol)[0]
+    if fit is None:
+        raise InputError("too few inlier points for an ellipse fit")
+    return fit
 
 
 def _foot_residual_jacobian(params: np.ndarray, points: np.ndarray, t0=None):
