@@ -7,6 +7,7 @@ exits non-zero, prints no traceback and leaves no partial output file.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -164,6 +165,131 @@ def cmd_demo(args) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+class _Progress:
+    """A one-line progress bar on stderr, only on a terminal and never with --quiet."""
+
+    def __init__(self, quiet: bool):
+        self.on = not quiet and sys.stderr.isatty()
+
+    def __call__(self, label: str, frac: float) -> None:
+        if self.on:
+            n = round(30 * min(max(frac, 0.0), 1.0))
+            sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {label[:40]:<40}")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.on:
+            sys.stderr.write("\r" + " " * 75 + "\r")
+            sys.stderr.flush()
+
+
+def _names(text: str | None) -> tuple[str, ...]:
+    return tuple(n.strip() for n in text.split(",") if n.strip()) if text else ()
+
+
+def cmd_calibrate(args) -> int:
+    from .calibrate.mono import (
+        CalibrationOptions,
+        CalibrationView,
+        calibrate,
+        holdout,
+        pixel_grid,
+        projection_uncertainty,
+    )
+    from .detect.pipeline import detect_target
+    from .exports import calibration_document, format_for, opencv_yaml, ros_camera_info
+    from .io import json_dumps, read_image, write_files
+    from .targets import load_target
+
+    fmt = format_for(args.output, args.format)
+    target = load_target(args.target)
+    pp = _floats(args.principal_point, 2, "--principal-point") if args.principal_point \
+        else None
+    if args.focal is not None and not (np.isfinite(args.focal) and args.focal > 0):
+        raise InputError("--focal must be a positive number of pixels")
+    options = CalibrationOptions(
+        model=args.model, fix=_names(args.fix), free_skew=args.free_skew,
+        tie_fxfy=args.fx_equals_fy, focal=args.focal, principal_point=pp,
+        centers=args.centers, loss=args.loss, f_scale=args.f_scale,
+        outlier_sigma=None if args.keep_outliers else args.outlier_sigma,
+        global_search=args.global_search)
+    options.free_names()  # validate before the slow part
+    progress = _Progress(args.quiet)
+    views, size, skipped = [], None, []
+    t0 = time.perf_counter()
+    try:
+        for k, path in enumerate(args.images):
+            progress(f"detecting {Path(path).name}", k / max(len(args.images), 1))
+            img = read_image(path)
+            if size is None:
+                size = (img.shape[1], img.shape[0])
+            elif size != (img.shape[1], img.shape[0]):
+                raise InputError(f"{path} is {img.shape[1]}x{img.shape[0]} but the first image "
+                                 f"is {size[0]}x{size[1]}; one camera, one image size")
+            try:
+                det = detect_target(img, target, "exact")
+            except InputError as exc:
+                if not args.skip_missing:
+                    raise InputError(f"{path}: {exc} (--skip-missing skips such images)") \
+                        from None
+                skipped.append(Path(path).name)
+                continue
+            views.append(CalibrationView.from_detection(Path(path).name, det, target))
+        if not views:
+            raise InputError("no image shows the target")
+        cal = calibrate(views, size[0], size[1], options,
+                        lambda label, f: progress(label, 0.5 + 0.5 * f))
+        left_out, diff = [], None
+        if args.holdout:
+            progress("leave-out refit", 0.95)
+            left_out, diff = holdout(views, size[0], size[1], args.holdout, options, cal)
+    finally:
+        progress.close()
+    seconds = time.perf_counter() - t0
+    probe = np.vstack([[(size[0] - 1) / 2, (size[1] - 1) / 2], pixel_grid(*size, 3, 3)])
+    unc = projection_uncertainty(cal, probe)
+    extra = {"projection_std_px": {"pixels": probe.tolist(), "std_px": unc.tolist()},
+             "skipped": skipped}
+    if diff is not None:
+        extra["holdout"] = {"left_out": left_out, "rms_px": float(np.sqrt(np.nanmean(diff**2))),
+                            "max_px": float(np.nanmax(diff))}
+    doc = calibration_document(cal, [v.name for v in views], target.name, options, extra)
+    if fmt == "json":
+        content = json_dumps(doc)
+    elif fmt == "opencv":
+        content = opencv_yaml(cal.camera, cal.rms_px)
+    else:
+        content = ros_camera_info(cal.camera, Path(args.output).stem)
+    write_files({args.output: content})
+    c = cal.camera
+    print(f"calibrated {c.model} from {len(views)} views ({sum(len(i) for i in cal.ids)} "
+          f"centres) in {seconds:.1f} s; RMS {cal.rms_px:.4f} px; "
+          f"initialisation: {cal.init}; {cal.rounds} bias-free rounds")
+    for name, value in zip(("fx", "fy", "cx", "cy", "skew"), c.intrinsics[:5]):
+        sd = cal.std.get(name)
+        print(f"  {name:>4} = {value:12.4f}" + (f" +- {sd:.4f}" if sd is not None else
+                                                "   (fixed)"))
+    for name, value in zip(("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"), c.dist):
+        sd = cal.std.get(name)
+        if sd is not None or value != 0:
+            print(f"  {name:>4} = {value:12.6f}" + (f" +- {sd:.6f}" if sd is not None else
+                                                    "   (fixed)"))
+    print("  per-view RMS px: " + ", ".join(f"{v}={r:.4f}" for v, r in
+                                            zip(cal.views, cal.view_rms())))
+    print(f"  projection 1-sigma at the centre {unc[0]:.4f} px, worst corner "
+          f"{np.nanmax(unc[1:]):.4f} px")
+    if cal.dropped:
+        print("  outliers dropped: " + ", ".join(f"{i}:{c_}({e:.2f} px)"
+                                                 for i, c_, e in cal.dropped))
+    if skipped:
+        print("  skipped (no target): " + ", ".join(skipped))
+    if diff is not None:
+        print(f"  leave-{args.holdout}-out ({', '.join(left_out)}): model difference RMS "
+              f"{extra['holdout']['rms_px']:.4f} px, max {extra['holdout']['max_px']:.4f} px")
+    print(f"wrote {args.output} ({fmt})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="circlecal",
                 description="Bias-free camera calibration and binocular positioning from "
@@ -221,6 +347,42 @@ def build_parser() -> argparse.ArgumentParser:
     dt.add_argument("--json", action="store_true", help="print one JSON document")
     dt.set_defaults(func=cmd_detect)
 
+    c = sub.add_parser("calibrate", help="calibrate one camera from images of the target",
+                       description="Calibrate one camera: detect the target in every image, "
+                                   "initialise by Zhang's closed form, and bundle-adjust with "
+                                   "bias-free circle observations (recomputed from the edge "
+                                   "points under the current model each round).")
+    c.add_argument("images", nargs="+", help="input images (one camera, one size)")
+    c.add_argument("--target", required=True, help="built-in name or target file")
+    c.add_argument("-o", "--output", required=True,
+                   help="CAMERA.json (circlecal.camera/1), or .yaml (OpenCV)")
+    c.add_argument("--format", choices=("json", "opencv", "ros"),
+                   help="output format (default: by extension); ros = camera_info YAML")
+    c.add_argument("--model", default="brown5", choices=("pinhole", "radial2", "brown5",
+                                                         "rational8"), help="lens model")
+    c.add_argument("--fix", help="comma-separated parameters to hold, e.g. k3,p1,p2 "
+                                 "(names: fx fy cx cy skew k1..k6)")
+    c.add_argument("--free-skew", action="store_true", help="estimate the skew too")
+    c.add_argument("--fx-equals-fy", action="store_true", help="one focal length")
+    c.add_argument("--focal", type=float, help="known focal length, px (fixed)")
+    c.add_argument("--principal-point", help="known principal point X,Y, px (fixed)")
+    c.add_argument("--centers", default="exact", choices=("exact", "conic-center"),
+                   help="circle observations: exact (bias-free, default) or conic-center")
+    c.add_argument("--loss", default="linear", choices=("linear", "soft_l1", "huber", "cauchy"),
+                   help="robust loss of the adjustment")
+    c.add_argument("--f-scale", type=float, default=1.0, help="robust loss scale, px")
+    c.add_argument("--outlier-sigma", type=float, default=5.0,
+                   help="drop centres beyond this many robust sigmas (default 5)")
+    c.add_argument("--keep-outliers", action="store_true", help="drop nothing")
+    c.add_argument("--holdout", type=int, default=0,
+                   help="also refit without K random views and report the model difference")
+    c.add_argument("--global", dest="global_search", action="store_true",
+                   help="initialise by differential evolution instead of the closed form")
+    c.add_argument("--skip-missing", action="store_true",
+                   help="skip images without the target instead of failing")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=cmd_calibrate)
+
     d = sub.add_parser("demo", help="solve the origin problem (CUMCM 2008 A) on a rendered "
                                     "scene", description="Render the origin problem's scene "
                                                          "and print its ground truth.")
@@ -247,6 +409,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("circlecal: error: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (e.g. `| head`): not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
+        except OSError:
+            pass
+        return 141
     except MemoryError:
         print("circlecal: error: out of memory (is the input too large?)", file=sys.stderr)
         return EXIT_INPUT

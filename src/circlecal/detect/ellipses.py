@@ -159,7 +159,9 @@ def detect_ellipses(img: np.ndarray, dark: bool = True,
     blobs = find_blobs(img, dark, cfg.blobs)
     refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], dark, cfg)
     out = []
-    m = cfg.blobs.border
+    # the blob stage already refused blobs within `border` px of the edge; here an ellipse is
+    # refused only if its sub-pixel edge reaches the outermost pixel, whose blur tail is cut
+    m = 1.0
     for e in refined:
         if e is None:
             continue

@@ -136,8 +136,8 @@ def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
 
 def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
     """Image position of lattice point q from the assigned points near it (local affine)."""
-    near = [(p, xy) for p, xy in assigned.items()
-            if abs(p[0] - q[0]) <= 2 and abs(p[1] - q[1]) <= 2]
+    near = [((q[0] + da, q[1] + db), assigned[(q[0] + da, q[1] + db)])
+            for da in range(-2, 3) for db in range(-2, 3) if (q[0] + da, q[1] + db) in assigned]
     if len(near) >= 4:
         P = np.array([p for p, _ in near], float)
         X = np.array([xy for _, xy in near])
@@ -186,7 +186,8 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 q = (p[0] + int(off[0]), p[1] + int(off[1]))
                 if q in index:
                     continue
-                support = sum(1 for r in index if abs(r[0] - q[0]) <= 2 and abs(r[1] - q[1]) <= 2)
+                support = sum((q[0] + da, q[1] + db) in index
+                              for da in range(-2, 3) for db in range(-2, 3))
                 if tried.get(q, -1) >= support:
                     continue  # nothing new to predict it from
                 tried[q] = support
@@ -219,18 +220,28 @@ class Placement:
 
 
 def _fits(lattice: Lattice, grown: dict) -> list[Placement]:
-    """Every rotation and shift putting all grown points onto target circles."""
-    where = {tuple(c): n for n, c in enumerate(lattice.coords)}
+    """Every rotation and shift putting all grown points onto target circles.
+
+    The target's coordinates are rasterised into an occupancy array, so each candidate shift is
+    one vectorised lookup; only shifts that keep the grown points' bounding box inside the
+    target's are tried.
+    """
+    tc = lattice.coords
+    lo, hi = tc.min(axis=0), tc.max(axis=0)
+    occupancy = np.full(tuple(hi - lo + 1), -1, dtype=int)
+    occupancy[tuple((tc - lo).T)] = np.arange(len(tc))
     pts = np.array(list(grown.keys()))
     ell = list(grown.values())
     out = []
     for g in lattice.rotations:
         rot = pts @ g.T
-        for shift in {tuple(c - rot[0]) for c in lattice.coords}:
-            moved = rot + np.array(shift)
-            hit = [where.get(tuple(m)) for m in moved]
-            if all(h is not None for h in hit):
-                out.append(Placement(g, np.array(shift), dict(zip(hit, ell))))
+        rlo, rhi = rot.min(axis=0), rot.max(axis=0)
+        for sa in range(lo[0] - rlo[0], hi[0] - rhi[0] + 1):
+            for sb in range(lo[1] - rlo[1], hi[1] - rhi[1] + 1):
+                idx = occupancy[rot[:, 0] + sa - lo[0], rot[:, 1] + sb - lo[1]]
+                if np.all(idx >= 0):
+                    out.append(Placement(g, np.array([sa, sb]),
+                                         dict(zip(idx.tolist(), ell))))
     return out
 
 

@@ -37,13 +37,14 @@ def all_visible(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarra
 
 def random_view(target: Target, camera: CameraModel, distance: float, tilt_deg: float,
                 rng: np.random.Generator, max_roll_deg: float = 30.0,
-                max_pan_deg: float = 10.0, tries: int = 200) -> tuple[np.ndarray, np.ndarray]:
+                max_pan_deg: float = 10.0, tries: int = 200,
+                tilt_axis_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A pose at ``distance`` mm (to the target's centre) and ``tilt_deg`` with the whole target
     in view.
 
-    The tilt axis is uniform in [0, 360) degrees, the roll uniform in +-``max_roll_deg``; the
-    camera then turns by up to ``max_pan_deg`` about its own x and y axes. Pan and roll shrink
-    when the target would not fit.
+    The tilt axis is ``tilt_axis_deg``, or uniform in [0, 360) degrees; the roll uniform in
+    +-``max_roll_deg``; the camera then turns by up to ``max_pan_deg`` about its own x and y
+    axes. Pan and roll shrink when the target would not fit.
 
     Raises
     ------
@@ -52,7 +53,7 @@ def random_view(target: Target, camera: CameraModel, distance: float, tilt_deg: 
     centre = target.centers.mean(axis=0)
     for k in range(tries):
         shrink = 1.0 - k / tries
-        axis = rng.uniform(0.0, 360.0)
+        axis = rng.uniform(0.0, 360.0) if tilt_axis_deg is None else tilt_axis_deg
         roll = rng.uniform(-max_roll_deg, max_roll_deg) * shrink
         R, t = look_at_pose(distance, tilt_deg, axis, roll, look_at=tuple(centre))
         pan = np.radians(rng.uniform(-max_pan_deg, max_pan_deg, 2) * shrink)
@@ -63,3 +64,52 @@ def random_view(target: Target, camera: CameraModel, distance: float, tilt_deg: 
             return R, t
     raise InputError(f"the target does not fit into the image at {distance} mm, "
                      f"tilt {tilt_deg} degrees")
+
+
+def calibration_views(target: Target, camera: CameraModel, count: int,
+                      distance_mm: tuple[float, float], tilt_deg: tuple[float, float],
+                      rng: np.random.Generator, max_roll_deg: float = 30.0,
+                      max_pan_deg: float = 12.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses for a calibration set: distances and tilts uniform in their ranges, tilt axes
+    spread evenly around the circle (so the views constrain every direction), the target fully
+    in view in each."""
+    out = []
+    axes = (np.arange(count) * 360.0 / count + rng.uniform(0, 360)) % 360
+    for k in range(count):
+        d = rng.uniform(*distance_mm)
+        tilt = rng.uniform(*tilt_deg)
+        for _ in range(50):
+            try:
+                R, t = random_view(target, camera, d, tilt, rng, max_roll_deg, max_pan_deg,
+                                   tries=60, tilt_axis_deg=axes[k])
+                break
+            except InputError:
+                d *= 1.05  # too close for the whole target: step back
+        else:
+            raise InputError(f"cannot fit the target into the image at {d:.0f} mm")
+        out.append((R, t))
+    return out
+
+
+def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
+                      per_circle: int = 90, noise_px: float = 0.0,
+                      rng: np.random.Generator | None = None) -> list[np.ndarray]:
+    """Points of every circle's exact image boundary (through the lens), in pixels.
+
+    The analytic counterpart of detected edge points, for tests and studies that need no
+    rendering: ``per_circle`` points evenly spaced around each circle on the target, projected
+    with the camera's full model, plus optional Gaussian noise (px).
+    """
+    from ..camera import project
+    from ..rotations import rotation_vector
+
+    ang = np.linspace(0, 2 * np.pi, per_circle, endpoint=False)
+    ring = np.column_stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)])
+    rvec = rotation_vector(R)
+    out = []
+    for c, r in zip(target.centers, target.radii):
+        pts = project(camera, np.array([c[0], c[1], 0.0]) + r * ring, rvec, t)
+        if noise_px > 0:
+            pts = pts + (rng or np.random.default_rng(0)).normal(0, noise_px, pts.shape)
+        out.append(pts)
+    return out

@@ -1,0 +1,176 @@
+"""Bundle adjustment of one camera over many views of a planar target.
+
+Unknowns: the camera's free intrinsics (any subset of :data:`~circlecal.camera.INTRINSIC_NAMES`,
+optionally with fy tied to fx) and every view's pose ``(rvec, tvec)``. Residuals: predicted
+minus observed pixels of every circle centre. The Jacobian is analytic (from
+:func:`~circlecal.camera.project`) and sparse: a dense block for the intrinsics, and per view
+a 6-column block touching only that view's rows; ``scipy.optimize.least_squares`` solves it
+with its trust-region method and LSMR.
+
+The covariance of the free parameters is ``s^2 (J^T J)^-1`` at the optimum with the residual
+variance ``s^2 = |r|^2 / (m - n)``: the standard first-order result for least squares with
+independent, equal pixel noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import least_squares
+
+from ..camera import INTRINSIC_NAMES, CameraModel, project
+from ..errors import InputError
+
+FX, FY = 0, 1
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """Result of :func:`bundle_adjust`.
+
+    Attributes
+    ----------
+    camera : the refined camera
+    rvecs, tvecs : (V, 3) each view's pose (radians, mm), ``X_cam = R(rvec) X + t``
+    residuals : list of (N_v, 2) predicted minus observed, px
+    rms_px : RMS over all residual vectors (sqrt of the mean squared length)
+    sigma_px : residual standard deviation per coordinate, |r| / sqrt(m - n)
+    free : tuple of the free intrinsic names (fy absent when tied to fx)
+    covariance : (n, n) of the free intrinsics then the poses (6 per view)
+    intrinsic_std : dict name -> standard deviation (free ones; fy too when tied)
+    """
+
+    camera: CameraModel
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    residuals: list[np.ndarray]
+    rms_px: float
+    sigma_px: float
+    free: tuple[str, ...]
+    covariance: np.ndarray
+    intrinsic_std: dict[str, float]
+
+    @property
+    def pose_std(self) -> np.ndarray:
+        """(V, 6) standard deviations of (rvec, tvec) per view (radians, mm)."""
+        n = len(self.free)
+        d = np.sqrt(np.clip(np.diag(self.covariance)[n:], 0, None))
+        return d.reshape(-1, 6)
+
+
+def _layout(free_names, tie_fxfy):
+    free = [INTRINSIC_NAMES.index(n) for n in free_names]
+    if tie_fxfy and FY in free:
+        free.remove(FY)
+    return free
+
+
+def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
+                  object_points: list[np.ndarray], image_points: list[np.ndarray],
+                  free_names: tuple[str, ...], tie_fxfy: bool = False, loss: str = "linear",
+                  f_scale: float = 1.0, max_nfev: int | None = None) -> BundleResult:
+    """Refine the free intrinsics and all poses.
+
+    Parameters
+    ----------
+    camera : starting camera (also the values of the fixed intrinsics)
+    rvecs, tvecs : (V, 3) starting poses
+    object_points : per view (N_v, 3) target points, mm
+    image_points : per view (N_v, 2) observed pixels
+    free_names : intrinsic names to estimate
+    tie_fxfy : keep fy / fx at its starting ratio (fx = fy when they start equal)
+    loss, f_scale : robust loss of ``least_squares`` (scale in px)
+
+    Returns
+    -------
+    :class:`BundleResult`
+    """
+    V = len(object_points)
+    if V == 0 or V != len(image_points) or V != len(rvecs) or V != len(tvecs):
+        raise InputError("bundle adjustment needs one pose and one point set per view")
+    free = _layout(free_names, tie_fxfy)
+    ratio = camera.fy / camera.fx
+    ni = len(free)
+    counts = np.array([len(p) for p in object_points])
+    m = 2 * int(counts.sum())
+    n = ni + 6 * V
+    if m <= n:
+        raise InputError(f"the calibration is underdetermined: {m} residuals for {n} unknowns; "
+                         "add views or fix parameters")
+    base = camera.intrinsics.copy()
+    obs = [np.asarray(p, float) for p in image_points]
+    obj = [np.asarray(p, float) for p in object_points]
+    row0 = np.concatenate([[0], np.cumsum(2 * counts)])
+
+    def unpack(x):
+        intr = base.copy()
+        intr[free] = x[:ni]
+        if tie_fxfy:
+            intr[FY] = ratio * intr[FX]
+        cam = CameraModel.from_vector(intr, camera.width, camera.height, camera.model)
+        poses = x[ni:].reshape(V, 6)
+        return cam, poses
+
+    def fun(x):
+        try:
+            cam, poses = unpack(x)
+        except InputError:  # e.g. a negative focal length during a trial step
+            return np.full(m, 1e6)
+        out = np.empty(m)
+        for v in range(V):
+            pred = project(cam, obj[v], poses[v, :3], poses[v, 3:])
+            out[row0[v]:row0[v + 1]] = (pred - obs[v]).ravel()
+        return np.nan_to_num(out, nan=1e6)
+
+    # sparsity pattern: fixed, so the index arrays are built once
+    rows_i = np.repeat(np.arange(m), ni)
+    cols_i = np.tile(np.arange(ni), m)
+    rows_p = np.concatenate([np.repeat(np.arange(row0[v], row0[v + 1]), 6) for v in range(V)])
+    cols_p = np.concatenate([np.tile(ni + 6 * v + np.arange(6), 2 * counts[v])
+                             for v in range(V)])
+    rows, cols = np.concatenate([rows_i, rows_p]), np.concatenate([cols_i, cols_p])
+
+    def jac(x):
+        try:
+            cam, poses = unpack(x)
+        except InputError:
+            return sparse.csr_matrix((np.zeros(len(rows)), (rows, cols)), shape=(m, n))
+        Ji, Jp = [], []
+        for v in range(V):
+            _, J = project(cam, obj[v], poses[v, :3], poses[v, 3:], jacobians=True)
+            Jint = J["intrinsics"]
+            blk = Jint[:, :, free].copy()
+            if tie_fxfy and FX in free:
+                blk[:, :, free.index(FX)] += ratio * Jint[:, :, FY]
+            Ji.append(blk.reshape(2 * len(obj[v]), ni))
+            Jp.append(np.concatenate([J["rvec"], J["tvec"]], axis=2).reshape(-1, 6))
+        vals = np.concatenate([np.vstack(Ji).ravel(), np.concatenate([j.ravel() for j in Jp])])
+        return sparse.csr_matrix((np.nan_to_num(vals), (rows, cols)), shape=(m, n))
+
+    x0 = np.concatenate([base[free], np.column_stack([rvecs, tvecs]).ravel()])
+    sol = least_squares(fun, x0, jac=jac, method="trf", tr_solver="lsmr",
+                        tr_options={"atol": 1e-12, "btol": 1e-12}, x_scale="jac", loss=loss,
+                        f_scale=f_scale, xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                        max_nfev=max_nfev or 200)
+    cam, poses = unpack(sol.x)
+    r = fun(sol.x)
+    J = jac(sol.x).toarray()
+    JtJ = J.T @ J
+    sigma2 = float(r @ r) / (m - n)
+    try:
+        cov = np.linalg.inv(JtJ) * sigma2
+    except np.linalg.LinAlgError:
+        raise InputError("the calibration is degenerate: some parameters are not observable "
+                         "from these views; fix them or add views with other tilts") from None
+    if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
+        raise InputError("the calibration is degenerate: some parameters are not observable")
+    names = tuple(INTRINSIC_NAMES[i] for i in free)
+    std = {nm: float(np.sqrt(cov[k, k])) for k, nm in enumerate(names)}
+    if tie_fxfy and "fx" in std:
+        std["fy"] = ratio * std["fx"]
+    res = [r[row0[v]:row0[v + 1]].reshape(-1, 2) for v in range(V)]
+    rms = float(np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1))))
+    return BundleResult(cam, poses[:, :3].copy(), poses[:, 3:].copy(), res, rms,
+                        float(np.sqrt(sigma2)), names, cov, std)

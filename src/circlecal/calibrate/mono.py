@@ -1,0 +1,431 @@
+"""Single-camera calibration from detected circle targets: initialisation, bias-free bundle
+adjustment, outlier rejection, uncertainty and cross-validation.
+
+Pipeline (:func:`calibrate`):
+
+1. **Observations to start from**: per view, the pole-polar centres of the detected (distorted)
+   ellipses with the vanishing line of their own homography (no lens known yet), or the conic
+   centres when ``centers="conic-center"`` (the biased baseline, kept for comparison).
+2. **Initialisation**: per-view homographies, Zhang's closed form (or its constrained variants
+   for one or two views, see :mod:`.zhang`), or a known focal length; poses from the
+   homographies, refined per view.
+3. **Bundle adjustment** (:mod:`.bundle`) of the free intrinsics and all poses.
+4. **Bias-free rounds** (``centers="exact"``): the observations are recomputed from the edge
+   points under the current model and poses (:mod:`.observations`) and the bundle adjustment
+   repeated, until no observation moves by more than ``tol_px``.
+5. **Outliers**: centres whose residual exceeds ``outlier_sigma`` robust sigmas are dropped
+   (and reported), and the adjustment repeated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..camera import INTRINSIC_NAMES, MODELS, CameraModel, project, unproject
+from ..centers import pole_polar_centers
+from ..conics import conic_center
+from ..errors import InputError
+from ..homography import fit_homography, pose_from_homography
+from ..rotations import rotation_matrix, rotation_vector
+from .bundle import BundleResult, bundle_adjust
+from .observations import bias_free_centers
+from .pose import refine_pose
+from .zhang import initial_intrinsics
+
+CENTER_MODES = ("exact", "conic-center")
+#: Residuals below this (px) are never called outliers, whatever the robust sigma.
+MIN_OUTLIER_PX = 0.1
+
+
+@dataclass(frozen=True)
+class CalibrationView:
+    """What calibration needs from one image's detection.
+
+    Attributes
+    ----------
+    name : image name
+    ids : circle ids found
+    object_points : (N, 3) their target positions, mm (z = 0)
+    edge_points : per circle (K, 2) edge points, px
+    edge_weights : per circle (K,) relative inverse variances
+    conics : per circle the fitted image conic (distorted pixels)
+    """
+
+    name: str
+    ids: list[str]
+    object_points: np.ndarray
+    edge_points: list[np.ndarray]
+    edge_weights: list[np.ndarray]
+    conics: list[np.ndarray]
+
+    @classmethod
+    def from_detection(cls, name: str, det, target) -> CalibrationView:
+        idx = [target.index_of(i) for i in det.ids]
+        return cls(name, list(det.ids), target.points3d[idx],
+                   [e.edge_points for e in det.ellipses], [e.edge_weights for e in det.ellipses],
+                   [e.conic for e in det.ellipses])
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """Settings of :func:`calibrate`.
+
+    Attributes
+    ----------
+    model : lens model, one of :data:`~circlecal.camera.MODELS`
+    fix : intrinsic names held at their starting values (e.g. ``("k3", "skew")``)
+    free_skew : estimate the skew (fixed at 0 by default, as in every common tool)
+    tie_fxfy : estimate one focal length (fx = fy)
+    focal : known focal length (px): fixes fx and fy
+    principal_point : known (cx, cy): fixes them
+    centers : ``"exact"`` (bias-free rounds) or ``"conic-center"``
+    loss, f_scale : robust loss of the adjustment (scale in px)
+    outlier_sigma : drop centres beyond this many robust sigmas (None: keep all)
+    tol_px : bias-free rounds stop when no observation moves by more than this
+    max_rounds : most bias-free rounds
+    global_search : initialise fx, fy, cx, cy by differential evolution instead of the closed form
+    """
+
+    model: str = "brown5"
+    fix: tuple[str, ...] = ()
+    free_skew: bool = False
+    tie_fxfy: bool = False
+    focal: float | None = None
+    principal_point: tuple[float, float] | None = None
+    centers: str = "exact"
+    loss: str = "linear"
+    f_scale: float = 1.0
+    outlier_sigma: float | None = 5.0
+    tol_px: float = 1e-4
+    max_rounds: int = 8
+    global_search: bool = False
+
+    def free_names(self) -> tuple[str, ...]:
+        if self.model not in MODELS:
+            raise InputError(f"unknown model {self.model!r}; expected one of "
+                             + ", ".join(MODELS))
+        unknown = [n for n in self.fix if n not in INTRINSIC_NAMES]
+        if unknown:
+            raise InputError("unknown parameter(s) to fix: " + ", ".join(unknown)
+                             + "; names are " + ", ".join(INTRINSIC_NAMES))
+        names = ["fx", "fy", "cx", "cy"] + (["skew"] if self.free_skew else [])
+        names += list(MODELS[self.model])
+        fixed = set(self.fix)
+        if self.focal is not None:
+            fixed |= {"fx", "fy"}
+        if self.principal_point is not None:
+            fixed |= {"cx", "cy"}
+        return tuple(n for n in names if n not in fixed)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A calibrated camera with its diagnostics.
+
+    Attributes
+    ----------
+    camera : the model
+    views : names of the views used
+    rvecs, tvecs : (V, 3) poses (radians, mm)
+    residuals : per view (N_v, 2) predicted minus observed, px (inliers)
+    ids : per view the circle ids used (inliers)
+    dropped : list of (view name, circle id, residual px) removed as outliers
+    bundle : the final :class:`~circlecal.calibrate.bundle.BundleResult`
+    rounds : bias-free rounds run; moves_px: the largest observation change of each round
+    init : how the intrinsics were initialised
+    """
+
+    camera: CameraModel
+    views: list[str]
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    residuals: list[np.ndarray]
+    ids: list[list[str]]
+    dropped: list[tuple[str, str, float]]
+    bundle: BundleResult
+    rounds: int
+    moves_px: list[float] = field(default_factory=list)
+    init: str = ""
+
+    @property
+    def rms_px(self) -> float:
+        return self.bundle.rms_px
+
+    @property
+    def std(self) -> dict[str, float]:
+        return self.bundle.intrinsic_std
+
+    def view_rms(self) -> list[float]:
+        return [float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) for r in self.residuals]
+
+
+# ---------------------------------------------------------------------- initialisation
+def _start_centers(view: CalibrationView, mode: str) -> np.ndarray:
+    if mode == "conic-center" or len(view.conics) < 4:
+        return np.array([conic_center(C) for C in view.conics])
+    return pole_polar_centers(view.conics, view.object_points[:, :2])[1]
+
+
+def _poses_for(K: np.ndarray, camera: CameraModel, views, centers):
+    rvecs, tvecs = [], []
+    for v, c in zip(views, centers):
+        H = fit_homography(v.object_points[:, :2], c)
+        R, t = pose_from_homography(K, H)
+        est = refine_pose(camera, v.object_points, c, R, t)
+        rvecs.append(rotation_vector(est.R))
+        tvecs.append(est.t)
+    return np.array(rvecs), np.array(tvecs)
+
+
+def _global_intrinsics(views, centers, width: int, height: int, square: bool,
+                       seed: int = 0) -> np.ndarray:
+    """fx, fy, cx, cy by differential evolution on the reprojection error (seed 001's way).
+
+    For a candidate K, each view's pose comes from its homography in closed form, and the cost
+    is the RMS of the reprojected centres. This needs no closed-form solution to exist, so it
+    also works where Zhang's fails (near-fronto-parallel, noisy, or too few views).
+    """
+    from scipy.optimize import differential_evolution
+
+    Hs = [fit_homography(v.object_points[:, :2], c) for v, c in zip(views, centers)]
+    diag = float(np.hypot(width, height))
+
+    def cost(p):
+        f, g = (p[0], p[0]) if square else (p[0], p[1])
+        cx, cy = p[-2], p[-1]
+        K = np.array([[f, 0, cx], [0, g, cy], [0, 0, 1.0]])
+        err = 0.0
+        for v, c, H in zip(views, centers, Hs):
+            R, t = pose_from_homography(K, H)
+            X = v.object_points @ R.T + t
+            if np.any(X[:, 2] <= 0):
+                return 1e6
+            uv = X[:, :2] / X[:, 2:3] * [f, g] + [cx, cy]
+            err += float(np.sum((uv - c) ** 2))
+        return np.sqrt(err / sum(len(c) for c in centers))
+
+    fb = (0.2 * diag, 5.0 * diag)
+    bounds = [fb] if square else [fb, fb]
+    bounds += [(0.3 * width, 0.7 * width), (0.3 * height, 0.7 * height)]
+    sol = differential_evolution(cost, bounds, seed=seed, tol=1e-10, maxiter=300,
+                                 polish=True)
+    p = sol.x
+    f, g = (p[0], p[0]) if square else (p[0], p[1])
+    return np.array([[f, 0, p[-2]], [0, g, p[-1]], [0, 0, 1.0]])
+
+
+def initialise(views: list[CalibrationView], width: int, height: int,
+               options: CalibrationOptions, centers: list[np.ndarray]
+               ) -> tuple[CameraModel, np.ndarray, np.ndarray, str]:
+    """Starting camera (no distortion) and poses."""
+    square = options.tie_fxfy or ("fx" in options.fix) != ("fy" in options.fix)
+    if options.focal is not None:
+        f = float(options.focal)
+        cx, cy = options.principal_point or ((width - 1) / 2.0, (height - 1) / 2.0)
+        K, how = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]]), "focal length given"
+    elif options.global_search:
+        K = _global_intrinsics(views, centers, width, height, square)
+        if options.principal_point is not None:
+            K[0, 2], K[1, 2] = options.principal_point
+        how = "differential evolution on the reprojection error"
+    else:
+        Hs = [fit_homography(v.object_points[:, :2], c) for v, c in zip(views, centers)]
+        K, how = initial_intrinsics(Hs, width, height, options.principal_point, square)
+    if square and options.focal is None:
+        f = 0.5 * (K[0, 0] + K[1, 1])
+        K[0, 0] = K[1, 1] = f
+    camera = CameraModel.from_K(K, np.zeros(8), width, height, options.model)
+    rvecs, tvecs = _poses_for(K, camera, views, centers)
+    return camera, rvecs, tvecs, how
+
+
+# ---------------------------------------------------------------------- the calibration
+def _robust_sigma(norms: np.ndarray) -> float:
+    # |r| of a 2-D Gaussian residual is Rayleigh: median = sigma sqrt(2 ln 2)
+    return float(np.median(norms) / np.sqrt(2 * np.log(2)))
+
+
+def calibrate(views: list[CalibrationView], width: int, height: int,
+              options: CalibrationOptions | None = None,
+              progress: Callable[[str, float], None] | None = None) -> Calibration:
+    """Calibrate one camera from detected views of a planar circle target.
+
+    Raises
+    ------
+    InputError when the views cannot determine the free parameters.
+    """
+    opt = options or CalibrationOptions()
+    if opt.centers not in CENTER_MODES:
+        raise InputError(f"unknown centre mode {opt.centers!r}; expected one of "
+                         + ", ".join(CENTER_MODES))
+    if not views:
+        raise InputError("no views to calibrate from")
+    for v in views:
+        if len(v.ids) < 4:
+            raise InputError(f"view {v.name}: {len(v.ids)} circles found; a view needs >= 4")
+    if len(views) == 1:
+        # one view cannot separate the principal point from the pose, nor fx from fy: hold the
+        # principal point (at the image centre unless given) and tie fx = fy, as the origin
+        # problem does; with a known focal length only the pose remains
+        opt = replace(opt, tie_fxfy=True, principal_point=opt.principal_point or
+                      ((width - 1) / 2.0, (height - 1) / 2.0))
+    free = opt.free_names()
+    if len(views) == 1 and any(n not in ("fx", "fy", "cx", "cy", "skew") for n in free):
+        raise InputError("too few views: one view cannot determine lens distortion; use "
+                         "--model pinhole (with --focal if known) or add views")
+    report = progress or (lambda stage, frac: None)
+    report("initialising", 0.0)
+    active = [np.ones(len(v.ids), bool) for v in views]
+    obs = [_start_centers(v, opt.centers) for v in views]
+    camera, rvecs, tvecs, how = initialise(views, width, height, opt, obs)
+    if opt.focal is not None:
+        camera = CameraModel(width, height, opt.focal, opt.focal, camera.cx, camera.cy, 0.0,
+                             np.zeros(8), opt.model)
+    dropped: list[tuple[str, str, float]] = []
+    moves: list[float] = []
+    conics = None
+    rounds = 0
+
+    def adjust(cam, rv, tv):
+        return bundle_adjust(cam, rv, tv, [v.object_points[a] for v, a in zip(views, active)],
+                             [o[a] for o, a in zip(obs, active)], free, opt.tie_fxfy,
+                             opt.loss, opt.f_scale)
+
+    ba = adjust(camera, rvecs, tvecs)
+    total = opt.max_rounds if opt.centers == "exact" else 1
+    for rnd in range(total + 1):
+        report("bundle adjustment", min(1.0, (rnd + 1) / (total + 1)))
+        changed = False
+        if opt.outlier_sigma is not None:
+            norms = np.concatenate([np.linalg.norm(r, axis=1) for r in ba.residuals])
+            # the floor keeps near-perfect data (sigma ~ 0.001 px) from losing good points
+            limit = max(opt.outlier_sigma * _robust_sigma(norms), MIN_OUTLIER_PX)
+            for v, (view, a) in enumerate(zip(views, active)):
+                where = np.flatnonzero(a)
+                bad = np.linalg.norm(ba.residuals[v], axis=1) > limit
+                if bad.any() and a.sum() - bad.sum() >= 4:
+                    for k in where[bad]:
+                        e = float(np.linalg.norm(ba.residuals[v][list(where).index(k)]))
+                        dropped.append((view.name, view.ids[k], e))
+                    a[where[bad]] = False
+                    changed = True
+        if opt.centers == "exact" and rnd < total:
+            new, conics = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,
+                                            [v.edge_points for v in views],
+                                            [v.edge_weights for v in views], conics)
+            move = max(float(np.abs(n - o).max()) for n, o in zip(new, obs))
+            moves.append(move)
+            obs = new
+            rounds += 1
+            if move > opt.tol_px:
+                changed = True
+        if not changed:
+            break
+        ba = adjust(ba.camera, ba.rvecs, ba.tvecs)
+    report("done", 1.0)
+    ids = [[i for i, keep in zip(v.ids, a) if keep] for v, a in zip(views, active)]
+    return Calibration(ba.camera, [v.name for v in views], ba.rvecs, ba.tvecs, ba.residuals,
+                       ids, dropped, ba, rounds, moves, how)
+
+
+# ---------------------------------------------------------------------- diagnostics
+def pixel_grid(width: int, height: int, nx: int = 16, ny: int = 12,
+               margin: float = 0.02) -> np.ndarray:
+    """(nx*ny, 2) pixels on a regular grid over the image (a small margin off the border)."""
+    x = np.linspace(margin * (width - 1), (1 - margin) * (width - 1), nx)
+    y = np.linspace(margin * (height - 1), (1 - margin) * (height - 1), ny)
+    return np.stack(np.meshgrid(x, y), axis=-1).reshape(-1, 2)
+
+
+def model_difference(a: CameraModel, b: CameraModel, pixels: np.ndarray | None = None,
+                     fit_rotation: bool = False) -> np.ndarray:
+    """Per pixel, how far model b projects the ray that model a sees at that pixel (px).
+
+    Without ``fit_rotation``: the plain difference of the two lens maps in one camera frame.
+    With it: the rotation between the two camera frames that best aligns the maps is fitted
+    first (as mrcal's projection difference does): two calibrations of one lens may place its
+    frame differently, e.g. a principal-point shift is almost a rotation, and only what no
+    rotation explains is a difference of the lens models.
+    """
+    px = pixel_grid(a.width, a.height) if pixels is None else np.asarray(pixels, float)
+    rays, ok = unproject(a, px)
+    if fit_rotation:
+        from scipy.optimize import least_squares
+
+        def res(r):
+            return (project(b, rays[ok] @ rotation_matrix(r).T) - px[ok]).ravel()
+
+        r = least_squares(res, np.zeros(3), method="lm", xtol=1e-14, ftol=1e-14).x
+        rays = rays @ rotation_matrix(r).T
+    uv = project(b, rays[ok])
+    out = np.full(len(px), np.nan)
+    out[ok] = np.linalg.norm(uv - px[ok], axis=1)
+    return out
+
+
+def projection_uncertainty(cal: Calibration, pixels: np.ndarray,
+                           distance_mm: float | None = None) -> np.ndarray:
+    """1-sigma radius (px) of the projection of points seen at given pixels, propagated from
+    the covariance of all parameters (intrinsics and poses), as mrcal does.
+
+    The point seen at pixel q at ``distance_mm`` (default: the median distance of the views)
+    is fixed in each view's target frame; its projection is the mean over the views of
+    ``project(camera, R_v X_v + t_v)``. Its Jacobian J w.r.t. the intrinsics and every pose
+    gives the radius ``sqrt(trace(J S J^T))`` with S the full covariance. The poses matter: a
+    principal-point error is nearly a rotation of the camera frame, which the poses absorb, so
+    intrinsics alone would overstate the uncertainty of where points project.
+    """
+    cam = cal.camera
+    px = np.asarray(pixels, float).reshape(-1, 2)
+    rays, ok = unproject(cam, px)
+    Z = distance_mm or float(np.median(np.linalg.norm(cal.tvecs, axis=1)))
+    X = np.nan_to_num(rays) * (Z / np.where(ok, np.nan_to_num(rays[:, 2], nan=1.0), 1.0))[:, None]
+    names = cal.bundle.free
+    ni = len(names)
+    cols = [INTRINSIC_NAMES.index(n) for n in names]
+    tied = "fy" not in names and "fx" in names and "fy" in cal.std
+    V = len(cal.rvecs)
+    S = cal.bundle.covariance
+    out = np.full(len(px), np.nan)
+    _, Jc = project(cam, X, jacobians=True)
+    Ji = Jc["intrinsics"][:, :, cols]
+    if tied:
+        Ji[:, :, names.index("fx")] += (cam.fy / cam.fx) * Jc["intrinsics"][:, :, 1]
+    J = np.zeros((len(px), 2, ni + 6 * V))
+    J[:, :, :ni] = Ji
+    for v in range(V):
+        R = rotation_matrix(cal.rvecs[v])
+        Xt = (X - cal.tvecs[v]) @ R  # the point in view v's target frame
+        _, Jv = project(cam, Xt, cal.rvecs[v], cal.tvecs[v], jacobians=True)
+        J[:, :, ni + 6 * v:ni + 6 * v + 3] = Jv["rvec"] / V
+        J[:, :, ni + 6 * v + 3:ni + 6 * v + 6] = Jv["tvec"] / V
+    var = np.einsum("nij,jk,nik->n", J, S, J)
+    out[ok] = np.sqrt(np.clip(var[ok], 0, None))
+    return out
+
+
+def holdout(views: list[CalibrationView], width: int, height: int, k: int,
+            options: CalibrationOptions | None = None, full: Calibration | None = None,
+            seed: int = 0) -> tuple[list[str], np.ndarray]:
+    """Refit without k views (chosen at random with ``seed``) and compare with the full fit.
+
+    Returns
+    -------
+    left_out : the names of the views left out
+    difference : (P,) per grid pixel, px, after fitting the frames' rotation (see
+        :func:`model_difference`)
+    """
+    if not 1 <= k < len(views):
+        raise InputError(f"--holdout needs 1 <= K < {len(views)} views, not {k}")
+    opt = options or CalibrationOptions()
+    full = full or calibrate(views, width, height, opt)
+    rng = np.random.default_rng(seed)
+    out = set(rng.choice(len(views), size=k, replace=False).tolist())
+    keep = [v for i, v in enumerate(views) if i not in out]
+    part = calibrate(keep, width, height, opt)
+    return [views[i].name for i in sorted(out)], model_difference(full.camera, part.camera,
+                                                                   fit_rotation=True)
+

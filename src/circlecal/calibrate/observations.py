@@ -1,0 +1,90 @@
+"""Bias-free circle observations under the current camera model.
+
+A circle's centre projects to the pole of the plane's vanishing line w.r.t. the circle's image
+conic, but only through an ideal pinhole: lens distortion bends the ellipse, so no single-image
+correction is exact before the lens is known. Calibration therefore alternates:
+
+1. with the current camera, undistort every circle's edge points to ideal pixels and fit their
+   conic (warm-started from the previous one);
+2. with the current pose of the view, the plane's vanishing line is ``l = H^-T (0, 0, 1)``,
+   ``H = K [r1 r2 t]``; the centre's ideal image is the pole ``C^-1 l``;
+3. distort it back: that is the observation the bundle adjustment fits next.
+
+Each round's observations are exact for the model and poses of the round, so the alternation
+converges to a fixed point where model, poses and observations agree. All views' circles are
+undistorted in one call and fitted in one batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..camera import CameraModel, distort_pixels, undistort_pixels
+from ..conics import center_from_vanishing_line, fit_ellipses_geometric, normalize_conic
+from ..errors import InputError
+from ..rotations import rotation_matrix
+
+
+def ideal_conics(camera: CameraModel, edge_sets: list[np.ndarray],
+                 weights: list[np.ndarray] | None = None,
+                 initial: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Conics of edge-point sets after undistortion by ``camera`` (ideal pixels)."""
+    sizes = [len(e) for e in edge_sets]
+    pts, ok = undistort_pixels(camera, np.vstack(edge_sets))
+    split = np.cumsum(sizes)[:-1]
+    sets, wts = [], []
+    for k, (p, g) in enumerate(zip(np.split(pts, split), np.split(ok, split))):
+        if g.sum() < 6:
+            raise InputError("a circle's edge points lie outside the lens model's valid domain")
+        sets.append(p[g])
+        wts.append(None if weights is None else np.asarray(weights[k])[g])
+    fits = fit_ellipses_geometric(sets, initial, wts, loss="soft_l1", f_scale=0.1,
+                                  step_tol=1e-8, max_rounds=1)
+    out = []
+    for f in fits:
+        if f is None:
+            raise InputError("a circle's undistorted edge points no longer fit an ellipse")
+        out.append(f.conic)
+    return out
+
+
+def plane_homography(camera: CameraModel, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """Target plane (mm) -> ideal pixels: ``K [r1 r2 t]``."""
+    R = rotation_matrix(rvec)
+    return camera.K @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, float)])
+
+
+def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
+                      views_edges: list[list[np.ndarray]],
+                      views_weights: list[list[np.ndarray]] | None = None,
+                      previous: list[list[np.ndarray]] | None = None
+                      ) -> tuple[list[np.ndarray], list[list[np.ndarray]]]:
+    """The observation of every circle of every view under a camera and the views' poses.
+
+    Parameters
+    ----------
+    camera : current camera model
+    rvecs, tvecs : (V, 3) current poses
+    views_edges : per view, per circle, (K, 2) edge points in image pixels
+    views_weights : the same structure of relative inverse variances, or None
+    previous : the previous round's ideal conics (warm starts), same structure, or None
+
+    Returns
+    -------
+    centers : per view, (N_v, 2) distorted pixels
+    conics : per view, per circle, its ideal conic (for the next round's warm start)
+    """
+    flat = [e for view in views_edges for e in view]
+    flat_w = None if views_weights is None else [w for view in views_weights for w in view]
+    flat_prev = None if previous is None else [c for view in previous for c in view]
+    conics = ideal_conics(camera, flat, flat_w, flat_prev)
+    centers, out_conics, k = [], [], 0
+    for v, view in enumerate(views_edges):
+        H = plane_homography(camera, rvecs[v], tvecs[v])
+        lv = np.linalg.inv(H).T @ np.array([0.0, 0.0, 1.0])
+        cs = conics[k:k + len(view)]
+        k += len(view)
+        ideal = np.array([center_from_vanishing_line(normalize_conic(C), lv) for C in cs])
+        centers.append(distort_pixels(camera, ideal))
+        out_conics.append(cs)
+    return centers, out_conics

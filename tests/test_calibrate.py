@@ -1,0 +1,269 @@
+"""Calibration: closed forms, bundle adjustment, bias-free observations, exports, errors."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from circlecal.calibrate.bundle import bundle_adjust
+from circlecal.calibrate.mono import (
+    CalibrationOptions,
+    CalibrationView,
+    calibrate,
+    holdout,
+    model_difference,
+    projection_uncertainty,
+)
+from circlecal.calibrate.zhang import (
+    intrinsics_general,
+    intrinsics_known_center,
+)
+from circlecal.camera import CameraModel, project
+from circlecal.cli import main
+from circlecal.conics import fit_ellipse_direct
+from circlecal.errors import InputError
+from circlecal.exports import opencv_yaml, ros_camera_info
+from circlecal.io import encode_image, read_camera
+from circlecal.rotations import rotation_vector
+from circlecal.simulate.render import RenderSettings, render
+from circlecal.simulate.scenes import calibration_views, exact_edge_points
+from circlecal.targets import load_target, target_from_dict
+
+GRID = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
+                                  "layout": "symmetric"}})
+TRUE = CameraModel(1280, 960, 1200, 1195, 640.5, 480.5, 0,
+                   np.array([-0.25, 0.1, 0.001, -0.0005]), "brown5")
+
+
+def _views(camera, n=8, seed=0, noise=0.0, target=GRID, tilt=(15, 45)):
+    """Views with exact (analytic) edge points: no rendering, known truth."""
+    rng = np.random.default_rng(seed)
+    poses = calibration_views(target, camera, n, (400, 700), tilt, rng)
+    views = []
+    for k, (R, t) in enumerate(poses):
+        edges = exact_edge_points(target, camera, R, t, noise_px=noise, rng=rng)
+        views.append(CalibrationView(f"v{k}", list(target.ids), target.points3d, edges,
+                                     [np.ones(len(e)) for e in edges],
+                                     [fit_ellipse_direct(e) for e in edges]))
+    return views, poses
+
+
+def _homography(K, R, t):
+    return K @ np.column_stack([R[:, 0], R[:, 1], t])
+
+
+def test_zhang_closed_forms_are_exact_on_exact_homographies():
+    K = TRUE.K
+    poses = calibration_views(GRID, TRUE, 5, (400, 700), (15, 45), np.random.default_rng(1))
+    Hs = [_homography(K, R, t) for R, t in poses]
+    assert np.allclose(intrinsics_general(Hs), K, atol=1e-6)
+    assert np.allclose(intrinsics_known_center(Hs, K[0, 2], K[1, 2]), K, atol=1e-6)
+    Ks = np.diag([1200.0, 1200.0, 1.0])
+    Ks[:2, 2] = K[:2, 2]
+    one = [_homography(Ks, *poses[0])]
+    assert np.allclose(intrinsics_known_center(one, K[0, 2], K[1, 2], square=True), Ks,
+                       atol=1e-6)
+    # a fronto-parallel view does not determine f
+    R0 = np.diag([1.0, -1.0, -1.0])
+    with pytest.raises(InputError):
+        intrinsics_known_center([_homography(Ks, R0, np.array([0, 0, 500.0]))], K[0, 2],
+                                K[1, 2], square=True)
+
+
+def test_bundle_adjustment_converges_from_a_perturbed_start():
+    rng = np.random.default_rng(2)
+    poses = calibration_views(GRID, TRUE, 8, (400, 700), (15, 45), rng)
+    obj = [GRID.points3d] * len(poses)
+    img = [project(TRUE, GRID.points3d, rotation_vector(R), t) for R, t in poses]
+    start = CameraModel(1280, 960, 1150, 1150, 630, 470, 0, np.zeros(8), "brown5")
+    rv = np.array([rotation_vector(R) + 0.01 for R, _ in poses])
+    tv = np.array([t + 5.0 for _, t in poses])
+    res = bundle_adjust(start, rv, tv, obj, img, ("fx", "fy", "cx", "cy", "k1", "k2", "p1",
+                                                   "p2", "k3"))
+    assert res.rms_px < 1e-6
+    assert np.allclose(res.camera.intrinsics, TRUE.intrinsics, atol=1e-5)
+    assert np.nanmax(model_difference(TRUE, res.camera)) < 1e-5
+
+
+def test_fixed_and_tied_parameters_are_respected():
+    views, _ = _views(TRUE, n=6)
+    cal = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3", "p1"),
+                                                         tie_fxfy=True))
+    assert cal.camera.dist[4] == 0.0 and cal.camera.dist[2] == 0.0
+    assert cal.camera.fx == cal.camera.fy
+    assert "k3" not in cal.bundle.free and "fy" not in cal.bundle.free
+    assert set(cal.std) >= {"fx", "fy", "cx", "cy", "k1", "k2", "p2"}
+
+
+def test_bias_free_calibration_recovers_the_truth_and_conic_centres_do_not():
+    views, poses = _views(TRUE, n=10)
+    exact = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",)))
+    conic = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",),
+                                                           centers="conic-center"))
+    d_exact = model_difference(TRUE, exact.camera)
+    d_conic = model_difference(TRUE, conic.camera)
+    assert np.nanmax(d_exact) < 2e-3
+    assert abs(exact.camera.fx - TRUE.fx) < 2e-3
+    assert np.nanmax(d_conic) > 10 * np.nanmax(d_exact)  # the bias the conic centres carry
+    assert exact.rounds >= 2 and exact.moves_px[-1] < 1e-3
+    for (R, t), tv in zip(poses, exact.tvecs):
+        assert np.linalg.norm(tv - t) < 0.05
+
+
+def test_standard_deviations_match_the_spread_of_noisy_calibrations():
+    # the same views with 20 noise draws: reported sigma vs the observed scatter of fx
+    views0, poses = _views(TRUE, n=8, seed=3)
+    fx, sd = [], []
+    for s in range(12):
+        rng = np.random.default_rng(100 + s)
+        views = []
+        for k, (R, t) in enumerate(poses):
+            edges = exact_edge_points(GRID, TRUE, R, t, noise_px=0.05, rng=rng)
+            views.append(CalibrationView(f"v{k}", list(GRID.ids), GRID.points3d, edges,
+                                         [np.ones(len(e)) for e in edges],
+                                         [fit_ellipse_direct(e) for e in edges]))
+        cal = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",)))
+        fx.append(cal.camera.fx - TRUE.fx)
+        sd.append(cal.std["fx"])
+    z = np.array(fx) / np.array(sd)
+    assert 0.4 < np.sqrt(np.mean(z**2)) < 2.5
+
+
+def test_single_view_with_a_known_focal_length_solves_the_pose():
+    cam = CameraModel(1024, 768, 1577, 1577, 511.5, 383.5, model="pinhole")
+    cumcm = load_target("cumcm2008")
+    views, poses = _views(cam, n=1, target=cumcm, tilt=(30, 30))
+    cal = calibrate(views, 1024, 768, CalibrationOptions(model="pinhole", focal=1577.0))
+    assert cal.bundle.free == ()
+    assert np.linalg.norm(cal.tvecs[0] - poses[0][1]) < 1e-3
+    # without the focal length, fx = fy and a fixed principal point still give f from one view
+    cal2 = calibrate(views, 1024, 768, CalibrationOptions(model="pinhole", tie_fxfy=True,
+                                                          principal_point=(511.5, 383.5)))
+    assert abs(cal2.camera.fx - 1577) < 0.01
+
+
+def test_underdetermined_problems_fail_clearly():
+    cumcm = load_target("cumcm2008")
+    cam = CameraModel(1024, 768, 1577, 1577, 511.5, 383.5, model="pinhole")
+    views, _ = _views(cam, n=1, target=cumcm, tilt=(30, 30))
+    with pytest.raises(InputError, match="too few views"):
+        calibrate(views, 1024, 768, CalibrationOptions(model="rational8"))
+    two = views + _views(cam, n=1, seed=5, target=cumcm, tilt=(30, 30))[0]
+    with pytest.raises(InputError, match="underdetermined"):  # 20 residuals, 24 unknowns
+        calibrate(two, 1024, 768, CalibrationOptions(model="rational8"))
+    # fronto-parallel views do not determine the focal length: a degenerate geometry
+    R0 = np.diag([1.0, -1.0, -1.0])
+    flat = []
+    for k, d in enumerate((400.0, 600.0)):
+        t = np.array([-75.0, 62.0, d])
+        edges = exact_edge_points(GRID, TRUE.without_distortion(), R0, t)
+        flat.append(CalibrationView(f"f{k}", list(GRID.ids), GRID.points3d, edges,
+                                    [np.ones(len(e)) for e in edges],
+                                    [fit_ellipse_direct(e) for e in edges]))
+    with pytest.raises(InputError, match="degenerate|determine|not physical"):
+        calibrate(flat, 1280, 960, CalibrationOptions(model="pinhole"))
+
+
+def test_global_search_reaches_the_same_calibration():
+    views, _ = _views(TRUE, n=4)
+    opt = dict(model="brown5", fix=("k3",))
+    closed = calibrate(views, 1280, 960, CalibrationOptions(**opt))
+    glob = calibrate(views, 1280, 960, CalibrationOptions(**opt, global_search=True))
+    assert glob.init.startswith("differential evolution")
+    assert np.nanmax(model_difference(closed.camera, glob.camera)) < 1e-4
+
+
+def test_projection_uncertainty_and_holdout():
+    views, _ = _views(TRUE, n=8, noise=0.05)
+    opt = CalibrationOptions(model="brown5", fix=("k3",))
+    cal = calibrate(views, 1280, 960, opt)
+    px = np.array([[640.0, 480.0], [20.0, 20.0]])
+    unc = projection_uncertainty(cal, px)
+    assert np.all(np.isfinite(unc)) and np.all(unc > 0)
+    assert unc[1] > unc[0]  # the corner is extrapolated, the centre is not
+    names, diff = holdout(views, 1280, 960, 2, opt, cal)
+    assert len(names) == 2
+    assert 0 < np.nanmax(diff) < 0.5
+
+
+def test_exports_read_back():
+    cam = CameraModel(1280, 960, 1200.123456789, 1199.5, 640.25, 480.75, 0,
+                      np.array([-0.25, 0.1, 0.001, -0.0005, 0.01]), "brown5")
+    text = opencv_yaml(cam, 0.0123)
+    fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    assert np.array_equal(fs.getNode("camera_matrix").mat(), cam.K)
+    assert np.array_equal(fs.getNode("distortion_coefficients").mat().ravel(), cam.dist[:5])
+    assert fs.getNode("image_width").real() == 1280
+    ros = yaml.safe_load(ros_camera_info(cam, "left cam"))
+    assert ros["distortion_model"] == "plumb_bob"
+    assert ros["camera_matrix"]["data"] == cam.K.ravel().tolist()
+    assert len(ros["projection_matrix"]["data"]) == 12
+    cam8 = CameraModel(1280, 960, 1200, 1200, 640, 480, 0, np.arange(1, 9) * 1e-3, "rational8")
+    assert yaml.safe_load(ros_camera_info(cam8))["distortion_model"] == "rational_polynomial"
+
+
+@pytest.fixture(scope="module")
+def rendered_set(tmp_path_factory):
+    """Four rendered views of a small grid with distortion, written as PNG files."""
+    d = tmp_path_factory.mktemp("calib")
+    cam = CameraModel(640, 480, 600, 600, 320.5, 240.5, 0, np.array([-0.2, 0.05]), "radial2")
+    grid = target_from_dict({"grid": {"rows": 5, "cols": 6, "spacing": 20, "radius": 6,
+                                      "layout": "symmetric"}})
+    spec = d / "grid.json"
+    spec.write_text(json.dumps({"grid": {"rows": 5, "cols": 6, "spacing": 20, "radius": 6,
+                                         "layout": "symmetric"}}))
+    poses = calibration_views(grid, cam, 5, (300, 420), (20, 40), np.random.default_rng(4))
+    paths = []
+    for k, (R, t) in enumerate(poses):
+        img = render(grid, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=0.5, seed=k))
+        p = d / f"view{k}.png"
+        p.write_bytes(encode_image(img.image, ".png"))
+        paths.append(str(p))
+    return d, cam, str(spec), paths
+
+
+def test_cli_calibrate_on_rendered_images(rendered_set, capsys):
+    d, cam, spec, paths = rendered_set
+    out = d / "cam.json"
+    assert main(["calibrate", *paths, "--target", spec, "-o", str(out), "--model", "radial2",
+                 "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "fx =" in text and "RMS" in text
+    got = read_camera(out)
+    assert abs(got.fx - cam.fx) < 0.5 and abs(got.dist[0] - cam.dist[0]) < 0.005
+    doc = json.loads(out.read_text())
+    assert doc["schema"] == "circlecal.camera/1" and len(doc["views"]) == len(paths)
+    assert set(doc["std"]) >= {"fx", "fy", "cx", "cy", "k1", "k2"}
+    yml = d / "cam.yaml"
+    assert main(["calibrate", *paths, "--target", spec, "-o", str(yml), "--model", "radial2",
+                 "--quiet"]) == 0
+    fs = cv2.FileStorage(str(yml), cv2.FILE_STORAGE_READ)
+    assert np.allclose(fs.getNode("camera_matrix").mat(), got.K)
+
+
+def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
+    d, cam, spec, paths = rendered_set
+    small = tmp_path / "small.png"
+    small.write_bytes(encode_image(np.full((100, 120), 200, np.uint8), ".png"))
+    blank = tmp_path / "blank.png"
+    blank.write_bytes(encode_image(np.full((480, 640), 200, np.uint8), ".png"))
+    out = tmp_path / "cam.json"
+    cases = [
+        ([*paths, str(small)], "120x100"),
+        ([*paths, str(blank)], "blank.png"),
+        (paths[:1], "too few views"),
+    ]
+    for images, msg in cases:
+        capsys.readouterr()
+        rc = main(["calibrate", *images, "--target", spec, "-o", str(out), "--quiet"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc != 0 and len(err) == 1 and err[0].startswith("circlecal: error:")
+        import re
+        assert re.search(msg, err[0])
+        assert not out.exists()
+    # --skip-missing skips the blank image and says so
+    assert main(["calibrate", *paths, str(blank), "--target", spec, "-o", str(out),
+                 "--model", "radial2", "--skip-missing", "--quiet"]) == 0
+    assert "skipped" in capsys.readouterr().out
