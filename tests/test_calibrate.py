@@ -1,6 +1,7 @@
 """Calibration: closed forms, bundle adjustment, bias-free observations, exports, errors."""
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -108,13 +109,13 @@ def test_bias_free_calibration_recovers_the_truth_and_conic_centres_do_not():
     assert abs(exact.camera.fx - TRUE.fx) < 2e-3
     assert np.nanmax(d_conic) > 10 * np.nanmax(d_exact)  # the bias the conic centres carry
     assert exact.rounds >= 2 and exact.moves_px[-1] < 1e-3
-    for (R, t), tv in zip(poses, exact.tvecs):
+    for (_, t), tv in zip(poses, exact.tvecs):
         assert np.linalg.norm(tv - t) < 0.05
 
 
 def test_standard_deviations_match_the_spread_of_noisy_calibrations():
-    # the same views with 20 noise draws: reported sigma vs the observed scatter of fx
-    views0, poses = _views(TRUE, n=8, seed=3)
+    # the same poses with 12 noise draws: reported sigma vs the observed scatter of fx
+    _, poses = _views(TRUE, n=8, seed=3)
     fx, sd = [], []
     for s in range(12):
         rng = np.random.default_rng(100 + s)
@@ -162,7 +163,7 @@ def test_underdetermined_problems_fail_clearly():
         flat.append(CalibrationView(f"f{k}", list(GRID.ids), GRID.points3d, edges,
                                     [np.ones(len(e)) for e in edges],
                                     [fit_ellipse_direct(e) for e in edges]))
-    with pytest.raises(InputError, match="degenerate|determine|not physical"):
+    with pytest.raises(InputError, match=r"degenerate|determine|not physical"):
         calibrate(flat, 1280, 960, CalibrationOptions(model="pinhole"))
 
 
@@ -244,7 +245,7 @@ def test_cli_calibrate_on_rendered_images(rendered_set, capsys):
 
 
 def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
-    d, cam, spec, paths = rendered_set
+    _, _, spec, paths = rendered_set
     small = tmp_path / "small.png"
     small.write_bytes(encode_image(np.full((100, 120), 200, np.uint8), ".png"))
     blank = tmp_path / "blank.png"
@@ -260,7 +261,6 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
         rc = main(["calibrate", *images, "--target", spec, "-o", str(out), "--quiet"])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc != 0 and len(err) == 1 and err[0].startswith("circlecal: error:")
-        import re
         assert re.search(msg, err[0])
         assert not out.exists()
     # --skip-missing skips the blank image and says so

@@ -411,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # the reader went away (e.g. `| head`): not an error of ours
         try:
-            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
+            sys.stdout = open(os.devnull, "w")  # keep the exit flush quiet
         except OSError:
             pass
         return 141

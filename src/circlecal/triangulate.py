@@ -1,0 +1,160 @@
+"""Binocular positioning: 3-D points from a calibrated rig and a pixel in each camera.
+
+Rig convention (DESIGN.md): ``X_right = R X_left + T``; points are returned in the left
+camera's frame, mm.
+
+Raw pixels are first undistorted by each camera's model to ideal pixels. Then:
+
+``linear``
+    The homogeneous DLT: the four rows ``x p3^T - p1^T`` ... of both projection matrices, solved
+    by SVD. Not optimal under pixel noise; the fallback.
+``optimal``
+    Lindstrom's (2010) ``niter2``: the smallest corrections of the two ideal pixels that satisfy
+    the epipolar constraint exactly (two closed-form iterations, equal to Hartley and Sturm's
+    polynomial solution to machine precision in practice), then the exact intersection of the
+    corrected rays. This is the maximum-likelihood point under isotropic Gaussian pixel noise.
+
+The covariance of a point is first order: ``sigma^2 (J^T J)^-1``, with J the 4x3 Jacobian of
+both (distorted) projections w.r.t. the point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import CameraModel, project, undistort_pixels
+from .errors import InputError
+from .rotations import rotation_vector, skew
+
+
+@dataclass(frozen=True)
+class Rig:
+    """Two cameras and their relative pose ``X_right = R X_left + T`` (mm)."""
+
+    left: CameraModel
+    right: CameraModel
+    R: np.ndarray
+    T: np.ndarray
+
+    @property
+    def E(self) -> np.ndarray:
+        """Essential matrix: ``x_r^T E x_l = 0`` for normalised rays."""
+        return skew(self.T) @ self.R
+
+    @property
+    def F(self) -> np.ndarray:
+        """Fundamental matrix in ideal (undistorted) pixels: ``u_r^T F u_l = 0``."""
+        F = np.linalg.inv(self.right.K).T @ self.E @ np.linalg.inv(self.left.K)
+        return F / np.linalg.norm(F)
+
+    def projection_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ideal-pixel projection matrices ``K_l [I | 0]`` and ``K_r [R | T]``."""
+        Pl = self.left.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+        Pr = self.right.K @ np.hstack([self.R, self.T.reshape(3, 1)])
+        return Pl, Pr
+
+
+def triangulate_linear(Pl: np.ndarray, Pr: np.ndarray, ul: np.ndarray, ur: np.ndarray
+                       ) -> np.ndarray:
+    """DLT triangulation of ideal pixels ``ul``, ``ur`` (N, 2) -> (N, 3)."""
+    ul, ur = np.atleast_2d(ul), np.atleast_2d(ur)
+    out = np.empty((len(ul), 3))
+    for k in range(len(ul)):
+        A = np.vstack([ul[k, 0] * Pl[2] - Pl[0], ul[k, 1] * Pl[2] - Pl[1],
+                       ur[k, 0] * Pr[2] - Pr[0], ur[k, 1] * Pr[2] - Pr[1]])
+        A /= np.linalg.norm(A, axis=1, keepdims=True)
+        X = np.linalg.svd(A)[2][-1]
+        out[k] = X[:3] / X[3] if abs(X[3]) > 1e-15 else np.nan
+    return out
+
+
+def correct_correspondences(F: np.ndarray, ul: np.ndarray, ur: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Lindstrom's niter2: minimal corrections so that ``ur^T F ul = 0`` exactly.
+
+    With ``E' = F^T`` the constraint reads ``ul^T E' ur = 0`` as in the paper; S = [I2 0].
+    """
+    E = F.T
+    S = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    Et = S @ E @ S.T
+    out_l, out_r = np.empty_like(ul, dtype=float), np.empty_like(ur, dtype=float)
+    for k in range(len(ul)):
+        x = np.array([ul[k, 0], ul[k, 1], 1.0])
+        xp = np.array([ur[k, 0], ur[k, 1], 1.0])
+        n = S @ E @ xp
+        n_p = S @ E.T @ x
+        a = n @ Et @ n_p
+        b = 0.5 * (n @ n + n_p @ n_p)
+        c = x @ E @ xp
+        d = np.sqrt(max(b * b - a * c, 0.0))
+        lam = c / (b + d)
+        dx, dxp = lam * n, lam * n_p
+        n = n - Et @ dxp
+        n_p = n_p - Et.T @ dx
+        lam = lam * 2.0 * d / (n @ n + n_p @ n_p)
+        out_l[k] = ul[k] - lam * n
+        out_r[k] = ur[k] - lam * n_p
+    return out_l, out_r
+
+
+@dataclass(frozen=True)
+class Located:
+    """Triangulated points.
+
+    Attributes
+    ----------
+    points : (N, 3) mm, left camera frame
+    reprojection_left, reprojection_right : (N,) px, in the raw (distorted) images
+    covariance : (N, 3, 3) mm^2 for the given pixel sigma
+    method : "optimal" or "linear"
+    """
+
+    points: np.ndarray
+    reprojection_left: np.ndarray
+    reprojection_right: np.ndarray
+    covariance: np.ndarray
+    method: str
+
+
+def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float = 0.05,
+           method: str = "optimal") -> Located:
+    """3-D points from raw (distorted) pixel pairs.
+
+    Raises
+    ------
+    InputError for pixels outside a lens model's domain, or a point that is not in front of
+    both cameras.
+    """
+    if method not in ("optimal", "linear"):
+        raise InputError(f"unknown triangulation method {method!r}")
+    left_px = np.asarray(left_px, float).reshape(-1, 2)
+    right_px = np.asarray(right_px, float).reshape(-1, 2)
+    if len(left_px) != len(right_px):
+        raise InputError("locate needs as many left as right pixels")
+    if not (np.all(np.isfinite(left_px)) and np.all(np.isfinite(right_px))):
+        raise InputError("pixel coordinates must be finite")
+    ul, okl = undistort_pixels(rig.left, left_px)
+    ur, okr = undistort_pixels(rig.right, right_px)
+    if not (okl.all() and okr.all()):
+        raise InputError("a pixel lies outside its camera's lens model domain")
+    Pl, Pr = rig.projection_matrices()
+    if method == "optimal":
+        cl, cr = correct_correspondences(rig.F, ul, ur)
+        X = triangulate_linear(Pl, Pr, cl, cr)
+    else:
+        X = triangulate_linear(Pl, Pr, ul, ur)
+    Xr = X @ rig.R.T + rig.T
+    behind = ~np.isfinite(X).all(axis=1) | (X[:, 2] <= 0) | (Xr[:, 2] <= 0)
+    if behind.any():
+        k = int(np.argmax(behind))
+        raise InputError(f"point {k + 1} triangulates behind a camera (z_left "
+                         f"{X[k, 2]:.1f} mm, z_right {Xr[k, 2]:.1f} mm): the pixels do not "
+                         "correspond")
+    pl, Jl = project(rig.left, X, jacobians=True)
+    pr, Jr = project(rig.right, X, rotation_vector(rig.R), rig.T, jacobians=True)
+    J = np.concatenate([Jl["point"], Jr["point"]], axis=1)  # (N, 4, 3)
+    cov = sigma_px**2 * np.linalg.inv(np.einsum("nki,nkj->nij", J, J))
+    return Located(X, np.linalg.norm(pl - left_px, axis=1), np.linalg.norm(pr - right_px, axis=1),
+                   cov, method)
