@@ -187,18 +187,45 @@ def _names(text: str | None) -> tuple[str, ...]:
     return tuple(n.strip() for n in text.split(",") if n.strip()) if text else ()
 
 
+def _detect_all(paths, target, progress, share: float):
+    """Detect the target in every image: (list of CalibrationView or None, image size).
+
+    One camera means one image size: a different size is an error.
+    """
+    from .calibrate.mono import CalibrationView
+    from .detect.pipeline import detect_target
+    from .io import read_image
+
+    out, size = [], None
+    for k, path in enumerate(paths):
+        progress(f"detecting {Path(path).name}", share * k / max(len(paths), 1))
+        img = read_image(path)
+        if size is None:
+            size = (img.shape[1], img.shape[0])
+        elif size != (img.shape[1], img.shape[0]):
+            raise InputError(f"{path} is {img.shape[1]}x{img.shape[0]} but the first image "
+                             f"is {size[0]}x{size[1]}; one camera, one image size")
+        try:
+            det = detect_target(img, target, "exact")
+        except InputError as exc:
+            if "no target in view" not in str(exc):
+                raise InputError(f"{path}: {exc}") from None
+            out.append(None)
+            continue
+        out.append(CalibrationView.from_detection(Path(path).name, det, target))
+    return out, size
+
+
 def cmd_calibrate(args) -> int:
     from .calibrate.mono import (
         CalibrationOptions,
-        CalibrationView,
         calibrate,
         holdout,
         pixel_grid,
         projection_uncertainty,
     )
-    from .detect.pipeline import detect_target
     from .exports import calibration_document, format_for, opencv_yaml, ros_camera_info
-    from .io import json_dumps, read_image, write_files
+    from .io import json_dumps, write_files
     from .targets import load_target
 
     fmt = format_for(args.output, args.format)
@@ -215,26 +242,14 @@ def cmd_calibrate(args) -> int:
         global_search=args.global_search)
     options.free_names()  # validate before the slow part
     progress = _Progress(args.quiet)
-    views, size, skipped = [], None, []
     t0 = time.perf_counter()
     try:
-        for k, path in enumerate(args.images):
-            progress(f"detecting {Path(path).name}", k / max(len(args.images), 1))
-            img = read_image(path)
-            if size is None:
-                size = (img.shape[1], img.shape[0])
-            elif size != (img.shape[1], img.shape[0]):
-                raise InputError(f"{path} is {img.shape[1]}x{img.shape[0]} but the first image "
-                                 f"is {size[0]}x{size[1]}; one camera, one image size")
-            try:
-                det = detect_target(img, target, "exact")
-            except InputError as exc:
-                if not args.skip_missing:
-                    raise InputError(f"{path}: {exc} (--skip-missing skips such images)") \
-                        from None
-                skipped.append(Path(path).name)
-                continue
-            views.append(CalibrationView.from_detection(Path(path).name, det, target))
+        found, size = _detect_all(args.images, target, progress, 0.5)
+        views = [v for v in found if v is not None]
+        skipped = [Path(p).name for p, v in zip(args.images, found) if v is None]
+        if skipped and not args.skip_missing:
+            raise InputError(f"{skipped[0]}: no target in view (--skip-missing skips such "
+                             "images)")
         if not views:
             raise InputError("no image shows the target")
         cal = calibrate(views, size[0], size[1], options,
@@ -287,6 +302,199 @@ def cmd_calibrate(args) -> int:
         print(f"  leave-{args.holdout}-out ({', '.join(left_out)}): model difference RMS "
               f"{extra['holdout']['rms_px']:.4f} px, max {extra['holdout']['max_px']:.4f} px")
     print(f"wrote {args.output} ({fmt})")
+    return 0
+
+
+def cmd_stereo(args) -> int:
+    from .calibrate.mono import CalibrationOptions, calibrate
+    from .calibrate.stereo import calibrate_rig
+    from .camera import MODELS
+    from .exports import rig_document, rig_opencv_yaml
+    from .io import json_dumps, read_camera, write_files
+    from .targets import load_target
+
+    if len(args.left) != len(args.right):
+        raise InputError(f"{len(args.left)} left images but {len(args.right)} right images; "
+                         "give them in pairs, in the same order")
+    low = args.output.lower()
+    fmt = args.format or ("json" if low.endswith(".json") else
+                          "opencv" if low.endswith((".yaml", ".yml")) else None)
+    if fmt not in ("json", "opencv"):
+        raise InputError(f"cannot tell the format of {args.output!r}: use .json or .yaml")
+    target = load_target(args.target)
+    given = {"left": read_camera(args.left_camera) if args.left_camera else None,
+             "right": read_camera(args.right_camera) if args.right_camera else None}
+    progress = _Progress(args.quiet)
+    t0 = time.perf_counter()
+    notes = []
+    try:
+        found_l, size_l = _detect_all(args.left, target, progress, 0.25)
+        found_r, size_r = _detect_all(args.right, target, lambda s_, f: progress(s_, 0.25 + f),
+                                      0.25)
+        pairs, skipped = [], []
+        for pl, pr, vl, vr in zip(args.left, args.right, found_l, found_r):
+            if vl is None or vr is None:
+                skipped.append(f"{Path(pl).name}|{Path(pr).name}")
+                continue
+            pairs.append((vl, vr))
+        if skipped:
+            notes.append("skipped (one camera misses the target): " + ", ".join(skipped))
+        if not pairs:
+            raise InputError("no pair of images shows the target in both cameras")
+        cams = {}
+        opts = CalibrationOptions(model=args.model, fix=_names(args.fix))
+        for side, found, size in (("left", found_l, size_l), ("right", found_r, size_r)):
+            if given[side] is not None:
+                if given[side].size != size:
+                    raise InputError(f"the {side} camera file is {given[side].width}x"
+                                     f"{given[side].height} but its images are "
+                                     f"{size[0]}x{size[1]}")
+                cams[side] = given[side]
+            else:
+                progress(f"calibrating the {side} camera", 0.6)
+                views = [v for v in found if v is not None]
+                cams[side] = calibrate(views, size[0], size[1], opts).camera
+                notes.append(f"{side} camera calibrated from its {len(views)} images")
+        free = tuple(n for n in ("fx", "fy", "cx", "cy", *MODELS[args.model])
+                     if n not in _names(args.fix)) if args.refine_intrinsics else ()
+        progress("rig adjustment", 0.8)
+        res = calibrate_rig(cams["left"], cams["right"], pairs, args.method, free, free,
+                            args.centers)
+    finally:
+        progress.close()
+    seconds = time.perf_counter() - t0
+    if fmt == "json":
+        content = json_dumps(rig_document(res, {"target": target.name, "notes": notes}))
+    else:
+        content = rig_opencv_yaml(res.rig, res.rms_px)
+    write_files({args.output: content})
+    rig = res.rig
+    from .rotations import rotation_angle_deg, rotation_vector
+
+    print(f"rig calibrated ({res.method}) from {len(res.views)} view pairs in {seconds:.1f} s; "
+          f"RMS {res.rms_px:.4f} px; {res.rounds} bias-free rounds")
+    rv = np.degrees(rotation_vector(rig.R))
+    print(f"  R: rotation {rotation_angle_deg(rig.R):.4f} deg about "
+          f"({rv[0]:.4f}, {rv[1]:.4f}, {rv[2]:.4f}) deg-vector, std {res.rotation_std_deg:.5f} "
+          "deg")
+    print(f"  T: ({rig.T[0]:.4f}, {rig.T[1]:.4f}, {rig.T[2]:.4f}) mm, std "
+          f"({res.translation_std_mm[0]:.4f}, {res.translation_std_mm[1]:.4f}, "
+          f"{res.translation_std_mm[2]:.4f}) mm; baseline {np.linalg.norm(rig.T):.4f} mm")
+    for name, value in res.compared.items():
+        if name.endswith("_error"):
+            print(f"  {name[:-6]}: {value}")
+        elif name != res.method:
+            dR = rotation_angle_deg(np.asarray(value[0]) @ rig.R.T)
+            dT = np.linalg.norm(np.asarray(value[1]) - rig.T)
+            print(f"  {name}: differs by {dR:.5f} deg and {dT:.4f} mm")
+    for n in notes:
+        print("  " + n)
+    print(f"wrote {args.output} ({fmt})")
+    return 0
+
+
+def _pixel_pairs(args):
+    """(left, right) pixel arrays from --left/--right or a CSV of xl,yl,xr,yr rows."""
+    import csv
+
+    if args.csv:
+        from .io import MAX_JSON_BYTES, _check_size
+
+        path = Path(args.csv)
+        _check_size(path, MAX_JSON_BYTES, "CSV file")
+        rows = []
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                for k, row in enumerate(csv.reader(fh)):
+                    if not row or row[0].strip().startswith("#"):
+                        continue
+                    try:
+                        vals = [float(v) for v in row]
+                    except ValueError:
+                        if k == 0:
+                            continue  # a header
+                        raise InputError(f"{path}: line {k + 1} is not numbers") from None
+                    if len(vals) != 4 or not np.all(np.isfinite(vals)):
+                        raise InputError(f"{path}: line {k + 1} needs 4 finite numbers "
+                                         "xl,yl,xr,yr")
+                    rows.append(vals)
+        except UnicodeDecodeError:
+            raise InputError(f"{path} is not UTF-8 text") from None
+        if not rows:
+            raise InputError(f"{path} holds no point pairs")
+        a = np.array(rows)
+        return a[:, :2], a[:, 2:]
+    if not args.left or not args.right:
+        raise InputError("give --left X,Y and --right X,Y, or --csv FILE")
+    return np.array([_floats(args.left, 2, "--left")]), np.array([_floats(args.right, 2,
+                                                                          "--right")])
+
+
+def cmd_locate(args) -> int:
+    from .exports import rig_from_document
+    from .io import json_dumps, read_json
+    from .triangulate import locate
+
+    if not (np.isfinite(args.sigma_px) and args.sigma_px >= 0):
+        raise InputError("--sigma-px must be a non-negative number")
+    rig = rig_from_document(read_json(args.rig, "rig file"))
+    left, right = _pixel_pairs(args)
+    res = locate(rig, left, right, args.sigma_px)
+    pts = []
+    for k in range(len(left)):
+        sd = np.sqrt(np.diag(res.covariance[k]))
+        pts.append({"left_px": left[k].tolist(), "right_px": right[k].tolist(),
+                    "point_mm": res.points[k].tolist(),
+                    "reprojection_px": [float(res.reprojection_left[k]),
+                                        float(res.reprojection_right[k])],
+                    "std_mm": sd.tolist(), "covariance_mm2": res.covariance[k].tolist()})
+    if args.json:
+        sys.stdout.write(json_dumps({"schema": "circlecal.points/1", "frame": "left camera, mm",
+                                     "sigma_px": args.sigma_px, "method": res.method,
+                                     "points": pts}))
+        return 0
+    print(f"{'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} {'sd Z':>7}"
+          f"   reproj L/R px   (left camera frame, sigma {args.sigma_px} px)")
+    for p in pts:
+        x, sd, rp = p["point_mm"], p["std_mm"], p["reprojection_px"]
+        print(f"{x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} {sd[2]:7.4f}"
+              f"   {rp[0]:.4f} / {rp[1]:.4f}")
+    return 0
+
+
+def cmd_rectify(args) -> int:
+    import cv2
+
+    from .exports import rig_from_document
+    from .io import encode_image, read_image, read_json, write_files
+
+    rig = rig_from_document(read_json(args.rig, "rig file"))
+    out = Path(args.out)
+    if not out.is_dir():
+        raise InputError(f"output folder {out} does not exist")
+    size = rig.left.size
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(rig.left.K, rig.left.dist_opencv(),
+                                                rig.right.K, rig.right.dist_opencv(), size,
+                                                rig.R, rig.T.reshape(3, 1), alpha=0)
+    m1 = cv2.initUndistortRectifyMap(rig.left.K, rig.left.dist_opencv(), R1, P1, size,
+                                     cv2.CV_32FC1)
+    m2 = cv2.initUndistortRectifyMap(rig.right.K, rig.right.dist_opencv(), R2, P2, size,
+                                     cv2.CV_32FC1)
+    import io as _io
+
+    buf = _io.BytesIO()
+    np.savez_compressed(buf, left_map_x=m1[0], left_map_y=m1[1], right_map_x=m2[0],
+                        right_map_y=m2[1], R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+    files = {out / "rectify_maps.npz": buf.getvalue()}
+    for side, path, maps in (("left", args.left, m1), ("right", args.right, m2)):
+        if path:
+            img = read_image(path, grey=False)
+            if (img.shape[1], img.shape[0]) != size:
+                raise InputError(f"{path} is not {size[0]}x{size[1]}")
+            rect = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
+            files[out / f"rectified_{side}.png"] = encode_image(rect, ".png")
+    write_files(files)
+    print("wrote " + ", ".join(str(p) for p in files))
     return 0
 
 
@@ -382,6 +590,51 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip images without the target instead of failing")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_calibrate)
+
+    st = sub.add_parser("stereo", help="calibrate a two-camera rig",
+                        description="Calibrate the relative pose of two cameras (X_right = R "
+                                    "X_left + T) from image pairs of the target: joint bundle "
+                                    "adjustment (default), with composition of per-camera poses "
+                                    "and the essential matrix reported beside it.")
+    st.add_argument("--left", nargs="+", required=True, help="left images")
+    st.add_argument("--right", nargs="+", required=True, help="right images, same order")
+    st.add_argument("--target", required=True, help="built-in name or target file")
+    st.add_argument("-o", "--output", required=True, help="RIG.json, or .yaml (OpenCV)")
+    st.add_argument("--format", choices=("json", "opencv"), help="output format")
+    st.add_argument("--left-camera", help="left CAMERA.json (else calibrated from its images)")
+    st.add_argument("--right-camera", help="right CAMERA.json (else calibrated)")
+    st.add_argument("--model", default="brown5", choices=("pinhole", "radial2", "brown5",
+                                                          "rational8"),
+                    help="lens model when the cameras are calibrated here")
+    st.add_argument("--fix", help="parameters to hold in mono calibration, e.g. k3")
+    st.add_argument("--method", default="joint", choices=("joint", "composition", "essential"))
+    st.add_argument("--refine-intrinsics", action="store_true",
+                    help="refine both cameras' intrinsics in the joint adjustment")
+    st.add_argument("--centers", default="exact", choices=("exact", "conic-center"))
+    st.add_argument("--quiet", action="store_true", help="no progress bar")
+    st.set_defaults(func=cmd_stereo)
+
+    lo = sub.add_parser("locate", help="3-D points from a pixel in each camera",
+                        description="Triangulate raw (distorted) pixel pairs with a calibrated "
+                                    "rig (optimal: Lindstrom's niter2 correction; linear DLT "
+                                    "as fallback). Points are in the left camera's frame, mm.")
+    lo.add_argument("rig", help="RIG.json (circlecal.rig/1)")
+    lo.add_argument("--left", help="left pixel X,Y")
+    lo.add_argument("--right", help="right pixel X,Y")
+    lo.add_argument("--csv", help="CSV file of xl,yl,xr,yr rows instead")
+    lo.add_argument("--sigma-px", type=float, default=0.05,
+                    help="pixel noise for the point covariance (default 0.05)")
+    lo.add_argument("--json", action="store_true", help="print one JSON document")
+    lo.set_defaults(func=cmd_locate)
+
+    rc = sub.add_parser("rectify", help="rectification maps of a rig",
+                        description="Write stereo rectification maps (NPZ) and, when images "
+                                    "are given, the rectified images.")
+    rc.add_argument("rig", help="RIG.json")
+    rc.add_argument("-o", "--out", required=True, help="output folder")
+    rc.add_argument("--left", help="a left image to rectify")
+    rc.add_argument("--right", help="a right image to rectify")
+    rc.set_defaults(func=cmd_rectify)
 
     d = sub.add_parser("demo", help="solve the origin problem (CUMCM 2008 A) on a rendered "
                                     "scene", description="Render the origin problem's scene "

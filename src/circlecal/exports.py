@@ -113,3 +113,62 @@ def calibration_document(cal, images: list[str], target_name: str, options,
     if extra:
         doc.update(extra)
     return doc
+
+
+def rig_document(res, extra: dict | None = None) -> dict:
+    """The ``circlecal.rig/1`` document of a :class:`~circlecal.calibrate.stereo.StereoResult`:
+    both cameras, R, T (X_right = R X_left + T, mm), E, F (ideal pixels), the RMS, standard
+    deviations and the per-method comparison."""
+    rig = res.rig
+    doc = {"schema": "circlecal.rig/1", "left": rig.left.to_dict(), "right": rig.right.to_dict(),
+           "R": rig.R.tolist(), "T": rig.T.tolist(), "E": rig.E.tolist(), "F": rig.F.tolist(),
+           "rms_px": res.rms_px, "method": res.method,
+           "rotation_std_deg": res.rotation_std_deg,
+           "translation_std_mm": list(res.translation_std_mm),
+           "baseline_mm": float(np.linalg.norm(rig.T)), "views": list(res.views),
+           "skipped": list(res.skipped), "bias_free_rounds": res.rounds}
+    methods = {}
+    for name, value in res.compared.items():
+        if name.endswith("_error"):
+            methods[name[:-6]] = {"error": value}
+        else:
+            methods[name] = {"R": np.asarray(value[0]).tolist(), "T": np.asarray(value[1]).tolist()}
+    doc["methods"] = methods
+    doc["residuals_px"] = {"left": [r.tolist() for r in res.residuals_left],
+                           "right": [r.tolist() for r in res.residuals_right]}
+    if extra:
+        doc.update(extra)
+    return doc
+
+
+def rig_from_document(doc: dict):
+    """A :class:`~circlecal.triangulate.Rig` from a ``circlecal.rig/1`` document."""
+    from .simulate.poses import check_rotation
+    from .triangulate import Rig
+
+    if not isinstance(doc, dict) or doc.get("schema") != "circlecal.rig/1":
+        raise InputError("not a circlecal.rig/1 file")
+    for key in ("left", "right", "R", "T"):
+        if key not in doc:
+            raise InputError(f"rig file lacks {key!r}")
+    try:
+        R = check_rotation(np.asarray(doc["R"], dtype=float), "rig R")
+        T = np.asarray(doc["T"], dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        raise InputError("rig R must be 3x3 and T 3 numbers") from None
+    if not np.all(np.isfinite(T)):
+        raise InputError("rig T must be finite")
+    return Rig(CameraModel.from_dict(doc["left"]), CameraModel.from_dict(doc["right"]), R, T)
+
+
+def rig_opencv_yaml(rig, rms_px: float | None = None) -> str:
+    """OpenCV-style stereo YAML: K1, D1, K2, D2, R, T, E, F, image size."""
+    out = "%YAML:1.0\n---\n"
+    out += f"image_width: {int(rig.left.width)}\nimage_height: {int(rig.left.height)}\n"
+    out += _matrix_cv("K1", rig.left.K) + _matrix_cv("D1", rig.left.dist_opencv()[None, :])
+    out += _matrix_cv("K2", rig.right.K) + _matrix_cv("D2", rig.right.dist_opencv()[None, :])
+    out += _matrix_cv("R", rig.R) + _matrix_cv("T", rig.T.reshape(3, 1))
+    out += _matrix_cv("E", rig.E) + _matrix_cv("F", rig.F)
+    if rms_px is not None:
+        out += f"rms_px: {_num(rms_px)}\n"
+    return out

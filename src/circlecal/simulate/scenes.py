@@ -113,3 +113,24 @@ def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.
             pts = pts + (rng or np.random.default_rng(0)).normal(0, noise_px, pts.shape)
         out.append(pts)
     return out
+
+
+def rig_views(target: Target, left: CameraModel, right: CameraModel, R: np.ndarray,
+              T: np.ndarray, count: int, distance_mm: tuple[float, float],
+              tilt_deg: tuple[float, float], rng: np.random.Generator, tries: int = 400
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Target poses (in the left camera's frame) fully visible in both cameras of a rig
+    ``X_right = R X_left + T``."""
+    out = []
+    for _ in range(tries):
+        if len(out) == count:
+            return out
+        d = rng.uniform(*distance_mm)
+        tilt = rng.uniform(*tilt_deg)
+        try:
+            Rv, tv = random_view(target, left, d, tilt, rng, tries=20)
+        except InputError:
+            continue
+        if all_visible(target, right, R @ Rv, R @ tv + T):
+            out.append((Rv, tv))
+    raise InputError("could not place the target in view of both cameras")

@@ -1,0 +1,403 @@
+"""Two-camera (rig) calibration: the relative pose ``X_right = R X_left + T`` three ways.
+
+``composition`` (seed 000)
+    Each camera's pose of the same target view gives ``R_i = R_r R_l^T`` and
+    ``T_i = t_r - R_i t_l``. The rotations are averaged properly: the chordal mean (the SVD
+    projection of their sum onto SO(3)) refined to the geodesic (Karcher) mean by a few
+    log/exp steps; then ``T`` is the mean of ``t_r - R t_l``.
+``essential`` (seed 001)
+    Hartley-normalised 8-point algorithm on the undistorted centre correspondences of all
+    views pooled, the rank-2 projection with equal singular values, the four (R, t) candidates
+    and the choice by cheirality; the scale comes from the target's known distances. Points on
+    one plane make the 8-point system degenerate; that is detected and refused.
+``joint`` (the default)
+    One sparse least-squares problem over every view's target pose (left frame), the rig's
+    R and T, and optionally both cameras' intrinsics, with the bias-free observation rounds of
+    the mono calibration (:mod:`.observations`) for both cameras.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import least_squares
+
+from ..camera import INTRINSIC_NAMES, CameraModel, project, undistort
+from ..errors import InputError
+from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
+from ..triangulate import Rig, triangulate_linear
+from .mono import CalibrationView, _start_centers
+from .observations import bias_free_centers
+from .pose import refine_pose, solve_pose
+
+METHODS = ("joint", "composition", "essential")
+
+
+# ---------------------------------------------------------------------- rotation averaging
+def average_rotations(Rs: list[np.ndarray], iterations: int = 10) -> np.ndarray:
+    """Geodesic (Karcher) mean of rotations, started from the chordal mean."""
+    M = np.sum(Rs, axis=0)
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    for _ in range(iterations):
+        w = np.mean([rotation_vector(R.T @ Ri) for Ri in Rs], axis=0)
+        R = R @ rotation_matrix(w)
+        if np.linalg.norm(w) < 1e-15:
+            break
+    return R
+
+
+def relative_pose_composition(left_poses, right_poses) -> tuple[np.ndarray, np.ndarray]:
+    """R, T from per-view poses (R_l, t_l), (R_r, t_r) of the same target placements."""
+    if not left_poses or len(left_poses) != len(right_poses):
+        raise InputError("composition needs the same views seen by both cameras")
+    Rs = [Rr @ Rl.T for (Rl, _), (Rr, _) in zip(left_poses, right_poses)]
+    R = average_rotations(Rs)
+    T = np.mean([tr - R @ tl for (_, tl), (_, tr) in zip(left_poses, right_poses)], axis=0)
+    return R, T
+
+
+# ---------------------------------------------------------------------- essential matrix
+def _normaliser(p):
+    c = p.mean(axis=0)
+    s = np.sqrt(2) / np.mean(np.linalg.norm(p - c, axis=1))
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+
+def essential_eight_point(xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
+    """E with ``xr^T E xl = 0`` from >= 8 normalised-ray correspondences (N, 2).
+
+    Raises
+    ------
+    InputError when the correspondences are degenerate (e.g. all on one plane).
+    """
+    if len(xl) < 8:
+        raise InputError("the essential matrix needs at least 8 correspondences")
+    Tl, Tr = _normaliser(xl), _normaliser(xr)
+    a = np.c_[xl, np.ones(len(xl))] @ Tl.T
+    b = np.c_[xr, np.ones(len(xr))] @ Tr.T
+    A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)
+    _, s, Vt = np.linalg.svd(A)
+    # a plane (or too few general points) leaves more than one null vector
+    if s[-2] < 1e-4 * s[0]:
+        raise InputError("the centre correspondences are degenerate for the essential matrix "
+                         "(points on one plane): pool several target poses")
+    E = Tr.T @ Vt[-1].reshape(3, 3) @ Tl
+    U, _, Vt = np.linalg.svd(E)
+    return U @ np.diag([1.0, 1.0, 0.0]) @ Vt
+
+
+def decompose_essential(E: np.ndarray, xl: np.ndarray, xr: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The (R, t), |t| = 1, of the four candidates that puts the points in front of both."""
+    U, _, Vt = np.linalg.svd(E)
+    if np.linalg.det(U) < 0:
+        U = -U
+    if np.linalg.det(Vt) < 0:
+        Vt = -Vt
+    W = np.array([[0, -1.0, 0], [1.0, 0, 0], [0, 0, 1.0]])
+    best, count = None, -1
+    for R in (U @ W @ Vt, U @ W.T @ Vt):
+        for t in (U[:, 2], -U[:, 2]):
+            Pl = np.hstack([np.eye(3), np.zeros((3, 1))])
+            Pr = np.hstack([R, t.reshape(3, 1)])
+            X = triangulate_linear(Pl, Pr, xl, xr)
+            front = int(np.sum((X[:, 2] > 0) & ((X @ R.T + t)[:, 2] > 0)))
+            if front > count:
+                best, count = (R, t), front
+    if count < 0.9 * len(xl):
+        raise InputError("no decomposition of the essential matrix puts the points in front "
+                         "of both cameras")
+    return best
+
+
+def relative_pose_essential(left: CameraModel, right: CameraModel, views_l: list[np.ndarray],
+                            views_r: list[np.ndarray], object_points: list[np.ndarray]
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """R, T (mm) and E from centre correspondences of several views (distorted pixels).
+
+    The 8-point algorithm gives the direction of T; its length is the median, over all pairs of
+    circles in every view, of the ratio of their true distance to their distance triangulated
+    with a unit baseline.
+    """
+    xl, okl = undistort(left, np.vstack(views_l))
+    xr, okr = undistort(right, np.vstack(views_r))
+    if not (okl.all() and okr.all()):
+        raise InputError("some centres lie outside the lens models' valid domains")
+    E = essential_eight_point(xl, xr)
+    R, t = decompose_essential(E, xl, xr)
+    ratios, start = [], 0
+    Pl = np.hstack([np.eye(3), np.zeros((3, 1))])
+    Pr = np.hstack([R, t.reshape(3, 1)])
+    for obj in object_points:
+        n = len(obj)
+        X = triangulate_linear(Pl, Pr, xl[start:start + n], xr[start:start + n])
+        start += n
+        i, j = np.triu_indices(n, 1)
+        d_true = np.linalg.norm(obj[i] - obj[j], axis=1)
+        d_tri = np.linalg.norm(X[i] - X[j], axis=1)
+        ratios.append(d_true / d_tri)
+    scale = float(np.median(np.concatenate(ratios)))
+    T = scale * t
+    return R, T, E * scale
+
+
+# ---------------------------------------------------------------------- joint adjustment
+@dataclass(frozen=True)
+class StereoResult:
+    """A calibrated rig and its diagnostics.
+
+    Attributes
+    ----------
+    rig : cameras, R, T
+    method : how R, T were found
+    views : the view names used (pairs seen by both cameras)
+    skipped : view names skipped because one camera missed the target
+    rvecs, tvecs : (V, 3) target poses in the left frame
+    residuals_left, residuals_right : per view (N, 2) px
+    rms_px : over both cameras
+    rotation_std_deg : RMS angular standard deviation of R (sqrt of the trace), degrees
+    translation_std_mm : (3,) standard deviations of T
+    compared : method -> (R, T) for every method that ran
+    """
+
+    rig: Rig
+    method: str
+    views: list[str]
+    skipped: list[str]
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    residuals_left: list[np.ndarray]
+    residuals_right: list[np.ndarray]
+    rms_px: float
+    rotation_std_deg: float
+    translation_std_mm: np.ndarray
+    compared: dict = field(default_factory=dict)
+    rounds: int = 0
+
+
+def _free_columns(names):
+    return [INTRINSIC_NAMES.index(n) for n in names]
+
+
+def joint_adjust(left: CameraModel, right: CameraModel, R0: np.ndarray, T0: np.ndarray,
+                 rvecs: np.ndarray, tvecs: np.ndarray, object_points: list[np.ndarray],
+                 obs_l: list[np.ndarray], obs_r: list[np.ndarray],
+                 free_left: tuple[str, ...] = (), free_right: tuple[str, ...] = ()):
+    """Least squares over (free intrinsics of both cameras, rig rvec and T, view poses).
+
+    Returns
+    -------
+    left, right, R, T, rvecs, tvecs, residuals (left list, right list), covariance of the
+    rig's (rvec, T) block, residual sigma.
+    """
+    V = len(object_points)
+    fl, fr = _free_columns(free_left), _free_columns(free_right)
+    nl, nr = len(fl), len(fr)
+    off_rig = nl + nr
+    off_view = off_rig + 6
+    n = off_view + 6 * V
+    counts = [len(o) for o in object_points]
+    m = 4 * sum(counts)
+    if m <= n:
+        raise InputError("the rig calibration is underdetermined: add views")
+    bl, br = left.intrinsics.copy(), right.intrinsics.copy()
+
+    def unpack(x):
+        il, ir = bl.copy(), br.copy()
+        il[fl], ir[fr] = x[:nl], x[nl:off_rig]
+        cl = CameraModel.from_vector(il, left.width, left.height, left.model)
+        cr = CameraModel.from_vector(ir, right.width, right.height, right.model)
+        return cl, cr, x[off_rig:off_rig + 3], x[off_rig + 3:off_view], \
+            x[off_view:].reshape(V, 6)
+
+    def evaluate(x, want_jac):
+        cl, cr, rr, T, poses = unpack(x)
+        res, rows, cols, vals = [], [], [], []
+        row = 0
+        for v in range(V):
+            P = object_points[v]
+            k = len(P)
+            c0 = off_view + 6 * v
+            # left camera: project(P; pose_v)
+            if want_jac:
+                pl, J = project(cl, P, poses[v, :3], poses[v, 3:], jacobians=True)
+            else:
+                pl = project(cl, P, poses[v, :3], poses[v, 3:])
+            res.append((pl - obs_l[v]).ravel())
+            if want_jac:
+                r_idx = row + np.arange(2 * k)
+                blocks = [(J["intrinsics"][:, :, fl], np.arange(nl)),
+                          (np.concatenate([J["rvec"], J["tvec"]], axis=2), c0 + np.arange(6))]
+                for B, c in blocks:
+                    rows.append(np.repeat(r_idx, len(c)))
+                    cols.append(np.tile(c, 2 * k))
+                    vals.append(B.reshape(2 * k, -1).ravel())
+            row += 2 * k
+            # right camera: X_l = R_v P + t_v, then project(X_l; rig)
+            Xl, dX_dr = rotate_with_jacobian(poses[v, :3], P)
+            Xl = Xl + poses[v, 3:]
+            if want_jac:
+                pr, J = project(cr, Xl, rr, T, jacobians=True)
+            else:
+                pr = project(cr, Xl, rr, T)
+            res.append((pr - obs_r[v]).ravel())
+            if want_jac:
+                r_idx = row + np.arange(2 * k)
+                Jp = J["point"]  # d uv / d X_l
+                blocks = [(J["intrinsics"][:, :, fr], nl + np.arange(nr)),
+                          (np.concatenate([J["rvec"], J["tvec"]], axis=2),
+                           off_rig + np.arange(6)),
+                          (np.concatenate([Jp @ dX_dr, Jp], axis=2), c0 + np.arange(6))]
+                for B, c in blocks:
+                    rows.append(np.repeat(r_idx, len(c)))
+                    cols.append(np.tile(c, 2 * k))
+                    vals.append(B.reshape(2 * k, -1).ravel())
+            row += 2 * k
+        r = np.nan_to_num(np.concatenate(res), nan=1e6)
+        if not want_jac:
+            return r
+        Jm = sparse.csr_matrix((np.nan_to_num(np.concatenate(vals)),
+                                (np.concatenate(rows), np.concatenate(cols))), shape=(m, n))
+        return r, Jm
+
+    x0 = np.concatenate([bl[fl], br[fr], rotation_vector(R0), T0,
+                         np.column_stack([rvecs, tvecs]).ravel()])
+    sol = least_squares(lambda x: evaluate(x, False), x0, jac=lambda x: evaluate(x, True)[1],
+                        method="trf", tr_solver="lsmr", tr_options={"atol": 1e-12, "btol": 1e-12},
+                        x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+    r, Jm = evaluate(sol.x, True)
+    J = Jm.toarray()
+    sigma2 = float(r @ r) / (m - n)
+    try:
+        cov = np.linalg.inv(J.T @ J) * sigma2
+    except np.linalg.LinAlgError:
+        raise InputError("the rig calibration is degenerate for these views") from None
+    cl, cr, rr, T, poses = unpack(sol.x)
+    res_l, res_r, row = [], [], 0
+    for k in counts:
+        res_l.append(r[row:row + 2 * k].reshape(-1, 2))
+        row += 2 * k
+        res_r.append(r[row:row + 2 * k].reshape(-1, 2))
+        row += 2 * k
+    rig_cov = cov[off_rig:off_view, off_rig:off_view]
+    return (cl, cr, rotation_matrix(rr), T.copy(), poses[:, :3].copy(), poses[:, 3:].copy(),
+            res_l, res_r, rig_cov, float(np.sqrt(sigma2)))
+
+
+def _pose(camera: CameraModel, obj, centers):
+    est = solve_pose(camera, obj, centers)
+    est = refine_pose(camera, obj, centers, est.R, est.t)
+    return est.R, est.t
+
+
+def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[CalibrationView,
+                                                                          CalibrationView]],
+                  method: str = "joint", free_left: tuple[str, ...] = (),
+                  free_right: tuple[str, ...] = (), centers: str = "exact",
+                  tol_px: float = 1e-4, max_rounds: int = 8) -> StereoResult:
+    """Calibrate the rig from paired views (the same target placement in both cameras).
+
+    Only circles seen in both images of a pair are used. ``composition`` and ``essential``
+    run always when they can (for comparison); ``method`` says which result is the rig.
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown stereo method {method!r}; expected one of "
+                         + ", ".join(METHODS))
+    if not pairs:
+        raise InputError("no view is seen by both cameras")
+    obj, el, er, wl, wr, names = [], [], [], [], [], []
+    cl0, cr0 = [], []
+    for vl, vr in pairs:
+        common = [i for i in vl.ids if i in set(vr.ids)]
+        if len(common) < 4:
+            continue
+        il = [vl.ids.index(i) for i in common]
+        ir = [vr.ids.index(i) for i in common]
+        obj.append(vl.object_points[il])
+        el.append([vl.edge_points[k] for k in il])
+        er.append([vr.edge_points[k] for k in ir])
+        wl.append([vl.edge_weights[k] for k in il])
+        wr.append([vr.edge_weights[k] for k in ir])
+        sub_l = CalibrationView(vl.name, common, obj[-1], el[-1], wl[-1],
+                                [vl.conics[k] for k in il])
+        sub_r = CalibrationView(vr.name, common, obj[-1], er[-1], wr[-1],
+                                [vr.conics[k] for k in ir])
+        cl0.append(sub_l)
+        cr0.append(sub_r)
+        names.append(vl.name)
+    if not obj:
+        raise InputError("no view shows at least 4 common circles in both cameras")
+    mode = "conic-center" if centers == "conic-center" else "exact"
+    # starting observations and per-camera poses (bias-free under each mono model)
+    obs_l = [_start_centers(v, mode) for v in cl0]
+    obs_r = [_start_centers(v, mode) for v in cr0]
+    lp = [_pose(left, o, c) for o, c in zip(obj, obs_l)]
+    rp = [_pose(right, o, c) for o, c in zip(obj, obs_r)]
+    if mode == "exact":
+        obs_l, _ = bias_free_centers(left, np.array([rotation_vector(R) for R, _ in lp]),
+                                     np.array([t for _, t in lp]), el, wl)
+        obs_r, _ = bias_free_centers(right, np.array([rotation_vector(R) for R, _ in rp]),
+                                     np.array([t for _, t in rp]), er, wr)
+        lp = [_pose(left, o, c) for o, c in zip(obj, obs_l)]
+        rp = [_pose(right, o, c) for o, c in zip(obj, obs_r)]
+    compared = {"composition": relative_pose_composition(lp, rp)}
+    try:
+        R_e, T_e, _ = relative_pose_essential(left, right, obs_l, obs_r, obj)
+        compared["essential"] = (R_e, T_e)
+    except InputError as exc:
+        if method == "essential":
+            raise
+        compared["essential_error"] = str(exc)
+    R, T = compared["composition"]
+    rvecs = np.array([rotation_vector(Rv) for Rv, _ in lp])
+    tvecs = np.array([t for _, t in lp])
+    rounds = 0
+    if method == "joint":
+        cl, cr = left, right
+        for _ in range(max_rounds if mode == "exact" else 1):
+            cl, cr, R, T, rvecs, tvecs, res_l, res_r, rig_cov, _ = joint_adjust(
+                cl, cr, R, T, rvecs, tvecs, obj, obs_l, obs_r, free_left, free_right)
+            if mode != "exact":
+                break
+            rv_r = np.array([rotation_vector(R @ rotation_matrix(r)) for r in rvecs])
+            tv_r = np.array([R @ t + T for t in tvecs])
+            new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl)
+            new_r, _ = bias_free_centers(cr, rv_r, tv_r, er, wr)
+            move = max(max(float(np.abs(a - b).max()) for a, b in zip(new_l, obs_l)),
+                       max(float(np.abs(a - b).max()) for a, b in zip(new_r, obs_r)))
+            obs_l, obs_r = new_l, new_r
+            rounds += 1
+            if move < tol_px:
+                break
+        compared["joint"] = (R, T)
+        left, right = cl, cr
+    else:
+        R, T = compared[method]
+        # residuals and covariance of the chosen R, T with intrinsics and poses held
+        res_l, res_r, rig_cov = _fixed_rig_residuals(left, right, R, T, obj, obs_l, obs_r)
+    rms = float(np.sqrt(np.mean(np.concatenate([np.sum(r**2, axis=1)
+                                                for r in res_l + res_r]))))
+    rot_std = float(np.degrees(np.sqrt(np.trace(rig_cov[:3, :3]))))
+    t_std = np.sqrt(np.clip(np.diag(rig_cov)[3:], 0, None))
+    return StereoResult(Rig(left, right, R, T), method, names,
+                        [vl.name for vl, _ in pairs if vl.name not in names], rvecs, tvecs,
+                        res_l, res_r, rms, rot_std, t_std, compared, rounds)
+
+
+def _fixed_rig_residuals(left, right, R, T, obj, obs_l, obs_r):
+    """Residuals of a given rig: each view's pose from the left camera alone, the right
+    camera's predictions through the rig. The covariance is that of the joint adjustment on the
+    same data (the precision the data support, not that of this estimator)."""
+    lp = [_pose(left, o, c) for o, c in zip(obj, obs_l)]
+    rvecs = np.array([rotation_vector(Rv) for Rv, _ in lp])
+    tvecs = np.array([t for _, t in lp])
+    rig_cov = joint_adjust(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r)[8]
+    res_l, res_r = [], []
+    for o, cl, cr, rv, tv in zip(obj, obs_l, obs_r, rvecs, tvecs):
+        res_l.append(project(left, o, rv, tv) - cl)
+        Xl = o @ rotation_matrix(rv).T + tv
+        res_r.append(project(right, Xl, rotation_vector(R), T) - cr)
+    return res_l, res_r, rig_cov
