@@ -129,3 +129,14 @@ def test_demo_reproduces_the_published_centres(tmp_path, capsys):
     assert "bias" in out and out.count("(") >= 15
     img = cv2.imread(str(tmp_path / "cumcm2008_render.png"), cv2.IMREAD_GRAYSCALE)
     assert img.shape == (768, 1024)
+
+
+def test_demo_task4_recovers_the_true_rig():
+    from circlecal.demo import origin_scene, task4_rig
+    from circlecal.rotations import rotation_angle_deg
+
+    t4 = task4_rig(origin_scene())
+    for R, T in t4.estimates.values():
+        assert rotation_angle_deg(R @ t4.R_true.T) < 0.01
+        assert np.linalg.norm(T - t4.T_true) < 0.05
+    assert np.abs(t4.points - t4.points_true).max() < 0.05

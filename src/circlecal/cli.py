@@ -134,10 +134,12 @@ def cmd_demo(args) -> int:
         detection_table,
         origin_scene,
         problem_image_table,
+        task4_rig,
+        task4_table,
         truth_table,
         write_scene,
     )
-    from .io import write_files
+    from .io import encode_image, write_files
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -160,6 +162,12 @@ def cmd_demo(args) -> int:
         print()
         print("the problem's own image (0-based px; published values converted from 1-based):")
         print(real)
+    print()
+    print("task 4: a second camera (f = 1577 px) 150 mm to the right sees the target once")
+    t4 = task4_rig(scene)
+    print(task4_table(t4))
+    write_files({out / "cumcm2008_right.png": encode_image(t4.right_image, ".png")})
+    files[out / "cumcm2008_right.png"] = b""
     print(f"wrote {', '.join(str(p) for p in files)} in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -136,3 +136,75 @@ def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
             row += f"  ({ref[cid][0]:7.2f},{ref[cid][1]:7.2f})"
         lines.append(row)
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Task4Result:
+    """Task 4: the relative pose of two fixed cameras from one view of the target each."""
+
+    R_true: np.ndarray
+    T_true: np.ndarray
+    estimates: dict  # method -> (R, T)
+    points_true: np.ndarray  # (5, 3) circle centres, left frame, mm
+    points: np.ndarray  # triangulated from the detected centres
+    right_image: np.ndarray
+
+
+def task4_rig(scene: DemoScene, baseline_mm: float = 150.0) -> Task4Result:
+    """A second camera (the same f = 1577 px), ``baseline_mm`` to the right of the problem's
+    camera and turned to look at the target, sees the target once; both views are detected and
+    the rig is recovered by composition (seed 000) and by the joint adjustment.
+
+    The rig convention is ``X_right = R X_left + T``.
+    """
+    from .calibrate.mono import CalibrationView
+    from .calibrate.observations import bias_free_centers
+    from .calibrate.stereo import calibrate_rig
+    from .detect.pipeline import detect_target
+    from .rotations import axis_angle_matrix, rotation_matrix, rotation_vector
+    from .triangulate import locate
+
+    cam, target = scene.camera, scene.target
+    C_r = np.array([baseline_mm, 0.0, 0.0])
+    d = scene.pose.t - C_r  # the target's centre as the right camera sees it
+    R = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), np.arctan2(-d[0], d[2]))
+    T = -R @ C_r
+    right = render(target, cam, R @ scene.pose.R, R @ scene.pose.t + T, scene.settings)
+    views = []
+    for img in (scene.rendering.image, right.image):
+        det = detect_target(img, target)
+        views.append(CalibrationView.from_detection("cumcm2008", det, target))
+    est = {}
+    for method in ("composition", "joint"):
+        res = calibrate_rig(cam, cam, [tuple(views)], method=method)
+        est[method] = (res.rig.R, res.rig.T)
+    rig = res.rig
+    # centres, bias-free under the joint solution's poses, then triangulated
+    rv, tv = res.rvecs[0], res.tvecs[0]
+    cl = bias_free_centers(cam, rv[None], tv[None], [views[0].edge_points],
+                           [views[0].edge_weights])[0][0]
+    cr = bias_free_centers(cam, rotation_vector(rig.R @ rotation_matrix(rv))[None],
+                           (rig.R @ tv + rig.T)[None], [views[1].edge_points],
+                           [views[1].edge_weights])[0][0]
+    pts = locate(rig, cl, cr).points
+    truth = target.points3d @ scene.pose.R.T + scene.pose.t
+    return Task4Result(R, T, est, truth, pts, right.image)
+
+
+def task4_table(t4: Task4Result) -> str:
+    """Text: each method's rig against the truth, then the triangulated centres."""
+    from .rotations import rotation_angle_deg
+
+    angle = rotation_angle_deg(t4.R_true)
+    lines = [f"true rig: R = {angle:.3f} deg about y, T = ({t4.T_true[0]:.2f}, "
+             f"{t4.T_true[1]:.2f}, {t4.T_true[2]:.2f}) mm",
+             "method        rotation error deg   translation error mm   T estimated (mm)"]
+    for m, (R, T) in t4.estimates.items():
+        lines.append(f"{m:<13} {rotation_angle_deg(R @ t4.R_true.T):18.5f}   "
+                     f"{np.linalg.norm(T - t4.T_true):20.4f}   ({T[0]:.3f}, {T[1]:.3f}, "
+                     f"{T[2]:.3f})")
+    lines.append("triangulated circle centres (left camera frame, mm) vs truth:")
+    for cid, p, q in zip("ABCDE", t4.points, t4.points_true):
+        lines.append(f"  {cid}  ({p[0]:9.3f}, {p[1]:9.3f}, {p[2]:9.3f})   true ({q[0]:9.3f}, "
+                     f"{q[1]:9.3f}, {q[2]:9.3f})   error {np.linalg.norm(p - q):.4f}")
+    return "\n".join(lines)
