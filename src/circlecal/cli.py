@@ -131,6 +131,7 @@ def cmd_detect(args) -> int:
 
 def cmd_demo(args) -> int:
     from .demo import (
+        demo_report,
         detection_table,
         origin_scene,
         problem_image_table,
@@ -140,35 +141,115 @@ def cmd_demo(args) -> int:
         write_scene,
     )
     from .io import encode_image, write_files
+    from .report import plots
+    from .simulate.studies import run_studies
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    progress = _Progress(args.quiet)
+    timings = {}
     t0 = time.perf_counter()
-    scene = origin_scene()
-    files = write_scene(scene, out)
-    write_files(files)
+    try:
+        progress("rendering the scene", 0.0)
+        scene = origin_scene()
+        files = write_scene(scene, out)
+        tables = [truth_table(scene), detection_table(scene), problem_image_table()]
+        timings["tasks 1-2: render and detect"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        progress("task 4: second camera", 0.1)
+        t4 = task4_rig(scene)
+        timings["task 4: second camera, rig, triangulation"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        studies = run_studies(seed=args.seed, quick=not args.full,
+                              progress=lambda s_, f: progress(s_, 0.2 + 0.75 * f))
+        timings["task 3: validation studies"] = time.perf_counter() - t1
+        files[out / "cumcm2008_right.png"] = encode_image(t4.right_image, ".png")
+        for st in studies:
+            files[out / "studies" / f"{st.name}.csv"] = st.csv()
+            files[out / "studies" / f"{st.name}.png"] = plots.study_plot(st)
+        timings["total"] = time.perf_counter() - t0
+        files[out / "index.html"] = demo_report(scene, t4, studies, timings)
+        (out / "studies").mkdir(exist_ok=True)
+        write_files(files)
+    finally:
+        progress.close()
     print("circlecal demo: the origin problem (CUMCM 2008 A), f = 1577 px, 1024x768")
     print(f"pose solved from the published tangent centres: distance "
           f"{np.linalg.norm(scene.pose.t):.1f} mm, fit RMS {scene.pose.rms_px:.3f} px")
     print()
-    print(truth_table(scene))
+    print(tables[0])
     print()
     print("bias = ellipse centre - true image of the circle centre (what a conic-centre "
           "method gets wrong)")
     print()
-    print(detection_table(scene))
-    real = problem_image_table()
-    if real:
+    print(tables[1])
+    if tables[2]:
         print()
         print("the problem's own image (0-based px; published values converted from 1-based):")
-        print(real)
+        print(tables[2])
     print()
     print("task 4: a second camera (f = 1577 px) 150 mm to the right sees the target once")
-    t4 = task4_rig(scene)
     print(task4_table(t4))
-    write_files({out / "cumcm2008_right.png": encode_image(t4.right_image, ".png")})
-    files[out / "cumcm2008_right.png"] = b""
-    print(f"wrote {', '.join(str(p) for p in files)} in {time.perf_counter() - t0:.1f} s")
+    print()
+    print("task 3: validation studies")
+    for st in studies:
+        for n in st.notes:
+            print(f"  [{st.name}] {n}")
+    print()
+    print(f"report: {out / 'index.html'} ({len(files)} files in {out}, "
+          f"{timings['total']:.1f} s)")
+    return 0
+
+
+def cmd_study(args) -> int:
+    from .io import write_files
+    from .report import plots
+    from .simulate.studies import run_studies
+
+    out = Path(args.out)
+    if not out.is_dir():
+        raise InputError(f"output folder {out} does not exist")
+    names = _names(args.only) or None
+    progress = _Progress(args.quiet)
+    t0 = time.perf_counter()
+    try:
+        studies = run_studies(names, seed=args.seed, quick=args.quick, progress=progress)
+    finally:
+        progress.close()
+    files = {}
+    for st in studies:
+        files[out / f"{st.name}.csv"] = st.csv()
+        files[out / f"{st.name}.png"] = plots.study_plot(st)
+    write_files(files)
+    for st in studies:
+        print(f"{st.name}: {st.title}")
+        for n in st.notes:
+            print(f"  {n}")
+    print(f"wrote {len(files)} files to {out} in {time.perf_counter() - t0:.1f} s (seed "
+          f"{args.seed})")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .io import read_image, read_json, write_files
+    from .report.reports import camera_report, rig_report
+
+    doc = read_json(args.input, "calibration file")
+    schema = doc.get("schema") if isinstance(doc, dict) else None
+    if schema == "circlecal.camera/1":
+        if args.left or args.right:
+            raise InputError("--left/--right images belong to a rig report")
+        text = camera_report(doc)
+    elif schema == "circlecal.rig/1":
+        if bool(args.left) != bool(args.right):
+            raise InputError("give both --left and --right images, or neither")
+        imgs = (read_image(args.left), read_image(args.right)) if args.left else (None, None)
+        text = rig_report(doc, *imgs)
+    else:
+        raise InputError(f"{args.input} is neither circlecal.camera/1 nor circlecal.rig/1")
+    output = args.output or str(Path(args.input).with_suffix(".html"))
+    write_files({output: text})
+    print(f"wrote {output}")
     return 0
 
 
@@ -271,7 +352,9 @@ def cmd_calibrate(args) -> int:
     seconds = time.perf_counter() - t0
     probe = np.vstack([[(size[0] - 1) / 2, (size[1] - 1) / 2], pixel_grid(*size, 3, 3)])
     unc = projection_uncertainty(cal, probe)
-    extra = {"projection_std_px": {"pixels": probe.tolist(), "std_px": unc.tolist()},
+    grid = pixel_grid(*size, 16, 12)
+    extra = {"projection_std_px": {"pixels": grid.tolist(), "shape": [16, 12],
+                                   "std_px": projection_uncertainty(cal, grid).tolist()},
              "skipped": skipped}
     if diff is not None:
         extra["holdout"] = {"left_out": left_out, "rms_px": float(np.sqrt(np.nanmean(diff**2))),
@@ -644,10 +727,38 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--right", help="a right image to rectify")
     rc.set_defaults(func=cmd_rectify)
 
-    d = sub.add_parser("demo", help="solve the origin problem (CUMCM 2008 A) on a rendered "
-                                    "scene", description="Render the origin problem's scene "
-                                                         "and print its ground truth.")
+    sd = sub.add_parser("study", help="run the validation studies (task 3) on the renderer",
+                        description="Run the validation studies of the seeds and our own "
+                                    "(distance, tilts a and b, seed 000's conjecture, noise "
+                                    "Monte Carlo, number of feature points, lens distortion, "
+                                    "blur); each writes a PNG plot and a CSV.")
+    sd.add_argument("-o", "--out", default=".", help="output folder (default .)")
+    sd.add_argument("--only", help="comma-separated study names (default all): distance, "
+                                   "tilt_a, tilt_b, conjecture, noise, features, lens, blur")
+    sd.add_argument("--seed", type=int, default=0, help="seed (reproducible numbers)")
+    sd.add_argument("--quick", action="store_true", help="coarser grids, fewer trials")
+    sd.add_argument("--quiet", action="store_true", help="no progress bar")
+    sd.set_defaults(func=cmd_study)
+
+    rp = sub.add_parser("report", help="HTML report of a CAMERA.json or RIG.json",
+                        description="Write an HTML report with embedded plots: residual "
+                                    "vectors, heat map, distortion field, coverage, parameters, "
+                                    "projection uncertainty; for a rig, the epipolar error and "
+                                    "(with images) the rectified pair.")
+    rp.add_argument("input", help="CAMERA.json or RIG.json")
+    rp.add_argument("-o", "--output", help="report.html (default: beside the input)")
+    rp.add_argument("--left", help="a left image (rig reports)")
+    rp.add_argument("--right", help="a right image (rig reports)")
+    rp.set_defaults(func=cmd_report)
+
+    d = sub.add_parser("demo", help="solve the origin problem (CUMCM 2008 A) end to end",
+                       description="Solve the origin problem's four tasks on a rendered scene "
+                                   "(and the problem's own image when ../shared/data is "
+                                   "present) and write an HTML report, DIR/index.html.")
     d.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
+    d.add_argument("--full", action="store_true", help="full study grids (slower)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the studies")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=cmd_demo)
     return p
 

@@ -208,3 +208,94 @@ def task4_table(t4: Task4Result) -> str:
         lines.append(f"  {cid}  ({p[0]:9.3f}, {p[1]:9.3f}, {p[2]:9.3f})   true ({q[0]:9.3f}, "
                      f"{q[1]:9.3f}, {q[2]:9.3f})   error {np.linalg.norm(p - q):.4f}")
     return "\n".join(lines)
+
+
+def centres_by_method(img: np.ndarray, target: Target, camera: CameraModel) -> dict:
+    """Every method's centres of one image: method -> {id: (px (2,), problem-frame mm (3,))}."""
+    from .centers import METHODS
+    from .cumcm import problem_frame_mm
+    from .detect.pipeline import detect_target, reestimate
+
+    det = detect_target(img, target)
+    out = {}
+    for m in METHODS:
+        est = reestimate(det, target, m)
+        mm = problem_frame_mm(est.centers, camera)
+        out[m] = {i: (c, q) for i, c, q in zip(est.ids, est.centers, mm)}
+    return out
+
+
+def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict) -> str:
+    """The origin problem's four tasks as one self-contained HTML page."""
+    from .centers import METHODS
+    from .cumcm import problem_frame_mm
+    from .report import plots
+    from .report.html import Page
+
+    page = Page("circlecal: the origin problem (CUMCM 2008 A), solved")
+    page.p("Camera: 1024x768, image distance 1577 px, 3.78 px per mm, principal point at the "
+           "image centre. Target: a 100 mm square A-C-D-E of circles of radius 12 mm, and B on "
+           "AC 30 mm from A. The problem frame: origin at the optical centre, x right, y up, "
+           "image plane at z = -f (mm).")
+    page.h2("Tasks 1 and 2: the images of the circle centres")
+    page.p("Model: a circle images as an ellipse, but the ellipse's centre is not the image of "
+           "the circle's centre. circlecal fits each ellipse to sub-pixel edge points, then "
+           "finds the centre image exactly: as the pole of the plane's vanishing line with "
+           "respect to each ellipse (exact, pole-polar), from the common tangents of ellipse "
+           "pairs (tangent, seed 000 model 2), or from one homography fitted to all edges "
+           "(homography). The ellipse centre itself (conic-center, seed 000 model 1) is the "
+           "biased baseline.")
+    page.image(plots.image(scene.rendering.image, "rendered scene (ground truth known)"),
+               "The rendered scene: the pose solved from the published tangent centres, "
+               "rendered with blur 0.7 px and noise 1 grey level.")
+    truth = {c["id"]: np.array(c["center_px"]) for c in scene.rendering.truth}
+    found = centres_by_method(scene.rendering.image, scene.target, scene.camera)
+    header = ["circle", "true x [px]", "true y [px]", "exact x", "exact y",
+              "conic-center x", "conic-center y", *[f"{m} error [px]" for m in METHODS]]
+    rows = []
+    for cid in scene.target.ids:
+        ex, cc = found["exact"][cid][0], found["conic-center"][cid][0]
+        rows.append([cid, *map(float, truth[cid]), *map(float, ex), *map(float, cc),
+                     *[float(np.linalg.norm(found[m][cid][0] - truth[cid])) for m in METHODS]])
+    page.table(header, rows)
+    mm_rows = []
+    for cid in scene.target.ids:
+        tmm = problem_frame_mm(truth[cid][None], scene.camera)[0]
+        r = [cid, f"({tmm[0]:.4f}, {tmm[1]:.4f}, {tmm[2]:.2f})"]
+        for m in ("exact", "conic-center"):
+            q = found[m][cid][1]
+            r.append(f"({q[0]:.4f}, {q[1]:.4f}, {q[2]:.2f})")
+        mm_rows.append(r)
+    page.h3("The same centres in the problem frame (mm)")
+    page.table(["circle", "true", "exact", "conic-center"], mm_rows)
+    page.h3("The problem's own image")
+    real = problem_image_table()
+    if real:
+        page.p("0-based pixels; the published values (MATLAB, 1-based) are shifted by -1. "
+               "conic-center reproduces seed 000's model 1 to about 0.1 px (same method); exact "
+               "and tangent agree with the published tangent solution to about 0.03 px.")
+        page.pre(real)
+    else:
+        page.p("../shared/data/cumcm2008a is not beside this checkout: the problem's own image "
+               "was not measured (run circlecal detect IMAGE --target cumcm2008).")
+    page.h2("Task 3: accuracy and stability (validation studies)")
+    page.p("Each study is reproducible from its seed; the CSV files are beside this page in "
+           "studies/. Rendered errors are RMS over the five circles against the renderer's "
+           "exact truth.")
+    for st in studies:
+        page.h3(st.title)
+        page.image(plots.study_plot(st), st.title)
+        for n in st.notes:
+            page.p(n, cls="note")
+    page.h2("Task 4: two fixed cameras")
+    page.p("A second camera with the same image distance sits 150 mm to the right of the "
+           "problem's camera, turned towards the target; each camera sees the target once. "
+           "Each camera's pose of the target follows from its bias-free centres (f known); "
+           "their composition gives R = R_r R_l^T, T = t_r - R t_l (seed 000), refined jointly. "
+           "The circle centres are then triangulated (Lindstrom's optimal method).")
+    page.pre(task4_table(t4))
+    page.image(plots.image(t4.right_image, "the second camera's view"),
+               "The second camera's rendered view.")
+    page.h2("Timings")
+    page.table(["stage", "seconds"], [[k, float(v)] for k, v in timings.items()])
+    return page.render()

@@ -107,6 +107,7 @@ def calibration_document(cal, images: list[str], target_name: str, options,
                       "rvec": cal.rvecs[v].tolist(), "t": cal.tvecs[v].tolist(),
                       "rvec_std": pose_std[v, :3].tolist(), "t_std": pose_std[v, 3:].tolist(),
                       "rms_px": cal.view_rms()[v], "ids": cal.ids[v],
+                      "points_px": (cal.observations[v].tolist() if cal.observations else []),
                       "residuals_px": cal.residuals[v].tolist()})
     doc["views"] = views
     doc["dropped"] = [{"image": i, "id": c, "residual_px": e} for i, c, e in cal.dropped]
@@ -136,6 +137,8 @@ def rig_document(res, extra: dict | None = None) -> dict:
     doc["methods"] = methods
     doc["residuals_px"] = {"left": [r.tolist() for r in res.residuals_left],
                            "right": [r.tolist() for r in res.residuals_right]}
+    doc["points_px"] = {"left": [np.asarray(o).tolist() for o in res.observations_left],
+                        "right": [np.asarray(o).tolist() for o in res.observations_right]}
     if extra:
         doc.update(extra)
     return doc

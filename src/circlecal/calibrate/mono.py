@@ -136,6 +136,7 @@ class Calibration:
     bundle : the final :class:`~circlecal.calibrate.bundle.BundleResult`
     rounds : bias-free rounds run; moves_px: the largest observation change of each round
     init : how the intrinsics were initialised
+    observations : per view (N_v, 2) the final observed centres, px (inliers)
     """
 
     camera: CameraModel
@@ -149,6 +150,7 @@ class Calibration:
     rounds: int
     moves_px: list[float] = field(default_factory=list)
     init: str = ""
+    observations: list[np.ndarray] = field(default_factory=list)
 
     @property
     def rms_px(self) -> float:
@@ -328,7 +330,8 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     report("done", 1.0)
     ids = [[i for i, keep in zip(v.ids, a) if keep] for v, a in zip(views, active)]
     return Calibration(ba.camera, [v.name for v in views], ba.rvecs, ba.tvecs, ba.residuals,
-                       ids, dropped, ba, rounds, moves, how)
+                       ids, dropped, ba, rounds, moves, how,
+                       [o[a] for o, a in zip(obs, active)])
 
 
 # ---------------------------------------------------------------------- diagnostics

@@ -176,6 +176,8 @@ class StereoResult:
     translation_std_mm: np.ndarray
     compared: dict = field(default_factory=dict)
     rounds: int = 0
+    observations_left: list = field(default_factory=list)
+    observations_right: list = field(default_factory=list)
 
 
 def _free_columns(names):
@@ -384,7 +386,7 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
     t_std = np.sqrt(np.clip(np.diag(rig_cov)[3:], 0, None))
     return StereoResult(Rig(left, right, R, T), method, names,
                         [vl.name for vl, _ in pairs if vl.name not in names], rvecs, tvecs,
-                        res_l, res_r, rms, rot_std, t_std, compared, rounds)
+                        res_l, res_r, rms, rot_std, t_std, compared, rounds, obs_l, obs_r)
 
 
 def _fixed_rig_residuals(left, right, R, T, obj, obs_l, obs_r):

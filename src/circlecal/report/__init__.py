@@ -1,0 +1,1 @@
+"""Plots (matplotlib, PNG bytes) and self-contained HTML reports."""

@@ -1,0 +1,169 @@
+"""The plots of a report, each a pure function returning PNG bytes.
+
+Every image plot has axes in pixels (x right, y down, as the image) and a labelled colour bar
+with its unit. matplotlib runs on the Agg backend: no screen is needed.
+"""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ..calibrate.mono import pixel_grid
+from ..camera import CameraModel, distort_pixels
+
+DPI = 110
+
+
+def png(fig) -> bytes:
+    """Render a figure to PNG bytes and close it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _image_axes(ax, width: int, height: int, title: str) -> None:
+    ax.set_xlim(-0.5, width - 0.5)
+    ax.set_ylim(height - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [px]")
+    ax.set_ylabel("y [px]")
+    ax.set_title(title)
+
+
+def study_plot(study) -> bytes:
+    """A study's curves against its x column."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    x = study.column(study.x)
+    floor = 1e-4
+    for col in study.ys:
+        y = study.column(col)
+        if np.isfinite(y).any():
+            if study.logy:
+                y = np.where(np.isfinite(y), np.maximum(y, floor), np.nan)
+            ax.plot(x, y, marker="o", ms=3, label=col.replace(" [px]", ""))
+    if study.logy:
+        ax.set_yscale("log")
+        ax.text(0.99, 0.01, f"values below {floor:g} drawn at {floor:g}", fontsize=6,
+                ha="right", va="bottom", transform=ax.transAxes)
+    ax.set_xlabel(study.x)
+    ax.set_ylabel(study.ylabel)
+    ax.set_title(study.title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return png(fig)
+
+
+def residual_vectors(width: int, height: int, points: list[np.ndarray],
+                     residuals: list[np.ndarray], title: str = "residual vectors") -> bytes:
+    """Every observation's residual as an arrow, magnified; one colour per view."""
+    fig, ax = plt.subplots(figsize=(7.5, 7.5 * height / width + 0.6))
+    allr = np.vstack(residuals) if residuals else np.zeros((1, 2))
+    scale = 0.05 * max(width, height) / max(np.percentile(np.linalg.norm(allr, axis=1), 95),
+                                            1e-9)
+    cmap = plt.get_cmap("tab20")
+    for k, (p, r) in enumerate(zip(points, residuals)):
+        ax.quiver(p[:, 0], p[:, 1], r[:, 0], r[:, 1], angles="xy", scale_units="xy",
+                  scale=1.0 / scale, color=cmap(k % 20), width=0.002)
+    key = 0.05 * max(width, height) / scale
+    ax.quiver([0.05 * width], [0.95 * height], [key * scale], [0], angles="xy",
+              scale_units="xy", scale=1.0, color="k", width=0.003)
+    ax.text(0.05 * width, 0.93 * height, f"{key:.3g} px", fontsize=8)
+    _image_axes(ax, width, height, f"{title} (arrows magnified {scale:.0f}x)")
+    return png(fig)
+
+
+def residual_heatmap(width: int, height: int, points: np.ndarray, residuals: np.ndarray,
+                     bins: tuple[int, int] = (16, 12)) -> bytes:
+    """Mean residual length per image cell."""
+    fig, ax = plt.subplots(figsize=(7.5, 7.5 * height / width + 0.6))
+    norm = np.linalg.norm(residuals, axis=1)
+    ex = np.linspace(-0.5, width - 0.5, bins[0] + 1)
+    ey = np.linspace(-0.5, height - 0.5, bins[1] + 1)
+    s, _, _ = np.histogram2d(points[:, 0], points[:, 1], [ex, ey], weights=norm)
+    n, _, _ = np.histogram2d(points[:, 0], points[:, 1], [ex, ey])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(n > 0, s / n, np.nan)
+    im = ax.imshow(mean.T, extent=(ex[0], ex[-1], ey[-1], ey[0]), cmap="viridis",
+                   interpolation="nearest")
+    fig.colorbar(im, ax=ax, label="mean |residual| [px]", shrink=0.8)
+    _image_axes(ax, width, height, "residual heat map (empty cells: no observation)")
+    return png(fig)
+
+
+def distortion_field(camera: CameraModel, n: tuple[int, int] = (24, 18)) -> bytes:
+    """Where the lens moves each ideal pixel: arrows and the displacement's length."""
+    W, H = camera.size
+    fig, ax = plt.subplots(figsize=(7.5, 7.5 * H / W + 0.6))
+    fine = pixel_grid(W, H, 64, 48, margin=0.0)
+    disp = np.linalg.norm(distort_pixels(camera, fine) - fine, axis=1).reshape(48, 64)
+    im = ax.imshow(disp, extent=(-0.5, W - 0.5, H - 0.5, -0.5), cmap="magma")
+    fig.colorbar(im, ax=ax, label="displacement [px]", shrink=0.8)
+    g = pixel_grid(W, H, *n, margin=0.02)
+    d = distort_pixels(camera, g) - g
+    ax.quiver(g[:, 0], g[:, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy", scale=1.0,
+              color="white", width=0.002)
+    _image_axes(ax, W, H, "distortion field (ideal -> distorted pixel, arrows to scale)")
+    return png(fig)
+
+
+def coverage(width: int, height: int, points: list[np.ndarray]) -> bytes:
+    """Where the observations fall in the image, one colour per view."""
+    fig, ax = plt.subplots(figsize=(7.5, 7.5 * height / width + 0.6))
+    cmap = plt.get_cmap("tab20")
+    for k, p in enumerate(points):
+        ax.plot(p[:, 0], p[:, 1], ".", ms=3, color=cmap(k % 20))
+    _image_axes(ax, width, height, f"coverage: {sum(len(p) for p in points)} observations, "
+                                   f"{len(points)} views")
+    return png(fig)
+
+
+def uncertainty_map(width: int, height: int, pixels: np.ndarray, std_px: np.ndarray,
+                    shape: tuple[int, int]) -> bytes:
+    """The projection uncertainty (1 sigma, px) over the image."""
+    fig, ax = plt.subplots(figsize=(7.5, 7.5 * height / width + 0.6))
+    grid = np.asarray(std_px, float).reshape(shape[1], shape[0])
+    px = np.asarray(pixels).reshape(shape[1], shape[0], 2)
+    im = ax.contourf(px[..., 0], px[..., 1], grid, levels=14, cmap="viridis")
+    fig.colorbar(im, ax=ax, label="projection uncertainty, 1 sigma [px]", shrink=0.8)
+    _image_axes(ax, width, height, "projection uncertainty")
+    return png(fig)
+
+
+def epipolar_errors(errors: list[np.ndarray]) -> bytes:
+    """Histogram of the centres' distances to their epipolar lines."""
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    e = np.concatenate(errors) if errors else np.zeros(1)
+    ax.hist(e, bins=40, color="tab:blue")
+    ax.set_xlabel("distance of the right centre to its epipolar line [px]")
+    ax.set_ylabel("centres")
+    ax.set_title(f"epipolar error: RMS {np.sqrt(np.mean(e**2)):.4f} px, max {e.max():.4f} px")
+    return png(fig)
+
+
+def image_pair(left: np.ndarray, right: np.ndarray, title: str, lines: int = 12) -> bytes:
+    """Two images side by side with horizontal lines (for a rectified pair)."""
+    H, W = left.shape[:2]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 11 * H / (2 * W) + 0.8))
+    for ax, img, name in zip(axes, (left, right), ("left", "right")):
+        ax.imshow(img, cmap="gray" if img.ndim == 2 else None)
+        for y in np.linspace(0, H - 1, lines):
+            ax.axhline(y, color="lime", lw=0.6)
+        _image_axes(ax, W, H, name)
+    fig.suptitle(title)
+    return png(fig)
+
+
+def image(img: np.ndarray, title: str) -> bytes:
+    """A grey image with pixel axes."""
+    H, W = img.shape[:2]
+    fig, ax = plt.subplots(figsize=(7.5, 7.5 * H / W + 0.6))
+    ax.imshow(img, cmap="gray", vmin=0, vmax=255)
+    _image_axes(ax, W, H, title)
+    return png(fig)

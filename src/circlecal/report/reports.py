@@ -1,0 +1,148 @@
+"""Reports: a calibration (CAMERA.json), a rig (RIG.json), and the origin problem's demo.
+
+Each takes the documents or results and returns the HTML text; nothing here writes files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..camera import INTRINSIC_NAMES, CameraModel, undistort_pixels
+from . import plots
+from .html import Page
+
+
+def _param_rows(camera: CameraModel, std: dict) -> list[list]:
+    rows = []
+    for name, value in zip(INTRINSIC_NAMES, camera.intrinsics):
+        sd = std.get(name)
+        if sd is None and value == 0:
+            continue
+        rows.append([name, float(value), float(sd) if sd is not None else "fixed"])
+    return rows
+
+
+def camera_section(page: Page, doc: dict) -> None:
+    """Residuals, heat map, distortion, coverage, parameters and uncertainty of a calibration
+    document (``circlecal.camera/1`` with views)."""
+    cam = CameraModel.from_dict(doc)
+    W, H = cam.size
+    views = doc.get("views", [])
+    pts = [np.asarray(v["points_px"], float).reshape(-1, 2) for v in views if v.get("points_px")]
+    res = [np.asarray(v["residuals_px"], float).reshape(-1, 2) for v in views
+           if v.get("points_px")]
+    page.p(f"{cam.model} model, {W}x{H}, {len(views)} views, RMS {doc.get('rms_px', 0):.4f} "
+           f"px; initialisation: {doc.get('initialisation', '?')}; "
+           f"{doc.get('bias_free_rounds', 0)} bias-free rounds.")
+    page.table(["parameter", "value", "standard deviation"],
+               _param_rows(cam, doc.get("std", {})))
+    page.table(["view", "RMS px", "circles"],
+               [[v["image"], float(v["rms_px"]), len(v.get("ids", []))] for v in views])
+    if doc.get("dropped"):
+        page.p("outliers dropped: " + ", ".join(f"{d['image']}:{d['id']} "
+                                                f"({d['residual_px']:.3f} px)"
+                                                for d in doc["dropped"]))
+    if pts:
+        page.image(plots.residual_vectors(W, H, pts, res), "Residual vectors of every view "
+                   "(predicted minus observed), magnified; one colour per view.")
+        page.image(plots.residual_heatmap(W, H, np.vstack(pts), np.vstack(res)),
+                   "Mean residual length per image cell.")
+        page.image(plots.coverage(W, H, pts), "Coverage of the image by the observations.")
+    page.image(plots.distortion_field(cam), "The lens distortion: how far each ideal pixel "
+               "moves.")
+    unc = doc.get("projection_std_px")
+    if unc and unc.get("shape"):
+        page.image(plots.uncertainty_map(W, H, np.asarray(unc["pixels"]),
+                                         np.asarray(unc["std_px"]), tuple(unc["shape"])),
+                   "Projection uncertainty (1 sigma) from the covariance of all parameters, "
+                   "propagated through the poses as mrcal does.")
+    if doc.get("holdout"):
+        h = doc["holdout"]
+        page.p(f"leave-out cross-check without {', '.join(h['left_out'])}: model difference "
+               f"RMS {h['rms_px']:.4f} px, max {h['max_px']:.4f} px (rotation fitted).")
+
+
+def camera_report(doc: dict) -> str:
+    page = Page("circlecal calibration report")
+    camera_section(page, doc)
+    return page.render()
+
+
+def epipolar_distances(doc: dict) -> list[np.ndarray]:
+    """Per view, the right centres' distances (ideal px) to the epipolar lines of the left."""
+    from ..exports import rig_from_document
+
+    rig = rig_from_document(doc)
+    F = rig.F
+    out = []
+    for pl, pr in zip(doc.get("points_px", {}).get("left", []),
+                      doc.get("points_px", {}).get("right", [])):
+        ul, _ = undistort_pixels(rig.left, np.asarray(pl, float))
+        ur, _ = undistort_pixels(rig.right, np.asarray(pr, float))
+        lines = np.c_[ul, np.ones(len(ul))] @ F.T
+        d = np.abs(np.sum(lines * np.c_[ur, np.ones(len(ur))], axis=1)) / \
+            np.hypot(lines[:, 0], lines[:, 1])
+        out.append(d)
+    return out
+
+
+def rig_report(doc: dict, left_img: np.ndarray | None = None,
+               right_img: np.ndarray | None = None) -> str:
+    """A rig document's report: R, T with standard deviations, the methods compared, residuals,
+    the epipolar error and (with images) the rectified pair."""
+    import cv2
+
+    from ..exports import rig_from_document
+    from ..rotations import rotation_angle_deg
+
+    rig = rig_from_document(doc)
+    page = Page("circlecal rig report")
+    page.h2("Relative pose (X_right = R X_left + T)")
+    page.p(f"method {doc.get('method')}, {len(doc.get('views', []))} view pairs, RMS "
+           f"{doc.get('rms_px', 0):.4f} px; rotation {rotation_angle_deg(rig.R):.4f} deg "
+           f"(std {doc.get('rotation_std_deg', 0):.5f} deg), baseline "
+           f"{np.linalg.norm(rig.T):.4f} mm.")
+    sd = doc.get("translation_std_mm", [np.nan] * 3)
+    page.table(["", "x", "y", "z"], [["T [mm]", *map(float, rig.T)],
+                                      ["std T [mm]", *map(float, sd)]])
+    rows = []
+    for name, m in doc.get("methods", {}).items():
+        if "error" in m:
+            rows.append([name, m["error"], "", ""])
+        else:
+            R, T = np.asarray(m["R"]), np.asarray(m["T"])
+            rows.append([name, float(rotation_angle_deg(R @ rig.R.T)),
+                         float(np.linalg.norm(T - rig.T)), ", ".join(f"{v:.3f}" for v in T)])
+    page.table(["method", "rotation difference [deg]", "translation difference [mm]",
+                "T [mm]"], rows)
+    for side in ("left", "right"):
+        page.h2(f"{side} camera")
+        cam = CameraModel.from_dict(doc[side])
+        page.table(["parameter", "value", "standard deviation"], _param_rows(cam, {}))
+        page.image(plots.distortion_field(cam), f"Distortion of the {side} camera.")
+        pts = [np.asarray(p, float).reshape(-1, 2) for p in doc.get("points_px", {}).get(side,
+                                                                                          [])]
+        res = [np.asarray(r, float).reshape(-1, 2) for r in doc.get("residuals_px", {}).get(side,
+                                                                                            [])]
+        if pts and len(pts) == len(res):
+            page.image(plots.residual_vectors(cam.width, cam.height, pts, res),
+                       f"Residual vectors, {side} camera.")
+    ep = epipolar_distances(doc)
+    if ep:
+        page.h2("Epipolar error")
+        page.image(plots.epipolar_errors(ep), "Distance of each right centre to the epipolar "
+                   "line of its left centre (ideal pixels).")
+    if left_img is not None and right_img is not None:
+        size = rig.left.size
+        R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(rig.left.K, rig.left.dist_opencv(),
+                                                    rig.right.K, rig.right.dist_opencv(), size,
+                                                    rig.R, rig.T.reshape(3, 1), alpha=0)
+        maps = [cv2.initUndistortRectifyMap(c.K, c.dist_opencv(), Rr, P, size, cv2.CV_32FC1)
+                for c, Rr, P in ((rig.left, R1, P1), (rig.right, R2, P2))]
+        rect = [cv2.remap(img, m[0], m[1], cv2.INTER_LINEAR)
+                for img, m in zip((left_img, right_img), maps)]
+        page.h2("Rectified pair")
+        page.image(plots.image_pair(rect[0], rect[1], "rectified: corresponding points lie "
+                                                      "on the same row"),
+                   "The rectified images with horizontal lines.")
+    return page.render()
