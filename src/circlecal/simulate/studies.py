@@ -365,8 +365,8 @@ def feature_count(counts=(4, 7, 13), noise: float = 0.5, trials: int = 200,
                 "translation error RMS [mm]"], rows, "points",
                ["rotation error RMS [deg]", "translation error RMS [mm]"], "error")
     rot = st.column("rotation error RMS [deg]")
-    st.notes.append(f"rotation error {rot[0]:.3f} / {rot[1]:.3f} / {rot[2]:.3f} deg with "
-                    f"{counts[0]} / {counts[1]} / {counts[2]} points")
+    st.notes.append("rotation error " + " / ".join(f"{r:.3f}" for r in rot) + " deg with "
+                    + " / ".join(str(c) for c in counts) + " points")
     return st
 
 
