@@ -267,3 +267,24 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     assert main(["calibrate", *paths, str(blank), "--target", spec, "-o", str(out),
                  "--model", "radial2", "--skip-missing", "--quiet"]) == 0
     assert "skipped" in capsys.readouterr().out
+
+
+def test_boofcv_real_photos_match_the_reference(shared_data):
+    """The 9 real photos of BoofCV's asymmetric grid: fx within 1% of BoofCV's 702.3 px."""
+    from circlecal.detect.pipeline import detect_target
+    from circlecal.io import read_image
+
+    folder = shared_data / "boofcv-circle-asym"
+    if not folder.is_dir():
+        pytest.skip("boofcv-circle-asym is not in ../shared/data")
+    target = target_from_dict({"grid": {"rows": 5, "cols": 4, "spacing": 30, "radius": 10,
+                                        "layout": "asymmetric"}})
+    views = []
+    for p in sorted(folder.glob("image*.jpg")):
+        det = detect_target(read_image(p), target)
+        assert len(det.ids) == 20
+        views.append(CalibrationView.from_detection(p.name, det, target))
+    cal = calibrate(views, 640, 480, CalibrationOptions(model="radial2"))
+    assert abs(cal.camera.fx / 702.3106 - 1) < 0.01
+    assert abs(cal.camera.dist[0] - (-0.27317)) < 0.01
+    assert cal.rms_px < 0.3

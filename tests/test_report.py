@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from circlecal.cli import main
+from circlecal.errors import InputError
 from circlecal.simulate import studies as S
 from circlecal.simulate.studies import conic_center_bias, run_studies
 
@@ -78,7 +79,7 @@ def test_study_cli_writes_plot_and_csv(tmp_path, capsys):
     assert csv[0].startswith("offset [mm]") and len(csv) > 3
     assert (tmp_path / "conjecture.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["study", "--only", "nonsense", "-o", str(tmp_path)]) == 1
-    with pytest.raises(Exception):
+    with pytest.raises(InputError, match="unknown study"):
         run_studies(["nonsense"])
 
 
@@ -86,7 +87,6 @@ def test_camera_report_contents(tmp_path):
     from circlecal.calibrate.mono import CalibrationOptions, calibrate
     from circlecal.exports import calibration_document
     from circlecal.io import json_dumps
-
     from test_calibrate import TRUE, _views
 
     views, _ = _views(TRUE, n=4)
