@@ -115,7 +115,7 @@ def main() -> None:
     for seed, k, side, view, cv in done:
         views.setdefault(seed, {}).setdefault(k, {})[side] = (view, cv)
 
-    rows, z_rot, z_t = [], [], []
+    rows, z_rot, z_t, z_fixed = [], [], [], []
     tri_err, tri_expect = [], []
     opt = CalibrationOptions(model="brown5", fix=("k3",))
     for seed in range(args.seeds):
@@ -125,21 +125,29 @@ def main() -> None:
         right = calibrate([sv[k]["r"][0] for k in ks], 1280, 960, opt).camera
         pairs = [(sv[k]["l"][0], sv[k]["r"][0]) for k in ks]
         row = {}
-        for method in ("joint", "composition", "essential"):
+        free = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")
+        for method in ("joint", "joint+intrinsics", "composition", "essential"):
             t1 = time.perf_counter()
-            res = calibrate_rig(left, right, pairs, method=method)
+            if method == "joint+intrinsics":
+                res = calibrate_rig(left, right, pairs, method="joint", free_left=free,
+                                    free_right=free)
+                joint = res
+            else:
+                res = calibrate_rig(left, right, pairs, method=method)
             row[method] = (rotation_angle_deg(res.rig.R @ R_TRUE.T),
                            float(np.linalg.norm(res.rig.T - T_TRUE)),
                            time.perf_counter() - t1)
             if method == "joint":
-                joint = res
+                fixed = res
         R, T, sec, _ = _opencv(sv, target)
         row["opencv"] = (rotation_angle_deg(R @ R_TRUE.T), float(np.linalg.norm(T - T_TRUE)),
                          sec)
         rows.append(row)
-        # z-scores: per translation axis, and the rotation angle against its RMS sigma
+        # z-scores: per translation axis, and the rotation angle against its RMS sigma, for the
+        # joint adjustment with intrinsics refined (held intrinsics hide their own error)
         z_t.extend((joint.rig.T - T_TRUE) / joint.translation_std_mm)
-        z_rot.append(row["joint"][0] / joint.rotation_std_deg)
+        z_rot.append(row["joint+intrinsics"][0] / joint.rotation_std_deg)
+        z_fixed.extend((fixed.rig.T - T_TRUE) / fixed.translation_std_mm)
         # triangulation of detected centres, bias-free under the calibrated rig's models and
         # the estimated poses; the expected depth error uses the measured centre noise
         sigma = joint.rms_px / np.sqrt(2)
@@ -160,16 +168,18 @@ def main() -> None:
 
     print(f"\n{'method':<14} {'rotation err deg':>18} {'translation err mm':>20} "
           f"{'seconds':>8}   (median and max over {args.seeds} seeds)")
-    for m in ("joint", "composition", "essential", "opencv"):
+    for m in ("joint", "joint+intrinsics", "composition", "essential", "opencv"):
         r = np.array([row[m][0] for row in rows])
         t = np.array([row[m][1] for row in rows])
         s = np.array([row[m][2] for row in rows])
         name = "cv2.stereoCal" if m == "opencv" else m
-        print(f"{name:<14} {np.median(r):9.5f} {r.max():8.5f} {np.median(t):10.5f} "
+        print(f"{name:<17} {np.median(r):9.5f} {r.max():8.5f} {np.median(t):10.5f} "
               f"{t.max():9.5f} {np.median(s):8.3f}")
-    print(f"\njoint z-scores: translation RMS {np.sqrt(np.mean(np.square(z_t))):.2f} "
-          f"({len(z_t)} axis values); rotation angle / its sigma, RMS "
-          f"{np.sqrt(np.mean(np.square(z_rot))):.2f} (expected ~1 for a 3-D angle)")
+    print(f"\njoint+intrinsics z-scores: translation RMS "
+          f"{np.sqrt(np.mean(np.square(z_t))):.2f} ({len(z_t)} axis values); rotation angle / "
+          f"its sigma, RMS {np.sqrt(np.mean(np.square(z_rot))):.2f} (about 1 for a 3-D angle); "
+          f"joint with intrinsics held: translation z RMS "
+          f"{np.sqrt(np.mean(np.square(z_fixed))):.2f} (its sigma omits the intrinsics' error)")
     e = np.concatenate(tri_err)
     x = np.concatenate(tri_expect)
     print(f"triangulated target points at 0.45-0.9 m: 3-D error RMS {np.sqrt(np.mean(e**2)):.4f}"
