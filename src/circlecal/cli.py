@@ -446,11 +446,15 @@ def cmd_stereo(args) -> int:
                 views = [v for v in found if v is not None]
                 cams[side] = calibrate(views, size[0], size[1], opts).camera
                 notes.append(f"{side} camera calibrated from its {len(views)} images")
-        free = tuple(n for n in ("fx", "fy", "cx", "cy", *MODELS[args.model])
-                     if n not in _names(args.fix)) if args.refine_intrinsics else ()
+        def free(cam):  # each camera's own model decides which terms may move
+            if args.hold_intrinsics:
+                return ()
+            return tuple(n for n in ("fx", "fy", "cx", "cy", *MODELS[cam.model])
+                         if n not in _names(args.fix))
+
         progress("rig adjustment", 0.8)
-        res = calibrate_rig(cams["left"], cams["right"], pairs, args.method, free, free,
-                            args.centers)
+        res = calibrate_rig(cams["left"], cams["right"], pairs, args.method,
+                            free(cams["left"]), free(cams["right"]), args.centers)
     finally:
         progress.close()
     seconds = time.perf_counter() - t0
@@ -699,8 +703,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lens model when the cameras are calibrated here")
     st.add_argument("--fix", help="parameters to hold in mono calibration, e.g. k3")
     st.add_argument("--method", default="joint", choices=("joint", "composition", "essential"))
-    st.add_argument("--refine-intrinsics", action="store_true",
-                    help="refine both cameras' intrinsics in the joint adjustment")
+    st.add_argument("--hold-intrinsics", action="store_true",
+                    help="hold both cameras' intrinsics at their mono values (default: refine "
+                         "them in the joint adjustment, which also makes the rig's standard "
+                         "deviations include their uncertainty)")
     st.add_argument("--centers", default="exact", choices=("exact", "conic-center"))
     st.add_argument("--quiet", action="store_true", help="no progress bar")
     st.set_defaults(func=cmd_stereo)
