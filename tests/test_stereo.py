@@ -216,6 +216,12 @@ def test_cli_stereo_locate_rectify(rendered_rig, capsys):
     maps = np.load(d / "rectify_maps.npz")
     assert maps["left_map_x"].shape == (480, 640)
     assert (d / "rectified_left.png").exists()
+    # the rig report: pose tables, both cameras, the epipolar error and the rectified pair
+    assert main(["report", str(out), "-o", str(d / "rig.html"), "--left", lp[0], "--right",
+                 rp[0]]) == 0
+    html = (d / "rig.html").read_text()
+    assert "Epipolar error" in html and "Rectified pair" in html and "composition" in html
+    assert html.count("data:image/png;base64,") == 6  # 2 distortion, 2 residual, epipolar, pair
 
 
 def test_cli_stereo_errors(rendered_rig, tmp_path, capsys):
