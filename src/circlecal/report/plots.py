@@ -47,7 +47,7 @@ def study_plot(study) -> bytes:
         if np.isfinite(y).any():
             if study.logy:
                 y = np.where(np.isfinite(y), np.maximum(y, floor), np.nan)
-            ax.plot(x, y, marker="o", ms=3, label=col.replace(" [px]", ""))
+            ax.plot(x, y, marker="o", ms=3, label=col)
     if study.logy:
         ax.set_yscale("log")
         ax.text(0.99, 0.01, f"values below {floor:g} drawn at {floor:g}", fontsize=6,

@@ -327,8 +327,8 @@ def noise_monte_carlo(levels=None, trials: int = 100, seed: int = 0,
     st = Study("noise", f"Monte Carlo: {trials} trials per noise level, {n_features} feature "
                "points, focal length and pose estimated",
                ["noise [px]", *[f"mean {n}" for n in names], *[f"sd {n}" for n in names]],
-               rows, "noise [px]", ["sd f [px]", "sd tz [mm]"], "standard deviation",
-               logy=False)
+               rows, "noise [px]", ["sd f [px]", "sd tz [mm]"],
+               "standard deviation (f in px, tz in mm)", logy=False)
     f_mean, f_sd = st.column("mean f [px]"), st.column("sd f [px]")
     z = (f_mean[1:] - cam.fx) / (f_sd[1:] / np.sqrt(trials))
     st.notes.append(f"unknown focal length (true {cam.fx:.0f} px): mean {f_mean[-1]:.1f} px, sd "
@@ -363,7 +363,8 @@ def feature_count(counts=(4, 7, 13), noise: float = 0.5, trials: int = 200,
                f"noise, {trials} trials, f = 1577 px known)",
                ["points", "sd f [px]", "rotation error RMS [deg]",
                 "translation error RMS [mm]"], rows, "points",
-               ["rotation error RMS [deg]", "translation error RMS [mm]"], "error")
+               ["rotation error RMS [deg]", "translation error RMS [mm]"],
+               "error (rotation in deg, translation in mm)")
     rot = st.column("rotation error RMS [deg]")
     st.notes.append("rotation error " + " / ".join(f"{r:.3f}" for r in rot) + " deg with "
                     + " / ".join(str(c) for c in counts) + " points")
