@@ -17,7 +17,7 @@ from circlecal.errors import InputError
 from circlecal.io import read_image
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, render
-from circlecal.targets import load_target
+from circlecal.targets import load_target, target_from_dict
 
 CUMCM = load_target("cumcm2008")
 
@@ -141,3 +141,15 @@ def test_origin_problem_image(shared_data):
         est = detect_target(img, CUMCM, m)
         for cid, c in zip(est.ids, est.centers.centers):
             assert np.linalg.norm(c - pub[cid]) < 0.1, (m, cid)
+
+
+@pytest.mark.parametrize("radius_mm, distance", [(60, 235), (3, 600)])
+def test_ellipses_from_6_to_300_px_radius(radius_mm, distance):
+    cam = CameraModel(1280, 960, 1200, 1200, 640.5, 480.5)
+    T = target_from_dict({"circles": [{"id": "A", "x": 0, "y": 0, "r": radius_mm}]})
+    R, t = look_at_pose(distance, 10, 30, 0)
+    r = render(T, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0))
+    found = detect_ellipses(r.image)
+    assert len(found) == 1
+    truth = np.array(r.truth[0]["ellipse_ideal"]["center_px"])
+    assert np.linalg.norm(found[0].center - truth) < 0.01
