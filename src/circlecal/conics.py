@@ -355,12 +355,27 @@ class EllipseFit:
     rms : float, RMS orthogonal residual of the inliers (same unit as the points)
     inliers : (N,) bool
     residuals : (N,) signed orthogonal residuals of all points
+    params : (5,) the fitted (xc, yc, a, b, angle), as the fit parametrises it
     """
 
     conic: np.ndarray
     rms: float
     inliers: np.ndarray
     residuals: np.ndarray
+    params: np.ndarray | None = None
+
+    def ellipse(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Centre, semi-axes (a >= b) and the a axis' angle in (-pi/2, pi/2], as
+        :func:`conic_to_ellipse` gives them, without going through the conic."""
+        if self.params is None:
+            return conic_to_ellipse(self.conic)
+        xc, yc, a, b, ang = self.params
+        if a < b:
+            a, b, ang = b, a, ang + np.pi / 2
+        ang = (ang + np.pi / 2) % np.pi - np.pi / 2
+        if ang <= -np.pi / 2:
+            ang += np.pi
+        return np.array([xc, yc]), np.array([a, b]), float(ang)
 
 
 def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
@@ -420,7 +435,9 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
                            weights: list[np.ndarray] | None = None, loss: str = "linear",
                            f_scale: float = 1.0, outlier_sigma: float | None = None,
                            max_rounds: int = 3, step_tol: float = 1e-9,
-                           max_iter: int = 50) -> list[EllipseFit | None]:
+                           max_iter: int = 50,
+                           initial_params: list[np.ndarray] | None = None
+                           ) -> list[EllipseFit | None]:
     """:func:`fit_ellipse_geometric` for many ellipses at once.
 
     The same estimator (orthogonal distances, IRLS robust loss, MAD outlier rounds), but every
@@ -434,6 +451,8 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
     point_sets : per ellipse, (K_i, 2) points, K_i >= 5
     initial : per ellipse, an initial conic; the direct fit if None
     weights : per ellipse, (K_i,) relative inverse variances (each set normalised to mean 1)
+    initial_params : per ellipse, an initial (xc, yc, a, b, angle) instead of a conic (e.g. a
+        previous fit's ``params``); takes precedence over ``initial``
 
     Returns
     -------
@@ -446,9 +465,12 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
     for k, P in enumerate(point_sets):
         P = np.asarray(P, dtype=float).reshape(-1, 2)
         try:
-            C = fit_ellipse_direct(P) if initial is None or initial[k] is None else \
-                normalize_conic(initial[k])
-            p0.append(_ellipse_params(C))
+            if initial_params is not None and initial_params[k] is not None:
+                p0.append(np.asarray(initial_params[k], dtype=float).copy())
+            else:
+                C = fit_ellipse_direct(P) if initial is None or initial[k] is None else \
+                    normalize_conic(initial[k])
+                p0.append(_ellipse_params(C))
         except (InputError, np.linalg.LinAlgError, ValueError):
             continue
         w = np.ones(len(P)) if weights is None or weights[k] is None else \
@@ -502,7 +524,7 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
             continue
         ri, ii = r_all[sl], inl[sl].copy()
         out[k] = EllipseFit(_params_conic(params[e]), float(np.sqrt(np.mean(ri[ii] ** 2))),
-                            ii, ri)
+                            ii, ri, params[e].copy())
     return out
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..conics import conic_to_ellipse, fit_ellipses_geometric, is_ellipse
+from ..conics import fit_ellipses_geometric
 from ..errors import InputError
 from .blobs import BlobConfig, find_blobs
 from .edges import crossing_points, edge_points
@@ -57,10 +57,11 @@ class DetectedEllipse:
     contrast: float
 
 
-def _fit_all(edge_sets, cfg: EllipseConfig, final: bool) -> list:
+def _fit_all(edge_sets, cfg: EllipseConfig, final: bool, starts=None) -> list:
     """Robust orthogonal fits of many edge-point sets in one batch (None where one fails).
 
-    Intermediate fits only place the next band of pixels, so they stop at 1e-3 px.
+    Intermediate fits only place the next band of pixels, so they stop at 1e-3 px. ``starts``
+    are optional initial (xc, yc, a, b, angle), e.g. the previous round's fits.
     """
     use = [k for k, e in enumerate(edge_sets)
            if e is not None and len(e.points) >= cfg.min_edge_points]
@@ -72,11 +73,14 @@ def _fit_all(edge_sets, cfg: EllipseConfig, final: bool) -> list:
                                       weights=[edge_sets[k].weights for k in use],
                                       loss="soft_l1", f_scale=0.1,
                                       outlier_sigma=cfg.outlier_sigma,
-                                      step_tol=1e-9 if final else 1e-3)
+                                      step_tol=1e-9 if final else 1e-3,
+                                      initial_params=None if starts is None else
+                                      [starts[k] for k in use])
     except (InputError, np.linalg.LinAlgError, ValueError):
         return out
     for k, f in zip(use, fits):
-        if f is not None and is_ellipse(f.conic):
+        # the fit is parametrised by (centre, a, b, angle): positive finite axes are an ellipse
+        if f is not None and np.all(np.isfinite(f.params)) and min(f.params[2:4]) > 0:
             out[k] = f
     return out
 
@@ -115,22 +119,23 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
         for k, e, f in zip(pending, edges, fits):
             if f is None:
                 continue
-            c, ax, ang = conic_to_ellipse(f.conic)
+            c, ax, ang = f.ellipse()
             moved = np.linalg.norm(c - ell[k][0]) + np.abs(ax - ell[k][1]).max()
             ell[k] = (c, ax, ang)
             band[k] = max(3.0, 3.0 * e.width + 1.5)
             if moved < 0.03 or it == cfg.iterations - 1:
-                done_edges[k] = e
+                done_edges[k] = (e, f.params)
             else:
                 still.append(k)
         pending = still
     keys = list(done_edges)
-    finals = _fit_all([done_edges[k] for k in keys], cfg, final=True)
+    finals = _fit_all([done_edges[k][0] for k in keys], cfg, final=True,
+                      starts=[done_edges[k][1] for k in keys])
     for k, f in zip(keys, finals):
         if f is None or f.rms > cfg.max_fit_rms:
             continue
-        e = done_edges[k]
-        c, ax, ang = conic_to_ellipse(f.conic)
+        e = done_edges[k][0]
+        c, ax, ang = f.ellipse()
         w = e.weights[f.inliers]
         result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),
                                     f.rms, e.width, e.contrast)
