@@ -89,6 +89,10 @@ PROBLEM_IMAGE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" /
 SEED000_MODEL1_1BASED = {"A": (322.89682, 189.61023), "B": (423.00273, 197.06280),
                          "C": (639.91289, 213.26380), "D": (582.75218, 503.07979),
                          "E": (284.67960, 501.87983)}
+#: Seed 001's centres (its Table 1): integer pixels read with ACDSee, pixel base not stated;
+#: shown as published.
+SEED001_PX = {"A": (331.0, 193.0), "B": (422.0, 195.0), "C": (635.0, 199.0), "D": (585.0, 504.0),
+              "E": (281.0, 497.0)}
 SEED000_MODEL2_1BASED = {"A": (323.30371, 189.87734), "B": (423.29359, 197.51240),
                          "C": (640.08497, 213.70159), "D": (582.23246, 503.31215),
                          "E": (285.03296, 502.26962)}
@@ -125,14 +129,14 @@ def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
     s1 = {k: np.array(v) - 1 for k, v in SEED000_MODEL1_1BASED.items()}
     s2 = {k: np.array(v) - 1 for k, v in SEED000_MODEL2_1BASED.items()}
     head = "id  " + "".join(f"{m:>20}" for m in METHODS) + \
-        f"{'seed000 m1':>20}{'seed000 m2':>20}{'forum tangent':>20}"
+        f"{'seed000 m1':>20}{'seed000 m2':>20}{'forum tangent':>20}{'seed001':>20}"
     lines = [head]
     for cid in target.ids:
         row = f"{cid:<4}"
         for m in METHODS:
             c = cols[m].centers[cols[m].ids.index(cid)]
             row += f"  ({c[0]:7.2f},{c[1]:7.2f})"
-        for ref in (s1, s2, pub):
+        for ref in (s1, s2, pub, SEED001_PX):
             row += f"  ({ref[cid][0]:7.2f},{ref[cid][1]:7.2f})"
         lines.append(row)
     return "\n".join(lines)
@@ -271,9 +275,12 @@ def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict)
     page.h3("The problem's own image")
     real = problem_image_table()
     if real:
-        page.p("0-based pixels; the published values (MATLAB, 1-based) are shifted by -1. "
-               "conic-center reproduces seed 000's model 1 to about 0.1 px (same method); exact "
-               "and tangent agree with the published tangent solution to about 0.03 px.")
+        page.p("0-based pixels; the published values of seed 000 and the forum (MATLAB, "
+               "1-based) are shifted by -1; seed 001's integer readings are shown as published "
+               "(its pixel base is not stated; they are off by up to 14 px, its method read the "
+               "feature points by hand). conic-center reproduces seed 000's model 1 to about "
+               "0.1 px (same method); exact and tangent agree with the published tangent "
+               "solution to about 0.03 px.")
         page.pre(real)
     else:
         page.p("../shared/data/cumcm2008a is not beside this checkout: the problem's own image "
