@@ -100,6 +100,11 @@ def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
     -------
     :class:`EdgePoints`, or None when the blob has no usable edge.
     """
+    return edge_points_many(img, [(center, axes, angle)], dark, [band], bins)[0]
+
+
+def _band_pixels(img, center, axes, angle, band):
+    """The pixels of one blob's band (algebraic pre-selection) and a sample of its interior."""
     H, W = img.shape
     a, b = float(axes[0]), float(axes[1])
     band_in = min(band, 0.6 * b)
@@ -111,8 +116,6 @@ def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
     yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
     pix = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(float)
     vals = img[y0:y1 + 1, x0:x1 + 1].astype(float).ravel()
-    params = np.array([center[0], center[1], a, b, angle])
-    # cheap pre-selection by the algebraic distance, then exact orthogonal distances
     c, s = np.cos(angle), np.sin(angle)
     dx, dy = pix[:, 0] - center[0], pix[:, 1] - center[1]
     px, py = c * dx + s * dy, -s * dx + c * dy
@@ -121,14 +124,13 @@ def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
     pre = (rho <= 1.0) & (rho_in >= 1.0)
     # the blob's deep interior is pure ink: it joins the ink level's fit (a small blob's ring
     # alone has too few pixels), subsampled on big blobs
-    interior = np.nonzero(rho_in < 1.0)[0][::max(1, int(np.sum(rho_in < 1.0)) // 4000 + 1)]
-    pix_int, vals_int = pix[interior], vals[interior]
-    pix, vals = pix[pre], vals[pre]
-    t, _, d, normal_local = ellipse_foot_points(params, pix)
-    keep = (d <= band) & (d >= -band_in)
-    pix, vals, t, d, normal_local = pix[keep], vals[keep], t[keep], d[keep], normal_local[keep]
-    if len(d) < 20:
-        return None
+    inside = rho_in < 1.0
+    interior = np.nonzero(inside)[0][::max(1, int(np.sum(inside)) // 4000 + 1)]
+    return pix[pre], vals[pre], pix[interior], vals[interior], band_in
+
+
+def _levels(pix, vals, d, pix_int, vals_int, center, a, band, band_in):
+    """Ink and paper levels at the band's pixels, and the contrast; None if not measurable."""
     deep_in = d <= -band_in + min(1.5, 0.5 * band_in)
     far_out = d >= band - 1.5
     centre, degree = np.asarray(center, float), 2 if a > 40 else 1
@@ -145,46 +147,114 @@ def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
         kappa = float(np.median(ink_vals / base)) if np.all(base != 0) else np.nan
     if not np.isfinite(kappa):
         return None
-
-    def ink_at(x):
-        return kappa * paper_at(x)
-
-    lo_in, hi_out = ink_at(pix), paper_at(pix)
+    hi_out = paper_at(pix)
+    lo_in = kappa * hi_out
     contrast = float(np.median(np.abs(hi_out - lo_in)))
     if not np.isfinite(contrast) or contrast <= 0:
         return None
+    return lo_in, hi_out, contrast
+
+
+def edge_points_many(img: np.ndarray, ellipses: list[tuple], dark: bool = True,
+                     bands: list[float] | None = None, bins: int | None = None
+                     ) -> list[EdgePoints | None]:
+    """:func:`edge_points` for many ellipses at once.
+
+    The per-blob work that is small (pixel boxes, level surfaces) runs blob by blob; the
+    per-pixel work (orthogonal distances, the edge model's inversion, the closed-form width,
+    the binned averages) runs once over the pixels of all blobs, each pixel carrying its blob's
+    index. The result is the same as one call per ellipse.
+
+    Parameters
+    ----------
+    ellipses : (center, axes, angle) per blob
+    bands : band half-width per blob (default 4 px each)
+    """
+    n = len(ellipses)
+    bands = [4.0] * n if bands is None else list(bands)
+    out: list[EdgePoints | None] = [None] * n
+    parts = []
+    for k, (center, axes, angle) in enumerate(ellipses):
+        bp = _band_pixels(img, center, axes, angle, bands[k])
+        if bp is not None and len(bp[0]):
+            parts.append((k, bp))
+    if not parts:
+        return out
+    # orthogonal distances of every band pixel to its own blob's ellipse, in one call
+    sizes = np.array([len(bp[0]) for _, bp in parts])
+    params = np.array([[ellipses[k][0][0], ellipses[k][0][1], ellipses[k][1][0],
+                        ellipses[k][1][1], ellipses[k][2]] for k, _ in parts], dtype=float)
+    t, _, d, normal_local = ellipse_foot_points(np.repeat(params, sizes, axis=0),
+                                                np.vstack([bp[0] for _, bp in parts]))
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    sel, lo, hi, blob, contrasts = [], [], [], [], {}
+    for j, (k, (pix, vals, pix_int, vals_int, band_in)) in enumerate(parts):
+        dj = d[starts[j]:starts[j + 1]]
+        keep = (dj <= bands[k]) & (dj >= -band_in)
+        if keep.sum() < 20:
+            continue
+        a = float(ellipses[k][1][0])
+        lv = _levels(pix[keep], vals[keep], dj[keep], pix_int, vals_int, ellipses[k][0], a,
+                     bands[k], band_in)
+        if lv is None:
+            continue
+        idx = starts[j] + np.flatnonzero(keep)
+        sel.append(idx)
+        lo.append(lv[0])
+        hi.append(lv[1])
+        blob.append(np.full(len(idx), j))
+        contrasts[j] = lv[2]
+    if not sel:
+        return out
+    idx = np.concatenate(sel)
+    blob = np.concatenate(blob)
+    lo_in, hi_out = np.concatenate(lo), np.concatenate(hi)
+    allpix = np.vstack([bp[0] for _, bp in parts])
+    vals = np.concatenate([bp[1] for _, bp in parts])[idx]
+    pix, t, d, normal_local = allpix[idx], t[idx], d[idx], normal_local[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = (vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
     trans = (u > 0.04) & (u < 0.96) & np.isfinite(u)
-    if trans.sum() < 12:
-        return None
-    u, d, t, pix = u[trans], d[trans], t[trans], pix[trans]
+    u, d, t, pix, blob = u[trans], d[trans], t[trans], pix[trans], blob[trans]
     normal_local = normal_local[trans]
     z = ndtri(u)
     info = np.exp(-z * z)  # phi(z)^2 up to a constant
-    nb = bins or int(np.clip(round(np.pi * (a + b)), 16, 1440))
-    bin_id = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb).astype(int) % nb
-
+    ab = params[:, 2] + params[:, 3]
+    nb = np.full(len(parts), bins) if bins else \
+        np.clip(np.round(np.pi * ab), 16, 1440).astype(int)
+    offset = np.concatenate([[0], np.cumsum(nb)])
+    local_bin = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb[blob]).astype(int) % nb[blob]
+    gbin = offset[blob] + local_bin
+    total = int(offset[-1])
     # The within-bin weighted variance of d0 = d + w z is a quadratic in w,
     # S_dd + 2 w S_dz + w^2 S_zz (within-bin covariances), so the width that makes the
-    # estimates agree best is -S_dz / S_zz in closed form.
-    sw = np.bincount(bin_id, info, nb)
+    # estimates agree best is -S_dz / S_zz in closed form, per blob.
+    sw = np.bincount(gbin, info, total)
     inv = 1.0 / np.where(sw > 0, sw, 1)
-    dc = d - (np.bincount(bin_id, info * d, nb) * inv)[bin_id]
-    zc = z - (np.bincount(bin_id, info * z, nb) * inv)[bin_id]
-    s_zz = float(np.sum(info * zc * zc))
-    w = float(np.clip(-np.sum(info * dc * zc) / s_zz, 0.3, 3.0)) if s_zz > 0 else 1.0
-    d0 = d + w * z
+    dc = d - (np.bincount(gbin, info * d, total) * inv)[gbin]
+    zc = z - (np.bincount(gbin, info * z, total) * inv)[gbin]
+    s_zz = np.bincount(blob, info * zc * zc, len(parts))
+    s_dz = np.bincount(blob, info * dc * zc, len(parts))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(s_zz > 0, np.clip(-s_dz / s_zz, 0.3, 3.0), 1.0)
+    d0 = d + w[blob] * z
     # each estimate as a point: the pixel moved along its normal onto the edge
-    ca, sa = np.cos(angle), np.sin(angle)
+    ang = params[blob, 4]
+    ca, sa = np.cos(ang), np.sin(ang)
     n_img = np.stack([ca * normal_local[:, 0] - sa * normal_local[:, 1],
                       sa * normal_local[:, 0] + ca * normal_local[:, 1]], axis=1)
     edge = pix + (d0 - d)[:, None] * n_img
-    ex = np.bincount(bin_id, info * edge[:, 0], nb)
-    ey = np.bincount(bin_id, info * edge[:, 1], nb)
-    ok = sw > 0
-    pts = np.stack([ex[ok] / sw[ok], ey[ok] / sw[ok]], axis=1)
-    return EdgePoints(pts, sw[ok], float(w), contrast)
+    ex = np.bincount(gbin, info * edge[:, 0], total)
+    ey = np.bincount(gbin, info * edge[:, 1], total)
+    counts = np.bincount(blob, minlength=len(parts))
+    for j, (k, _) in enumerate(parts):
+        if j not in contrasts or counts[j] < 12:
+            continue
+        sl = slice(offset[j], offset[j + 1])
+        ok = sw[sl] > 0
+        pts = np.stack([ex[sl][ok] / sw[sl][ok], ey[sl][ok] / sw[sl][ok]], axis=1)
+        out[k] = EdgePoints(pts, sw[sl][ok], float(w[j]), contrasts[j])
+    return out
 
 
 def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3.0

@@ -14,7 +14,7 @@ import numpy as np
 from ..conics import fit_ellipses_geometric
 from ..errors import InputError
 from .blobs import BlobConfig, find_blobs
-from .edges import crossing_points, edge_points
+from .edges import crossing_points, edge_points_many
 
 #: Above this fit RMS (px) of the blurred-edge model, mid-level crossings are tried too.
 POOR_FIT_RMS = 0.12
@@ -106,7 +106,8 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
     for it in range(cfg.iterations):
         if not pending:
             break
-        edges = [edge_points(img, *ell[k], dark=dark, band=band[k]) for k in pending]
+        edges = edge_points_many(img, [ell[k] for k in pending], dark,
+                                 [band[k] for k in pending])
         fits = _fit_all(edges, cfg, final=False)
         poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
         if poor:
