@@ -30,6 +30,7 @@ from concurrent.futures import ProcessPoolExecutor
 import cv2
 import numpy as np
 
+from _views import render_and_detect
 from circlecal.calibrate.mono import (
     CalibrationOptions,
     CalibrationView,
@@ -38,10 +39,8 @@ from circlecal.calibrate.mono import (
 )
 from circlecal.camera import CameraModel, project
 from circlecal.conics import fit_ellipse_direct
-from circlecal.detect.pipeline import detect_target
 from circlecal.errors import InputError
 from circlecal.rotations import rotation_vector
-from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.scenes import calibration_views, exact_edge_points
 from circlecal.targets import target_from_dict
 
@@ -66,18 +65,11 @@ def _views_job(job):
     """Render and detect one view: circlecal's detection and OpenCV's."""
     variant, seed, k, R, t = job
     v = VARIANTS[variant]
-    cam, T = _camera(v["k1"]), _target(v["radius"])
-    r = render(T, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0,
-                                            seed=1000 * seed + k))
-    truth = np.array([c["center_px"] for c in r.truth])
-    det = detect_target(r.image, T, "exact")
-    view = CalibrationView.from_detection(f"s{seed}v{k}", det, T)
-    ok, found = cv2.findCirclesGrid(r.image, (4, 11), flags=cv2.CALIB_CB_ASYMMETRIC_GRID)
-    cv = None
-    if ok:
-        found = found.reshape(-1, 2)
-        near = np.argmin(np.linalg.norm(found[:, None] - truth[None], axis=2), axis=1)
-        cv = (T.points3d[near].astype(np.float32), found.astype(np.float32))
+    T = _target(v["radius"])
+    view, cv, truth = render_and_detect(T, _camera(v["k1"]), R, t, 1000 * seed + k,
+                                        f"s{seed}v{k}")
+    if cv is not None:
+        cv = (T.points3d[cv[0]].astype(np.float32), cv[1].astype(np.float32))
     return variant, seed, k, view, cv, truth
 
 

@@ -26,18 +26,15 @@ from concurrent.futures import ProcessPoolExecutor
 import cv2
 import numpy as np
 
-from circlecal.calibrate.mono import CalibrationOptions, CalibrationView, calibrate
+from _views import render_and_detect
+from circlecal.calibrate.mono import CalibrationOptions, calibrate
 from circlecal.calibrate.observations import bias_free_centers
 from circlecal.calibrate.stereo import calibrate_rig
 from circlecal.camera import CameraModel
-from circlecal.detect.pipeline import detect_target
 from circlecal.rotations import (
     axis_angle_matrix,
     rotation_angle_deg,
-    rotation_matrix,
-    rotation_vector,
 )
-from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.scenes import rig_views
 from circlecal.targets import target_from_dict
 from circlecal.triangulate import locate
@@ -53,18 +50,9 @@ GRID = {"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric
 
 def _job(args):
     seed, k, side, R, t = args
-    target = target_from_dict({"grid": GRID})
-    cam = LEFT if side == "l" else RIGHT
-    r = render(target, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0,
-                                                 seed=100000 * seed + 2 * k + (side == "r")))
-    truth = np.array([c["center_px"] for c in r.truth])
-    det = detect_target(r.image, target, "exact")
-    view = CalibrationView.from_detection(f"{side}{k}", det, target)
-    ok, found = cv2.findCirclesGrid(r.image, (4, 11), flags=cv2.CALIB_CB_ASYMMETRIC_GRID)
-    cv = None
-    if ok:
-        found = found.reshape(-1, 2)
-        cv = np.argmin(np.linalg.norm(found[:, None] - truth[None], axis=2), axis=1), found
+    view, cv, _ = render_and_detect(target_from_dict({"grid": GRID}),
+                                    LEFT if side == "l" else RIGHT, R, t,
+                                    100000 * seed + 2 * k + (side == "r"), f"{side}{k}")
     return seed, k, side, view, cv
 
 
@@ -157,8 +145,7 @@ def main() -> None:
             rv, tv = joint.rvecs[j], joint.tvecs[j]
             cl = bias_free_centers(rig.left, rv[None], tv[None], [vl.edge_points],
                                    [vl.edge_weights])[0][0]
-            cr = bias_free_centers(rig.right, rotation_vector(rig.R @ rotation_matrix(rv))[None],
-                                   (rig.R @ tv + rig.T)[None], [vr.edge_points],
+            cr = bias_free_centers(rig.right, *rig.right_poses(rv, tv), [vr.edge_points],
                                    [vr.edge_weights])[0][0]
             Rv, tv_true = poses[seed][k]
             X_true = vl.object_points @ Rv.T + tv_true

@@ -400,18 +400,14 @@ def cmd_stereo(args) -> int:
     from .calibrate.mono import CalibrationOptions, calibrate
     from .calibrate.stereo import calibrate_rig
     from .camera import MODELS
-    from .exports import rig_document, rig_opencv_yaml
+    from .exports import format_for, rig_document, rig_opencv_yaml
     from .io import json_dumps, read_camera, write_files
     from .targets import load_target
 
     if len(args.left) != len(args.right):
         raise InputError(f"{len(args.left)} left images but {len(args.right)} right images; "
                          "give them in pairs, in the same order")
-    low = args.output.lower()
-    fmt = args.format or ("json" if low.endswith(".json") else
-                          "opencv" if low.endswith((".yaml", ".yml")) else None)
-    if fmt not in ("json", "opencv"):
-        raise InputError(f"cannot tell the format of {args.output!r}: use .json or .yaml")
+    fmt = format_for(args.output, args.format)  # --format offers json and opencv only
     target = load_target(args.target)
     given = {"left": read_camera(args.left_camera) if args.left_camera else None,
              "right": read_camera(args.right_camera) if args.right_camera else None}
@@ -562,32 +558,29 @@ def cmd_rectify(args) -> int:
 
     from .exports import rig_from_document
     from .io import encode_image, read_image, read_json, write_files
+    from .triangulate import rectify
 
     rig = rig_from_document(read_json(args.rig, "rig file"))
     out = Path(args.out)
     if not out.is_dir():
         raise InputError(f"output folder {out} does not exist")
     size = rig.left.size
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(rig.left.K, rig.left.dist_opencv(),
-                                                rig.right.K, rig.right.dist_opencv(), size,
-                                                rig.R, rig.T.reshape(3, 1), alpha=0)
-    m1 = cv2.initUndistortRectifyMap(rig.left.K, rig.left.dist_opencv(), R1, P1, size,
-                                     cv2.CV_32FC1)
-    m2 = cv2.initUndistortRectifyMap(rig.right.K, rig.right.dist_opencv(), R2, P2, size,
-                                     cv2.CV_32FC1)
+    rect = rectify(rig)
     import io as _io
 
     buf = _io.BytesIO()
-    np.savez_compressed(buf, left_map_x=m1[0], left_map_y=m1[1], right_map_x=m2[0],
-                        right_map_y=m2[1], R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+    np.savez_compressed(buf, left_map_x=rect.left_maps[0], left_map_y=rect.left_maps[1],
+                        right_map_x=rect.right_maps[0], right_map_y=rect.right_maps[1],
+                        R1=rect.R1, R2=rect.R2, P1=rect.P1, P2=rect.P2, Q=rect.Q)
     files = {out / "rectify_maps.npz": buf.getvalue()}
-    for side, path, maps in (("left", args.left, m1), ("right", args.right, m2)):
+    for side, path, maps in (("left", args.left, rect.left_maps),
+                             ("right", args.right, rect.right_maps)):
         if path:
             img = read_image(path, grey=False)
             if (img.shape[1], img.shape[0]) != size:
                 raise InputError(f"{path} is not {size[0]}x{size[1]}")
-            rect = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
-            files[out / f"rectified_{side}.png"] = encode_image(rect, ".png")
+            files[out / f"rectified_{side}.png"] = encode_image(
+                cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR), ".png")
     write_files(files)
     print("wrote " + ", ".join(str(p) for p in files))
     return 0

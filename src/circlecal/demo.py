@@ -165,7 +165,7 @@ def task4_rig(scene: DemoScene, baseline_mm: float = 150.0) -> Task4Result:
     from .calibrate.observations import bias_free_centers
     from .calibrate.stereo import calibrate_rig
     from .detect.pipeline import detect_target
-    from .rotations import axis_angle_matrix, rotation_matrix, rotation_vector
+    from .rotations import axis_angle_matrix
     from .triangulate import locate
 
     cam, target = scene.camera, scene.target
@@ -187,8 +187,7 @@ def task4_rig(scene: DemoScene, baseline_mm: float = 150.0) -> Task4Result:
     rv, tv = res.rvecs[0], res.tvecs[0]
     cl = bias_free_centers(cam, rv[None], tv[None], [views[0].edge_points],
                            [views[0].edge_weights])[0][0]
-    cr = bias_free_centers(cam, rotation_vector(rig.R @ rotation_matrix(rv))[None],
-                           (rig.R @ tv + rig.T)[None], [views[1].edge_points],
+    cr = bias_free_centers(cam, *rig.right_poses(rv, tv), [views[1].edge_points],
                            [views[1].edge_weights])[0][0]
     pts = locate(rig, cl, cr).points
     truth = target.points3d @ scene.pose.R.T + scene.pose.t

@@ -26,7 +26,7 @@ import numpy as np
 
 from .camera import CameraModel, project, undistort_pixels
 from .errors import InputError
-from .rotations import rotation_vector, skew
+from .rotations import rotation_matrix, rotation_vector, skew
 
 
 @dataclass(frozen=True)
@@ -49,11 +49,70 @@ class Rig:
         F = np.linalg.inv(self.right.K).T @ self.E @ np.linalg.inv(self.left.K)
         return F / np.linalg.norm(F)
 
+    def right_poses(self, rvecs: np.ndarray, tvecs: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Target poses seen by the right camera from poses seen by the left: R R_v, R t_v + T.
+
+        Parameters
+        ----------
+        rvecs, tvecs : (V, 3) target poses in the left camera's frame (radians, mm)
+        """
+        return right_poses(self.R, self.T, rvecs, tvecs)
+
     def projection_matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """Ideal-pixel projection matrices ``K_l [I | 0]`` and ``K_r [R | T]``."""
         Pl = self.left.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
         Pr = self.right.K @ np.hstack([self.R, self.T.reshape(3, 1)])
         return Pl, Pr
+
+
+def right_poses(R: np.ndarray, T: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Poses ``X_right = (R R_v) X + (R t_v + T)`` of target views given in the left frame."""
+    rv = np.array([rotation_vector(R @ rotation_matrix(r)) for r in np.atleast_2d(rvecs)])
+    tv = np.atleast_2d(tvecs) @ R.T + T
+    return rv, tv
+
+
+@dataclass(frozen=True)
+class Rectification:
+    """Stereo rectification (OpenCV's stereoRectify, alpha = 0) and its remap tables.
+
+    Attributes
+    ----------
+    R1, R2 : rectifying rotations of the left and right cameras
+    P1, P2 : projection matrices of the rectified cameras
+    Q : disparity-to-depth matrix
+    left_maps, right_maps : (map_x, map_y) float32 tables for cv2.remap
+    """
+
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+    left_maps: tuple[np.ndarray, np.ndarray]
+    right_maps: tuple[np.ndarray, np.ndarray]
+
+    def remap(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rectified pair of a left and a right image."""
+        import cv2
+
+        return (cv2.remap(left, *self.left_maps, cv2.INTER_LINEAR),
+                cv2.remap(right, *self.right_maps, cv2.INTER_LINEAR))
+
+
+def rectify(rig: Rig) -> Rectification:
+    """Rectification of a rig (both images at the left camera's size)."""
+    import cv2
+
+    size = rig.left.size
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(rig.left.K, rig.left.dist_opencv(),
+                                                rig.right.K, rig.right.dist_opencv(), size,
+                                                rig.R, rig.T.reshape(3, 1), alpha=0)
+    maps = [tuple(cv2.initUndistortRectifyMap(c.K, c.dist_opencv(), Rr, P, size, cv2.CV_32FC1))
+            for c, Rr, P in ((rig.left, R1, P1), (rig.right, R2, P2))]
+    return Rectification(R1, R2, P1, P2, Q, maps[0], maps[1])
 
 
 def triangulate_linear(Pl: np.ndarray, Pr: np.ndarray, ul: np.ndarray, ur: np.ndarray

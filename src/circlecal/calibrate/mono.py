@@ -283,9 +283,6 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     active = [np.ones(len(v.ids), bool) for v in views]
     obs = [_start_centers(v, opt.centers) for v in views]
     camera, rvecs, tvecs, how = initialise(views, width, height, opt, obs)
-    if opt.focal is not None:
-        camera = CameraModel(width, height, opt.focal, opt.focal, camera.cx, camera.cy, 0.0,
-                             np.zeros(8), opt.model)
     dropped: list[tuple[str, str, float]] = []
     moves: list[float] = []
     conics = None

@@ -27,10 +27,10 @@ from scipy.optimize import least_squares
 from ..camera import INTRINSIC_NAMES, CameraModel, project, undistort
 from ..errors import InputError
 from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
-from ..triangulate import Rig, triangulate_linear
+from ..triangulate import Rig, right_poses, triangulate_linear
 from .mono import CalibrationView, _start_centers
 from .observations import bias_free_centers
-from .pose import refine_pose, solve_pose
+from .pose import solve_pose
 
 METHODS = ("joint", "composition", "essential")
 
@@ -289,10 +289,10 @@ def joint_adjust(left: CameraModel, right: CameraModel, R0: np.ndarray, T0: np.n
             res_l, res_r, rig_cov, float(np.sqrt(sigma2)))
 
 
-def _pose(camera: CameraModel, obj, centers):
-    est = solve_pose(camera, obj, centers)
-    est = refine_pose(camera, obj, centers, est.R, est.t)
-    return est.R, est.t
+def _pose_vectors(camera: CameraModel, object_points, centers) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) rvecs and tvecs of each view's pose from its centres (solve_pose refines them)."""
+    poses = [solve_pose(camera, o, c) for o, c in zip(object_points, centers)]
+    return np.array([rotation_vector(p.R) for p in poses]), np.array([p.t for p in poses])
 
 
 def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[CalibrationView,
@@ -336,16 +336,16 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
     # starting observations and per-camera poses (bias-free under each mono model)
     obs_l = [_start_centers(v, mode) for v in cl0]
     obs_r = [_start_centers(v, mode) for v in cr0]
-    lp = [_pose(left, o, c) for o, c in zip(obj, obs_l)]
-    rp = [_pose(right, o, c) for o, c in zip(obj, obs_r)]
+    lp = _pose_vectors(left, obj, obs_l)
+    rp = _pose_vectors(right, obj, obs_r)
     if mode == "exact":
-        obs_l, _ = bias_free_centers(left, np.array([rotation_vector(R) for R, _ in lp]),
-                                     np.array([t for _, t in lp]), el, wl)
-        obs_r, _ = bias_free_centers(right, np.array([rotation_vector(R) for R, _ in rp]),
-                                     np.array([t for _, t in rp]), er, wr)
-        lp = [_pose(left, o, c) for o, c in zip(obj, obs_l)]
-        rp = [_pose(right, o, c) for o, c in zip(obj, obs_r)]
-    compared = {"composition": relative_pose_composition(lp, rp)}
+        obs_l, _ = bias_free_centers(left, *lp, el, wl)
+        obs_r, _ = bias_free_centers(right, *rp, er, wr)
+        lp = _pose_vectors(left, obj, obs_l)
+        rp = _pose_vectors(right, obj, obs_r)
+    compared = {"composition": relative_pose_composition(
+        [(rotation_matrix(r), t) for r, t in zip(*lp)],
+        [(rotation_matrix(r), t) for r, t in zip(*rp)])}
     try:
         R_e, T_e, _ = relative_pose_essential(left, right, obs_l, obs_r, obj)
         compared["essential"] = (R_e, T_e)
@@ -354,8 +354,7 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
             raise
         compared["essential_error"] = str(exc)
     R, T = compared["composition"]
-    rvecs = np.array([rotation_vector(Rv) for Rv, _ in lp])
-    tvecs = np.array([t for _, t in lp])
+    rvecs, tvecs = lp
     rounds = 0
     if method == "joint":
         cl, cr = left, right
@@ -364,10 +363,8 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                 cl, cr, R, T, rvecs, tvecs, obj, obs_l, obs_r, free_left, free_right)
             if mode != "exact":
                 break
-            rv_r = np.array([rotation_vector(R @ rotation_matrix(r)) for r in rvecs])
-            tv_r = np.array([R @ t + T for t in tvecs])
             new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl)
-            new_r, _ = bias_free_centers(cr, rv_r, tv_r, er, wr)
+            new_r, _ = bias_free_centers(cr, *right_poses(R, T, rvecs, tvecs), er, wr)
             move = max(max(float(np.abs(a - b).max()) for a, b in zip(new_l, obs_l)),
                        max(float(np.abs(a - b).max()) for a, b in zip(new_r, obs_r)))
             obs_l, obs_r = new_l, new_r
@@ -379,7 +376,8 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
     else:
         R, T = compared[method]
         # residuals and covariance of the chosen R, T with intrinsics and poses held
-        res_l, res_r, rig_cov = _fixed_rig_residuals(left, right, R, T, obj, obs_l, obs_r)
+        res_l, res_r, rig_cov = _fixed_rig_residuals(left, right, R, T, rvecs, tvecs, obj,
+                                                     obs_l, obs_r)
     rms = float(np.sqrt(np.mean(np.concatenate([np.sum(r**2, axis=1)
                                                 for r in res_l + res_r]))))
     rot_std = float(np.degrees(np.sqrt(np.trace(rig_cov[:3, :3]))))
@@ -389,17 +387,12 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                         res_l, res_r, rms, rot_std, t_std, compared, rounds, obs_l, obs_r)
 
 
-def _fixed_rig_residuals(left, right, R, T, obj, obs_l, obs_r):
-    """Residuals of a given rig: each view's pose from the left camera alone, the right
-    camera's predictions through the rig. The covariance is that of the joint adjustment on the
-    same data (the precision the data support, not that of this estimator)."""
-    lp = [_pose(left, o, c) for o, c in zip(obj, obs_l)]
-    rvecs = np.array([rotation_vector(Rv) for Rv, _ in lp])
-    tvecs = np.array([t for _, t in lp])
+def _fixed_rig_residuals(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r):
+    """Residuals of a given rig: each view's pose (rvecs, tvecs) from the left camera alone, the
+    right camera's predictions through the rig. The covariance is that of the joint adjustment
+    on the same data (the precision the data support, not that of this estimator)."""
     rig_cov = joint_adjust(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r)[8]
-    res_l, res_r = [], []
-    for o, cl, cr, rv, tv in zip(obj, obs_l, obs_r, rvecs, tvecs):
-        res_l.append(project(left, o, rv, tv) - cl)
-        Xl = o @ rotation_matrix(rv).T + tv
-        res_r.append(project(right, Xl, rotation_vector(R), T) - cr)
+    rv_r, tv_r = right_poses(R, T, rvecs, tvecs)
+    res_l = [project(left, o, rv, tv) - c for o, c, rv, tv in zip(obj, obs_l, rvecs, tvecs)]
+    res_r = [project(right, o, rv, tv) - c for o, c, rv, tv in zip(obj, obs_r, rv_r, tv_r)]
     return res_l, res_r, rig_cov

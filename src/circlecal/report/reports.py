@@ -90,10 +90,9 @@ def rig_report(doc: dict, left_img: np.ndarray | None = None,
                right_img: np.ndarray | None = None) -> str:
     """A rig document's report: R, T with standard deviations, the methods compared, residuals,
     the epipolar error and (with images) the rectified pair."""
-    import cv2
-
     from ..exports import rig_from_document
     from ..rotations import rotation_angle_deg
+    from ..triangulate import rectify
 
     rig = rig_from_document(doc)
     page = Page("circlecal rig report")
@@ -133,14 +132,7 @@ def rig_report(doc: dict, left_img: np.ndarray | None = None,
         page.image(plots.epipolar_errors(ep), "Distance of each right centre to the epipolar "
                    "line of its left centre (ideal pixels).")
     if left_img is not None and right_img is not None:
-        size = rig.left.size
-        R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(rig.left.K, rig.left.dist_opencv(),
-                                                    rig.right.K, rig.right.dist_opencv(), size,
-                                                    rig.R, rig.T.reshape(3, 1), alpha=0)
-        maps = [cv2.initUndistortRectifyMap(c.K, c.dist_opencv(), Rr, P, size, cv2.CV_32FC1)
-                for c, Rr, P in ((rig.left, R1, P1), (rig.right, R2, P2))]
-        rect = [cv2.remap(img, m[0], m[1], cv2.INTER_LINEAR)
-                for img, m in zip((left_img, right_img), maps)]
+        rect = rectify(rig).remap(left_img, right_img)
         page.h2("Rectified pair")
         page.image(plots.image_pair(rect[0], rect[1], "rectified: corresponding points lie "
                                                       "on the same row"),
