@@ -3,7 +3,13 @@
 A pixel is ink when it is darker (or, for light-on-dark targets, lighter) than its local mean
 by a margin of a few noise sigmas. The local window is large against the smallest circles but
 may be smaller than the largest: a big blob then thresholds as a ring along its edge, whose
-outer contour is still the blob's outline, so each blob is its external contour, filled.
+outer contour is still the blob's outline, so each blob is the outer contour of a connected
+component, filled.
+
+Every component counts, wherever it lies: a board seen in a dark room, or printed with a black
+frame, thresholds as a dark ring around the whole target, and every circle lies in that ring's
+hole. The contour hierarchy (``RETR_CCOMP``) keeps the outer boundary of each component,
+including those inside another's hole; the holes' own boundaries are left out.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import numpy as np
 class BlobConfig:
     """Settings of :func:`find_blobs` (pixels, grey levels of the input's scale)."""
 
-    min_radius: float = 4.0
+    min_radius: float = 2.5  # sqrt(a b) of the smallest blob, px
     max_radius: float = 400.0
     window: int | None = None  # local-mean window (odd); None: 1/8 of the smaller image side
     border: int = 2  # blobs closer than this to the image border are clipped: rejected
@@ -73,28 +79,73 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     spread = float(np.percentile(sub, 99) - np.percentile(sub, 1))
     margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
     mask = (f < local - margin).astype(np.uint8)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     blobs = []
-    amin, amax = np.pi * cfg.min_radius**2, np.pi * cfg.max_radius**2
-    for c in contours:
-        if len(c) < 8:
-            continue
-        area = cv2.contourArea(c)
-        if not amin <= area <= amax:
-            continue
-        x, y, w, h = cv2.boundingRect(c)
-        if x < cfg.border or y < cfg.border or x + w > W - cfg.border or \
-                y + h > H - cfg.border:
-            continue
-        hull = cv2.convexHull(c)
-        if area < cfg.min_solidity * cv2.contourArea(hull):
-            continue
-        (cx, cy), (d1, d2), ang = cv2.fitEllipse(c)
-        a, b = 0.5 * max(d1, d2), 0.5 * min(d1, d2)
-        if b <= 0 or abs(area / (np.pi * a * b) - 1.0) > cfg.max_ellipse_misfit:
-            continue
-        theta = np.radians(ang) + (0.0 if d1 >= d2 else np.pi / 2)
-        blobs.append(Blob(c.reshape(-1, 2), np.array([cx, cy]), np.array([a, b]),
-                          float(np.arctan2(np.sin(theta), np.cos(theta))), float(area)))
+    outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0)
+    for i in outer:
+        c = contours[i]
+        blob, why = _blob_from_contour(c, cfg, W, H)
+        if blob is not None:
+            blobs.append(blob)
+        elif why == "shape":
+            blobs.extend(_split(f, c, local, margin, cfg, W, H))
     blobs.sort(key=lambda b: -b.area)
     return blobs
+
+
+def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
+                       offset=(0, 0)) -> tuple[Blob | None, str]:
+    """The blob of one outer contour, or None with the reason: "size", "border" or "shape"."""
+    if len(c) < 6:
+        return None, "size"
+    area = cv2.contourArea(c)
+    if not np.pi * cfg.min_radius**2 <= area <= np.pi * cfg.max_radius**2:
+        return None, "size"
+    x, y, w, h = cv2.boundingRect(c)
+    x, y = x + offset[0], y + offset[1]
+    if x < cfg.border or y < cfg.border or x + w > W - cfg.border or y + h > H - cfg.border:
+        return None, "border"
+    hull = cv2.convexHull(c)
+    if area < cfg.min_solidity * cv2.contourArea(hull):
+        return None, "shape"
+    (cx, cy), (d1, d2), ang = cv2.fitEllipse(c)
+    a, b = 0.5 * max(d1, d2), 0.5 * min(d1, d2)
+    if b <= 0 or abs(area / (np.pi * a * b) - 1.0) > cfg.max_ellipse_misfit:
+        return None, "shape"
+    theta = np.radians(ang) + (0.0 if d1 >= d2 else np.pi / 2)
+    return Blob(c.reshape(-1, 2) + np.asarray(offset), np.array([cx + offset[0], cy + offset[1]]),
+                np.array([a, b]), float(np.arctan2(np.sin(theta), np.cos(theta))),
+                float(area)), ""
+
+
+#: Thresholds tried inside a component that is not one ellipse, as fractions of the way from
+#: its ink level to the local mean (stricter thresholds separate blobs joined by blur).
+SPLIT_LEVELS = (0.5, 0.3)
+
+
+def _split(f, contour, local, margin, cfg: BlobConfig, W: int, H: int) -> list[Blob]:
+    """Ellipses inside a component that is not one: two circles joined by blur at an oblique
+    view, or a circle touching a frame or another shape.
+
+    The component's pixels are thresholded again nearer its own ink level, as a blob detector
+    at several thresholds does; the parts that pass the shape tests are blobs.
+    """
+    x, y, w, h = cv2.boundingRect(contour)
+    if w * h > 4 * np.pi * cfg.max_radius**2 or min(w, h) < 2 * cfg.min_radius:
+        return []
+    own = np.zeros((h, w), np.uint8)
+    cv2.drawContours(own, [contour], -1, 1, thickness=-1, offset=(-x, -y))
+    patch = f[y:y + h, x:x + w]
+    ink = float(np.percentile(patch[own > 0], 5))
+    ref = local[y:y + h, x:x + w]
+    out: list[Blob] = []
+    for frac in SPLIT_LEVELS:
+        level = ink + frac * (ref - ink)
+        sub = ((patch < level) & (patch < ref - margin) & (own > 0)).astype(np.uint8)
+        cs, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        found = [b for b in (_blob_from_contour(c, cfg, W, H, (x, y))[0] for c in cs)
+                 if b is not None]
+        if found:
+            out = found
+            break
+    return out

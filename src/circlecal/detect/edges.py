@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.special import ndtri
 
@@ -155,6 +156,46 @@ def _levels(pix, vals, d, pix_int, vals_int, center, a, band, band_in):
     return lo_in, hi_out, contrast
 
 
+def _near_foreign(pix, vals, d, vals_int, width):
+    """Band pixels near something that is neither this blob's ink nor its paper.
+
+    A bright rim, glare, a printed frame, a dark surround or a neighbouring shape beside a
+    circle puts pixels in its band whose levels the blurred-edge model cannot explain; left
+    in, they pull the paper level and give false transition pixels, a systematic shift of the
+    centre towards or away from the neighbour. Pixels clear of the edge (beyond 2.5 w + 0.5
+    px) whose level is far from the robust paper level (outside) or ink level (inside) are
+    foreign; every pixel within the reach of their own blur (2.5 w + 1.5 px) is dropped.
+
+    Returns a boolean mask of the pixels to drop (all False when nothing is foreign).
+    """
+    clear = 2.5 * width + 0.5
+    out_, in_ = d > clear, d < -clear
+    drop = np.zeros(len(d), bool)
+    if out_.sum() < 8:
+        return drop
+    paper = np.median(vals[out_])
+    ink_vals = np.concatenate([vals[in_], vals_int])
+    if len(ink_vals) < 3:
+        return drop
+    ink = np.median(ink_vals)
+    dev = np.abs(vals[out_] - paper)
+    noise = 1.4826 * np.median(dev)
+    thr = max(5.0 * noise, 0.1 * abs(paper - ink))
+    bad = (out_ & (np.abs(vals - paper) > thr)) | (in_ & (np.abs(vals - ink) > thr))
+    if not bad.any():
+        return drop
+    # dilate the foreign pixels on the blob's pixel box
+    ij = pix.astype(int)
+    lo = ij.min(axis=0)
+    rad = int(np.ceil(clear + 1.0))
+    box = np.zeros((ij[:, 1].max() - lo[1] + 1 + 2 * rad, ij[:, 0].max() - lo[0] + 1 + 2 * rad),
+                   np.uint8)
+    box[ij[bad, 1] - lo[1] + rad, ij[bad, 0] - lo[0] + rad] = 1
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rad + 1, 2 * rad + 1))
+    near = cv2.dilate(box, disk)
+    return near[ij[:, 1] - lo[1] + rad, ij[:, 0] - lo[0] + rad].astype(bool)
+
+
 def edge_points_many(img: np.ndarray, ellipses: list[tuple], dark: bool = True,
                      bands: list[float] | None = None, bins: int | None = None
                      ) -> list[EdgePoints | None]:
@@ -191,6 +232,8 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], dark: bool = True,
     for j, (k, (pix, vals, pix_int, vals_int, band_in)) in enumerate(parts):
         dj = d[starts[j]:starts[j + 1]]
         keep = (dj <= bands[k]) & (dj >= -band_in)
+        width_prev = max(0.5, (bands[k] - 1.5) / 3.0)  # the band is 3 w + 1.5 px
+        keep[keep] = ~_near_foreign(pix[keep], vals[keep], dj[keep], vals_int, width_prev)
         if keep.sum() < 20:
             continue
         a = float(ellipses[k][1][0])

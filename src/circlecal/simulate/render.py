@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import cv2
 import numpy as np
 from scipy.ndimage import binary_dilation, convolve1d
 from scipy.spatial import cKDTree
@@ -62,6 +63,9 @@ class RenderSettings:
     gamma : float, output = 255 (I/255)^(1/gamma); 1 = linear
     bit_depth : 8, 16 or None (float64 output, 8-bit scale)
     seed : int, noise seed
+    motion_blur : (length px, angle degrees), a uniform linear motion during the exposure,
+        centred on the pose (so the circles' centre images are unchanged); (0, 0) = none
+    jpeg_quality : None, or the JPEG quality (1-100) the 8-bit image is compressed with
     """
 
     supersample: int = 16
@@ -75,12 +79,14 @@ class RenderSettings:
     gamma: float = 1.0
     bit_depth: int | None = 8
     seed: int = 0
+    motion_blur: tuple[float, float] = (0.0, 0.0)
+    jpeg_quality: int | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.supersample, int) and 1 <= self.supersample <= 64):
             raise InputError("supersample must be an integer from 1 to 64")
         vals = [self.psf_sigma, self.paper, self.ink, *self.gradient, self.vignetting,
-                self.read_noise, self.electrons_per_level, self.gamma]
+                self.read_noise, self.electrons_per_level, self.gamma, *self.motion_blur]
         if not np.all(np.isfinite(vals)):
             raise InputError("render settings must be finite")
         if self.psf_sigma < 0 or self.read_noise < 0 or self.electrons_per_level < 0:
@@ -91,6 +97,11 @@ class RenderSettings:
             raise InputError("vignetting must be in [0, 1)")
         if self.bit_depth not in (8, 16, None):
             raise InputError("bit_depth must be 8, 16 or None")
+        if not 0 <= self.motion_blur[0] <= 200:
+            raise InputError("the motion blur length must be in [0, 200] px")
+        if self.jpeg_quality is not None and (self.bit_depth != 8 or
+                                              not 1 <= self.jpeg_quality <= 100):
+            raise InputError("jpeg_quality must be 1-100, with bit_depth 8")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -474,19 +485,52 @@ def blur_coverage(cov: Coverage, sigma: float) -> np.ndarray:
     return out
 
 
+def motion_kernel(length: float, angle_deg: float) -> np.ndarray:
+    """A normalised kernel of uniform linear motion, ``length`` px at ``angle_deg``, centred.
+
+    The segment is sampled densely and each sample splatted bilinearly, so sub-pixel lengths
+    and any angle are represented; the kernel is point-symmetric (no shift of any centre).
+    """
+    half = 0.5 * float(length)
+    M = int(np.ceil(half)) + 1
+    s = np.linspace(-half, half, max(2, int(np.ceil(8 * length)) + 1))
+    x = M + s * np.cos(np.radians(angle_deg))
+    y = M + s * np.sin(np.radians(angle_deg))
+    k = np.zeros((2 * M + 1, 2 * M + 1))
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    for dy, dx, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)),
+                      (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+        np.add.at(k, (y0 + dy, x0 + dx), w)
+    k = 0.5 * (k + k[::-1, ::-1])  # exact point symmetry despite rounding
+    return k / k.sum()
+
+
+def motion_margin(settings: RenderSettings) -> int:
+    """Pixels of scene outside the image that reach it through the PSF and the motion."""
+    extra = int(np.ceil(0.5 * settings.motion_blur[0])) + 1 if settings.motion_blur[0] else 0
+    return psf_margin(settings.psf_sigma) + extra
+
+
 def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = True,
-               crop: int = 0):
-    """Turn coverage into an image: PSF, illumination, noise, gamma, quantisation.
+               crop: int = 0, background: np.ndarray | None = None):
+    """Turn coverage into an image: PSF, motion, illumination, noise, gamma, quantisation,
+    JPEG.
 
     ``crop`` pixels are removed from every side after the blur (the margin rendered so that
-    the scene just outside the image reaches it through the PSF).
+    the scene just outside the image reaches it through the PSF and the motion).
+    ``background`` is an optional blurred layer of the surroundings (grey levels, the size of
+    the coverage), equal to the ground level under every circle.
     """
     s = settings
     bg, fg = (s.paper, s.ink) if dark_on_light else (s.ink, s.paper)
     blurred = blur_coverage(cov, s.psf_sigma)
+    img = (bg if background is None else background) + (fg - bg) * blurred
+    if s.motion_blur[0] > 0:
+        img = cv2.filter2D(img, -1, motion_kernel(*s.motion_blur),
+                           borderType=cv2.BORDER_REPLICATE)
     if crop:
-        blurred = blurred[crop:-crop, crop:-crop]
-    img = bg + (fg - bg) * blurred
+        img = img[crop:-crop, crop:-crop]
     H, W = img.shape
     if any(s.gradient) or s.vignetting:
         yy, xx = np.mgrid[0:H, 0:W].astype(float)
@@ -504,7 +548,11 @@ def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = Tr
     if s.gamma != 1.0:
         img = 255.0 * (np.clip(img, 0, None) / 255.0) ** (1.0 / s.gamma)
     if s.bit_depth == 8:
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        img8 = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        if s.jpeg_quality is None:
+            return img8
+        _, buf = cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, int(s.jpeg_quality)])
+        return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
     if s.bit_depth == 16:
         return np.clip(np.rint(img * 257.0), 0, 65535).astype(np.uint16)
     return img
@@ -586,7 +634,7 @@ class Rendering:
 
 
 def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
-           settings: RenderSettings | None = None) -> Rendering:
+           settings: RenderSettings | None = None, surroundings=None) -> Rendering:
     """Render a target seen by a camera at a pose, with its ground truth.
 
     Parameters
@@ -594,14 +642,25 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
     target, camera
     R, t : pose, ``X_cam = R X_target + t`` (mm)
     settings : :class:`RenderSettings`
+    surroundings : optional :class:`circlecal.simulate.surroundings.Surroundings` (the board's
+        edge, a frame, a dark surround, a bright rim, clutter); it must leave every circle on
+        plain ground, and the truth is the same with or without it
     """
     settings = settings or RenderSettings()
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float).reshape(3)
-    m = psf_margin(settings.psf_sigma)
+    m = motion_margin(settings)
     padded = CameraModel(camera.width + 2 * m, camera.height + 2 * m, camera.fx, camera.fy,
                          camera.cx + m, camera.cy + m, camera.skew, camera.dist, camera.model)
     cov = coverage_samples(target, padded, R, t, settings.supersample)
-    img = form_image(cov, settings, target.dark_on_light, crop=m)
+    layer = None
+    if surroundings is not None:
+        from .surroundings import render_layer
+
+        ground, ink = ((settings.paper, settings.ink) if target.dark_on_light
+                       else (settings.ink, settings.paper))
+        surroundings.check_clear_of(target, ground, ink)
+        layer = render_layer(surroundings, padded, R, t, ground, ink, settings.psf_sigma)
+    img = form_image(cov, settings, target.dark_on_light, crop=m, background=layer)
     values = cov.values[m:m + camera.height, m:m + camera.width] if m else cov.values
     return Rendering(img, values, circle_truth(target, camera, R, t), R, t)
