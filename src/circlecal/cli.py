@@ -213,7 +213,8 @@ def cmd_study(args) -> int:
     progress = _Progress(args.quiet)
     t0 = time.perf_counter()
     try:
-        studies = run_studies(names, seed=args.seed, quick=args.quick, progress=progress)
+        studies = run_studies(names, seed=args.seed, quick=args.quick, progress=progress,
+                              jobs=args.jobs)
     finally:
         progress.close()
     files = {}
@@ -254,55 +255,30 @@ def cmd_report(args) -> int:
 
 
 # ---------------------------------------------------------------------- parser
-class _Progress:
-    """A one-line progress bar on stderr, only on a terminal and never with --quiet."""
+def _Progress(quiet: bool):
+    from .progress import Progress
 
-    def __init__(self, quiet: bool):
-        self.on = not quiet and sys.stderr.isatty()
-
-    def __call__(self, label: str, frac: float) -> None:
-        if self.on:
-            n = round(30 * min(max(frac, 0.0), 1.0))
-            sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {label[:40]:<40}")
-            sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.on:
-            sys.stderr.write("\r" + " " * 75 + "\r")
-            sys.stderr.flush()
+    return Progress(quiet)
 
 
 def _names(text: str | None) -> tuple[str, ...]:
     return tuple(n.strip() for n in text.split(",") if n.strip()) if text else ()
 
 
-def _detect_all(paths, target, progress, share: float):
+def _detect_all(paths, target, progress, share: float, jobs: int | None = None):
     """Detect the target in every image: (list of CalibrationView or None, image size).
 
     One camera means one image size: a different size is an error.
     """
-    from .calibrate.mono import CalibrationView
-    from .detect.pipeline import detect_target
-    from .io import read_image
+    from .detect.batch import detect_images
 
-    out, size = [], None
-    for k, path in enumerate(paths):
-        progress(f"detecting {Path(path).name}", share * k / max(len(paths), 1))
-        img = read_image(path)
-        if size is None:
-            size = (img.shape[1], img.shape[0])
-        elif size != (img.shape[1], img.shape[0]):
-            raise InputError(f"{path} is {img.shape[1]}x{img.shape[0]} but the first image "
+    found = detect_images(paths, target, jobs, lambda label, f: progress(label, share * f))
+    size = found[0].size if found else None
+    for path, res in zip(paths, found):
+        if res.size != size:
+            raise InputError(f"{path} is {res.size[0]}x{res.size[1]} but the first image "
                              f"is {size[0]}x{size[1]}; one camera, one image size")
-        try:
-            det = detect_target(img, target, "exact")
-        except InputError as exc:
-            if "no target in view" not in str(exc):
-                raise InputError(f"{path}: {exc}") from None
-            out.append(None)
-            continue
-        out.append(CalibrationView.from_detection(Path(path).name, det, target))
-    return out, size
+    return [res.view for res in found], size
 
 
 def cmd_calibrate(args) -> int:
@@ -333,7 +309,7 @@ def cmd_calibrate(args) -> int:
     progress = _Progress(args.quiet)
     t0 = time.perf_counter()
     try:
-        found, size = _detect_all(args.images, target, progress, 0.5)
+        found, size = _detect_all(args.images, target, progress, 0.5, args.jobs)
         views = [v for v in found if v is not None]
         skipped = [Path(p).name for p, v in zip(args.images, found) if v is None]
         if skipped and not args.skip_missing:
@@ -415,9 +391,9 @@ def cmd_stereo(args) -> int:
     t0 = time.perf_counter()
     notes = []
     try:
-        found_l, size_l = _detect_all(args.left, target, progress, 0.25)
+        found_l, size_l = _detect_all(args.left, target, progress, 0.25, args.jobs)
         found_r, size_r = _detect_all(args.right, target, lambda s_, f: progress(s_, 0.25 + f),
-                                      0.25)
+                                      0.25, args.jobs)
         pairs, skipped = [], []
         for pl, pr, vl, vr in zip(args.left, args.right, found_l, found_r):
             if vl is None or vr is None:
@@ -676,6 +652,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initialise by differential evolution instead of the closed form")
     c.add_argument("--skip-missing", action="store_true",
                    help="skip images without the target instead of failing")
+    c.add_argument("--jobs", type=int, default=None,
+                   help="worker processes for detection (default: all cores)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_calibrate)
 
@@ -701,6 +679,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "them in the joint adjustment, which also makes the rig's standard "
                          "deviations include their uncertainty)")
     st.add_argument("--centers", default="exact", choices=("exact", "conic-center"))
+    st.add_argument("--jobs", type=int, default=None,
+                   help="worker processes for detection (default: all cores)")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
     st.set_defaults(func=cmd_stereo)
 
@@ -736,6 +716,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "tilt_a, tilt_b, conjecture, noise, features, lens, blur")
     sd.add_argument("--seed", type=int, default=0, help="seed (reproducible numbers)")
     sd.add_argument("--quick", action="store_true", help="coarser grids, fewer trials")
+    sd.add_argument("--jobs", type=int, default=None,
+                    help="worker processes, one study each (default: all cores)")
     sd.add_argument("--quiet", action="store_true", help="no progress bar")
     sd.set_defaults(func=cmd_study)
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .segments import segment_mad
 
 
 # ---------------------------------------------------------------------- basics
@@ -112,6 +113,40 @@ def conic_to_ellipse(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     elif angle > np.pi / 2:
         angle -= np.pi
     return c, axes, angle
+
+
+def conics_to_ellipses(Cs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`conic_to_ellipse` for a stack of conics (K, 3, 3), vectorised.
+
+    Returns
+    -------
+    params : (K, 5) ``(xc, yc, a, b, angle)`` (NaN rows where a conic is not a real ellipse)
+    ok : (K,) bool, which conics are real ellipses
+    """
+    C = np.asarray(Cs, dtype=float)
+    C = 0.5 * (C + np.transpose(C, (0, 2, 1)))
+    C = C / np.linalg.norm(C, axis=(1, 2))[:, None, None]
+    C = np.where((C[:, 0, 0] + C[:, 1, 1] < 0)[:, None, None], -C, C)
+    A = C[:, :2, :2]
+    detA = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
+    ok = detA > 0
+    out = np.full((len(C), 5), np.nan)
+    if not ok.any():
+        return out, ok
+    Ao, bo = A[ok], C[ok, :2, 2]
+    c = -np.linalg.solve(Ao, bo[:, :, None])[..., 0]
+    h = np.concatenate([c, np.ones((len(c), 1))], axis=1)
+    k = -np.einsum("ki,kij,kj->k", h, C[ok], h)
+    w, V = np.linalg.eigh(Ao)
+    real = (k > 0) & (w[:, 0] > 0)
+    axes = np.sqrt(np.where(real[:, None], k[:, None] / np.where(w > 0, w, 1.0), np.nan))
+    angle = np.arctan2(V[:, 1, 0], V[:, 0, 0])
+    angle = np.where(angle <= -np.pi / 2, angle + np.pi,
+                     np.where(angle > np.pi / 2, angle - np.pi, angle))
+    out[ok] = np.column_stack([c, axes, angle])
+    ok[ok] = real
+    out[~ok] = np.nan
+    return out, ok
 
 
 def transform_conic(C: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -239,33 +274,126 @@ def fit_ellipse_direct(points: np.ndarray) -> np.ndarray:
     Returns
     -------
     (3, 3) normalised conic.
+
+    Examples
+    --------
+    >>> t = np.linspace(0, 2 * np.pi, 50)
+    >>> C = fit_ellipse_direct(np.c_[3 + 2 * np.cos(t), 1 + np.sin(t)])
+    >>> np.round(conic_to_ellipse(C)[1], 6).tolist()
+    [2.0, 1.0]
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if len(pts) < 5 or not np.all(np.isfinite(pts)):
         raise InputError("an ellipse fit needs at least 5 finite points")
-    T = _normalizing_similarity(pts)
-    q = pts @ T[:2, :2].T + T[:2, 2]
+    C = fit_ellipses_direct([pts])[0]
+    if C is None:
+        raise InputError("the points do not determine an ellipse (collinear or degenerate)")
+    return C
+
+
+def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None
+                        ) -> list[np.ndarray | None]:
+    """:func:`fit_ellipse_direct` for many point sets in one batch (None where one fails).
+
+    The scatter matrices of all sets are summed per set with ``np.add.reduceat`` and the 3x3
+    reduced eigenproblems solved as one stack. ``weights`` (per set, (K_i,) >= 0) weight each
+    point's algebraic residual.
+    """
+    sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
+    out: list[np.ndarray | None] = [None] * len(sets)
+    use = [k for k, P in enumerate(sets) if len(P) >= 5 and np.all(np.isfinite(P))]
+    if not use:
+        return out
+    sizes = np.array([len(sets[k]) for k in use])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    seg = np.repeat(np.arange(len(use)), sizes)
+    X = np.vstack([sets[k] for k in use])
+    c = np.add.reduceat(X, starts) / sizes[:, None]
+    rms = np.sqrt(np.add.reduceat(np.sum((X - c[seg]) ** 2, axis=1), starts) / sizes)
+    scale = np.sqrt(2.0) / np.maximum(rms, 1e-300)
+    q = (X - c[seg]) * scale[seg, None]
     x, y = q[:, 0], q[:, 1]
     D1 = np.stack([x * x, x * y, y * y], axis=1)
     D2 = np.stack([x, y, np.ones_like(x)], axis=1)
-    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
-    try:
-        Tm = -np.linalg.solve(S3, S2.T)
-    except np.linalg.LinAlgError:
-        raise InputError("degenerate points for an ellipse fit (collinear?)") from None
+    if weights is not None:
+        wq = np.sqrt(np.concatenate([np.asarray(weights[k], float).reshape(-1) for k in use]))
+        D1, D2 = D1 * wq[:, None], D2 * wq[:, None]
+    S1 = np.add.reduceat(D1[:, :, None] * D1[:, None, :], starts)
+    S2 = np.add.reduceat(D1[:, :, None] * D2[:, None, :], starts)
+    S3 = np.add.reduceat(D2[:, :, None] * D2[:, None, :], starts)
+    # a singular S3 (collinear points) would stop the whole batch: such sets are left out
+    good = np.abs(np.linalg.det(S3)) > 1e-12 * np.einsum("kii->k", S3) ** 3
+    Tm = np.zeros_like(S3)
+    if good.any():
+        Tm[good] = -np.linalg.solve(S3[good], np.transpose(S2[good], (0, 2, 1)))
     M = S1 + S2 @ Tm
-    M = np.array([M[2] / 2.0, -M[1], M[0] / 2.0])  # C1^-1 M with C1 the constraint matrix
+    M = np.stack([M[:, 2] / 2.0, -M[:, 1], M[:, 0] / 2.0], axis=1)  # C1^-1 M
+    M[~good] = np.eye(3)
     w, V = np.linalg.eig(M)
-    V = np.real(V)
-    cond = 4 * V[0] * V[2] - V[1] ** 2
-    ok = np.nonzero(cond > 0)[0]
-    if len(ok) == 0:
-        raise InputError("the points do not determine an ellipse")
-    a1 = V[:, ok[np.argmin(np.abs(np.real(w[ok])))]]
-    a = np.concatenate([a1, Tm @ a1])
-    Cn = np.array([[a[0], a[1] / 2, a[3] / 2], [a[1] / 2, a[2], a[4] / 2],
-                   [a[3] / 2, a[4] / 2, a[5]]])
-    return normalize_conic(T.T @ Cn @ T)
+    V, w = np.real(V), np.real(w)
+    cond = 4 * V[:, 0, :] * V[:, 2, :] - V[:, 1, :] ** 2  # per eigenvector (column)
+    score = np.where(cond > 0, np.abs(w), np.inf)
+    pick = np.argmin(score, axis=1)
+    valid = good & np.isfinite(score[np.arange(len(use)), pick])
+    a1 = V[np.arange(len(use)), :, pick]
+    a2 = np.einsum("kij,kj->ki", Tm, a1)
+    a = np.concatenate([a1, a2], axis=1)
+    for j, k in enumerate(use):
+        if not valid[j]:
+            continue
+        aj = a[j]
+        Cn = np.array([[aj[0], aj[1] / 2, aj[3] / 2], [aj[1] / 2, aj[2], aj[4] / 2],
+                       [aj[3] / 2, aj[4] / 2, aj[5]]])
+        s_, cx, cy = scale[j], c[j, 0], c[j, 1]
+        T = np.array([[s_, 0, -s_ * cx], [0, s_, -s_ * cy], [0, 0, 1.0]])
+        out[k] = normalize_conic(T.T @ Cn @ T)
+    return out
+
+
+def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None,
+                       outlier_sigma: float = 4.0) -> list[EllipseFit | None]:
+    """Non-iterative robust ellipse fits of many point sets: a weighted direct fit, one round
+    of outlier rejection on the orthogonal residuals (beyond ``outlier_sigma`` robust
+    spreads), and a second direct fit of the inliers, all batched.
+
+    The direct fit's bias (a fraction of the noise, in curvature more than in position) does
+    not matter where a fit only places the next band of edge pixels; the final estimate is
+    :func:`fit_ellipses_geometric`. Returns :class:`EllipseFit` per set, or None.
+    """
+    sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
+    m = len(sets)
+    w = [np.ones(len(P)) if weights is None or weights[k] is None else
+         np.asarray(weights[k], float).reshape(-1) for k, P in enumerate(sets)]
+    out: list[EllipseFit | None] = [None] * m
+    inl = [np.ones(len(P), bool) for P in sets]
+    for rnd in range(2):
+        use = [k for k in range(m) if inl[k].sum() >= 5]
+        conics = fit_ellipses_direct([sets[k][inl[k]] for k in use],
+                                     [w[k][inl[k]] for k in use])
+        got = [(k, C) for k, C in zip(use, conics) if C is not None]
+        if not got:
+            return out
+        params, ok = conics_to_ellipses(np.array([C for _, C in got]))
+        got = [(k, C, p) for (k, C), p, o in zip(got, params, ok) if o]
+        if not got:
+            return out
+        sizes = np.array([len(sets[k]) for k, _, _ in got])
+        seg = np.repeat(np.arange(len(got)), sizes)
+        X = np.vstack([sets[k] for k, _, _ in got])
+        P = np.array([p for _, _, p in got])
+        r = ellipse_foot_points(P[seg], X)[2]
+        starts = np.concatenate([[0], np.cumsum(sizes)])
+        if rnd == 0:
+            keep_all = np.concatenate([inl[k] for k, _, _ in got])
+            spread = 1.4826 * segment_mad(r[keep_all], seg[keep_all], len(got))
+            new = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[seg]
+            for j, (k, _, _) in enumerate(got):
+                inl[k] = new[starts[j]:starts[j + 1]]
+            continue
+        for j, (k, C, p) in enumerate(got):
+            rj, ij = r[starts[j]:starts[j + 1]], inl[k]
+            out[k] = EllipseFit(C, float(np.sqrt(np.mean(rj[ij] ** 2))), ij.copy(), rj, p)
+    return out
 
 
 def _ellipse_params(C: np.ndarray) -> np.ndarray:
@@ -304,16 +432,24 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     px = c * d[:, 0] + s * d[:, 1]
     py = -s * d[:, 0] + c * d[:, 1]
     t = np.arctan2(a * py, b * px) if t0 is None else np.array(t0, dtype=float)
+    t = np.array(t, dtype=float).reshape(-1)
     e = a * a - b * b
+    # Newton on the points not yet converged only (a few near the centre converge slowly)
+    idx = np.arange(len(t))
+    ei, ai, bi = (np.broadcast_to(v, t.shape) for v in (e, a, b))
+    pxi, pyi = px, py
     for _ in range(iters):
-        st, ct = np.sin(t), np.cos(t)
-        f = e * st * ct - a * px * st + b * py * ct
-        fp = e * (ct * ct - st * st) - a * px * ct - b * py * st
+        ti = t[idx]
+        st, ct = np.sin(ti), np.cos(ti)
+        f = ei * st * ct - ai * pxi * st + bi * pyi * ct
+        fp = ei * (ct * ct - st * st) - ai * pxi * ct - bi * pyi * st
         fp = np.where(np.abs(fp) < 1e-300, 1e-300, fp)
         dt = np.clip(f / fp, -0.5, 0.5)
-        t = t - dt
-        if np.max(np.abs(dt)) < 1e-12:
+        t[idx] = ti - dt
+        go = np.abs(dt) >= 1e-12
+        if not go.any():
             break
+        idx, ei, ai, bi, pxi, pyi = idx[go], ei[go], ai[go], bi[go], pxi[go], pyi[go]
     st, ct = np.sin(t), np.cos(t)
     n = np.stack([b * ct, a * st], axis=1)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -462,15 +598,26 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
     m = len(point_sets)
     out: list[EllipseFit | None] = [None] * m
     pts, p0, wts, owner = [], [], [], []
-    for k, P in enumerate(point_sets):
-        P = np.asarray(P, dtype=float).reshape(-1, 2)
+    sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
+    need = [k for k in range(m) if (initial_params is None or initial_params[k] is None)
+            and (initial is None or initial[k] is None)]
+    direct: dict[int, np.ndarray | None] = dict.fromkeys(need)
+    fitted = [(k, C) for k, C in zip(need, fit_ellipses_direct([sets[k] for k in need]))
+              if C is not None]
+    if fitted:
+        dp, dok = conics_to_ellipses(np.array([C for _, C in fitted]))
+        for (k, _), p_, o in zip(fitted, dp, dok):
+            direct[k] = p_ if o else None
+    for k, P in enumerate(sets):
         try:
             if initial_params is not None and initial_params[k] is not None:
                 p0.append(np.asarray(initial_params[k], dtype=float).copy())
+            elif k in direct:
+                if direct[k] is None:
+                    continue
+                p0.append(direct[k].copy())
             else:
-                C = fit_ellipse_direct(P) if initial is None or initial[k] is None else \
-                    normalize_conic(initial[k])
-                p0.append(_ellipse_params(C))
+                p0.append(_ellipse_params(normalize_conic(initial[k])))
         except (InputError, np.linalg.LinAlgError, ValueError):
             continue
         w = np.ones(len(P)) if weights is None or weights[k] is None else \
@@ -498,22 +645,15 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
         if outlier_sigma is None:
             break
         r = np.sqrt(prior) * ellipse_foot_points(params[seg], X)[2]
-        todo = np.zeros(len(pts), bool)
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        for e in range(len(pts)):
-            sl = slice(starts[e], starts[e] + sizes[e])
-            ri, ii = r[sl], inl[sl]
-            if ii.sum() < 5:
-                alive[e] = False
-                continue
-            spread = 1.4826 * np.median(np.abs(ri[ii] - np.median(ri[ii])))
-            new = np.abs(ri) <= outlier_sigma * max(spread, 1e-12)
-            if new.sum() < 5:
-                alive[e] = False
-                continue
-            if not np.array_equal(new, ii):
-                inl[sl] = new
-                todo[e] = True
+        # robust spread of each ellipse's inlier residuals, all ellipses at once
+        n_in = np.bincount(seg, inl.astype(float), len(pts))
+        spread = 1.4826 * segment_mad(r[inl], seg[inl], len(pts))
+        new_inl = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[seg]
+        n_new = np.bincount(seg, new_inl.astype(float), len(pts))
+        alive &= (n_in >= 5) & (n_new >= 5)
+        changed = np.bincount(seg, (new_inl != inl).astype(float), len(pts)) > 0
+        todo = alive & changed
+        inl = np.where(todo[seg], new_inl, inl)
         if not todo.any():
             break
     r_all = ellipse_foot_points(params[seg], X)[2]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError
+from .linalg import null_vector
 from .rotations import nearest_rotation
 
 
@@ -47,10 +48,10 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     A[1::2, 5] = 1
     A[1::2, 6:8] = -d[:, 1:2] * s
     A[1::2, 8] = -d[:, 1]
-    _, sv, Vt = np.linalg.svd(A)
+    sv, null = null_vector(A)
     if n >= 5 and sv[-2] < 1e-10 * sv[0]:
         raise InputError("the points are degenerate for a homography (collinear?)")
-    Hn = Vt[-1].reshape(3, 3)
+    Hn = null.reshape(3, 3)
     H = np.linalg.solve(Td, Hn @ Ts)
     return H / H[2, 2] if abs(H[2, 2]) > 1e-12 * np.abs(H).max() else H / np.linalg.norm(H)
 

@@ -26,6 +26,7 @@ from scipy.optimize import least_squares
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project, undistort
 from ..errors import InputError
+from ..linalg import null_vector
 from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
 from ..triangulate import Rig, right_poses, triangulate_linear
 from .mono import CalibrationView, _start_centers
@@ -79,12 +80,12 @@ def essential_eight_point(xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
     a = np.c_[xl, np.ones(len(xl))] @ Tl.T
     b = np.c_[xr, np.ones(len(xr))] @ Tr.T
     A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)
-    _, s, Vt = np.linalg.svd(A)
+    s, null = null_vector(A)
     # a plane (or too few general points) leaves more than one null vector
     if s[-2] < 1e-4 * s[0]:
         raise InputError("the centre correspondences are degenerate for the essential matrix "
                          "(points on one plane): pool several target poses")
-    E = Tr.T @ Vt[-1].reshape(3, 3) @ Tl
+    E = Tr.T @ null.reshape(3, 3) @ Tl
     U, _, Vt = np.linalg.svd(E)
     return U @ np.diag([1.0, 1.0, 0.0]) @ Vt
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
+from ..linalg import null_vector
 
 
 def _normalise(H: np.ndarray) -> np.ndarray:
@@ -48,11 +49,11 @@ def _bil(a, b, terms) -> np.ndarray:
 
 
 def _solve(rows: np.ndarray) -> np.ndarray:
-    _, s, Vt = np.linalg.svd(rows)
+    s, null = null_vector(rows)
     if rows.shape[0] < rows.shape[1] - 1 or s[-2] < 1e-9 * s[0]:
         raise InputError("the views do not determine the intrinsics (too few views, or views "
                          "too close to fronto-parallel); fix more parameters or add views")
-    return Vt[-1]
+    return null
 
 
 def intrinsics_general(homographies: list[np.ndarray]) -> np.ndarray:

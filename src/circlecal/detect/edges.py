@@ -15,11 +15,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.special import ndtri
 
 from ..conics import ellipse_foot_points
+from ..segments import segment_median, segment_sum
 
 
 @dataclass(frozen=True)
@@ -42,229 +43,260 @@ class EdgePoints:
 
 #: chi-square 99% points for 2 and 5 extra degrees of freedom (plane, quadric)
 _CHI2_99 = {2: 9.21, 5: 15.09}
+#: Interior pixels sampled per blob for its ink level (big blobs are subsampled).
+_INTERIOR_SAMPLES = 4000
 
 
-def _paper_surface(pix, vals, center, scale, degree):
-    """Robust fit of the paper level around a blob: a constant, or a plane (a quadric for big
-    blobs) when the data demand it.
+@dataclass(frozen=True)
+class _Pixels:
+    """Pixels of many blobs, concatenated; ``blob`` is each pixel's ellipse index."""
 
-    A level gradient across a blob mimics a shift of its centre, so fitting one that is not
-    there costs accuracy: on small, noisy blobs a plane fitted everywhere doubled the centre
-    error. The slope terms are kept only when they lower the residual sum of squares by more
-    than the 99% chi-square point of pure noise. Two passes drop pixels beyond 3 robust sigmas
-    (a neighbouring blob in the band). Returns a function of pixel positions, or None.
+    xy: np.ndarray  # (N, 2) float pixel coordinates
+    vals: np.ndarray  # (N,) grey levels
+    blob: np.ndarray  # (N,) int
+
+    def take(self, mask: np.ndarray) -> _Pixels:
+        return _Pixels(self.xy[mask], self.vals[mask], self.blob[mask])
+
+
+def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
+    """Every pixel of each ellipse's box (centre +- a + band), clipped to the image.
+
+    Returns the pixels, which of them lie in the band (an algebraic pre-selection between the
+    ellipses grown by ``band`` and shrunk by ``band_in``), a subsample of the deep interior,
+    and ``band_in`` per ellipse.
     """
-    q = (pix - center) / scale
-    v = vals
-
-    def design(x, deg):
-        cols = [np.ones(len(x))]
-        if deg >= 1:
-            cols += [x[:, 0], x[:, 1]]
-        if deg == 2:
-            cols += [x[:, 0] ** 2, x[:, 0] * x[:, 1], x[:, 1] ** 2]
-        return np.column_stack(cols)
-
-    A = design(q, degree)
-    if len(v) < 3 * A.shape[1]:
-        return None
-    keep = np.ones(len(v), bool)
-    floor = max(1e-3 * np.abs(v).max(), 1e-9)  # quantised noise-free levels have zero MAD
-    for _ in range(2):
-        coef, *_ = np.linalg.lstsq(A[keep], v[keep], rcond=None)
-        res = v - A @ coef
-        spread = max(1.4826 * np.median(np.abs(res[keep])), floor)
-        keep = np.abs(res) <= 3.0 * spread
-        if keep.sum() < 3 * A.shape[1]:
-            return None
-    rss_full = float(np.sum((v[keep] - A[keep] @ coef) ** 2))
-    mean = float(np.mean(v[keep]))
-    rss_const = float(np.sum((v[keep] - mean) ** 2))
-    if rss_const - rss_full < _CHI2_99[A.shape[1] - 1] * spread**2:
-        return lambda x: np.full(len(x), mean)
-    return lambda x: design((x - center) / scale, degree) @ coef
-
-
-def edge_points(img: np.ndarray, center, axes, angle: float, dark: bool = True,
-                band: float = 4.0, bins: int | None = None) -> EdgePoints | None:
-    """Sub-pixel edge points around an initial ellipse.
-
-    Parameters
-    ----------
-    img : (H, W) grey image
-    center, axes, angle : the initial ellipse (pixels, semi-axes, radians); within ~1.5 px
-    dark : ink darker than paper
-    band : half-width (px) of the band of pixels used on each side of the initial edge
-    bins : number of angular bins (edge points); default about one per pixel of perimeter
-
-    Returns
-    -------
-    :class:`EdgePoints`, or None when the blob has no usable edge.
-    """
-    return edge_points_many(img, [(center, axes, angle)], dark, [band], bins)[0]
-
-
-def _band_pixels(img, center, axes, angle, band):
-    """The pixels of one blob's band (algebraic pre-selection) and a sample of its interior."""
     H, W = img.shape
-    a, b = float(axes[0]), float(axes[1])
-    band_in = min(band, 0.6 * b)
-    x0, x1 = int(np.floor(center[0] - a - band)), int(np.ceil(center[0] + a + band))
-    y0, y1 = int(np.floor(center[1] - a - band)), int(np.ceil(center[1] + a + band))
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
-    if x1 - x0 < 3 or y1 - y0 < 3:
-        return None
-    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-    pix = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(float)
-    vals = img[y0:y1 + 1, x0:x1 + 1].astype(float).ravel()
-    c, s = np.cos(angle), np.sin(angle)
-    dx, dy = pix[:, 0] - center[0], pix[:, 1] - center[1]
+    n = len(params)
+    cx, cy, a, b, ang = params.T
+    band_in = np.minimum(bands, 0.6 * b)
+    x0 = np.maximum(np.floor(cx - a - bands), 0).astype(int)
+    y0 = np.maximum(np.floor(cy - a - bands), 0).astype(int)
+    x1 = np.minimum(np.ceil(cx + a + bands), W - 1).astype(int)
+    y1 = np.minimum(np.ceil(cy + a + bands), H - 1).astype(int)
+    usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
+    w = np.where(usable, x1 - x0 + 1, 0)
+    h = np.where(usable, y1 - y0 + 1, 0)
+    count = w * h
+    blob = np.repeat(np.arange(n), count)
+    local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    wb = w[blob]
+    xs = x0[blob] + local % np.maximum(wb, 1)
+    ys = y0[blob] + local // np.maximum(wb, 1)
+    pix = _Pixels(np.stack([xs, ys], axis=1).astype(float), img[ys, xs].astype(float), blob)
+    c, s = np.cos(ang)[blob], np.sin(ang)[blob]
+    dx, dy = xs - cx[blob], ys - cy[blob]
     px, py = c * dx + s * dy, -s * dx + c * dy
-    rho = np.sqrt((px / (a + band)) ** 2 + (py / (b + band)) ** 2)
-    rho_in = np.sqrt((px / max(a - band_in, 1e-6)) ** 2 + (py / max(b - band_in, 1e-6)) ** 2)
-    pre = (rho <= 1.0) & (rho_in >= 1.0)
-    # the blob's deep interior is pure ink: it joins the ink level's fit (a small blob's ring
-    # alone has too few pixels), subsampled on big blobs
+    bb, bi = bands[blob], band_in[blob]
+    rho = np.sqrt((px / (a[blob] + bb)) ** 2 + (py / (b[blob] + bb)) ** 2)
+    rho_in = np.sqrt((px / np.maximum(a[blob] - bi, 1e-6)) ** 2 +
+                     (py / np.maximum(b[blob] - bi, 1e-6)) ** 2)
+    in_band = (rho <= 1.0) & (rho_in >= 1.0)
+    # the deep interior is pure ink: it joins the ink level's fit (a small blob's ring alone
+    # has too few pixels), every step-th pixel of it on big blobs
     inside = rho_in < 1.0
-    interior = np.nonzero(inside)[0][::max(1, int(np.sum(inside)) // 4000 + 1)]
-    return pix[pre], vals[pre], pix[interior], vals[interior], band_in
+    n_inside = np.bincount(blob[inside], minlength=n)
+    step = n_inside // _INTERIOR_SAMPLES + 1
+    first = np.cumsum(n_inside) - n_inside  # index of each blob's first interior pixel
+    rank = np.cumsum(inside) - 1 - first[blob]  # the pixel's rank among its blob's interior
+    interior = inside & (rank % step[blob] == 0)
+    return pix, in_band, interior, band_in
 
 
-def _levels(pix, vals, d, pix_int, vals_int, center, a, band, band_in):
-    """Ink and paper levels at the band's pixels, and the contrast; None if not measurable."""
-    deep_in = d <= -band_in + min(1.5, 0.5 * band_in)
-    far_out = d >= band - 1.5
-    centre, degree = np.asarray(center, float), 2 if a > 40 else 1
-    paper_at = _paper_surface(pix[far_out], vals[far_out], centre, a + band, degree)
-    if paper_at is None:
-        return None
-    # illumination is a multiplicative field: ink = kappa * paper level, one robust kappa
-    ink_pix = np.vstack([pix[deep_in], pix_int])
-    ink_vals = np.concatenate([vals[deep_in], vals_int])
-    if len(ink_vals) < 3:
-        return None
-    base = paper_at(ink_pix)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = float(np.median(ink_vals / base)) if np.all(base != 0) else np.nan
-    if not np.isfinite(kappa):
-        return None
-    hi_out = paper_at(pix)
-    lo_in = kappa * hi_out
-    contrast = float(np.median(np.abs(hi_out - lo_in)))
-    if not np.isfinite(contrast) or contrast <= 0:
-        return None
-    return lo_in, hi_out, contrast
-
-
-def _near_foreign(pix, vals, d, vals_int, width):
-    """Band pixels near something that is neither this blob's ink nor its paper.
+def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.ndarray,
+                  n: int) -> np.ndarray:
+    """Band pixels near something that is neither their blob's ink nor its paper.
 
     A bright rim, glare, a printed frame, a dark surround or a neighbouring shape beside a
     circle puts pixels in its band whose levels the blurred-edge model cannot explain; left
     in, they pull the paper level and give false transition pixels, a systematic shift of the
     centre towards or away from the neighbour. Pixels clear of the edge (beyond 2.5 w + 0.5
-    px) whose level is far from the robust paper level (outside) or ink level (inside) are
-    foreign; every pixel within the reach of their own blur (2.5 w + 1.5 px) is dropped.
+    px) whose level is far from the blob's robust paper level (outside) or ink level (inside)
+    are foreign; every pixel of the same blob within the reach of their own blur
+    (2.5 w + 1.5 px) is dropped.
 
-    Returns a boolean mask of the pixels to drop (all False when nothing is foreign).
+    Returns a boolean mask over the band pixels: True = drop.
     """
+    blob = band.blob
     clear = 2.5 * width + 0.5
-    out_, in_ = d > clear, d < -clear
+    out_, in_ = d > clear[blob], d < -clear[blob]
+    paper = segment_median(band.vals[out_], blob[out_], n)
+    ink_v = np.concatenate([band.vals[in_], interior.vals])
+    ink_b = np.concatenate([blob[in_], interior.blob])
+    ink = segment_median(ink_v, ink_b, n)
+    noise = 1.4826 * segment_median(np.abs(band.vals[out_] - paper[blob[out_]]), blob[out_], n)
+    thr = np.maximum(5.0 * noise, 0.1 * np.abs(paper - ink))
+    enough = (np.bincount(blob[out_], minlength=n) >= 8) & (np.bincount(ink_b, minlength=n) >= 3)
+    with np.errstate(invalid="ignore"):
+        bad = enough[blob] & ((out_ & (np.abs(band.vals - paper[blob]) > thr[blob])) |
+                              (in_ & (np.abs(band.vals - ink[blob]) > thr[blob])))
     drop = np.zeros(len(d), bool)
-    if out_.sum() < 8:
-        return drop
-    paper = np.median(vals[out_])
-    ink_vals = np.concatenate([vals[in_], vals_int])
-    if len(ink_vals) < 3:
-        return drop
-    ink = np.median(ink_vals)
-    dev = np.abs(vals[out_] - paper)
-    noise = 1.4826 * np.median(dev)
-    thr = max(5.0 * noise, 0.1 * abs(paper - ink))
-    bad = (out_ & (np.abs(vals - paper) > thr)) | (in_ & (np.abs(vals - ink) > thr))
     if not bad.any():
         return drop
-    # dilate the foreign pixels on the blob's pixel box
-    ij = pix.astype(int)
-    lo = ij.min(axis=0)
-    rad = int(np.ceil(clear + 1.0))
-    box = np.zeros((ij[:, 1].max() - lo[1] + 1 + 2 * rad, ij[:, 0].max() - lo[0] + 1 + 2 * rad),
-                   np.uint8)
-    box[ij[bad, 1] - lo[1] + rad, ij[bad, 0] - lo[0] + rad] = 1
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rad + 1, 2 * rad + 1))
-    near = cv2.dilate(box, disk)
-    return near[ij[:, 1] - lo[1] + rad, ij[:, 0] - lo[0] + rad].astype(bool)
+    # distance to the nearest foreign pixel of the same blob: blobs are kept apart by an
+    # offset far larger than any image
+    offset = 1e7 * blob[:, None] * np.array([1.0, 0.0])
+    tree = cKDTree(band.xy[bad] + offset[bad])
+    reach = np.ceil(clear + 1.0)
+    dist, _ = tree.query(band.xy + offset, distance_upper_bound=float(reach.max()) + 0.5)
+    return dist <= reach[blob]
 
 
-def edge_points_many(img: np.ndarray, ellipses: list[tuple], dark: bool = True,
-                     bands: list[float] | None = None, bins: int | None = None
-                     ) -> list[EdgePoints | None]:
-    """:func:`edge_points` for many ellipses at once.
+def _design(q: np.ndarray, quadric: np.ndarray) -> np.ndarray:
+    """Columns 1, x, y, x^2, x y, y^2 of the paper surface; the quadric ones zero unless the
+    pixel's blob has a quadric surface."""
+    x, y = q[:, 0], q[:, 1]
+    z = quadric.astype(float)
+    return np.stack([np.ones(len(q)), x, y, z * x * x, z * x * y, z * y * y], axis=1)
 
-    The per-blob work that is small (pixel boxes, level surfaces) runs blob by blob; the
-    per-pixel work (orthogonal distances, the edge model's inversion, the closed-form width,
-    the binned averages) runs once over the pixels of all blobs, each pixel carrying its blob's
-    index. The result is the same as one call per ellipse.
+
+def _segment_lstsq(A: np.ndarray, v: np.ndarray, blob: np.ndarray, use: np.ndarray,
+                   ncols: np.ndarray, n: int) -> np.ndarray:
+    """Least squares per blob over the pixels in ``use`` (normal equations, batched); columns
+    beyond a blob's ``ncols`` are held at 0."""
+    Au, vu, bu = A[use], v[use], blob[use]
+    k = A.shape[1]
+    N = segment_sum((Au[:, :, None] * Au[:, None, :]).reshape(len(Au), -1), bu, n)
+    N = N.reshape(n, k, k)
+    g = segment_sum(Au * vu[:, None], bu, n)
+    unused = np.arange(k)[None, :] >= ncols[:, None]
+    N[unused[:, :, None] | unused[:, None, :]] = 0.0
+    diag = np.einsum("bii->bi", N)
+    # the unused columns get identity rows; a tiny ridge keeps empty blobs solvable
+    N[:, np.arange(k), np.arange(k)] = diag + unused + 1e-12 * (diag.sum(axis=1,
+                                                                         keepdims=True) + 1)
+    g[unused] = 0.0
+    return np.linalg.solve(N, g[:, :, None])[..., 0]
+
+
+def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
+            bands: np.ndarray, band_in: np.ndarray, n: int):
+    """Ink and paper levels at the band's pixels and the contrast per blob, all blobs at once.
+
+    The paper level is a robust low-order surface fitted to the pixels just outside the edge:
+    a constant, promoted to a plane (a quadric for blobs with a > 40 px) only when the slope
+    terms lower the residual sum of squares by more than the 99% chi-square point of pure
+    noise: a level gradient across a blob mimics a shift of its centre, so fitting one that is
+    not there costs accuracy (on small, noisy blobs a plane fitted everywhere doubled the
+    centre error). Two passes drop pixels beyond 3 robust sigmas (a neighbour in the band).
+    Illumination is a multiplicative field, so ink = kappa x paper, one robust kappa per blob.
+
+    Returns (lo_in, hi_out) at the band pixels, the contrast per blob, and which blobs have
+    measurable levels.
+    """
+    blob = band.blob
+    centre, a = params[:, :2], params[:, 2]
+    scale = a + bands
+    quadric = a > 40
+    ncols = np.where(quadric, 6, 3)
+    far_out = d >= (bands - 1.5)[blob]
+    deep_in = d <= (-band_in + np.minimum(1.5, 0.5 * band_in))[blob]
+    # the paper surface is fitted to the far-out pixels only
+    fo = band.take(far_out)
+    q = (fo.xy - centre[fo.blob]) / scale[fo.blob, None]
+    A = _design(q, quadric[fo.blob])
+    v, fb = fo.vals, fo.blob
+    ok = np.bincount(fb, minlength=n) >= 3 * ncols
+    vmax = np.zeros(n)
+    np.maximum.at(vmax, fb, np.abs(v))
+    floor = np.maximum(1e-3 * vmax, 1e-9)  # quantised noise-free levels have zero MAD
+    keep = np.ones(len(v), bool)
+    spread = np.zeros(n)
+    coef = np.zeros((n, 6))
+    for _ in range(2):
+        coef = _segment_lstsq(A, v, fb, keep, ncols, n)
+        res = v - np.einsum("ij,ij->i", A, coef[fb])
+        spread = np.maximum(1.4826 * segment_median(np.abs(res[keep]), fb[keep], n), floor)
+        with np.errstate(invalid="ignore"):
+            keep = np.abs(res) <= 3.0 * spread[fb]
+        ok &= np.bincount(fb[keep], minlength=n) >= 3 * ncols
+    res = v - np.einsum("ij,ij->i", A, coef[fb])
+    m = np.maximum(np.bincount(fb[keep], minlength=n), 1)
+    rss_full = np.bincount(fb[keep], res[keep] ** 2, n)
+    mean = np.bincount(fb[keep], v[keep], n) / m
+    rss_const = np.bincount(fb[keep], (v[keep] - mean[fb[keep]]) ** 2, n)
+    chi2 = np.where(quadric, _CHI2_99[5], _CHI2_99[2])
+    constant = rss_const - rss_full < chi2 * spread**2
+    coef = np.where(constant[:, None], np.c_[mean, np.zeros((n, 5))], coef)
+
+    def paper_at(px: _Pixels) -> np.ndarray:
+        if constant.all():  # the usual case: no surface to evaluate
+            return coef[px.blob, 0]
+        qq = (px.xy - centre[px.blob]) / scale[px.blob, None]
+        return np.einsum("ij,ij->i", _design(qq, quadric[px.blob]), coef[px.blob])
+
+    ink_px = _Pixels(np.vstack([band.xy[deep_in], interior.xy]),
+                     np.concatenate([band.vals[deep_in], interior.vals]),
+                     np.concatenate([blob[deep_in], interior.blob]))
+    base = paper_at(ink_px)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = segment_median(ink_px.vals / base, ink_px.blob, n)
+    zero_base = np.bincount(ink_px.blob, base == 0, n) > 0
+    ok &= (np.bincount(ink_px.blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
+    hi_out = paper_at(band)
+    lo_in = kappa[blob] * hi_out
+    contrast = segment_median(np.abs(hi_out - lo_in), blob, n)
+    ok &= np.isfinite(contrast) & (contrast > 0)
+    return lo_in, hi_out, contrast, ok
+
+
+def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] | None = None,
+                     bins: int | None = None) -> list[EdgePoints | None]:
+    """Sub-pixel edge points around many initial ellipses, all in one pass.
+
+    Every stage (pixel boxes, foreign pixels, level surfaces, orthogonal distances, the edge
+    model's inversion, the closed-form width, the binned averages) runs once over the pixels
+    of all blobs, each pixel carrying its blob's index.
 
     Parameters
     ----------
-    ellipses : (center, axes, angle) per blob
-    bands : band half-width per blob (default 4 px each)
+    img : (H, W) grey image
+    ellipses : (center, axes, angle) per blob: the initial ellipses (pixels, semi-axes,
+        radians), each within ~1.5 px
+    bands : half-width (px) of the band of pixels used on each side of each initial edge
+        (default 4 px each)
+    bins : number of angular bins (edge points); default about one per pixel of perimeter
+
+    Returns
+    -------
+    per blob, :class:`EdgePoints`, or None when the blob has no usable edge.
     """
     n = len(ellipses)
-    bands = [4.0] * n if bands is None else list(bands)
     out: list[EdgePoints | None] = [None] * n
-    parts = []
-    for k, (center, axes, angle) in enumerate(ellipses):
-        bp = _band_pixels(img, center, axes, angle, bands[k])
-        if bp is not None and len(bp[0]):
-            parts.append((k, bp))
-    if not parts:
+    if n == 0:
+        return out
+    bands_a = np.full(n, 4.0) if bands is None else np.asarray(bands, float)
+    params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
+                      dtype=float)
+    box, in_band, interior_mask, band_in = _box_pixels(img, params, bands_a)
+    band = box.take(in_band)
+    interior = box.take(interior_mask)
+    if len(band.blob) == 0:
         return out
     # orthogonal distances of every band pixel to its own blob's ellipse, in one call
-    sizes = np.array([len(bp[0]) for _, bp in parts])
-    params = np.array([[ellipses[k][0][0], ellipses[k][0][1], ellipses[k][1][0],
-                        ellipses[k][1][1], ellipses[k][2]] for k, _ in parts], dtype=float)
-    t, _, d, normal_local = ellipse_foot_points(np.repeat(params, sizes, axis=0),
-                                                np.vstack([bp[0] for _, bp in parts]))
-    starts = np.concatenate([[0], np.cumsum(sizes)])
-    sel, lo, hi, blob, contrasts = [], [], [], [], {}
-    for j, (k, (pix, vals, pix_int, vals_int, band_in)) in enumerate(parts):
-        dj = d[starts[j]:starts[j + 1]]
-        keep = (dj <= bands[k]) & (dj >= -band_in)
-        width_prev = max(0.5, (bands[k] - 1.5) / 3.0)  # the band is 3 w + 1.5 px
-        keep[keep] = ~_near_foreign(pix[keep], vals[keep], dj[keep], vals_int, width_prev)
-        if keep.sum() < 20:
-            continue
-        a = float(ellipses[k][1][0])
-        lv = _levels(pix[keep], vals[keep], dj[keep], pix_int, vals_int, ellipses[k][0], a,
-                     bands[k], band_in)
-        if lv is None:
-            continue
-        idx = starts[j] + np.flatnonzero(keep)
-        sel.append(idx)
-        lo.append(lv[0])
-        hi.append(lv[1])
-        blob.append(np.full(len(idx), j))
-        contrasts[j] = lv[2]
-    if not sel:
-        return out
-    idx = np.concatenate(sel)
-    blob = np.concatenate(blob)
-    lo_in, hi_out = np.concatenate(lo), np.concatenate(hi)
-    allpix = np.vstack([bp[0] for _, bp in parts])
-    vals = np.concatenate([bp[1] for _, bp in parts])[idx]
-    pix, t, d, normal_local = allpix[idx], t[idx], d[idx], normal_local[idx]
+    t, _, d, normal_local = ellipse_foot_points(params[band.blob], band.xy)
+    blob = band.blob
+    keep = (d <= bands_a[blob]) & (d >= -band_in[blob])
+    width_prev = np.maximum(0.5, (bands_a - 1.5) / 3.0)  # the band is 3 w + 1.5 px
+    keep[keep] = ~_near_foreign(band.take(keep), d[keep], interior, width_prev, n)
+    ok = np.bincount(blob[keep], minlength=n) >= 20
+    keep &= ok[blob]
+    band, t, d, normal_local = band.take(keep), t[keep], d[keep], normal_local[keep]
+    lo_in, hi_out, contrasts, ok_lv = _levels(band, d, interior, params, bands_a, band_in, n)
+    ok &= ok_lv
+    sel = ok_lv[band.blob]
+    band, t, d, normal_local = band.take(sel), t[sel], d[sel], normal_local[sel]
+    lo_in, hi_out = lo_in[sel], hi_out[sel]
+    blob, pix = band.blob, band.xy
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = (vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
+        u = (band.vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
     trans = (u > 0.04) & (u < 0.96) & np.isfinite(u)
     u, d, t, pix, blob = u[trans], d[trans], t[trans], pix[trans], blob[trans]
     normal_local = normal_local[trans]
     z = ndtri(u)
     info = np.exp(-z * z)  # phi(z)^2 up to a constant
     ab = params[:, 2] + params[:, 3]
-    nb = np.full(len(parts), bins) if bins else \
-        np.clip(np.round(np.pi * ab), 16, 1440).astype(int)
+    nb = np.full(n, bins) if bins else np.clip(np.round(np.pi * ab), 16, 1440).astype(int)
     offset = np.concatenate([[0], np.cumsum(nb)])
     local_bin = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb[blob]).astype(int) % nb[blob]
     gbin = offset[blob] + local_bin
@@ -276,8 +308,8 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], dark: bool = True,
     inv = 1.0 / np.where(sw > 0, sw, 1)
     dc = d - (np.bincount(gbin, info * d, total) * inv)[gbin]
     zc = z - (np.bincount(gbin, info * z, total) * inv)[gbin]
-    s_zz = np.bincount(blob, info * zc * zc, len(parts))
-    s_dz = np.bincount(blob, info * dc * zc, len(parts))
+    s_zz = np.bincount(blob, info * zc * zc, n)
+    s_dz = np.bincount(blob, info * dc * zc, n)
     with np.errstate(divide="ignore", invalid="ignore"):
         w = np.where(s_zz > 0, np.clip(-s_dz / s_zz, 0.3, 3.0), 1.0)
     d0 = d + w[blob] * z
@@ -289,14 +321,12 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], dark: bool = True,
     edge = pix + (d0 - d)[:, None] * n_img
     ex = np.bincount(gbin, info * edge[:, 0], total)
     ey = np.bincount(gbin, info * edge[:, 1], total)
-    counts = np.bincount(blob, minlength=len(parts))
-    for j, (k, _) in enumerate(parts):
-        if j not in contrasts or counts[j] < 12:
-            continue
-        sl = slice(offset[j], offset[j + 1])
-        ok = sw[sl] > 0
-        pts = np.stack([ex[sl][ok] / sw[sl][ok], ey[sl][ok] / sw[sl][ok]], axis=1)
-        out[k] = EdgePoints(pts, sw[sl][ok], float(w[j]), contrasts[j])
+    counts = np.bincount(blob, minlength=n)
+    for k in np.flatnonzero(ok & (counts >= 12)):
+        sl = slice(offset[k], offset[k + 1])
+        good = sw[sl] > 0
+        pts = np.stack([ex[sl][good] / sw[sl][good], ey[sl][good] / sw[sl][good]], axis=1)
+        out[k] = EdgePoints(pts, sw[sl][good], float(w[k]), float(contrasts[k]))
     return out
 
 
@@ -304,7 +334,8 @@ def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3
                     ) -> EdgePoints | None:
     """Edge points where the grey level crosses the local mid-level between neighbours.
 
-    For sharp (unblurred, aliased) edges, where the blurred-edge model of :func:`edge_points`
+    For sharp (unblurred, aliased) edges, where the blurred-edge model of
+    :func:`edge_points_many`
     has too few transition pixels: every horizontal or vertical pair of neighbouring pixels
     near the ellipse whose levels straddle the mid-level between ink and paper gives one
     point, linearly interpolated between the two pixel centres.
@@ -317,9 +348,18 @@ def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3
         return None
     patch = img[y0:y1 + 1, x0:x1 + 1].astype(float)
     yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    # orthogonal distances only near the ellipse (an algebraic pre-selection of the box):
+    # the deep interior and the corners are left at +-inf
+    c, s = np.cos(angle), np.sin(angle)
+    dx, dy = xx - center[0], yy - center[1]
+    u, v = c * dx + s * dy, -s * dx + c * dy
+    grow = band + 3.0
+    rho_out = np.hypot(u / (a + grow), v / (b + grow))
+    rho_in = np.hypot(u / max(a - grow, 1e-6), v / max(b - grow, 1e-6))
+    near = (rho_out <= 1.0) & ((rho_in >= 1.0) | (b <= grow))
     params = np.array([center[0], center[1], a, b, angle])
-    _, _, d, _ = ellipse_foot_points(params, np.stack([xx.ravel(), yy.ravel()], 1).astype(float))
-    d = d.reshape(patch.shape)
+    d = np.where(rho_out > 1.0, np.inf, -np.inf)
+    d[near] = ellipse_foot_points(params, np.stack([xx[near], yy[near]], 1).astype(float))[2]
     inner = patch[d < -band]
     outer = patch[(d > band) & (d < band + 3)]
     if inner.size < 5 or outer.size < 5:

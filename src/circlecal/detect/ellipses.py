@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..conics import fit_ellipses_geometric
+from ..conics import fit_ellipses_geometric, fit_ellipses_quick
 from ..errors import InputError
 from .blobs import BlobConfig, find_blobs
 from .edges import crossing_points, edge_points_many
@@ -58,10 +58,11 @@ class DetectedEllipse:
 
 
 def _fit_all(edge_sets, cfg: EllipseConfig, final: bool, starts=None) -> list:
-    """Robust orthogonal fits of many edge-point sets in one batch (None where one fails).
+    """Robust fits of many edge-point sets in one batch (None where one fails).
 
-    Intermediate fits only place the next band of pixels, so they stop at 1e-3 px. ``starts``
-    are optional initial (xc, yc, a, b, angle), e.g. the previous round's fits.
+    Intermediate fits only place the next band of pixels: they are the non-iterative robust
+    direct fits. The final fit is the robust orthogonal-distance fit, from ``starts``
+    (optional initial (xc, yc, a, b, angle), e.g. the last round's fits).
     """
     use = [k for k, e in enumerate(edge_sets)
            if e is not None and len(e.points) >= cfg.min_edge_points]
@@ -69,13 +70,16 @@ def _fit_all(edge_sets, cfg: EllipseConfig, final: bool, starts=None) -> list:
     if not use:
         return out
     try:
-        fits = fit_ellipses_geometric([edge_sets[k].points for k in use],
-                                      weights=[edge_sets[k].weights for k in use],
-                                      loss="soft_l1", f_scale=0.1,
-                                      outlier_sigma=cfg.outlier_sigma,
-                                      step_tol=1e-9 if final else 1e-3,
-                                      initial_params=None if starts is None else
-                                      [starts[k] for k in use])
+        if not final:
+            fits = fit_ellipses_quick([edge_sets[k].points for k in use],
+                                      [edge_sets[k].weights for k in use], cfg.outlier_sigma)
+        else:
+            fits = fit_ellipses_geometric([edge_sets[k].points for k in use],
+                                          weights=[edge_sets[k].weights for k in use],
+                                          loss="soft_l1", f_scale=0.1,
+                                          outlier_sigma=cfg.outlier_sigma, step_tol=1e-9,
+                                          initial_params=None if starts is None else
+                                          [starts[k] for k in use])
     except (InputError, np.linalg.LinAlgError, ValueError):
         return out
     for k, f in zip(use, fits):
@@ -106,8 +110,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
     for it in range(cfg.iterations):
         if not pending:
             break
-        edges = edge_points_many(img, [ell[k] for k in pending], dark,
-                                 [band[k] for k in pending])
+        edges = edge_points_many(img, [ell[k] for k in pending], [band[k] for k in pending])
         fits = _fit_all(edges, cfg, final=False)
         poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
         if poor:

@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..homography import apply_homography, fit_homography
 from ..targets import GRID_LAYOUTS, Target
+from .explicit import identify_explicit
 from .grid import identify_grid
 
 #: Most candidate ellipses searched for the 5 circles of ``cumcm2008`` (largest first).
@@ -116,8 +117,8 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
 
     Raises
     ------
-    InputError for an ambiguous partial grid, and for explicit-circle targets other than
-    ``cumcm2008``, whose identification is not implemented.
+    InputError for an ambiguous view (a partial grid, a symmetric explicit layout), and for
+    an explicit target of fewer than 4 circles.
     """
     centers = np.array([e.center for e in ellipses]).reshape(-1, 2)
     axes = np.array([e.axes for e in ellipses]).reshape(-1, 2)
@@ -126,5 +127,4 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
         return identify_grid(centers, axes, angles, target, *image_size)
     if _is_cumcm(target):
         return identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
-    raise InputError(f"identification of {target.layout} targets like {target.name!r} is not "
-                     "implemented (cumcm2008 and grids are)")
+    return identify_explicit(centers, axes, angles, target)

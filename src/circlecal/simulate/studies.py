@@ -417,18 +417,25 @@ STUDIES = {
 }
 
 
-def run_studies(names=None, seed: int = 0, quick: bool = False, progress=None) -> list[Study]:
+def _run_study(task) -> Study:
+    name, kw = task
+    return STUDIES[name](**kw)
+
+
+def run_studies(names=None, seed: int = 0, quick: bool = False, progress=None,
+                jobs: int | None = None) -> list[Study]:
     """Run the named studies (all by default); ``quick`` uses coarser grids and fewer trials
-    (the demo's setting)."""
+    (the demo's setting). The studies are independent and run in ``jobs`` worker processes
+    (default all cores); the results are those of one process."""
+    from ..parallel import parallel_map
+
     names = list(STUDIES) if names is None else list(names)
     unknown = [n for n in names if n not in STUDIES]
     if unknown:
         raise InputError("unknown study: " + ", ".join(unknown) + "; studies are "
                          + ", ".join(STUDIES))
-    out = []
-    for k, n in enumerate(names):
-        if progress:
-            progress(f"study {n}", k / len(names))
+    tasks = []
+    for n in names:
         kw = {} if n == "conjecture" else {"seed": seed}
         if quick:
             kw.update({"distance": {"distances": np.geomspace(50, 1400, 12)},
@@ -437,5 +444,6 @@ def run_studies(names=None, seed: int = 0, quick: bool = False, progress=None) -
                        "noise": {"trials": 30}, "features": {"trials": 60},
                        "lens": {"k1s": np.array([-0.3, -0.1, 0.1])},
                        "blur": {"sigmas": np.array([0.0, 0.7, 1.5])}}.get(n, {}))
-        out.append(STUDIES[n](**kw))
-    return out
+        tasks.append((n, kw))
+    return parallel_map(_run_study, tasks, jobs, progress, [f"study {n}" for n in names],
+                        preload=["circlecal.simulate.studies"])

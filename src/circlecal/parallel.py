@@ -1,0 +1,95 @@
+"""Independent tasks in worker processes, results in the input order.
+
+Batch work (detecting many images, running studies) uses every core by default. A task is a
+picklable top-level function and its argument; the results are those of running the tasks one
+after another in this process, in the same order (nothing is shared between tasks).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+
+
+def default_jobs() -> int:
+    """The cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _worker_init() -> None:
+    import signal
+
+    import cv2
+
+    # Ctrl-C is the parent's to handle: a worker stops when the parent ends it, silently
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # one task per worker at a time: OpenCV's own threads would only compete with the others
+    cv2.setNumThreads(1)
+
+
+def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
+                 progress: Callable[[str, float], None] | None = None,
+                 labels: Sequence[str] | None = None, preload: Sequence[str] = ()) -> list:
+    """``[fn(x) for x in items]``, in worker processes.
+
+    Parameters
+    ----------
+    fn : a top-level function (picklable)
+    items : its arguments
+    jobs : worker processes (default: all cores; 1 or a single item: in this process)
+    progress : optional ``progress(label, fraction)``, called as tasks start (one process)
+        or finish (workers)
+    labels : a label per item for the progress
+    preload : modules the worker server imports once, before the workers start
+
+    An exception of a task is raised in the caller: the first one in input order.
+    """
+    from .errors import InputError
+
+    items = list(items)
+    n = len(items)
+    labels = list(labels) if labels is not None else [str(k) for k in range(n)]
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise InputError("--jobs must be at least 1")
+    if min(jobs, n) <= 1:
+        out = []
+        for k, x in enumerate(items):
+            if progress:
+                progress(labels[k], k / n)
+            out.append(fn(x))
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # forkserver: workers start from a clean process, never from a copy of one whose threads
+    # (OpenCV's, BLAS's) may hold locks
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(preload))
+    results: list = [None] * n
+    errors: dict[int, BaseException] = {}
+    pool = ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=ctx,
+                               initializer=_worker_init)
+    try:
+        futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
+        for done, fut in enumerate(as_completed(futures), start=1):
+            k = futures[fut]
+            try:
+                results[k] = fut.result()
+            except Exception as exc:  # re-raised below, the first in input order
+                errors[k] = exc
+            if progress:
+                progress(labels[k], done / n)
+    except BaseException:
+        # Ctrl-C or a broken pool: drop the queued tasks and end the workers now
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        raise
+    pool.shutdown()
+    if errors:
+        raise errors[min(errors)]
+    return results

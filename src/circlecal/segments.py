@@ -1,0 +1,65 @@
+"""Reductions over segments of a concatenated array: many small sets handled in one call.
+
+Detection works on dozens to hundreds of small point sets (one per ellipse). Looping over them
+in Python costs more than the arithmetic, so their values are concatenated with a segment
+index per value and reduced here in a few vectorised calls.
+
+>>> import numpy as np
+>>> v = np.array([3.0, 1.0, 2.0, 10.0, 20.0])
+>>> seg = np.array([0, 0, 0, 1, 1])
+>>> segment_median(v, seg, 3).tolist()  # the third segment is empty
+[2.0, 15.0, nan]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def segment_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
+    """Median of ``values`` within each segment (NaN for an empty segment), as np.median.
+
+    Parameters
+    ----------
+    values : (N,) float
+    segment : (N,) int in [0, count), the segment of each value (any order)
+    count : number of segments
+    """
+    values = np.asarray(values, dtype=float)
+    segment = np.asarray(segment)
+    out = np.full(count, np.nan)
+    if len(values) == 0:
+        return out
+    # one float sort on segment + a rank-preserving map of the value into [0, 0.5): cheaper
+    # than a lexsort; NaN values sort last within their segment, as np.sort does
+    finite = np.isfinite(values)
+    lo, hi = (values[finite].min(), values[finite].max()) if finite.any() else (0.0, 1.0)
+    span = max(hi - lo, 1e-300)
+    key = segment + np.where(finite, 0.49 * (values - lo) / span, 0.499)
+    order = np.argsort(key, kind="quicksort")
+    v = values[order]
+    n = np.bincount(segment, minlength=count)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    ok = n > 0
+    lo = start[ok] + (n[ok] - 1) // 2
+    hi = start[ok] + n[ok] // 2
+    out[ok] = 0.5 * (v[lo] + v[hi])
+    return out
+
+
+def segment_mad(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
+    """Median absolute deviation from the segment median, per segment (not scaled)."""
+    med = segment_median(values, segment, count)
+    return segment_median(np.abs(values - med[segment]), segment, count)
+
+
+def segment_sum(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
+    """Sum of the rows of ``values`` (N,) or (N, K) within each segment: (count,) or
+    (count, K), zero for an empty segment."""
+    values = np.asarray(values, dtype=float)
+    segment = np.asarray(segment)
+    if values.ndim == 1:
+        return np.bincount(segment, values, count)
+    K = values.shape[1]
+    index = (segment[:, None] * K + np.arange(K)[None, :]).ravel()
+    return np.bincount(index, values.ravel(), count * K).reshape(count, K)
