@@ -79,6 +79,24 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     spread = float(np.percentile(sub, 99) - np.percentile(sub, 1))
     margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
     mask = (f < local - margin).astype(np.uint8)
+    blobs = _blobs_of_mask(f, mask, local, margin, cfg)
+    second = _without_large_regions(f, local, mask, margin, win, blobs)
+    if second is not None:
+        local, mask = second
+        blobs = _blobs_of_mask(f, mask, local, margin, cfg)
+    blobs.sort(key=lambda b: -b.area)
+    return blobs
+
+
+def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig) -> list[Blob]:
+    """The elliptic blobs of an ink mask: outer contours of its components (at any depth of
+    the hierarchy), joined blobs split, and no blob that holds another.
+
+    A shape whose outline holds another blob's centre is no circle of a target (the dark
+    ring of a board's surround or frame can be as elliptic as a circle: its hole holds them
+    all).
+    """
+    H, W = f.shape
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     blobs = []
     outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0)
@@ -89,8 +107,44 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
             blobs.append(blob)
         elif why == "shape":
             blobs.extend(_split(f, c, local, margin, cfg, W, H))
-    blobs.sort(key=lambda b: -b.area)
-    return blobs
+    if len(blobs) < 2:
+        return blobs
+    centers = np.array([b.center for b in blobs])
+    axes = np.array([b.axes for b in blobs])
+    ang = np.array([b.angle for b in blobs])
+    d = centers[None, :, :] - centers[:, None, :]  # [holder, held]
+    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    u = (c * d[..., 0] + s * d[..., 1]) / axes[:, :1]
+    v = (-s * d[..., 0] + c * d[..., 1]) / axes[:, 1:]
+    holds = (u * u + v * v < 1.0)
+    np.fill_diagonal(holds, False)
+    return [b for b, h in zip(blobs, holds.any(axis=1)) if not h]
+
+
+def _without_large_regions(f, local, mask, margin, win: int, blobs: list[Blob]):
+    """The local mean and the ink mask again, with large dark regions left out of the mean;
+    None when there are none.
+
+    A dark room around the board, a printed frame or a dark table pulls the local mean down
+    beside it: at low contrast a circle near the board's corner is then no darker than the
+    mean, and is lost. Components of the first mask larger than a disk of a quarter window's
+    radius that are not blobs are such regions; the mean is recomputed over the other pixels
+    (a masked box filter), and the regions themselves are no ink.
+    """
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    own = {int(labels[b.contour[0, 1], b.contour[0, 0]]) for b in blobs}
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] > np.pi * (win / 4.0) ** 2)
+    large = [int(k) for k in big if k > 0 and int(k) not in own]
+    if not large:
+        return None
+    region = np.isin(labels, large).astype(np.uint8)
+    region = cv2.dilate(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    keep = (1 - region).astype(np.float32)
+    num = cv2.boxFilter(f * keep, -1, (win, win), borderType=cv2.BORDER_REFLECT,
+                        normalize=False)
+    den = cv2.boxFilter(keep, -1, (win, win), borderType=cv2.BORDER_REFLECT, normalize=False)
+    masked = np.where(den > 0.05 * win * win, num / np.maximum(den, 1e-6), local)
+    return masked, ((f < masked - margin) & (region == 0)).astype(np.uint8)
 
 
 def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,

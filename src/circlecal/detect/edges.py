@@ -60,7 +60,7 @@ class _Pixels:
 
 
 def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
-    """Every pixel of each ellipse's box (centre +- a + band), clipped to the image.
+    """Every pixel of each ellipse's box (the ellipse grown by its band), clipped to the image.
 
     Returns the pixels, which of them lie in the band (an algebraic pre-selection between the
     ellipses grown by ``band`` and shrunk by ``band_in``), a subsample of the deep interior,
@@ -70,10 +70,14 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     n = len(params)
     cx, cy, a, b, ang = params.T
     band_in = np.minimum(bands, 0.6 * b)
-    x0 = np.maximum(np.floor(cx - a - bands), 0).astype(int)
-    y0 = np.maximum(np.floor(cy - a - bands), 0).astype(int)
-    x1 = np.minimum(np.ceil(cx + a + bands), W - 1).astype(int)
-    y1 = np.minimum(np.ceil(cy + a + bands), H - 1).astype(int)
+    # the grown ellipse's own bounding box (half-extents sqrt(a^2 cos^2 + b^2 sin^2), ...)
+    ag, bg = a + bands, b + bands
+    hx = np.sqrt((ag * np.cos(ang)) ** 2 + (bg * np.sin(ang)) ** 2)
+    hy = np.sqrt((ag * np.sin(ang)) ** 2 + (bg * np.cos(ang)) ** 2)
+    x0 = np.maximum(np.floor(cx - hx), 0).astype(int)
+    y0 = np.maximum(np.floor(cy - hy), 0).astype(int)
+    x1 = np.minimum(np.ceil(cx + hx), W - 1).astype(int)
+    y1 = np.minimum(np.ceil(cy + hy), H - 1).astype(int)
     usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
     w = np.where(usable, x1 - x0 + 1, 0)
     h = np.where(usable, y1 - y0 + 1, 0)

@@ -1,0 +1,258 @@
+"""Detection in the scenes real photos have (issue 10), against the renderer's ground truth:
+a dark room around the board, a printed frame, a bright rim, clutter and a second target,
+JPEG, motion blur, low contrast, small and oblique ellipses, and explicit targets of any
+layout."""
+
+import io
+
+import numpy as np
+import pytest
+
+from circlecal.camera import CameraModel
+from circlecal.cumcm import cumcm_camera
+from circlecal.detect.batch import detect_images
+from circlecal.detect.blobs import find_blobs
+from circlecal.detect.pipeline import detect_target
+from circlecal.errors import InputError
+from circlecal.progress import Progress
+from circlecal.simulate.poses import look_at_pose
+from circlecal.simulate.render import RenderSettings, motion_kernel, render
+from circlecal.simulate.scenes import random_view
+from circlecal.simulate.surroundings import (
+    Shape,
+    Surroundings,
+    framed_board,
+    random_clutter,
+    second_target,
+    target_extent,
+)
+from circlecal.targets import load_target, target_from_dict
+
+GRID = target_from_dict({"grid": {"rows": 6, "cols": 8, "spacing": 20, "radius": 6,
+                                  "layout": "symmetric"}})
+CAM = CameraModel(800, 600, 900, 900, 400, 300, 0, np.zeros(4))
+
+
+def _render(target, surroundings=None, camera=CAM, tilt=20, distance=450, seed=0, **kw):
+    R, t = look_at_pose(distance, tilt, 30, 0, look_at=tuple(target.centers.mean(axis=0)))
+    settings = RenderSettings(**{"psf_sigma": 0.8, "read_noise": 1.0, "supersample": 8,
+                                 "seed": seed, **kw})
+    return render(target, camera, R, t, settings, surroundings=surroundings)
+
+
+def _errors(det, rendering, target):
+    truth = {c["id"]: np.array(c["center_px"]) for c in rendering.truth}
+    return np.array([det.centers.centers[k] - truth[i] for k, i in enumerate(det.ids)])
+
+
+def _outer(target, ids):
+    x, y = target.centers[[target.index_of(i) for i in ids]].T
+    cx, cy = target.centers[:, 0], target.centers[:, 1]
+    return np.isclose(x, cx.min()) | np.isclose(x, cx.max()) | np.isclose(y, cy.min()) | \
+        np.isclose(y, cy.max())
+
+
+@pytest.mark.parametrize("name, surroundings", [
+    ("dark room, 2 mm from the circles", framed_board(GRID, 2.0)),
+    ("bright rim 1.5 mm from the circles", framed_board(GRID, 1.5, rim_mm=4)),
+    ("printed frame 1.5 mm from the circles", framed_board(GRID, 6.5, frame_mm=5)),
+    ("frame and rim", framed_board(GRID, 6, frame_mm=3, rim_mm=3)),
+])
+def test_borders_beside_the_circles_do_not_shift_them(name, surroundings):
+    """Every circle is found inside a dark ring, and the circles next to the border are as
+    accurate as the inner ones: no systematic shift towards or away from it."""
+    r = _render(GRID, surroundings)
+    det = detect_target(r.image, GRID)
+    assert len(det.ids) == len(GRID), name
+    e = _errors(det, r, GRID)
+    outer = _outer(GRID, det.ids)
+    rms = np.sqrt(np.mean(np.sum(e**2, axis=1)))
+    assert rms < 0.01, name
+    assert np.abs(e[outer].mean(axis=0)).max() < 0.005, name  # no common shift
+    assert np.linalg.norm(e, axis=1).max() < 0.03, name
+
+
+def test_the_old_detector_lost_a_board_in_a_dark_ring():
+    """The ring of dark surround holds every circle in its hole: only the contour hierarchy
+    keeps them (external contours alone found one blob, the ring)."""
+    r = _render(GRID, framed_board(GRID, 8.0))
+    assert len(find_blobs(r.image)) >= len(GRID)
+
+
+def test_clutter_and_a_second_target_do_not_break_identification():
+    rng = np.random.default_rng(4)
+    x0, y0, x1, y1 = target_extent(GRID)
+    clutter = random_clutter(GRID, rng, 25, (x0 - 60, y0 - 30, x1 + 60, y1 + 30))
+    small = target_from_dict({"grid": {"rows": 3, "cols": 4, "spacing": 10, "radius": 3,
+                                       "layout": "symmetric"}})
+    clutter += second_target(small, (x1 + 25, y0 + 10))
+    board = Surroundings((x0 - 70, y0 - 40, x1 + 90, y1 + 40), clutter=clutter)
+    r = _render(GRID, board, distance=550)
+    det = detect_target(r.image, GRID)
+    assert len(det.ids) == len(GRID)
+    assert np.linalg.norm(_errors(det, r, GRID), axis=1).max() < 0.05  # no wrong id
+
+
+@pytest.mark.parametrize("kw, tol", [
+    ({"jpeg_quality": 50}, 0.05),
+    ({"motion_blur": (3.0, 30.0)}, 0.02),
+    ({"paper": 60.0, "ink": 40.0, "read_noise": 1.0}, 0.05),  # 20 grey levels of contrast
+    ({"read_noise": 5.0}, 0.05),
+    ({"gradient": (0.4, -0.3), "vignetting": 0.5}, 0.02),
+])
+def test_photometric_conditions(kw, tol):
+    r = _render(GRID, framed_board(GRID, 10), **kw)
+    det = detect_target(r.image, GRID)
+    assert len(det.ids) == len(GRID)
+    e = _errors(det, r, GRID)
+    assert np.sqrt(np.mean(np.sum(e**2, axis=1))) < tol
+
+
+def test_ellipses_down_to_a_3px_minor_axis():
+    tiny = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 8, "radius": 1.5,
+                                      "layout": "symmetric"}})
+    r = _render(tiny, tilt=40)
+    minor = min(c["ellipse_ideal"]["axes_px"][1] for c in r.truth)
+    assert minor < 3.0
+    det = detect_target(r.image, tiny)
+    assert len(det.ids) == len(tiny)
+    assert np.sqrt(np.mean(np.sum(_errors(det, r, tiny) ** 2, axis=1))) < 0.02
+
+
+@pytest.mark.parametrize("seed", [2, 5])
+def test_far_oblique_cumcm_circles_joined_by_blur_are_split(seed):
+    """1500 mm, 70 degrees: A and B image 4 px wide and blur into one blob; a stricter
+    threshold inside the blob separates them."""
+    target, cam = load_target("cumcm2008"), cumcm_camera()
+    R, t = random_view(target, cam, 1500, 70, np.random.default_rng(seed))
+    r = render(target, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, seed=seed))
+    det = detect_target(r.image, target)
+    assert det.ids == list("ABCDE")
+    assert np.linalg.norm(_errors(det, r, target), axis=1).max() < 0.05
+
+
+# ---------------------------------------------------------------------- explicit targets
+def _explicit(circles, name):
+    return target_from_dict({"name": name, "circles": [
+        {"id": f"c{k}", "x": x, "y": y, "r": r} for k, (x, y, r) in enumerate(circles)]})
+
+
+@pytest.mark.parametrize("circles", [
+    [(0, 0, 8), (60, 0, 8), (100, 30, 8), (20, 70, 8), (80, 90, 8), (-10, 110, 8)],
+    [(0, 0, 8), (90, 10, 8), (70, 80, 8), (-5, 60, 8)],  # 4 equal circles, no symmetry
+    [(0, 0, 12), (80, 0, 8), (80, 80, 8), (0, 80, 8)],  # a square oriented by one radius
+])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_explicit_targets_are_identified_by_geometry(circles, seed):
+    target = _explicit(circles, "explicit")
+    cam = CameraModel(1024, 768, 1100, 1100, 512, 384, 0, np.zeros(4))
+    rng = np.random.default_rng(seed)
+    R, t = random_view(target, cam, 500, 45, rng)
+    x0, y0, x1, y1 = target_extent(target)
+    clutter = random_clutter(target, rng, 8, (x0 - 40, y0 - 40, x1 + 40, y1 + 40)) \
+        if seed else ()
+    r = render(target, cam, R, t, RenderSettings(psf_sigma=0.8, read_noise=1.0,
+                                                 supersample=4),
+               surroundings=framed_board(target, 40, clutter=clutter))
+    det = detect_target(r.image, target)
+    assert sorted(det.ids) == sorted(target.ids)
+    assert np.linalg.norm(_errors(det, r, target), axis=1).max() < 0.05
+
+
+@pytest.mark.parametrize("circles", [
+    [(0, 0, 8), (80, 0, 8), (80, 80, 8), (0, 80, 8)],
+    [(60 * np.cos(a), 60 * np.sin(a), 7) for a in np.linspace(0, 2 * np.pi, 8,
+                                                             endpoint=False)],
+])
+def test_symmetric_explicit_layouts_are_refused(circles):
+    target = _explicit(circles, "symmetric")
+    cam = CameraModel(1024, 768, 1100, 1100, 512, 384, 0, np.zeros(4))
+    R, t = random_view(target, cam, 500, 40, np.random.default_rng(3))
+    r = render(target, cam, R, t, RenderSettings(psf_sigma=0.8, read_noise=1.0,
+                                                 supersample=4))
+    with pytest.raises(InputError, match="symmetric"):
+        detect_target(r.image, target)
+
+
+def test_explicit_targets_below_four_circles_are_refused():
+    target = _explicit([(0, 0, 8), (50, 0, 8), (0, 50, 8)], "three")
+    r = _render(target, distance=300)
+    with pytest.raises(InputError, match="at least 4"):
+        detect_target(r.image, target)
+
+
+# ---------------------------------------------------------------------- renderer cases
+def test_surroundings_leave_the_truth_and_the_circles_unchanged():
+    plain = _render(GRID)
+    framed = _render(GRID, framed_board(GRID, 15, frame_mm=3, rim_mm=2))
+    assert [c["center_px"] for c in plain.truth] == [c["center_px"] for c in framed.truth]
+    # around each circle (away from the frame) the images are the same
+    for c in plain.truth:
+        x, y = np.round(c["center_px"]).astype(int)
+        a = plain.image[y - 8:y + 9, x - 8:x + 9].astype(int)
+        b = framed.image[y - 8:y + 9, x - 8:x + 9].astype(int)
+        assert np.abs(a - b).max() <= 1
+    # and the board's surroundings are really there: dark beyond, bright at the rim
+    assert framed.image[5, 5] < 40 and plain.image[5, 5] > 200
+
+
+def test_clutter_under_a_circle_is_refused():
+    shape = Shape("rect", tuple(GRID.centers[0]), (4.0, 4.0), 0.0, 30.0)
+    with pytest.raises(InputError, match="overlap"):
+        _render(GRID, Surroundings(clutter=(shape,)))
+
+
+def test_motion_kernel_is_normalised_and_symmetric():
+    for length, ang in ((3.0, 30.0), (5.5, 90.0), (0.7, 0.0)):
+        k = motion_kernel(length, ang)
+        assert np.isclose(k.sum(), 1.0)
+        assert np.allclose(k, k[::-1, ::-1])
+        yy, xx = np.mgrid[:k.shape[0], :k.shape[1]] - k.shape[0] // 2
+        # second moment along the motion: a uniform segment of length L has L^2 / 12, and the
+        # bilinear splat adds at most the variance of its tent (1/6 px^2 per axis)
+        u = xx * np.cos(np.radians(ang)) + yy * np.sin(np.radians(ang))
+        m2 = np.sum(k * u * u)
+        assert length**2 / 12 - 1e-9 <= m2 <= length**2 / 12 + 1 / 3
+        v = -xx * np.sin(np.radians(ang)) + yy * np.cos(np.radians(ang))
+        assert np.sum(k * v * v) <= 1 / 3  # nothing across the motion but the splat
+
+
+# ---------------------------------------------------------------------- jobs and progress
+def test_jobs_give_the_same_detections_as_one_process(tmp_path):
+    import cv2
+
+    paths = []
+    for k, tilt in enumerate((10, 30, 45)):
+        r = _render(GRID, tilt=tilt, seed=k)
+        p = tmp_path / f"view{k}.png"
+        cv2.imwrite(str(p), r.image)
+        paths.append(p)
+    one = detect_images(paths, GRID, jobs=1)
+    two = detect_images(paths, GRID, jobs=2)
+    assert [d.name for d in one] == [d.name for d in two] == [p.name for p in paths]
+    for a, b in zip(one, two):
+        assert a.view.ids == b.view.ids
+        for pa, pb in zip(a.view.edge_points, b.view.edge_points):
+            assert np.array_equal(pa, pb)
+
+
+def test_progress_draws_nothing_off_a_terminal():
+    stream = io.StringIO()
+    p = Progress(stream=stream)
+    p("detecting", 0.5)
+    p.close()
+    assert stream.getvalue() == ""
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Terminal()
+    p = Progress(stream=tty)
+    p("detecting", 0.5)
+    p.close()
+    assert "detecting" in tty.getvalue()
+    quiet = Terminal()
+    p = Progress(quiet=True, stream=quiet)
+    p("detecting", 0.5)
+    assert quiet.getvalue() == ""
