@@ -1,31 +1,56 @@
-"""Detection speed against OpenCV on the same images (issue 3). Prints milliseconds per image,
-the median of 7 runs after one warm-up, one process.
+"""Detection time against the number of circles and the image size, beside OpenCV in the same
+run (issue 10). Milliseconds per image: the median of several runs after one warm-up, one
+process, OpenCV limited to one thread like circlecal.
 
-Images: the 1024x768 cumcm2008 scene of the demo, and a 1280x960 view of a 4x11 asymmetric grid
-(44 circles), both rendered with a 0.7 px PSF and 1 grey level of noise.
+Scenes (rendered with a 0.8 px PSF and 1 grey level of noise, supersample 4: speed does not
+need the exact renderer): the target fills the same part of the image at every size (the
+focal length scales with the width), so circles grow with the image:
 
-- circlecal: ``detect_target`` (blobs, sub-pixel edges, robust ellipse fits, identification,
-  exact centres); for the grid also with a known distorted camera (edge points undistorted).
-- OpenCV: ``cv2.findCirclesGrid`` (its default SimpleBlobDetector) on the grid; on the cumcm2008
-  scene, which is no grid, its first stage ``SimpleBlobDetector.detect`` alone.
+- circles: 5 (cumcm2008), 44 (4x11 asymmetric), 100 (10x10 symmetric), 336 (16x21
+  symmetric);
+- image sizes: 0.3 MP (640x480), 1.2 MP (1280x960), 5 MP (2592x1944), 12 MP (4000x3000).
+
+circlecal: ``detect_target`` (blobs, sub-pixel edges, robust ellipse fits, identification,
+exact centres) with its stage timings. OpenCV: ``cv2.findCirclesGrid`` on the grids; on the
+5-circle cumcm2008 target, which is no grid, ``SimpleBlobDetector.detect`` alone.
+
+The growth exponents are least-squares slopes of log time against log circles (at 1.2 MP)
+and log pixels (at 100 circles). ``--plot FILE`` writes the log-log plot.
+
+Usage::
+
+    python bench/detect_speed.py [--quick] [--plot FILE.png]
 """
 
 from __future__ import annotations
 
+import argparse
+import sys
 import time
 
 import cv2
 import numpy as np
 
 from circlecal.camera import CameraModel
-from circlecal.demo import origin_scene
 from circlecal.detect.pipeline import detect_target
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.targets import load_target, target_from_dict
 
+TARGETS = {
+    5: ("cumcm2008", None),
+    44: ({"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric"},
+         (4, 11, cv2.CALIB_CB_ASYMMETRIC_GRID)),
+    100: ({"rows": 10, "cols": 10, "spacing": 20, "radius": 6, "layout": "symmetric"},
+          (10, 10, cv2.CALIB_CB_SYMMETRIC_GRID)),
+    336: ({"rows": 16, "cols": 21, "spacing": 12, "radius": 3.5, "layout": "symmetric"},
+          (21, 16, cv2.CALIB_CB_SYMMETRIC_GRID)),
+}
+SIZES = {0.3: (640, 480), 1.2: (1280, 960), 5.0: (2592, 1944), 12.0: (4000, 3000)}
+STAGES = ("blobs", "ellipses", "identify", "centers")
 
-def _ms(fn, repeats: int = 7) -> float:
+
+def _ms(fn, repeats: int) -> float:
     fn()
     times = []
     for _ in range(repeats):
@@ -35,33 +60,96 @@ def _ms(fn, repeats: int = 7) -> float:
     return 1000.0 * float(np.median(times))
 
 
-def main() -> None:
-    cv2.setNumThreads(1)
-    scene = origin_scene()
-    cumcm = load_target("cumcm2008")
-    img = scene.rendering.image
-    ours = _ms(lambda: detect_target(img, cumcm, "exact"))
-    blob = cv2.SimpleBlobDetector_create()
-    cv = _ms(lambda: blob.detect(img))
-    print(f"{'image':<34} {'circlecal ms':>12} {'OpenCV ms':>10}  OpenCV step")
-    print(f"{'cumcm2008 1024x768 (5 circles)':<34} {ours:12.1f} {cv:10.1f}  "
-          "SimpleBlobDetector.detect (no grid: findCirclesGrid does not apply)")
+def scene(n: int, mp: float):
+    spec, cv_pattern = TARGETS[n]
+    target = load_target(spec) if isinstance(spec, str) else target_from_dict({"grid": spec})
+    W, H = SIZES[mp]
+    # the target's extent fills about 60 % of the image width at 500 mm
+    extent = np.ptp(target.centers, axis=0).max() + 2 * target.radii.max()
+    f = 0.6 * W * 500.0 / extent
+    cam = CameraModel(W, H, f, f, (W - 1) / 2, (H - 1) / 2, 0, np.array([-0.1, 0.02, 0, 0]))
+    R, t = look_at_pose(500, 25, 20, 5, look_at=tuple(target.centers.mean(axis=0)))
+    img = render(target, cam, R, t, RenderSettings(psf_sigma=0.8, read_noise=1.0,
+                                                   supersample=4)).image
+    return target, img, cv_pattern
 
-    grid = target_from_dict({"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6,
-                                      "layout": "asymmetric"}})
-    cam = CameraModel(1280, 960, 1200, 1200, 640.5, 480.5, 0,
-                      np.array([-0.25, 0.1, 0.001, -0.0005]))
-    R, t = look_at_pose(500, 30, 20, 0, look_at=tuple(grid.centers.mean(axis=0)))
-    img = render(grid, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0)).image
-    ok, _ = cv2.findCirclesGrid(img, (4, 11), flags=cv2.CALIB_CB_ASYMMETRIC_GRID)
-    if not ok:
-        raise SystemExit("findCirclesGrid failed on the benchmark image")
-    cv = _ms(lambda: cv2.findCirclesGrid(img, (4, 11), flags=cv2.CALIB_CB_ASYMMETRIC_GRID))
-    ours = _ms(lambda: detect_target(img, grid, "exact"))
-    ours_cam = _ms(lambda: detect_target(img, grid, "exact", cam))
-    print(f"{'4x11 asymmetric 1280x960 (44)':<34} {ours:12.1f} {cv:10.1f}  findCirclesGrid")
-    print(f"{'  same, camera known (undistort)':<34} {ours_cam:12.1f} {cv:10.1f}  findCirclesGrid")
+
+def measure(n: int, mp: float, repeats: int) -> dict:
+    target, img, cv_pattern = scene(n, mp)
+    det = detect_target(img, target)
+    if len(det.ids) != len(target):
+        raise SystemExit(f"circlecal found {len(det.ids)}/{len(target)} circles ({n}, {mp} MP)")
+    stage = {s: [] for s in STAGES}
+
+    def ours():
+        d = detect_target(img, target)
+        for s in STAGES:
+            stage[s].append(d.timings[s])
+
+    t_ours = _ms(ours, repeats)
+    if cv_pattern is None:
+        blob = cv2.SimpleBlobDetector_create()
+        t_cv, cv_what = _ms(lambda: blob.detect(img), repeats), "SimpleBlobDetector"
+    else:
+        cols, rows, flags = cv_pattern
+        ok, _ = cv2.findCirclesGrid(img, (cols, rows), flags=flags)
+        t_cv = _ms(lambda: cv2.findCirclesGrid(img, (cols, rows), flags=flags), repeats)
+        cv_what = "findCirclesGrid" if ok else "findCirclesGrid (failed)"
+    return {"n": n, "mp": mp, "ours": t_ours, "cv": t_cv, "cv_what": cv_what,
+            **{s: 1000 * float(np.median(v)) for s, v in stage.items()}}
+
+
+def _slope(x, y) -> float:
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="0.3 and 1.2 MP only, 3 runs")
+    ap.add_argument("--plot", help="write the log-log plot (PNG)")
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    sizes = (0.3, 1.2) if args.quick else tuple(SIZES)
+    rows = []
+    print(f"{'circles':>7} {'MP':>5} {'circlecal ms':>12} {'OpenCV ms':>10} {'ratio':>6}   "
+          + " ".join(f"{s:>9}" for s in STAGES) + "   OpenCV step")
+    for mp in sizes:
+        for n in TARGETS:
+            if n == 336 and mp == 0.3:
+                continue  # 3.5 mm circles at 640x480 are below 3 px: not a fair scene
+            r = measure(n, mp, 3 if (args.quick or mp >= 5) else 7)
+            rows.append(r)
+            print(f"{n:7d} {mp:5.1f} {r['ours']:12.1f} {r['cv']:10.1f} "
+                  f"{r['ours'] / r['cv']:6.1f}   "
+                  + " ".join(f"{r[s]:9.1f}" for s in STAGES) + f"   {r['cv_what']}",
+                  flush=True)
+    at12 = [r for r in rows if r["mp"] == 1.2]
+    at100 = [r for r in rows if r["n"] == 100]
+    print(f"growth: time ~ circles^{_slope([r['n'] for r in at12], [r['ours'] for r in at12]):.2f}"
+          f" at 1.2 MP (OpenCV ^{_slope([r['n'] for r in at12], [r['cv'] for r in at12]):.2f});"
+          f" time ~ pixels^{_slope([r['mp'] for r in at100], [r['ours'] for r in at100]):.2f} "
+          f"at 100 circles (OpenCV ^{_slope([r['mp'] for r in at100], [r['cv'] for r in at100]):.2f})")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+        for ax, key, xs, label in ((a1, "mp", at12, "circles (at 1.2 MP)"),
+                                   (a2, "n", at100, "image size, MP (100 circles)")):
+            x = [r["n"] for r in xs] if key == "mp" else [r["mp"] for r in xs]
+            ax.loglog(x, [r["ours"] for r in xs], "o-", label="circlecal detect_target")
+            ax.loglog(x, [r["cv"] for r in xs], "s--", label="OpenCV")
+            ax.set_xlabel(label)
+            ax.set_ylabel("time per image, ms")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+        print(f"wrote {args.plot}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

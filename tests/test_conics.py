@@ -178,3 +178,49 @@ def test_geometric_fit_rejects_outliers():
 def test_fit_needs_five_points():
     with pytest.raises(InputError):
         cn.fit_ellipse_direct(np.zeros((4, 2)))
+
+
+# ---------------------------------------------------------------------- batched fits (issue 10)
+def test_batched_direct_fits_equal_single_fits():
+    from circlecal.conics import fit_ellipse_direct, fit_ellipses_direct
+
+    rng = np.random.default_rng(5)
+    sets = []
+    for k in range(6):
+        t = rng.uniform(0, 2 * np.pi, 40 + 10 * k)
+        c, a, b, th = rng.uniform(-50, 50, 2), rng.uniform(5, 40), rng.uniform(2, 5), k * 0.4
+        x = c[0] + a * np.cos(t) * np.cos(th) - b * np.sin(t) * np.sin(th)
+        y = c[1] + a * np.cos(t) * np.sin(th) + b * np.sin(t) * np.cos(th)
+        sets.append(np.c_[x, y] + rng.normal(0, 0.05, (len(t), 2)))
+    sets.append(np.c_[np.arange(8.0), 2 * np.arange(8.0)])  # collinear: no ellipse
+    batch = fit_ellipses_direct(sets)
+    assert batch[-1] is None
+    for P, C in zip(sets[:-1], batch[:-1]):
+        assert np.allclose(C, fit_ellipse_direct(P), atol=1e-9)
+
+
+def test_vectorised_conic_parameters_equal_the_single_ones():
+    from circlecal.conics import conic_to_ellipse, conics_to_ellipses, ellipse_to_conic
+
+    Cs = [ellipse_to_conic(np.array([3.0, -1.0]), np.array([5.0, 2.0]), 0.7),
+          -2.0 * ellipse_to_conic(np.array([0.0, 0.0]), np.array([1.0, 1.0]), 0.0),
+          np.diag([1.0, 1.0, 1.0]),  # no real points
+          np.diag([1.0, -1.0, -1.0])]  # a hyperbola
+    params, ok = conics_to_ellipses(np.array(Cs))
+    assert ok.tolist() == [True, True, False, False]
+    for C, p in zip(Cs[:2], params[:2]):
+        c, ax, ang = conic_to_ellipse(C)
+        assert np.allclose(p[:4], [*c, *ax])
+        assert np.isclose(np.cos(2 * p[4]), np.cos(2 * ang)) or ax[0] == ax[1]
+
+
+def test_quick_fits_reject_outliers():
+    from circlecal.conics import fit_ellipses_quick
+
+    t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
+    P = np.c_[10 + 6 * np.cos(t), 4 + 3 * np.sin(t)]
+    P[::10] = (P[::10] - [10, 4]) * 1.5 + [10, 4]  # 8 gross outliers, 1.5-3 px outside
+    fit = fit_ellipses_quick([P])[0]
+    assert fit.inliers.sum() == 72 and not fit.inliers[::10].any()
+    c, ax, _ = fit.ellipse()
+    assert np.allclose(c, [10, 4], atol=1e-9) and np.allclose(ax, [6, 3], atol=1e-9)

@@ -46,3 +46,15 @@ def test_solve_pose_with_distortion(brown_camera):
     noisy = uv + np.random.default_rng(1).normal(0, 0.1, uv.shape)
     assert 0.01 < solve_pose(brown_camera, target.points3d, noisy).rms_px < 0.2
     assert np.allclose(rotation_matrix(rotation_vector(est.R)), est.R)
+
+
+def test_four_point_homography_is_exact():
+    """Exactly four pairs: the DLT's null vector must come from the full SVD (a thin SVD of
+    the 8x9 system leaves it out)."""
+    from circlecal.homography import apply_homography, fit_homography
+
+    src = np.array([[0.0, 0.0], [90.0, 10.0], [70.0, 80.0], [-5.0, 60.0]])
+    H = np.array([[2.3, -0.3, 254.0], [0.04, -2.5, 671.0], [1.5e-3, -6.8e-4, 1.0]])
+    dst = apply_homography(H, src)
+    Hf = fit_homography(src, dst)
+    assert np.allclose(Hf / Hf[2, 2], H, rtol=1e-8, atol=1e-10)

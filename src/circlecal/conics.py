@@ -351,10 +351,10 @@ def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] 
 
 
 def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None,
-                       outlier_sigma: float = 4.0) -> list[EllipseFit | None]:
-    """Non-iterative robust ellipse fits of many point sets: a weighted direct fit, one round
-    of outlier rejection on the orthogonal residuals (beyond ``outlier_sigma`` robust
-    spreads), and a second direct fit of the inliers, all batched.
+                       outlier_sigma: float = 4.0, rounds: int = 3) -> list[EllipseFit | None]:
+    """Non-iterative robust ellipse fits of many point sets: weighted direct fits alternating
+    with outlier rejection on the orthogonal residuals of all points (beyond ``outlier_sigma``
+    robust spreads), ``rounds`` fits in all, batched.
 
     The direct fit's bias (a fraction of the noise, in curvature more than in position) does
     not matter where a fit only places the next band of edge pixels; the final estimate is
@@ -366,7 +366,7 @@ def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] |
          np.asarray(weights[k], float).reshape(-1) for k, P in enumerate(sets)]
     out: list[EllipseFit | None] = [None] * m
     inl = [np.ones(len(P), bool) for P in sets]
-    for rnd in range(2):
+    for rnd in range(rounds):
         use = [k for k in range(m) if inl[k].sum() >= 5]
         conics = fit_ellipses_direct([sets[k][inl[k]] for k in use],
                                      [w[k][inl[k]] for k in use])
@@ -383,7 +383,7 @@ def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] |
         P = np.array([p for _, _, p in got])
         r = ellipse_foot_points(P[seg], X)[2]
         starts = np.concatenate([[0], np.cumsum(sizes)])
-        if rnd == 0:
+        if rnd < rounds - 1:
             keep_all = np.concatenate([inl[k] for k, _, _ in got])
             spread = 1.4826 * segment_mad(r[keep_all], seg[keep_all], len(got))
             new = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[seg]

@@ -131,7 +131,7 @@ def _without_large_regions(f, local, mask, margin, win: int, blobs: list[Blob]):
     radius that are not blobs are such regions; the mean is recomputed over the other pixels
     (a masked box filter), and the regions themselves are no ink.
     """
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     own = {int(labels[b.contour[0, 1], b.contour[0, 0]]) for b in blobs}
     big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] > np.pi * (win / 4.0) ** 2)
     large = [int(k) for k in big if k > 0 and int(k) not in own]

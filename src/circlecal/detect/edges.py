@@ -117,7 +117,7 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     centre towards or away from the neighbour. Pixels clear of the edge (beyond 2.5 w + 0.5
     px) whose level is far from the blob's robust paper level (outside) or ink level (inside)
     are foreign; every pixel of the same blob within the reach of their own blur
-    (2.5 w + 1.5 px) is dropped.
+    (1.5 w + 1 px, rounded up) is dropped.
 
     Returns a boolean mask over the band pixels: True = drop.
     """
@@ -141,7 +141,7 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     # offset far larger than any image
     offset = 1e7 * blob[:, None] * np.array([1.0, 0.0])
     tree = cKDTree(band.xy[bad] + offset[bad])
-    reach = np.ceil(clear + 1.0)
+    reach = np.ceil(1.5 * width + 1.0)
     dist, _ = tree.query(band.xy + offset, distance_upper_bound=float(reach.max()) + 0.5)
     return dist <= reach[blob]
 

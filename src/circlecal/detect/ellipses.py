@@ -7,6 +7,7 @@ measured edge width (3 w + 1.5 px each side), so blur and small or flat ellipses
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,8 @@ class EllipseConfig:
     iterations: int = 3
     outlier_sigma: float = 4.0
     max_fit_rms: float = 0.45  # px; a worse fit is not an ellipse (aliased edges: ~0.3)
+    relative_fit_rms: float = 5.0  # nor one above this many times the image's median fit RMS
+    relative_fit_floor: float = 0.1  # ... unless below this, px
     min_edge_points: int = 16
 
 
@@ -146,27 +149,27 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
     return result
 
 
-def refine_ellipse(img: np.ndarray, center, axes, angle: float, dark: bool = True,
-                   config: EllipseConfig | None = None) -> DetectedEllipse | None:
-    """Refine one ellipse from an initial guess; None if it does not hold up as an ellipse."""
-    return refine_ellipses(img, [(center, axes, angle)], dark, config)[0]
-
-
-def detect_ellipses(img: np.ndarray, dark: bool = True,
-                    config: EllipseConfig | None = None) -> list[DetectedEllipse]:
+def detect_ellipses(img: np.ndarray, dark: bool = True, config: EllipseConfig | None = None,
+                    timings: dict | None = None) -> list[DetectedEllipse]:
     """All ellipses in a grey image, largest first.
 
     Parameters
     ----------
     img : (H, W) grey image (uint8, uint16 or float)
     dark : dark ellipses on a light ground (the target's ``dark_on_light``)
+    timings : optional dict that receives the seconds of the stages "blobs" and "ellipses"
     """
     if img.ndim != 2:
         raise InputError("detection needs a single-channel image")
     cfg = config or EllipseConfig()
     H, W = img.shape
+    t0 = time.perf_counter()
     blobs = find_blobs(img, dark, cfg.blobs)
+    t1 = time.perf_counter()
     refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], dark, cfg)
+    if timings is not None:
+        timings["blobs"] = t1 - t0
+        timings["ellipses"] = time.perf_counter() - t1
     out = []
     # the blob stage already refused blobs within `border` px of the edge; here an ellipse is
     # refused only if its sub-pixel edge reaches the outermost pixel, whose blur tail is cut
@@ -179,4 +182,10 @@ def detect_ellipses(img: np.ndarray, dark: bool = True,
                 pts[:, 1].max() > H - 1 - m:
             continue
         out.append(e)
+    # a fit far worse than the image's typical one is not a clean edge (a neighbour inside
+    # the band, a corrupted blob): such a centre would be off by a large fraction of a pixel
+    if len(out) >= 3:
+        typical = float(np.median([e.fit_rms for e in out]))
+        limit = max(cfg.relative_fit_floor, cfg.relative_fit_rms * typical)
+        out = [e for e in out if e.fit_rms <= limit]
     return out

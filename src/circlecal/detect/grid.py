@@ -41,6 +41,10 @@ from ..targets import Target
 MATCH_TOLERANCE = 0.3
 #: Neighbouring circles of one grid differ in apparent size by less than this factor.
 MAX_SIZE_RATIO = 1.6
+#: Neighbouring circles of one grid image with nearly the same shape (perspective changes
+#: slowly): the Frobenius distance of their unit-determinant shape matrices stays below this.
+#: An ellipse of aspect 1.1 against one of 1.6 differs by about 0.5.
+MAX_SHAPE_CHANGE = 0.35
 #: Most seeds tried before giving up on a bigger lattice.
 MAX_SEEDS = 8
 
@@ -151,6 +155,18 @@ def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
     return origin + q[0] * e1 + q[1] * e2
 
 
+def ellipse_shapes(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Each ellipse's shape without its size: ``R diag(a/b, b/a) R^T`` (unit determinant),
+    (N, 2, 2)."""
+    r = axes[:, 0] / axes[:, 1]
+    c, s = np.cos(angles), np.sin(angles)
+    out = np.empty((len(axes), 2, 2))
+    out[:, 0, 0] = r * c * c + s * s / r
+    out[:, 1, 1] = r * s * s + c * c / r
+    out[:, 0, 1] = out[:, 1, 0] = (r - 1 / r) * c * s
+    return out
+
+
 def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, lattice: Lattice,
                  seed: int) -> dict[tuple[int, int], int]:
     """Grow a lattice from one seed ellipse.
@@ -174,6 +190,7 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
         return {(0, 0): seed}
     seed_affine = (basis[0], basis[1], centers[seed])
     size = np.sqrt(axes[:, 0] * axes[:, 1])
+    shape = ellipse_shapes(axes, angles)
     assigned = {(0, 0): centers[seed]}
     index = {(0, 0): seed}
     used = {seed}
@@ -203,6 +220,8 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 ratio = size[j] / size[ref]
                 if not 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO:
                     continue
+                if np.linalg.norm(shape[j] - shape[ref]) > MAX_SHAPE_CHANGE:
+                    continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assigned[q] = centers[j]
                 index[q] = int(j)
                 used.add(int(j))
@@ -242,6 +261,42 @@ def _fits(lattice: Lattice, grown: dict) -> list[Placement]:
                 if np.all(idx >= 0):
                     out.append(Placement(g, np.array([sa, sb]),
                                          dict(zip(idx.tolist(), ell))))
+    return out
+
+
+def _fits_trimmed(lattice: Lattice, grown: dict, max_extra: int) -> list[Placement]:
+    """Placements that put all but at most ``max_extra`` grown points onto target circles,
+    with the most points on the target; the others are dropped.
+
+    Clutter of a circle's size that happens to sit where the lattice continues beyond the
+    target (a mark, a dot of a second pattern) joins the grown lattice, and then no placement
+    takes every point. Only a few such points are forgiven: more is a different grid.
+    """
+    tc = lattice.coords
+    lo, hi = tc.min(axis=0), tc.max(axis=0)
+    occupancy = np.full(tuple(hi - lo + 1), -1, dtype=int)
+    occupancy[tuple((tc - lo).T)] = np.arange(len(tc))
+    pts = np.array(list(grown.keys()))
+    ell = list(grown.values())
+    best, out = len(pts) - max_extra, []
+    for g in lattice.rotations:
+        rot = pts @ g.T
+        rlo, rhi = rot.min(axis=0), rot.max(axis=0)
+        for sa in range(lo[0] - rhi[0], hi[0] - rlo[0] + 1):
+            for sb in range(lo[1] - rhi[1], hi[1] - rlo[1] + 1):
+                q = rot + np.array([sa, sb]) - lo
+                inside = np.all((q >= 0) & (q < occupancy.shape), axis=1)
+                idx = np.full(len(q), -1)
+                idx[inside] = occupancy[q[inside, 0], q[inside, 1]]
+                n = int(np.sum(idx >= 0))
+                if n < best:
+                    continue
+                if n > best:
+                    best, out = n, []
+                keep = idx >= 0
+                out.append(Placement(g, np.array([sa, sb]),
+                                     dict(zip(idx[keep].tolist(),
+                                              [e for e, k in zip(ell, keep) if k]))))
     return out
 
 
@@ -291,7 +346,8 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
     InputError when the grown points fit the target nowhere, or in several places that the image
     cannot tell apart.
     """
-    cands = _fits(lattice, grown)
+    cands = _fits(lattice, grown) or _fits_trimmed(lattice, grown,
+                                                    max(1, len(grown) // 20))
     if not cands:
         raise InputError(f"found a grid of {len(grown)} circles, but it does not fit the "
                          f"{target.grid_shape[0]}x{target.grid_shape[1]} {target.layout} grid "

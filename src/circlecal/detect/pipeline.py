@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,6 +25,7 @@ class Detection:
     ellipses : list of :class:`DetectedEllipse`, same order
     centers : :class:`CenterEstimate`
     width, height : image size
+    timings : seconds per stage ("blobs", "ellipses", "identify", "centers", "total")
     """
 
     ids: list[str]
@@ -31,6 +33,7 @@ class Detection:
     centers: CenterEstimate
     width: int
     height: int
+    timings: dict = field(default_factory=dict, compare=False)
 
 
 def detect_target(img: np.ndarray, target: Target, method: str = "exact",
@@ -46,16 +49,25 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
     if camera is not None and camera.size != (W, H):
         raise InputError(f"the camera is {camera.width}x{camera.height} but the image is "
                          f"{W}x{H}")
-    ellipses = detect_ellipses(img, target.dark_on_light, config)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    ellipses = detect_ellipses(img, target.dark_on_light, config, timings)
     if not ellipses:
         raise InputError("no target in view: no elliptic blob was found")
+    t1 = time.perf_counter()
     assignment = identify(ellipses, target, (W, H))
+    timings["identify"] = time.perf_counter() - t1
     if not assignment:
         raise InputError(f"no target in view: {len(ellipses)} ellipses found, but none "
                          f"could be identified as circles of {target.name!r}")
     ids = [i for i in target.ids if i in assignment]
     chosen = [ellipses[assignment[i]] for i in ids]
-    return Detection(ids, chosen, _estimate(ids, chosen, target, method, camera), W, H)
+    t2 = time.perf_counter()
+    centers = _estimate(ids, chosen, target, method, camera)
+    t3 = time.perf_counter()
+    timings["centers"] = t3 - t2
+    timings["total"] = t3 - t0
+    return Detection(ids, chosen, centers, W, H, timings)
 
 
 def _estimate(ids, ellipses, target, method, camera):

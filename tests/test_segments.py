@@ -1,0 +1,32 @@
+"""Segment reductions against numpy's own, per segment."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from circlecal.segments import segment_mad, segment_median, segment_sum
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.floats(-1e6, 1e6)), max_size=60))
+def test_segment_median_is_numpys_median(pairs):
+    seg = np.array([p[0] for p in pairs], dtype=int)
+    v = np.array([p[1] for p in pairs], dtype=float)
+    med = segment_median(v, seg, 7)
+    mad = segment_mad(v, seg, 7)
+    sums = segment_sum(v, seg, 7)
+    for k in range(7):
+        part = v[seg == k]
+        if len(part) == 0:
+            assert np.isnan(med[k]) and sums[k] == 0
+            continue
+        assert np.isclose(med[k], np.median(part), rtol=1e-12, atol=1e-9)
+        assert np.isclose(mad[k], np.median(np.abs(part - np.median(part))), rtol=1e-9,
+                          atol=1e-6)
+        assert np.isclose(sums[k], part.sum(), rtol=1e-12, atol=1e-6)
+
+
+def test_segment_sum_of_rows():
+    seg = np.array([2, 0, 2, 2])
+    rows = np.arange(8.0).reshape(4, 2)
+    assert segment_sum(rows, seg, 3).tolist() == [[2.0, 3.0], [0.0, 0.0], [10.0, 13.0]]
