@@ -125,10 +125,11 @@ def main(argv=None) -> int:
                   flush=True)
     at12 = [r for r in rows if r["mp"] == 1.2]
     at100 = [r for r in rows if r["n"] == 100]
-    print(f"growth: time ~ circles^{_slope([r['n'] for r in at12], [r['ours'] for r in at12]):.2f}"
-          f" at 1.2 MP (OpenCV ^{_slope([r['n'] for r in at12], [r['cv'] for r in at12]):.2f});"
-          f" time ~ pixels^{_slope([r['mp'] for r in at100], [r['ours'] for r in at100]):.2f} "
-          f"at 100 circles (OpenCV ^{_slope([r['mp'] for r in at100], [r['cv'] for r in at100]):.2f})")
+    n12, mp100 = [r["n"] for r in at12], [r["mp"] for r in at100]
+    print(f"growth: time ~ circles^{_slope(n12, [r['ours'] for r in at12]):.2f} at 1.2 MP "
+          f"(OpenCV ^{_slope(n12, [r['cv'] for r in at12]):.2f}); time ~ pixels^"
+          f"{_slope(mp100, [r['ours'] for r in at100]):.2f} at 100 circles "
+          f"(OpenCV ^{_slope(mp100, [r['cv'] for r in at100]):.2f})")
     if args.plot:
         import matplotlib
 
