@@ -34,7 +34,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .camera import CameraModel, distort_pixels, undistort_pixels
 from .conics import (
@@ -157,6 +156,8 @@ def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_
             grad = 2.0 * np.hypot(CX[:, 0], CX[:, 1])
             out.append(sw * val / grad / s)  # back to pixels
         return np.concatenate(out)
+
+    from scipy.optimize import least_squares  # only this estimator needs it
 
     sol = least_squares(residuals, Hn0.ravel()[:8], method="lm", xtol=1e-14, ftol=1e-14)
     Hn = np.append(sol.x, 1.0).reshape(3, 3)

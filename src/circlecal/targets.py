@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.spatial import cKDTree
 
 from .errors import InputError
 
@@ -274,8 +273,15 @@ def check_no_overlap(centers: np.ndarray, radii: np.ndarray, ids) -> None:
     """Raise if two circles overlap or touch (centre distance <= sum of radii)."""
     if len(centers) < 2:
         return
-    tree = cKDTree(centers)
-    pairs = tree.query_pairs(2.0 * float(np.max(radii)), output_type="ndarray")
+    reach = 2.0 * float(np.max(radii))
+    if len(centers) <= 1500:  # brute force: no scipy.spatial import on every command
+        d = np.linalg.norm(centers[:, None] - centers[None], axis=2)
+        i, j = np.nonzero(np.triu(d <= reach, k=1))
+        pairs = np.stack([i, j], axis=1)
+    else:
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(centers).query_pairs(reach, output_type="ndarray")
     if len(pairs) == 0:
         return
     d = np.linalg.norm(centers[pairs[:, 0]] - centers[pairs[:, 1]], axis=1)

@@ -14,10 +14,9 @@ illumination gradients and neighbours do not bias them and their noise averages 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.spatial import cKDTree
-from scipy.special import ndtri
 
 from ..conics import ellipse_foot_points
 from ..segments import segment_median, segment_sum
@@ -43,6 +42,31 @@ class EdgePoints:
 
 #: chi-square 99% points for 2 and 5 extra degrees of freedom (plane, quadric)
 _CHI2_99 = {2: 9.21, 5: 15.09}
+#: Inverse normal CDF on the transition range of u, tabulated once from the standard library's
+#: exact ``NormalDist.inv_cdf`` and interpolated linearly: the error is below 1e-7 (w x 1e-7
+#: px on an edge point), and detection does not pay scipy.special's import (0.17 s) per call.
+_U_MIN, _U_MAX, _U_STEPS = 0.03, 0.97, 40001
+
+
+@lru_cache(maxsize=1)
+def _inverse_normal_table() -> tuple[np.ndarray, np.ndarray]:
+    from statistics import NormalDist
+
+    u = np.linspace(_U_MIN, _U_MAX, _U_STEPS)
+    inv = NormalDist().inv_cdf
+    return u, np.array([inv(float(x)) for x in u])
+
+
+def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
+    """Phi^-1(u) for u in [0.03, 0.97] (the transition pixels of an edge), vectorised.
+
+    >>> float(np.round(inverse_normal_cdf(np.array([0.5, 0.8413447460685429]))[1], 6))
+    1.0
+    """
+    grid, values = _inverse_normal_table()
+    return np.interp(u, grid, values)
+
+
 #: Interior pixels sampled per blob for its ink level (big blobs are subsampled).
 _INTERIOR_SAMPLES = 4000
 
@@ -139,6 +163,8 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
         return drop
     # distance to the nearest foreign pixel of the same blob: blobs are kept apart by an
     # offset far larger than any image
+    from scipy.spatial import cKDTree  # only here: most images have no foreign pixels
+
     offset = 1e7 * blob[:, None] * np.array([1.0, 0.0])
     tree = cKDTree(band.xy[bad] + offset[bad])
     reach = np.ceil(1.5 * width + 1.0)
@@ -297,7 +323,7 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     trans = (u > 0.04) & (u < 0.96) & np.isfinite(u)
     u, d, t, pix, blob = u[trans], d[trans], t[trans], pix[trans], blob[trans]
     normal_local = normal_local[trans]
-    z = ndtri(u)
+    z = inverse_normal_cdf(u)
     info = np.exp(-z * z)  # phi(z)^2 up to a constant
     ab = params[:, 2] + params[:, 3]
     nb = np.full(n, bins) if bins else np.clip(np.round(np.pi * ab), 16, 1440).astype(int)

@@ -29,7 +29,7 @@ class EllipseConfig:
     iterations: int = 3
     outlier_sigma: float = 4.0
     max_fit_rms: float = 0.45  # px; a worse fit is not an ellipse (aliased edges: ~0.3)
-    relative_fit_rms: float = 5.0  # nor one above this many times the image's median fit RMS
+    relative_fit_rms: float = 8.0  # nor one above this many times the image's median fit RMS
     relative_fit_floor: float = 0.1  # ... unless below this, px
     min_edge_points: int = 16
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..homography import apply_homography, fit_homography
@@ -112,6 +111,22 @@ def _whitening(axes, angle) -> np.ndarray:
     return np.diag(1.0 / np.asarray(axes, float)) @ np.array([[c, s], [-s, c]])
 
 
+class _Nearest:
+    """Nearest ellipse centres by brute force: a grid has at most a few hundred circles, and
+    this keeps scipy.spatial's import (a quarter of a second) off the detection path."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = np.asarray(points, float)
+
+    def query(self, xy, k: int = 1):
+        d = np.linalg.norm(self.points - np.asarray(xy, float), axis=1)
+        if k == 1:
+            j = int(np.argmin(d))
+            return float(d[j]), j
+        order = np.argsort(d, kind="stable")[:k]
+        return d[order], order
+
+
 def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
     """Image basis vectors (e1, e2) at ellipse k, or None.
 
@@ -184,7 +199,7 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     dict lattice coordinates (a, b) -> ellipse index; coordinates relative to the seed, in a
     basis that equals the target's up to a lattice rotation.
     """
-    tree = cKDTree(centers)
+    tree = _Nearest(centers)
     basis = _seed_basis(seed, centers, axes, angles, tree, lattice.turn)
     if basis is None:
         return {(0, 0): seed}

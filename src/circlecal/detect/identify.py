@@ -17,7 +17,6 @@ import numpy as np
 from ..errors import InputError
 from ..homography import apply_homography, fit_homography
 from ..targets import GRID_LAYOUTS, Target
-from .explicit import identify_explicit
 from .grid import identify_grid
 
 #: Most candidate ellipses searched for the 5 circles of ``cumcm2008`` (largest first).
@@ -127,4 +126,6 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
         return identify_grid(centers, axes, angles, target, *image_size)
     if _is_cumcm(target):
         return identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
+    from .explicit import identify_explicit
+
     return identify_explicit(centers, axes, angles, target)
