@@ -86,6 +86,12 @@ def test_bad_inputs_give_one_line_and_write_nothing(scene_files):
         (["--blur", "-1"], "psf_sigma"),
         (["--gradient", "1,2,3"], "--gradient"),
         (["-o", d / "out.jpg"], "lossless"),
+        (["--board-margin", "nan"], "finite"),
+        (["--board-margin", "-5"], "overlap a circle"),
+        (["--rim", "3"], "need --board-margin"),
+        (["--jpeg", "101"], "jpeg_quality"),
+        (["--motion-blur", "1e9,3"], "motion blur"),
+        (["--motion-blur", "3"], "--motion-blur"),
     ]
     for extra, fragment in cases:
         args = {"--target": "cumcm2008", "--camera": cam, "--pose": pose, "-o": out,

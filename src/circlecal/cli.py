@@ -65,6 +65,7 @@ def cmd_render(args) -> int:
     from .io import encode_image, json_dumps, read_camera, read_json, write_files
     from .simulate.poses import pose_from_dict
     from .simulate.render import RenderSettings, render
+    from .simulate.surroundings import framed_board
     from .targets import load_target
 
     target = load_target(args.target)
@@ -77,9 +78,16 @@ def cmd_render(args) -> int:
         supersample=args.supersample, psf_sigma=args.blur, paper=args.paper, ink=args.ink,
         gradient=_floats(args.gradient, 2, "--gradient"), vignetting=args.vignetting,
         read_noise=args.noise, electrons_per_level=args.electrons, gamma=args.gamma,
-        bit_depth=args.bits, seed=args.seed)
+        bit_depth=args.bits, seed=args.seed,
+        motion_blur=_floats(args.motion_blur, 2, "--motion-blur"), jpeg_quality=args.jpeg)
+    surroundings = None
+    if args.board_margin is not None:
+        surroundings = framed_board(target, args.board_margin, args.frame, args.rim,
+                                    args.surround)
+    elif args.frame or args.rim:
+        raise InputError("--frame and --rim need --board-margin (where the board ends)")
     t0 = time.perf_counter()
-    result = render(target, camera, R, t, settings)
+    result = render(target, camera, R, t, settings, surroundings)
     if not np.any(result.coverage > 0):
         print("circlecal: warning: no part of the target is in view", file=sys.stderr)
     outputs: dict = {out: encode_image(result.image, out)}
@@ -602,6 +610,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--ink", type=float, default=30.0, help="ink grey level (8-bit scale)")
     r.add_argument("--supersample", type=int, default=16, help="samples per pixel side")
     r.add_argument("--seed", type=int, default=0, help="noise seed")
+    r.add_argument("--motion-blur", default="0,0",
+                   help="linear motion during the exposure: LENGTH_PX,ANGLE_DEG")
+    r.add_argument("--jpeg", type=int, default=None,
+                   help="compress the 8-bit image at this JPEG quality (1-100) first")
+    r.add_argument("--board-margin", type=float, default=None,
+                   help="the board ends this many mm beyond the circles (else: endless paper)")
+    r.add_argument("--frame", type=float, default=0.0,
+                   help="a printed ink frame this many mm wide inside the board's edge")
+    r.add_argument("--rim", type=float, default=0.0,
+                   help="a bright band this many mm wide just outside the board")
+    r.add_argument("--surround", type=float, default=15.0,
+                   help="grey level beyond the board (8-bit scale; default 15, a dark room)")
     r.set_defaults(func=cmd_render)
 
     dt = sub.add_parser("detect", help="find the target's circles and their centre images",

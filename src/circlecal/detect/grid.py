@@ -253,39 +253,16 @@ class Placement:
     assignment: dict[int, int]  # target circle index -> ellipse index
 
 
-def _fits(lattice: Lattice, grown: dict) -> list[Placement]:
-    """Every rotation and shift putting all grown points onto target circles.
+def _fits(lattice: Lattice, grown: dict, max_extra: int = 0) -> list[Placement]:
+    """Every rotation and shift putting all grown points, or all but at most ``max_extra``,
+    onto target circles (those with the most points on the target; the others are dropped).
 
     The target's coordinates are rasterised into an occupancy array, so each candidate shift is
-    one vectorised lookup; only shifts that keep the grown points' bounding box inside the
-    target's are tried.
-    """
-    tc = lattice.coords
-    lo, hi = tc.min(axis=0), tc.max(axis=0)
-    occupancy = np.full(tuple(hi - lo + 1), -1, dtype=int)
-    occupancy[tuple((tc - lo).T)] = np.arange(len(tc))
-    pts = np.array(list(grown.keys()))
-    ell = list(grown.values())
-    out = []
-    for g in lattice.rotations:
-        rot = pts @ g.T
-        rlo, rhi = rot.min(axis=0), rot.max(axis=0)
-        for sa in range(lo[0] - rlo[0], hi[0] - rhi[0] + 1):
-            for sb in range(lo[1] - rlo[1], hi[1] - rhi[1] + 1):
-                idx = occupancy[rot[:, 0] + sa - lo[0], rot[:, 1] + sb - lo[1]]
-                if np.all(idx >= 0):
-                    out.append(Placement(g, np.array([sa, sb]),
-                                         dict(zip(idx.tolist(), ell))))
-    return out
-
-
-def _fits_trimmed(lattice: Lattice, grown: dict, max_extra: int) -> list[Placement]:
-    """Placements that put all but at most ``max_extra`` grown points onto target circles,
-    with the most points on the target; the others are dropped.
-
-    Clutter of a circle's size that happens to sit where the lattice continues beyond the
-    target (a mark, a dot of a second pattern) joins the grown lattice, and then no placement
-    takes every point. Only a few such points are forgiven: more is a different grid.
+    one vectorised lookup. With ``max_extra = 0`` only shifts that keep the grown points'
+    bounding box inside the target's are tried. Clutter of a circle's size that happens to sit
+    where the lattice continues beyond the target (a mark, a dot of a second pattern) joins the
+    grown lattice, and then no placement takes every point: a few such points are forgiven
+    with ``max_extra``, more is a different grid.
     """
     tc = lattice.coords
     lo, hi = tc.min(axis=0), tc.max(axis=0)
@@ -297,18 +274,20 @@ def _fits_trimmed(lattice: Lattice, grown: dict, max_extra: int) -> list[Placeme
     for g in lattice.rotations:
         rot = pts @ g.T
         rlo, rhi = rot.min(axis=0), rot.max(axis=0)
-        for sa in range(lo[0] - rhi[0], hi[0] - rlo[0] + 1):
-            for sb in range(lo[1] - rhi[1], hi[1] - rlo[1] + 1):
+        a_lo, b_lo = (lo - rlo) if max_extra == 0 else (lo - rhi)
+        a_hi, b_hi = (hi - rhi) if max_extra == 0 else (hi - rlo)
+        for sa in range(a_lo, a_hi + 1):
+            for sb in range(b_lo, b_hi + 1):
                 q = rot + np.array([sa, sb]) - lo
                 inside = np.all((q >= 0) & (q < occupancy.shape), axis=1)
                 idx = np.full(len(q), -1)
                 idx[inside] = occupancy[q[inside, 0], q[inside, 1]]
-                n = int(np.sum(idx >= 0))
+                keep = idx >= 0
+                n = int(keep.sum())
                 if n < best:
                     continue
                 if n > best:
                     best, out = n, []
-                keep = idx >= 0
                 out.append(Placement(g, np.array([sa, sb]),
                                      dict(zip(idx[keep].tolist(),
                                               [e for e, k in zip(ell, keep) if k]))))
@@ -361,8 +340,7 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
     InputError when the grown points fit the target nowhere, or in several places that the image
     cannot tell apart.
     """
-    cands = _fits(lattice, grown) or _fits_trimmed(lattice, grown,
-                                                    max(1, len(grown) // 20))
+    cands = _fits(lattice, grown) or _fits(lattice, grown, max(1, len(grown) // 20))
     if not cands:
         raise InputError(f"found a grid of {len(grown)} circles, but it does not fit the "
                          f"{target.grid_shape[0]}x{target.grid_shape[1]} {target.layout} grid "
