@@ -11,8 +11,9 @@ focal length scales with the width), so circles grow with the image:
 - image sizes: 0.3 MP (640x480), 1.2 MP (1280x960), 5 MP (2592x1944), 12 MP (4000x3000).
 
 circlecal: ``detect_target`` (blobs, sub-pixel edges, robust ellipse fits, identification,
-exact centres) with its stage timings. OpenCV: ``cv2.findCirclesGrid`` on the grids; on the
-5-circle cumcm2008 target, which is no grid, ``SimpleBlobDetector.detect`` alone.
+exact centres) with its stage timings. OpenCV: ``cv2.findCirclesGrid`` on the grids (its
+SimpleBlobDetector's maxArea widened, else it fails from 5 MP on); on the 5-circle cumcm2008
+target, which is no grid, ``SimpleBlobDetector.detect`` alone.
 
 The growth exponents are least-squares slopes of log time against log circles (at 1.2 MP)
 and log pixels (at 100 circles). ``--plot FILE`` writes the log-log plot.
@@ -92,8 +93,13 @@ def measure(n: int, mp: float, repeats: int) -> dict:
         t_cv, cv_what = _ms(lambda: blob.detect(img), repeats), "SimpleBlobDetector"
     else:
         cols, rows, flags = cv_pattern
-        ok, _ = cv2.findCirclesGrid(img, (cols, rows), flags=flags)
-        t_cv = _ms(lambda: cv2.findCirclesGrid(img, (cols, rows), flags=flags), repeats)
+        # the default blob detector refuses blobs over 5000 px^2 (big images): widened
+        params = cv2.SimpleBlobDetector_Params()
+        params.maxArea = 1e8
+        blob = cv2.SimpleBlobDetector_create(params)
+        ok, _ = cv2.findCirclesGrid(img, (cols, rows), flags=flags, blobDetector=blob)
+        t_cv = _ms(lambda: cv2.findCirclesGrid(img, (cols, rows), flags=flags,
+                                               blobDetector=blob), repeats)
         cv_what = "findCirclesGrid" if ok else "findCirclesGrid (failed)"
     return {"n": n, "mp": mp, "ours": t_ours, "cv": t_cv, "cv_what": cv_what,
             **{s: 1000 * float(np.median(v)) for s, v in stage.items()}}

@@ -244,6 +244,25 @@ def test_cli_calibrate_on_rendered_images(rendered_set, capsys):
     assert np.allclose(fs.getNode("camera_matrix").mat(), got.K)
 
 
+def test_cli_calibrate_jobs_give_the_same_camera_file(rendered_set, tmp_path, capsys):
+    """Detection in 2 worker processes or in this one: the same CAMERA.json, byte for byte
+    but for the time it took; and no progress bar when stderr is no terminal."""
+    d, _, spec, paths = rendered_set
+    docs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"cam{jobs}.json"
+        assert main(["calibrate", *paths, "--target", spec, "-o", str(out), "--model",
+                     "radial2", "--jobs", jobs]) == 0
+        assert capsys.readouterr().err == ""
+        doc = json.loads(out.read_text())
+        doc.pop("seconds", None)
+        docs.append(doc)
+    assert docs[0] == docs[1]
+    assert main(["calibrate", *paths, "--target", spec, "-o", str(tmp_path / "x.json"),
+                 "--jobs", "0"]) != 0
+    assert "--jobs" in capsys.readouterr().err
+
+
 def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     _, _, spec, paths = rendered_set
     small = tmp_path / "small.png"

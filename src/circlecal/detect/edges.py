@@ -63,8 +63,12 @@ def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
     >>> float(np.round(inverse_normal_cdf(np.array([0.5, 0.8413447460685429]))[1], 6))
     1.0
     """
-    grid, values = _inverse_normal_table()
-    return np.interp(u, grid, values)
+    _, values = _inverse_normal_table()
+    # a uniform table: the cell is found by arithmetic, not by a search
+    x = (np.clip(u, _U_MIN, _U_MAX) - _U_MIN) * ((_U_STEPS - 1) / (_U_MAX - _U_MIN))
+    i = np.minimum(x.astype(np.intp), _U_STEPS - 2)
+    f = x - i
+    return values[i] * (1.0 - f) + values[i + 1] * f
 
 
 #: Interior pixels sampled per blob for its ink level (big blobs are subsampled).
@@ -172,10 +176,13 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     return dist <= reach[blob]
 
 
-def _design(q: np.ndarray, quadric: np.ndarray) -> np.ndarray:
-    """Columns 1, x, y, x^2, x y, y^2 of the paper surface; the quadric ones zero unless the
-    pixel's blob has a quadric surface."""
+def _design(q: np.ndarray, quadric: np.ndarray, columns: int = 6) -> np.ndarray:
+    """Columns 1, x, y (and x^2, x y, y^2) of the paper surface; the quadric ones zero unless
+    the pixel's blob has a quadric surface. ``columns`` 3 leaves them out altogether (no blob
+    is big enough for a quadric)."""
     x, y = q[:, 0], q[:, 1]
+    if columns == 3:
+        return np.stack([np.ones(len(q)), x, y], axis=1)
     z = quadric.astype(float)
     return np.stack([np.ones(len(q)), x, y, z * x * x, z * x * y, z * y * y], axis=1)
 
@@ -223,8 +230,9 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     deep_in = d <= (-band_in + np.minimum(1.5, 0.5 * band_in))[blob]
     # the paper surface is fitted to the far-out pixels only
     fo = band.take(far_out)
+    columns = 6 if quadric.any() else 3
     q = (fo.xy - centre[fo.blob]) / scale[fo.blob, None]
-    A = _design(q, quadric[fo.blob])
+    A = _design(q, quadric[fo.blob], columns)
     v, fb = fo.vals, fo.blob
     ok = np.bincount(fb, minlength=n) >= 3 * ncols
     vmax = np.zeros(n)
@@ -232,7 +240,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     floor = np.maximum(1e-3 * vmax, 1e-9)  # quantised noise-free levels have zero MAD
     keep = np.ones(len(v), bool)
     spread = np.zeros(n)
-    coef = np.zeros((n, 6))
+    coef = np.zeros((n, columns))
     for _ in range(2):
         coef = _segment_lstsq(A, v, fb, keep, ncols, n)
         res = v - np.einsum("ij,ij->i", A, coef[fb])
@@ -247,13 +255,13 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     rss_const = np.bincount(fb[keep], (v[keep] - mean[fb[keep]]) ** 2, n)
     chi2 = np.where(quadric, _CHI2_99[5], _CHI2_99[2])
     constant = rss_const - rss_full < chi2 * spread**2
-    coef = np.where(constant[:, None], np.c_[mean, np.zeros((n, 5))], coef)
+    coef = np.where(constant[:, None], np.c_[mean, np.zeros((n, columns - 1))], coef)
 
     def paper_at(px: _Pixels) -> np.ndarray:
         if constant.all():  # the usual case: no surface to evaluate
             return coef[px.blob, 0]
         qq = (px.xy - centre[px.blob]) / scale[px.blob, None]
-        return np.einsum("ij,ij->i", _design(qq, quadric[px.blob]), coef[px.blob])
+        return np.einsum("ij,ij->i", _design(qq, quadric[px.blob], columns), coef[px.blob])
 
     ink_px = _Pixels(np.vstack([band.xy[deep_in], interior.xy]),
                      np.concatenate([band.vals[deep_in], interior.vals]),
