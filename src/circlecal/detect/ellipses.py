@@ -27,6 +27,7 @@ class EllipseConfig:
 
     blobs: BlobConfig = field(default_factory=BlobConfig)
     iterations: int = 3
+    settled_px: float = 0.15  # an ellipse whose fit moved less than this is final (see below)
     outlier_sigma: float = 4.0
     max_fit_rms: float = 0.45  # px; a worse fit is not an ellipse (aliased edges: ~0.3)
     relative_fit_rms: float = 8.0  # nor one above this many times the image's median fit RMS
@@ -99,9 +100,13 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
     Each round extracts edge points around every pending ellipse and fits them in one batch;
     where the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels),
     mid-level crossings are tried as well and the better fit is kept. An ellipse whose fit
-    moved by less than 0.03 px is final: an edge point depends on the ellipse only through its
-    normal and its angular bin, so its points would not change. Returns None where an ellipse
-    does not hold up.
+    moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
+    through its normal and its angular bin. An ellipse off by delta px turns the normals by
+    about delta / R (R its radius of curvature), and a point moved by w z <= 2 px along a
+    normal turned by that much is off the edge by (w z) (delta / R)^2 / 2, along the edge by
+    (w z) delta / R: the first is 1e-4 px for delta = 0.5, R = 25 px, the second slides the
+    point along the ellipse and does not move the fit. Returns None where an ellipse does not
+    hold up.
     """
     cfg = config or EllipseConfig()
     n = len(initial)
@@ -130,7 +135,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
             moved = np.linalg.norm(c - ell[k][0]) + np.abs(ax - ell[k][1]).max()
             ell[k] = (c, ax, ang)
             band[k] = max(3.0, 3.0 * e.width + 1.5)
-            if moved < 0.03 or it == cfg.iterations - 1:
+            if moved < cfg.settled_px or it == cfg.iterations - 1:
                 done_edges[k] = (e, f.params)
             else:
                 still.append(k)
