@@ -247,7 +247,7 @@ def test_cli_calibrate_on_rendered_images(rendered_set, capsys):
 def test_cli_calibrate_jobs_give_the_same_camera_file(rendered_set, tmp_path, capsys):
     """Detection in 2 worker processes or in this one: the same CAMERA.json, byte for byte
     but for the time it took; and no progress bar when stderr is no terminal."""
-    d, _, spec, paths = rendered_set
+    _, _, spec, paths = rendered_set
     docs = []
     for jobs in ("1", "2"):
         out = tmp_path / f"cam{jobs}.json"
