@@ -46,10 +46,11 @@ class Blob:
 def noise_sigma(img: np.ndarray) -> float:
     """Robust noise estimate: MAD of the difference of neighbouring pixels / sqrt(2).
 
-    Every fourth row is enough for a robust scale (a quarter of a million differences on a
-    megapixel image) and a quarter of the cost.
+    About a quarter of a million differences are enough for a robust scale: every fourth row
+    of a megapixel image, every 48th of a 12 MP one.
     """
-    d = np.diff(img[::4].astype(np.float64), axis=1).ravel()
+    step = max(4, int(img.size // 1_000_000) * 4)
+    d = np.diff(img[::step].astype(np.float64), axis=1).ravel()
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
@@ -75,70 +76,87 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     win = cfg.window or max(15, (min(H, W) // 8) | 1)
     win |= 1
     local = cv2.boxFilter(f, -1, (win, win), borderType=cv2.BORDER_REFLECT)
-    sub = f[::4, ::4]  # the grey range needs no full-resolution percentile
+    k = max(4, int(np.sqrt(f.size / 62_500)))  # the grey range needs no full resolution
+    sub = f[::k, ::k]
     spread = float(np.percentile(sub, 99) - np.percentile(sub, 1))
     margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
-    mask = (f < local - margin).astype(np.uint8)
-    blobs = _blobs_of_mask(f, mask, local, margin, cfg)
-    second = _without_large_regions(f, local, mask, margin, win, blobs)
-    if second is not None:
-        local, mask = second
-        blobs = _blobs_of_mask(f, mask, local, margin, cfg)
+    mask = cv2.compare(f, cv2.subtract(local, float(margin)), cv2.CMP_LT)  # 255 where ink
+    blobs, large = _blobs_of_mask(f, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)
+    if large is not None:
+        local, mask = _without_large_regions(f, local, large, margin, win)
+        blobs, _ = _blobs_of_mask(f, mask, local, margin, cfg, None)
     blobs.sort(key=lambda b: -b.area)
     return blobs
 
 
-def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig) -> list[Blob]:
+def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | None):
     """The elliptic blobs of an ink mask: outer contours of its components (at any depth of
     the hierarchy), joined blobs split, and no blob that holds another.
 
     A shape whose outline holds another blob's centre is no circle of a target (the dark
     ring of a board's surround or frame can be as elliptic as a circle: its hole holds them
     all).
+
+    Returns the blobs, and (when ``large_area`` is given) a mask of the components of more
+    than ``large_area`` pixels that gave no blob (their holes left out), or None if there is
+    none.
     """
     H, W = f.shape
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-    blobs = []
+    blobs, origin = [], []
     outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0)
     for i in outer:
         c = contours[i]
         blob, why = _blob_from_contour(c, cfg, W, H)
-        if blob is not None:
-            blobs.append(blob)
-        elif why == "shape":
-            blobs.extend(_split(f, c, local, margin, cfg, W, H))
-    if len(blobs) < 2:
-        return blobs
-    centers = np.array([b.center for b in blobs])
-    axes = np.array([b.axes for b in blobs])
-    ang = np.array([b.angle for b in blobs])
-    d = centers[None, :, :] - centers[:, None, :]  # [holder, held]
-    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    u = (c * d[..., 0] + s * d[..., 1]) / axes[:, :1]
-    v = (-s * d[..., 0] + c * d[..., 1]) / axes[:, 1:]
-    holds = (u * u + v * v < 1.0)
-    np.fill_diagonal(holds, False)
-    return [b for b, h in zip(blobs, holds.any(axis=1)) if not h]
+        found = [blob] if blob is not None else \
+            _split(f, c, local, margin, cfg, W, H) if why == "shape" else []
+        blobs.extend(found)
+        origin.extend([i] * len(found))
+    if len(blobs) >= 2:
+        centers = np.array([b.center for b in blobs])
+        axes = np.array([b.axes for b in blobs])
+        ang = np.array([b.angle for b in blobs])
+        d = centers[None, :, :] - centers[:, None, :]  # [holder, held]
+        c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
+        u = (c * d[..., 0] + s * d[..., 1]) / axes[:, :1]
+        v = (-s * d[..., 0] + c * d[..., 1]) / axes[:, 1:]
+        holds = (u * u + v * v < 1.0)
+        np.fill_diagonal(holds, False)
+        kept = ~holds.any(axis=1)
+        blobs = [b for b, k in zip(blobs, kept) if k]
+        origin = [o for o, k in zip(origin, kept) if k]
+    if large_area is None:
+        return blobs, None
+    large = None
+    own = set(origin)
+    h = hierarchy[0] if hierarchy is not None else np.zeros((0, 4), int)
+    for i in outer:
+        if i in own or len(contours[i]) < 4 * np.sqrt(large_area):
+            continue  # a large region has a long outline: most contours stop here
+        area = cv2.contourArea(contours[i])
+        child = h[i, 2]
+        while child >= 0:  # minus its holes (RETR_CCOMP: the second level)
+            area -= cv2.contourArea(contours[child])
+            child = h[child, 0]
+        if area > large_area:
+            if large is None:
+                large = np.zeros((H, W), np.uint8)
+            cv2.drawContours(large, contours, int(i), 1, thickness=-1, hierarchy=hierarchy,
+                             maxLevel=1)
+    return blobs, large
 
 
-def _without_large_regions(f, local, mask, margin, win: int, blobs: list[Blob]):
-    """The local mean and the ink mask again, with large dark regions left out of the mean;
-    None when there are none.
+def _without_large_regions(f, local, large, margin, win: int):
+    """The local mean and the ink mask again, with large dark regions left out of the mean.
 
     A dark room around the board, a printed frame or a dark table pulls the local mean down
     beside it: at low contrast a circle near the board's corner is then no darker than the
     mean, and is lost. Components of the first mask larger than a disk of a quarter window's
-    radius that are not blobs are such regions; the mean is recomputed over the other pixels
-    (a masked box filter), and the regions themselves are no ink.
+    radius that are not blobs are such regions (``large``, a 0/1 mask); the mean is
+    recomputed over the other pixels (a masked box filter), and the regions themselves are no
+    ink.
     """
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    own = {int(labels[b.contour[0, 1], b.contour[0, 0]]) for b in blobs}
-    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] > np.pi * (win / 4.0) ** 2)
-    large = [int(k) for k in big if k > 0 and int(k) not in own]
-    if not large:
-        return None
-    region = np.isin(labels, large).astype(np.uint8)
-    region = cv2.dilate(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    region = cv2.dilate(large, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     keep = (1 - region).astype(np.float32)
     num = cv2.boxFilter(f * keep, -1, (win, win), borderType=cv2.BORDER_REFLECT,
                         normalize=False)
