@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CirclecalError, InputError
+from .progress import Progress
 
 EXIT_USAGE = 2
 EXIT_INPUT = 1
@@ -154,7 +155,7 @@ def cmd_demo(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(args.quiet)
+    progress = Progress(args.quiet)
     timings = {}
     t0 = time.perf_counter()
     try:
@@ -218,7 +219,7 @@ def cmd_study(args) -> int:
     if not out.is_dir():
         raise InputError(f"output folder {out} does not exist")
     names = _names(args.only) or None
-    progress = _Progress(args.quiet)
+    progress = Progress(args.quiet)
     t0 = time.perf_counter()
     try:
         studies = run_studies(names, seed=args.seed, quick=args.quick, progress=progress,
@@ -263,30 +264,32 @@ def cmd_report(args) -> int:
 
 
 # ---------------------------------------------------------------------- parser
-def _Progress(quiet: bool):
-    from .progress import Progress
-
-    return Progress(quiet)
-
-
 def _names(text: str | None) -> tuple[str, ...]:
     return tuple(n.strip() for n in text.split(",") if n.strip()) if text else ()
 
 
-def _detect_all(paths, target, progress, share: float, jobs: int | None = None):
-    """Detect the target in every image: (list of CalibrationView or None, image size).
+def _detect_all(cameras, target, progress, share: float, jobs: int | None = None):
+    """Detect the target in every image of every camera, all in one pool of workers.
 
-    One camera means one image size: a different size is an error.
+    ``cameras`` holds one list of image paths per camera. Returns, per camera, (list of
+    CalibrationView or None, image size). One camera means one image size: a different size
+    is an error.
     """
     from .detect.batch import detect_images
 
+    paths = [p for group in cameras for p in group]
     found = detect_images(paths, target, jobs, lambda label, f: progress(label, share * f))
-    size = found[0].size if found else None
-    for path, res in zip(paths, found):
-        if res.size != size:
-            raise InputError(f"{path} is {res.size[0]}x{res.size[1]} but the first image "
-                             f"is {size[0]}x{size[1]}; one camera, one image size")
-    return [res.view for res in found], size
+    out, start = [], 0
+    for group in cameras:
+        mine = found[start:start + len(group)]
+        start += len(group)
+        size = mine[0].size if mine else None
+        for path, res in zip(group, mine):
+            if res.size != size:
+                raise InputError(f"{path} is {res.size[0]}x{res.size[1]} but the first image "
+                                 f"is {size[0]}x{size[1]}; one camera, one image size")
+        out.append(([res.view for res in mine], size))
+    return out
 
 
 def cmd_calibrate(args) -> int:
@@ -314,10 +317,10 @@ def cmd_calibrate(args) -> int:
         outlier_sigma=None if args.keep_outliers else args.outlier_sigma,
         global_search=args.global_search)
     options.free_names()  # validate before the slow part
-    progress = _Progress(args.quiet)
+    progress = Progress(args.quiet)
     t0 = time.perf_counter()
     try:
-        found, size = _detect_all(args.images, target, progress, 0.5, args.jobs)
+        [(found, size)] = _detect_all([args.images], target, progress, 0.5, args.jobs)
         views = [v for v in found if v is not None]
         skipped = [Path(p).name for p, v in zip(args.images, found) if v is None]
         if skipped and not args.skip_missing:
@@ -395,13 +398,12 @@ def cmd_stereo(args) -> int:
     target = load_target(args.target)
     given = {"left": read_camera(args.left_camera) if args.left_camera else None,
              "right": read_camera(args.right_camera) if args.right_camera else None}
-    progress = _Progress(args.quiet)
+    progress = Progress(args.quiet)
     t0 = time.perf_counter()
     notes = []
     try:
-        found_l, size_l = _detect_all(args.left, target, progress, 0.25, args.jobs)
-        found_r, size_r = _detect_all(args.right, target, lambda s_, f: progress(s_, 0.25 + f),
-                                      0.25, args.jobs)
+        (found_l, size_l), (found_r, size_r) = _detect_all([args.left, args.right], target,
+                                                           progress, 0.5, args.jobs)
         pairs, skipped = [], []
         for pl, pr, vl, vr in zip(args.left, args.right, found_l, found_r):
             if vl is None or vr is None:

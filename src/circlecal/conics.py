@@ -253,13 +253,6 @@ def intersect_line_conic(C: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- fitting
-def _normalizing_similarity(points: np.ndarray) -> np.ndarray:
-    """Similarity T with T x having centroid 0 and RMS distance sqrt(2)."""
-    c = points.mean(axis=0)
-    s = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1))), 1e-300)
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
-
-
 def fit_ellipse_direct(points: np.ndarray) -> np.ndarray:
     """Direct least-squares ellipse fit (Fitzgibbon, in Halir and Flusser's stable form).
 

@@ -49,12 +49,11 @@ _U_MIN, _U_MAX, _U_STEPS = 0.03, 0.97, 40001
 
 
 @lru_cache(maxsize=1)
-def _inverse_normal_table() -> tuple[np.ndarray, np.ndarray]:
+def _inverse_normal_table() -> np.ndarray:
     from statistics import NormalDist
 
-    u = np.linspace(_U_MIN, _U_MAX, _U_STEPS)
     inv = NormalDist().inv_cdf
-    return u, np.array([inv(float(x)) for x in u])
+    return np.array([inv(float(x)) for x in np.linspace(_U_MIN, _U_MAX, _U_STEPS)])
 
 
 def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
@@ -63,7 +62,7 @@ def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
     >>> float(np.round(inverse_normal_cdf(np.array([0.5, 0.8413447460685429]))[1], 6))
     1.0
     """
-    _, values = _inverse_normal_table()
+    values = _inverse_normal_table()
     # a uniform table: the cell is found by arithmetic, not by a search
     x = (np.clip(u, _U_MIN, _U_MAX) - _U_MIN) * ((_U_STEPS - 1) / (_U_MAX - _U_MIN))
     i = np.minimum(x.astype(np.intp), _U_STEPS - 2)
@@ -85,6 +84,18 @@ class _Pixels:
 
     def take(self, mask: np.ndarray) -> _Pixels:
         return _Pixels(self.xy[mask], self.vals[mask], self.blob[mask])
+
+
+def _annulus_radii(dx, dy, angle, a_out, b_out, a_in, b_in):
+    """Normalised radii of points (offsets dx, dy from an ellipse's centre) against the
+    ellipse grown to semi-axes (a_out, b_out) and shrunk to (a_in, b_in): a point lies between
+    the two when the first is <= 1 and the second >= 1 (an algebraic pre-selection, cheaper
+    than orthogonal distances)."""
+    c, s = np.cos(angle), np.sin(angle)
+    px, py = c * dx + s * dy, -s * dx + c * dy
+    rho_out = np.sqrt((px / a_out) ** 2 + (py / b_out) ** 2)
+    rho_in = np.sqrt((px / np.maximum(a_in, 1e-6)) ** 2 + (py / np.maximum(b_in, 1e-6)) ** 2)
+    return rho_out, rho_in
 
 
 def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
@@ -116,13 +127,9 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     xs = x0[blob] + local % np.maximum(wb, 1)
     ys = y0[blob] + local // np.maximum(wb, 1)
     pix = _Pixels(np.stack([xs, ys], axis=1).astype(float), img[ys, xs].astype(float), blob)
-    c, s = np.cos(ang)[blob], np.sin(ang)[blob]
-    dx, dy = xs - cx[blob], ys - cy[blob]
-    px, py = c * dx + s * dy, -s * dx + c * dy
     bb, bi = bands[blob], band_in[blob]
-    rho = np.sqrt((px / (a[blob] + bb)) ** 2 + (py / (b[blob] + bb)) ** 2)
-    rho_in = np.sqrt((px / np.maximum(a[blob] - bi, 1e-6)) ** 2 +
-                     (py / np.maximum(b[blob] - bi, 1e-6)) ** 2)
+    rho, rho_in = _annulus_radii(xs - cx[blob], ys - cy[blob], ang[blob], a[blob] + bb,
+                                 b[blob] + bb, a[blob] - bi, b[blob] - bi)
     in_band = (rho <= 1.0) & (rho_in >= 1.0)
     # the deep interior is pure ink: it joins the ink level's fit (a small blob's ring alone
     # has too few pixels), every step-th pixel of it on big blobs
@@ -373,10 +380,9 @@ def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3
     """Edge points where the grey level crosses the local mid-level between neighbours.
 
     For sharp (unblurred, aliased) edges, where the blurred-edge model of
-    :func:`edge_points_many`
-    has too few transition pixels: every horizontal or vertical pair of neighbouring pixels
-    near the ellipse whose levels straddle the mid-level between ink and paper gives one
-    point, linearly interpolated between the two pixel centres.
+    :func:`edge_points_many` has too few transition pixels: every horizontal or vertical pair
+    of neighbouring pixels near the ellipse whose levels straddle the mid-level between ink
+    and paper gives one point, linearly interpolated between the two pixel centres.
     """
     H, W = img.shape
     a, b = float(axes[0]), float(axes[1])
@@ -388,12 +394,9 @@ def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3
     yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
     # orthogonal distances only near the ellipse (an algebraic pre-selection of the box):
     # the deep interior and the corners are left at +-inf
-    c, s = np.cos(angle), np.sin(angle)
-    dx, dy = xx - center[0], yy - center[1]
-    u, v = c * dx + s * dy, -s * dx + c * dy
     grow = band + 3.0
-    rho_out = np.hypot(u / (a + grow), v / (b + grow))
-    rho_in = np.hypot(u / max(a - grow, 1e-6), v / max(b - grow, 1e-6))
+    rho_out, rho_in = _annulus_radii(xx - center[0], yy - center[1], angle, a + grow,
+                                     b + grow, a - grow, b - grow)
     near = (rho_out <= 1.0) & ((rho_in >= 1.0) | (b <= grow))
     params = np.array([center[0], center[1], a, b, angle])
     d = np.where(rho_out > 1.0, np.inf, -np.inf)

@@ -162,17 +162,15 @@ def _shape_residual(H: np.ndarray, target: Target, found: dict[int, int], center
     params, ok = conics_to_ellipses(Cs)
     if not ok.all():
         return np.inf
-    t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
-    res = []
-    for (xc, yc, a, b, th), n in zip(params, n_ids):
-        e = found[n]
-        c, s = np.cos(th), np.sin(th)
-        pts = np.c_[xc + a * np.cos(t) * c - b * np.sin(t) * s,
-                    yc + a * np.cos(t) * s + b * np.sin(t) * c]
-        obs = np.array([*centers[e], *axes[e], angles[e]])
-        d = ellipse_foot_points(obs, pts)[2]
-        res.append(d / np.sqrt(axes[e, 0] * axes[e, 1]))
-    r = np.concatenate(res)
+    # 12 boundary points of each predicted ellipse, against its observed ellipse, in one call
+    t = np.linspace(0, 2 * np.pi, 12, endpoint=False)[None, :]
+    xc, yc, a, b, th = (params[:, k:k + 1] for k in range(5))
+    c, s = np.cos(th), np.sin(th)
+    pts = np.stack([xc + a * np.cos(t) * c - b * np.sin(t) * s,
+                    yc + a * np.cos(t) * s + b * np.sin(t) * c], axis=2).reshape(-1, 2)
+    e = np.repeat([found[n] for n in n_ids], t.shape[1])
+    obs = np.column_stack([centers[e], axes[e], angles[e]])
+    r = ellipse_foot_points(obs, pts)[2] / np.sqrt(axes[e, 0] * axes[e, 1])
     return float(np.sqrt(np.mean(r * r)))
 
 
@@ -265,20 +263,18 @@ def identify_explicit(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray,
             Hr = fit_homography(target.centers[list(found)], C[list(found.values())])
         except InputError:
             continue
+        # the refitted homography may match more circles: refit once more on those
         again = _match(Hr[None], target, C, S, tree)[0]
         found2 = {n: int(e) for n, e in enumerate(again) if e >= 0}
         if len(found2) >= len(found):
-            found, Hr2 = found2, Hr
-            if len(found2) >= 4:
-                try:
-                    Hr2 = fit_homography(target.centers[list(found)], C[list(found.values())])
-                except InputError:
-                    Hr2 = Hr
-        else:
-            Hr2 = Hr
-        res = _shape_residual(Hr2, target, found, C, axes[cand], angles[cand])
+            found = found2
+            try:
+                Hr = fit_homography(target.centers[list(found)], C[list(found.values())])
+            except InputError:
+                pass
+        res = _shape_residual(Hr, target, found, C, axes[cand], angles[cand])
         if np.isfinite(res):
-            scored[tuple(sorted(found.items()))] = (len(found), res, found, Hr2)
+            scored[tuple(sorted(found.items()))] = (len(found), res, found, Hr)
         if len(scored) >= MAX_SCORED:
             break
     if not scored:

@@ -121,7 +121,7 @@ class Surroundings:
         """
         xy = np.asarray(xy, float)
         out = np.full(len(xy), float(ground))
-        ok = np.all(np.isfinite(xy), axis=1) & np.all(np.abs(xy) < 1e11, axis=1)
+        ok = np.all(np.isfinite(xy), axis=1)
         x, y = xy[:, 0], xy[:, 1]
         for shape in self.clutter:
             out[ok & shape.contains(np.where(ok[:, None], xy, 0.0))] = shape.level
@@ -183,8 +183,9 @@ def render_layer(surroundings: Surroundings, camera: CameraModel, R, t, ground: 
     ys = np.arange(0, H + G, G) - 0.5
     gx, gy = np.meshgrid(xs, ys)
     P, _ = pixels_to_plane(camera, R, t, np.stack([gx.ravel(), gy.ravel()], axis=1))
-    # NaN (no ray, or a ray that misses the plane) is carried through as a far-away point
-    P = np.where(np.isfinite(P), P, 1e12).reshape(len(ys), len(xs), 2).astype(np.float32)
+    # NaN (no ray, or a ray that misses the plane) is carried through the interpolation:
+    # such samples are the surround
+    P = P.reshape(len(ys), len(xs), 2).astype(np.float32)
     # grid index of the sample at pixel x + (k + 0.5) / S - 0.5 is (x + (k + 0.5) / S) / G
     out = np.empty((H, W))
     step = max(1, (1 << 20) // (W * S * S))
