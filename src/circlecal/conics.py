@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .segments import segment_mad
+from .segments import segment_mad, segment_sum
 
 
 # ---------------------------------------------------------------------- basics
@@ -284,38 +284,39 @@ def fit_ellipse_direct(points: np.ndarray) -> np.ndarray:
     return C
 
 
-def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None
-                        ) -> list[np.ndarray | None]:
-    """:func:`fit_ellipse_direct` for many point sets in one batch (None where one fails).
+def _direct_fits(X: np.ndarray, seg: np.ndarray, m: int, weights: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Direct fits of many point sets given concatenated, each point with its set's index.
 
-    The scatter matrices of all sets are summed per set with ``np.add.reduceat`` and the 3x3
-    reduced eigenproblems solved as one stack. ``weights`` (per set, (K_i,) >= 0) weight each
-    point's algebraic residual.
+    Parameters
+    ----------
+    X : (N, 2) points; seg : (N,) int in [0, m), any order; weights : (N,) optional >= 0
+
+    Returns
+    -------
+    conics : (m, 3, 3) normalised conics (identity where a fit fails)
+    valid : (m,) bool
     """
-    sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
-    out: list[np.ndarray | None] = [None] * len(sets)
-    use = [k for k, P in enumerate(sets) if len(P) >= 5 and np.all(np.isfinite(P))]
-    if not use:
-        return out
-    sizes = np.array([len(sets[k]) for k in use])
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    seg = np.repeat(np.arange(len(use)), sizes)
-    X = np.vstack([sets[k] for k in use])
-    c = np.add.reduceat(X, starts) / sizes[:, None]
-    rms = np.sqrt(np.add.reduceat(np.sum((X - c[seg]) ** 2, axis=1), starts) / sizes)
+    count = np.bincount(seg, minlength=m).astype(float)
+    has = count >= 5
+    c = segment_sum(X, seg, m) / np.maximum(count, 1)[:, None]
+    rms = np.sqrt(np.bincount(seg, np.sum((X - c[seg]) ** 2, axis=1), m) /
+                  np.maximum(count, 1))
     scale = np.sqrt(2.0) / np.maximum(rms, 1e-300)
     q = (X - c[seg]) * scale[seg, None]
     x, y = q[:, 0], q[:, 1]
-    D1 = np.stack([x * x, x * y, y * y], axis=1)
-    D2 = np.stack([x, y, np.ones_like(x)], axis=1)
+    D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
     if weights is not None:
-        wq = np.sqrt(np.concatenate([np.asarray(weights[k], float).reshape(-1) for k in use]))
-        D1, D2 = D1 * wq[:, None], D2 * wq[:, None]
-    S1 = np.add.reduceat(D1[:, :, None] * D1[:, None, :], starts)
-    S2 = np.add.reduceat(D1[:, :, None] * D2[:, None, :], starts)
-    S3 = np.add.reduceat(D2[:, :, None] * D2[:, None, :], starts)
+        D = D * np.sqrt(weights)[:, None]
+    # the 6x6 scatter matrix of every set (its 21 distinct products summed per set), split
+    # into Halir and Flusser's blocks
+    iu, ju = np.triu_indices(6)
+    S = np.zeros((m, 6, 6))
+    S[:, iu, ju] = segment_sum(D[:, iu] * D[:, ju], seg, m)
+    S[:, ju, iu] = S[:, iu, ju]
+    S1, S2, S3 = S[:, :3, :3], S[:, :3, 3:], S[:, 3:, 3:]
     # a singular S3 (collinear points) would stop the whole batch: such sets are left out
-    good = np.abs(np.linalg.det(S3)) > 1e-12 * np.einsum("kii->k", S3) ** 3
+    good = has & (np.abs(np.linalg.det(S3)) > 1e-12 * np.einsum("kii->k", S3) ** 3)
     Tm = np.zeros_like(S3)
     if good.any():
         Tm[good] = -np.linalg.solve(S3[good], np.transpose(S2[good], (0, 2, 1)))
@@ -327,19 +328,48 @@ def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] 
     cond = 4 * V[:, 0, :] * V[:, 2, :] - V[:, 1, :] ** 2  # per eigenvector (column)
     score = np.where(cond > 0, np.abs(w), np.inf)
     pick = np.argmin(score, axis=1)
-    valid = good & np.isfinite(score[np.arange(len(use)), pick])
-    a1 = V[np.arange(len(use)), :, pick]
-    a2 = np.einsum("kij,kj->ki", Tm, a1)
-    a = np.concatenate([a1, a2], axis=1)
+    valid = good & np.isfinite(score[np.arange(m), pick])
+    a1 = V[np.arange(m), :, pick]
+    a = np.concatenate([a1, np.einsum("kij,kj->ki", Tm, a1)], axis=1)
+    Cn = np.stack([a[:, 0], a[:, 1] / 2, a[:, 3] / 2, a[:, 1] / 2, a[:, 2], a[:, 4] / 2,
+                   a[:, 3] / 2, a[:, 4] / 2, a[:, 5]], axis=1).reshape(m, 3, 3)
+    # back from the normalised frame: C = T^T Cn T with T = [[s, 0, -s cx], [0, s, -s cy]]
+    T = np.zeros((m, 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = scale
+    T[:, :2, 2] = -scale[:, None] * c
+    T[:, 2, 2] = 1.0
+    C = np.einsum("kji,kjl,klm->kim", T, Cn, T)
+    C = 0.5 * (C + np.transpose(C, (0, 2, 1)))
+    norm = np.linalg.norm(C, axis=(1, 2))
+    valid &= np.isfinite(norm) & (norm > 0)
+    C = C / np.where(valid, norm, 1.0)[:, None, None]
+    C = np.where((C[:, 0, 0] + C[:, 1, 1] < 0)[:, None, None], -C, C)
+    C[~valid] = np.eye(3)
+    return C, valid
+
+
+def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None
+                        ) -> list[np.ndarray | None]:
+    """:func:`fit_ellipse_direct` for many point sets in one batch (None where one fails).
+
+    The scatter matrices of all sets are summed per set and the 3x3 reduced eigenproblems
+    solved as one stack. ``weights`` (per set, (K_i,) >= 0) weight each point's algebraic
+    residual.
+    """
+    sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
+    out: list[np.ndarray | None] = [None] * len(sets)
+    use = [k for k, P in enumerate(sets) if len(P) >= 5 and np.all(np.isfinite(P))]
+    if not use:
+        return out
+    sizes = np.array([len(sets[k]) for k in use])
+    seg = np.repeat(np.arange(len(use)), sizes)
+    X = np.vstack([sets[k] for k in use])
+    w = None if weights is None else \
+        np.concatenate([np.asarray(weights[k], float).reshape(-1) for k in use])
+    C, valid = _direct_fits(X, seg, len(use), w)
     for j, k in enumerate(use):
-        if not valid[j]:
-            continue
-        aj = a[j]
-        Cn = np.array([[aj[0], aj[1] / 2, aj[3] / 2], [aj[1] / 2, aj[2], aj[4] / 2],
-                       [aj[3] / 2, aj[4] / 2, aj[5]]])
-        s_, cx, cy = scale[j], c[j, 0], c[j, 1]
-        T = np.array([[s_, 0, -s_ * cx], [0, s_, -s_ * cy], [0, 0, 1.0]])
-        out[k] = normalize_conic(T.T @ Cn @ T)
+        if valid[j]:
+            out[k] = C[j]
     return out
 
 
@@ -355,37 +385,44 @@ def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] |
     """
     sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
     m = len(sets)
-    w = [np.ones(len(P)) if weights is None or weights[k] is None else
-         np.asarray(weights[k], float).reshape(-1) for k, P in enumerate(sets)]
     out: list[EllipseFit | None] = [None] * m
-    inl = [np.ones(len(P), bool) for P in sets]
+    if m == 0:
+        return out
+    sizes = np.array([len(P) for P in sets])
+    seg = np.repeat(np.arange(m), sizes)
+    X = np.vstack(sets)
+    w = np.ones(len(X)) if weights is None else np.concatenate(
+        [np.ones(len(P)) if weights[k] is None else np.asarray(weights[k], float).reshape(-1)
+         for k, P in enumerate(sets)])
+    finite = np.isfinite(X).all(axis=1)
+    alive = np.bincount(seg, ~finite, m) == 0
+    inl = finite.copy()
+    params = np.full((m, 5), np.nan)
+    C = np.zeros((m, 3, 3))
+    r = np.zeros(len(X))
     for rnd in range(rounds):
-        use = [k for k in range(m) if inl[k].sum() >= 5]
-        conics = fit_ellipses_direct([sets[k][inl[k]] for k in use],
-                                     [w[k][inl[k]] for k in use])
-        got = [(k, C) for k, C in zip(use, conics) if C is not None]
-        if not got:
+        use = inl & alive[seg]
+        C, valid = _direct_fits(X[use], seg[use], m, w[use])
+        params, real = conics_to_ellipses(C)
+        alive &= valid & real
+        if not alive.any():
             return out
-        params, ok = conics_to_ellipses(np.array([C for _, C in got]))
-        got = [(k, C, p) for (k, C), p, o in zip(got, params, ok) if o]
-        if not got:
-            return out
-        sizes = np.array([len(sets[k]) for k, _, _ in got])
-        seg = np.repeat(np.arange(len(got)), sizes)
-        X = np.vstack([sets[k] for k, _, _ in got])
-        P = np.array([p for _, _, p in got])
-        r = ellipse_foot_points(P[seg], X)[2]
-        starts = np.concatenate([[0], np.cumsum(sizes)])
+        on = alive[seg]
+        r = np.full(len(X), np.nan)
+        r[on] = ellipse_foot_points(params, X[on], owner=seg[on])[2]
         if rnd < rounds - 1:
-            keep_all = np.concatenate([inl[k] for k, _, _ in got])
-            spread = 1.4826 * segment_mad(r[keep_all], seg[keep_all], len(got))
-            new = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[seg]
-            for j, (k, _, _) in enumerate(got):
-                inl[k] = new[starts[j]:starts[j + 1]]
-            continue
-        for j, (k, C, p) in enumerate(got):
-            rj, ij = r[starts[j]:starts[j + 1]], inl[k]
-            out[k] = EllipseFit(C, float(np.sqrt(np.mean(rj[ij] ** 2))), ij.copy(), rj, p)
+            keep = inl & on
+            spread = 1.4826 * segment_mad(r[keep], seg[keep], m)
+            with np.errstate(invalid="ignore"):
+                inl = on & (np.abs(r) <= outlier_sigma *
+                            np.maximum(np.nan_to_num(spread), 1e-12)[seg])
+            alive &= np.bincount(seg, inl, m) >= 5
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    for k in np.flatnonzero(alive):
+        sl = slice(starts[k], starts[k + 1])
+        rj, ij = r[sl], inl[sl]
+        out[k] = EllipseFit(C[k], float(np.sqrt(np.mean(rj[ij] ** 2))), ij.copy(), rj,
+                            params[k])
     return out
 
 
@@ -398,8 +435,68 @@ def _params_conic(p: np.ndarray) -> np.ndarray:
     return normalize_conic(ellipse_to_conic(p[:2], p[2:4], p[4]))
 
 
+def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, iters: int = 30):
+    """The foot-point iteration of :func:`ellipse_foot_points`, started from ``start`` (None,
+    or the (cos t, sin t) of starting angles); returns cos t, sin t, the points in the ellipse
+    frame (px, py) and the per-point (a, b, cos angle, sin angle)."""
+    P = np.asarray(params, dtype=float)
+    xc, yc, a, b, ang = P.T
+    c, s = np.cos(ang), np.sin(ang)  # once per ellipse when an owner index is given
+    if owner is not None:
+        xc, yc, a, b, c, s = (v[owner] for v in (xc, yc, a, b, c, s))
+    X = np.asarray(points, dtype=float)
+    dx, dy = X[:, 0] - xc, X[:, 1] - yc
+    px = c * dx + s * dy
+    py = -s * dx + c * dy
+    a, b = np.broadcast_to(a, px.shape), np.broadcast_to(b, px.shape)
+    if start is None:
+        # the eccentric angle, atan2(a py, b px), as its cosine and sine
+        u, v = b * px, a * py
+        r = np.hypot(u, v)
+        zero = r == 0
+        ct = np.where(zero, 1.0, u / np.where(zero, 1.0, r))
+        st = np.where(zero, 0.0, v / np.where(zero, 1.0, r))
+    else:
+        ct, st = (np.asarray(v, dtype=float).reshape(-1) for v in start)
+    e = a * a - b * b
+    apx, bpy = a * px, b * py
+    # Newton on f(t); t is carried as (cos t, sin t) and turned by each step's rotation, whose
+    # sine and cosine are a Taylor series once steps are below 1e-3 rad (error < 1e-17): no
+    # trigonometric function per point after the first steps. All points step together while
+    # many move; the few slow ones (near the centre) are then iterated alone.
+    idx = None
+    cti, sti, ei, ai, bi = ct, st, e, apx, bpy
+    for _ in range(iters):
+        f = ei * sti * cti - ai * sti + bi * cti
+        fp = ei * (cti * cti - sti * sti) - ai * cti - bi * sti
+        fp = np.where(np.abs(fp) < 1e-300, 1e-300, fp)
+        dt = np.clip(f / fp, -0.5, 0.5)
+        big = float(np.abs(dt).max()) if dt.size else 0.0
+        if big < 1e-3:
+            d2 = dt * dt
+            sd, cd = dt * (1.0 - d2 / 6.0), 1.0 - d2 * (0.5 - d2 / 24.0)
+        else:
+            sd, cd = np.sin(dt), np.cos(dt)
+        cti, sti = cti * cd + sti * sd, sti * cd - cti * sd  # t <- t - dt
+        if idx is None:
+            ct, st = cti, sti
+        else:
+            ct[idx], st[idx] = cti, sti
+        # convergence is quadratic (the error after a step is of order dt^2): a step below
+        # 1e-9 rad leaves ~1e-18, so no further step is taken to confirm it
+        if big < 1e-9:
+            break
+        go = np.abs(dt) >= 1e-9
+        if go.sum() < 0.25 * len(go):
+            sel = np.flatnonzero(go)
+            idx = sel if idx is None else idx[sel]
+            cti, sti, ei, ai, bi = cti[sel], sti[sel], ei[sel], ai[sel], bi[sel]
+    norm = np.hypot(ct, st)  # the rotations keep |(cos, sin)| = 1 to rounding; restore it
+    return ct / norm, st / norm, px, py, a, b, c, s
+
+
 def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
-                        t0: np.ndarray | None = None):
+                        t0: np.ndarray | None = None, owner: np.ndarray | None = None):
     """Orthogonal projections of points onto an ellipse.
 
     Newton's method on the foot-point condition in the ellipse's own frame,
@@ -408,9 +505,11 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
 
     Parameters
     ----------
-    params : (5,) ``(xc, yc, a, b, angle)``, or (N, 5), one ellipse per point (batched fits)
+    params : (5,) ``(xc, yc, a, b, angle)``, or (N, 5), one ellipse per point, or (M, 5), one
+        row per ellipse with ``owner`` naming each point's row (batched fits)
     points : (N, 2)
     t0 : (N,) optional starting angles (e.g. the previous iteration's foot points)
+    owner : (N,) optional int, each point's ellipse (row of ``params``)
 
     Returns
     -------
@@ -418,37 +517,19 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     local : (N, 2) the points in the ellipse frame
     signed_distance : (N,) positive outside
     normal : (N, 2) outward unit normals at the foot points (ellipse frame)
+
+    >>> t, local, d, n = ellipse_foot_points(np.array([0, 0, 2.0, 1.0, 0]),
+    ...                                      np.array([[3.0, 0], [0, -0.5]]))
+    >>> d.round(12).tolist(), n.round(12).tolist()
+    ([1.0, -0.5], [[1.0, 0.0], [0.0, -1.0]])
     """
-    xc, yc, a, b, ang = np.asarray(params, dtype=float).T
-    c, s = np.cos(ang), np.sin(ang)
-    d = np.asarray(points, dtype=float) - np.stack([xc, yc], axis=-1)
-    px = c * d[:, 0] + s * d[:, 1]
-    py = -s * d[:, 0] + c * d[:, 1]
-    t = np.arctan2(a * py, b * px) if t0 is None else np.array(t0, dtype=float)
-    t = np.array(t, dtype=float).reshape(-1)
-    e = a * a - b * b
-    # Newton on the points not yet converged only (a few near the centre converge slowly)
-    idx = np.arange(len(t))
-    ei, ai, bi = (np.broadcast_to(v, t.shape) for v in (e, a, b))
-    pxi, pyi = px, py
-    for _ in range(iters):
-        ti = t[idx]
-        st, ct = np.sin(ti), np.cos(ti)
-        f = ei * st * ct - ai * pxi * st + bi * pyi * ct
-        fp = ei * (ct * ct - st * st) - ai * pxi * ct - bi * pyi * st
-        fp = np.where(np.abs(fp) < 1e-300, 1e-300, fp)
-        dt = np.clip(f / fp, -0.5, 0.5)
-        t[idx] = ti - dt
-        go = np.abs(dt) >= 1e-12
-        if not go.any():
-            break
-        idx, ei, ai, bi, pxi, pyi = idx[go], ei[go], ai[go], bi[go], pxi[go], pyi[go]
-    st, ct = np.sin(t), np.cos(t)
-    n = np.stack([b * ct, a * st], axis=1)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    diff = np.stack([px - a * ct, py - b * st], axis=1)
-    sd = np.sum(n * diff, axis=1)
-    return t, np.stack([px, py], axis=1), sd, n
+    start = None if t0 is None else (np.cos(t0), np.sin(t0))
+    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, start, owner, iters)
+    nx, ny = b * ct, a * st
+    nn = np.hypot(nx, ny)
+    nx, ny = nx / nn, ny / nn
+    sd = nx * (px - a * ct) + ny * (py - b * st)
+    return np.arctan2(st, ct), np.stack([px, py], axis=1), sd, np.stack([nx, ny], axis=1)
 
 
 def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -541,23 +622,26 @@ def fit_ellipse_geometric(points: np.ndarray, C0: np.ndarray | None = None,
     return fit
 
 
-def _foot_residual_jacobian(params: np.ndarray, points: np.ndarray, t0=None):
+def _foot_residual_jacobian(params: np.ndarray, points: np.ndarray, start=None, owner=None):
     """Signed orthogonal distances and their Jacobian w.r.t. (xc, yc, a, b, angle).
 
     By the envelope theorem the foot point may be held fixed when differentiating, so
-    ``d r / d p = n . (d p_local / d p)`` at the foot point; params may be per point (N, 5).
+    ``d r / d p = n . (d p_local / d p)`` at the foot point. ``params`` is per point (N, 5),
+    or per ellipse with ``owner``; ``start`` is an optional (cos t, sin t) to start from.
+    Returns the distances, the (N, 5) Jacobian and the foot points' (cos t, sin t).
     """
-    P = np.asarray(params, dtype=float)
-    t, loc, d, n = ellipse_foot_points(P, points, t0=t0)
-    ang = P[..., 4]
-    c, s = np.cos(ang), np.sin(ang)
-    J = np.empty((len(points), 5))
-    J[:, 0] = n[:, 0] * (-c) + n[:, 1] * s
-    J[:, 1] = n[:, 0] * (-s) + n[:, 1] * (-c)
-    J[:, 2] = -n[:, 0] * np.cos(t)
-    J[:, 3] = -n[:, 1] * np.sin(t)
-    J[:, 4] = n[:, 0] * loc[:, 1] - n[:, 1] * loc[:, 0]
-    return d, J, t
+    ct, st, px, py, a, b, c, s = _foot_point_frames(params, points, start, owner)
+    nx, ny = b * ct, a * st
+    nn = np.hypot(nx, ny)
+    nx, ny = nx / nn, ny / nn
+    d = nx * (px - a * ct) + ny * (py - b * st)
+    J = np.empty((len(d), 5))
+    J[:, 0] = -nx * c + ny * s
+    J[:, 1] = -nx * s - ny * c
+    J[:, 2] = -nx * ct
+    J[:, 3] = -ny * st
+    J[:, 4] = nx * py - ny * px
+    return d, J, (ct, st)
 
 
 def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarray] | None = None,
@@ -637,7 +721,7 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
         params[:, 2:4] = np.abs(params[:, 2:4])
         if outlier_sigma is None:
             break
-        r = np.sqrt(prior) * ellipse_foot_points(params[seg], X)[2]
+        r = np.sqrt(prior) * ellipse_foot_points(params, X, owner=seg)[2]
         # robust spread of each ellipse's inlier residuals, all ellipses at once
         n_in = np.bincount(seg, inl.astype(float), len(pts))
         spread = 1.4826 * segment_mad(r[inl], seg[inl], len(pts))
@@ -649,7 +733,7 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
         inl = np.where(todo[seg], new_inl, inl)
         if not todo.any():
             break
-    r_all = ellipse_foot_points(params[seg], X)[2]
+    r_all = ellipse_foot_points(params, X, owner=seg)[2]
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     for e, k in enumerate(owner):
         sl = slice(starts[e], starts[e] + sizes[e])
@@ -671,7 +755,7 @@ def _batched_lm(params, X, seg, prior, loss, f_scale, step_tol, max_iter, active
     n = len(params)
     sq = np.sqrt(prior)
     lam = np.full(n, 1e-4)
-    r, J, T = _foot_residual_jacobian(params[seg], X)
+    r, J, (Tc, Ts) = _foot_residual_jacobian(params, X, owner=seg)
     w = prior * _loss_weights(sq * r, loss, f_scale)
     starts = np.concatenate([[0], np.flatnonzero(np.diff(seg)) + 1])
     cost = np.add.reduceat(w * r * r, starts)
@@ -697,14 +781,15 @@ def _batched_lm(params, X, seg, prior, loss, f_scale, step_tol, max_iter, active
             continue
         trial = params[act] + step
         pos = np.searchsorted(act, sg)  # each active point's row in act
-        r_new, J_new, T_new = _foot_residual_jacobian(trial[pos], X[idx], T[idx])
+        r_new, J_new, (Tc_new, Ts_new) = _foot_residual_jacobian(trial, X[idx],
+                                                                 (Tc[idx], Ts[idx]), pos)
         cost_new = np.add.reduceat(wa * r_new * r_new, st)
         ok = np.isfinite(cost_new) & (cost_new <= cost[act])
         okp = ok[pos]
         params[act[ok]] = trial[ok]
         r[idx[okp]] = r_new[okp]
         J[idx[okp]] = J_new[okp]
-        T[idx[okp]] = T_new[okp]
+        Tc[idx[okp]], Ts[idx[okp]] = Tc_new[okp], Ts_new[okp]
         w[idx[okp]] = prior[idx[okp]] * _loss_weights(sq[idx[okp]] * r_new[okp], loss, f_scale)
         drop = cost[act] - cost_new
         new_cost = np.add.reduceat(w[idx] * r[idx] ** 2, st)

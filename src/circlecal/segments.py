@@ -55,11 +55,26 @@ def segment_mad(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarr
 
 def segment_sum(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
     """Sum of the rows of ``values`` (N,) or (N, K) within each segment: (count,) or
-    (count, K), zero for an empty segment."""
+    (count, K), zero for an empty segment.
+
+    >>> segment_sum(np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]), np.array([0, 0, 2]), 3)
+    array([[4., 6.],
+           [0., 0.],
+           [5., 6.]])
+    """
     values = np.asarray(values, dtype=float)
     segment = np.asarray(segment)
     if values.ndim == 1:
         return np.bincount(segment, values, count)
     K = values.shape[1]
+    out = np.zeros((count, K))
+    if len(segment) == 0:
+        return out
+    if np.all(segment[1:] >= segment[:-1]):
+        # sorted segments (the usual case: sets concatenated in order): one contiguous
+        # reduction per non-empty segment, without an index per value
+        first = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+        out[segment[first]] = np.add.reduceat(values, first, axis=0)
+        return out
     index = (segment[:, None] * K + np.arange(K)[None, :]).ravel()
     return np.bincount(index, values.ravel(), count * K).reshape(count, K)

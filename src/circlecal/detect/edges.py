@@ -98,18 +98,48 @@ def _annulus_radii(dx, dy, angle, a_out, b_out, a_in, b_in):
     return rho_out, rho_in
 
 
-def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
-    """Every pixel of each ellipse's box (the ellipse grown by its band), clipped to the image.
+def _row_spans(dy, a, b, angle):
+    """x offsets (left, right) where each row at offset ``dy`` from an ellipse's centre
+    crosses it, NaN where it misses.
 
-    Returns the pixels, which of them lie in the band (an algebraic pre-selection between the
-    ellipses grown by ``band`` and shrunk by ``band_in``), a subsample of the deep interior,
-    and ``band_in`` per ellipse.
+    The ellipse (semi-axes a, b, the a axis at ``angle``) is
+    ``alpha dx^2 + 2 beta dx dy + gamma dy^2 = 1``, a quadratic in dx per row.
+    """
+    c, s = np.cos(angle), np.sin(angle)
+    ia, ib = 1.0 / np.maximum(a, 1e-6) ** 2, 1.0 / np.maximum(b, 1e-6) ** 2
+    alpha = c * c * ia + s * s * ib
+    beta = c * s * (ia - ib)
+    gamma = s * s * ia + c * c * ib
+    disc = (beta * dy) ** 2 - alpha * (gamma * dy * dy - 1.0)
+    with np.errstate(invalid="ignore"):
+        root = np.where(disc >= 0, np.sqrt(disc), np.nan)
+    return (-beta * dy - root) / alpha, (-beta * dy + root) / alpha
+
+
+def _spans_to_pixels(row_y, x_start, x_end, owner):
+    """Pixel coordinates of integer spans [x_start, x_end] on rows, with each span's owner."""
+    length = np.maximum(x_end - x_start + 1, 0)
+    total = int(length.sum())
+    seg = np.repeat(np.arange(len(length)), length)
+    local = np.arange(total) - np.repeat(np.cumsum(length) - length, length)
+    return x_start[seg] + local, row_y[seg], owner[seg]
+
+
+def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
+    """The pixels of each ellipse's band, and a subsample of its deep interior.
+
+    The band lies between the ellipse grown by ``band`` and shrunk by ``band_in``; both are
+    intersected with every image row in closed form (:func:`_row_spans`), so only the band's
+    own pixels are generated, not the whole box. The deep interior is pure ink: it joins the
+    ink level's fit (a small blob's ring alone has too few pixels), on a regular lattice of at
+    most about ``_INTERIOR_SAMPLES`` pixels per blob.
+
+    Returns the band pixels, the interior pixels and ``band_in`` per ellipse.
     """
     H, W = img.shape
     n = len(params)
     cx, cy, a, b, ang = params.T
     band_in = np.minimum(bands, 0.6 * b)
-    # the grown ellipse's own bounding box (half-extents sqrt(a^2 cos^2 + b^2 sin^2), ...)
     ag, bg = a + bands, b + bands
     hx = np.sqrt((ag * np.cos(ang)) ** 2 + (bg * np.sin(ang)) ** 2)
     hy = np.sqrt((ag * np.sin(ang)) ** 2 + (bg * np.cos(ang)) ** 2)
@@ -118,28 +148,45 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     x1 = np.minimum(np.ceil(cx + hx), W - 1).astype(int)
     y1 = np.minimum(np.ceil(cy + hy), H - 1).astype(int)
     usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
-    w = np.where(usable, x1 - x0 + 1, 0)
-    h = np.where(usable, y1 - y0 + 1, 0)
-    count = w * h
-    blob = np.repeat(np.arange(n), count)
+    rows = np.where(usable, y1 - y0 + 1, 0)
+    owner = np.repeat(np.arange(n), rows)
+    ry = y0[owner] + np.arange(int(rows.sum())) - np.repeat(np.cumsum(rows) - rows, rows)
+    dy = ry - cy[owner]
+    ol, orr = _row_spans(dy, ag[owner], bg[owner], ang[owner])
+    il, ir = _row_spans(dy, (a - band_in)[owner], (b - band_in)[owner], ang[owner])
+    with np.errstate(invalid="ignore"):
+        lo = np.maximum(np.ceil(cx[owner] + ol), x0[owner])
+        hi = np.minimum(np.floor(cx[owner] + orr), x1[owner])
+        lo = np.where(np.isnan(lo), 1, lo).astype(int)
+        hi = np.where(np.isnan(hi), 0, hi).astype(int)
+        # pixels strictly inside the shrunk ellipse are the interior (rho_in < 1)
+        in_lo = np.floor(cx[owner] + il) + 1
+        in_hi = np.ceil(cx[owner] + ir) - 1
+    hole = np.isfinite(in_lo) & (in_lo <= in_hi)
+    in_lo = np.where(hole, in_lo, hi + 1).astype(int)
+    in_hi = np.where(hole, in_hi, hi).astype(int)
+    left_end = np.minimum(hi, in_lo - 1)
+    right_start = np.maximum(np.maximum(lo, in_hi + 1), left_end + 1)
+    span_y = np.concatenate([ry, ry])
+    span_owner = np.concatenate([owner, owner])
+    xs, ys, blob = _spans_to_pixels(span_y, np.concatenate([lo, right_start]),
+                                    np.concatenate([left_end, hi]), span_owner)
+    band = _Pixels(np.stack([xs, ys], axis=1).astype(float), img[ys, xs].astype(float), blob)
+    # the interior on a lattice of stride s: every s-th row, every s-th column
+    area = np.pi * np.maximum(a - band_in, 0) * np.maximum(b - band_in, 0)
+    stride = np.maximum(np.ceil(np.sqrt(area / _INTERIOR_SAMPLES)), 1).astype(int)
+    s_row = stride[owner]
+    take = hole & ((ry - y0[owner]) % s_row == 0)
+    start = np.maximum(in_lo, x0[owner])[take]  # the interior's part inside the image
+    first = start + (-start) % s_row[take]  # lattice columns: multiples of s
+    count = np.maximum((np.minimum(in_hi, x1[owner])[take] - first) // s_row[take] + 1, 0)
+    seg = np.repeat(np.arange(len(count)), count)
     local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    wb = w[blob]
-    xs = x0[blob] + local % np.maximum(wb, 1)
-    ys = y0[blob] + local // np.maximum(wb, 1)
-    pix = _Pixels(np.stack([xs, ys], axis=1).astype(float), img[ys, xs].astype(float), blob)
-    bb, bi = bands[blob], band_in[blob]
-    rho, rho_in = _annulus_radii(xs - cx[blob], ys - cy[blob], ang[blob], a[blob] + bb,
-                                 b[blob] + bb, a[blob] - bi, b[blob] - bi)
-    in_band = (rho <= 1.0) & (rho_in >= 1.0)
-    # the deep interior is pure ink: it joins the ink level's fit (a small blob's ring alone
-    # has too few pixels), every step-th pixel of it on big blobs
-    inside = rho_in < 1.0
-    n_inside = np.bincount(blob[inside], minlength=n)
-    step = n_inside // _INTERIOR_SAMPLES + 1
-    first = np.cumsum(n_inside) - n_inside  # index of each blob's first interior pixel
-    rank = np.cumsum(inside) - 1 - first[blob]  # the pixel's rank among its blob's interior
-    interior = inside & (rank % step[blob] == 0)
-    return pix, in_band, interior, band_in
+    ix = first[seg] + local * s_row[take][seg]
+    iy = ry[take][seg]
+    ib = owner[take][seg]
+    interior = _Pixels(np.stack([ix, iy], axis=1).astype(float), img[iy, ix].astype(float), ib)
+    return band, interior, band_in
 
 
 def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.ndarray,
@@ -313,13 +360,11 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     bands_a = np.full(n, 4.0) if bands is None else np.asarray(bands, float)
     params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
                       dtype=float)
-    box, in_band, interior_mask, band_in = _box_pixels(img, params, bands_a)
-    band = box.take(in_band)
-    interior = box.take(interior_mask)
+    band, interior, band_in = _box_pixels(img, params, bands_a)
     if len(band.blob) == 0:
         return out
     # orthogonal distances of every band pixel to its own blob's ellipse, in one call
-    t, _, d, normal_local = ellipse_foot_points(params[band.blob], band.xy)
+    t, _, d, normal_local = ellipse_foot_points(params, band.xy, owner=band.blob)
     blob = band.blob
     keep = (d <= bands_a[blob]) & (d >= -band_in[blob])
     width_prev = np.maximum(0.5, (bands_a - 1.5) / 3.0)  # the band is 3 w + 1.5 px

@@ -27,7 +27,7 @@ class EllipseConfig:
 
     blobs: BlobConfig = field(default_factory=BlobConfig)
     iterations: int = 3
-    settled_px: float = 0.15  # an ellipse whose fit moved less than this is final (see below)
+    settled_px: float = 0.3  # an ellipse whose fit moved less than this is final (see below)
     outlier_sigma: float = 4.0
     max_fit_rms: float = 0.45  # px; a worse fit is not an ellipse (aliased edges: ~0.3)
     relative_fit_rms: float = 8.0  # nor one above this many times the image's median fit RMS
@@ -81,7 +81,7 @@ def _fit_all(edge_sets, cfg: EllipseConfig, final: bool, starts=None) -> list:
             fits = fit_ellipses_geometric([edge_sets[k].points for k in use],
                                           weights=[edge_sets[k].weights for k in use],
                                           loss="soft_l1", f_scale=0.1,
-                                          outlier_sigma=cfg.outlier_sigma, step_tol=1e-9,
+                                          outlier_sigma=cfg.outlier_sigma, step_tol=1e-6,
                                           initial_params=None if starts is None else
                                           [starts[k] for k in use])
     except (InputError, np.linalg.LinAlgError, ValueError):
