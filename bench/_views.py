@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from circlecal.calibrate.mono import CalibrationView
-from circlecal.detect.pipeline import detect_target
+from circlecal.calibration.mono import CalibrationView
+from circlecal.detection.pipeline import detect_target
 from circlecal.simulate.render import RenderSettings, render
 
 

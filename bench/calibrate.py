@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from _views import render_and_detect
-from circlecal.calibrate.mono import (
+from circlecal.calibration.mono import (
     CalibrationOptions,
     CalibrationView,
     calibrate,

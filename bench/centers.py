@@ -38,7 +38,7 @@ import numpy as np
 from circlecal.camera import CameraModel
 from circlecal.centers import METHODS
 from circlecal.cumcm import cumcm_camera
-from circlecal.detect.pipeline import detect_target, reestimate
+from circlecal.detection.pipeline import detect_target, reestimate
 from circlecal.errors import InputError
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.scenes import random_view
@@ -122,7 +122,7 @@ def _match(estimates: np.ndarray, truth: np.ndarray, tol: np.ndarray) -> np.ndar
     return err
 
 
-def _fit_ellipse_centres(img: np.ndarray) -> np.ndarray:
+def _fit_ellipse_centers(img: np.ndarray) -> np.ndarray:
     block = max(15, (min(img.shape) // 8) | 1)
     mask = cv2.adaptiveThreshold(img, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV,
                                  block, 10)
@@ -168,7 +168,7 @@ def run_scene(sc: Scene) -> dict:
     kps = _blob_detector().detect(img)
     errors["cv2-blob"] = _match(np.array([k.pt for k in kps]).reshape(-1, 2), true_px,
                                 0.3 * minor)
-    errors["cv2-fitEllipse"] = _match(_fit_ellipse_centres(img), true_px, 0.3 * minor)
+    errors["cv2-fitEllipse"] = _match(_fit_ellipse_centers(img), true_px, 0.3 * minor)
     e = np.full(len(ids), np.nan)
     if target.layout in ("symmetric", "asymmetric"):
         rows, cols = target.grid_shape

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from circlecal.camera import CameraModel
-from circlecal.detect.pipeline import detect_target
+from circlecal.detection.pipeline import detect_target
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.targets import load_target, target_from_dict

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 
 from circlecal.camera import CameraModel
-from circlecal.detect.pipeline import detect_target
+from circlecal.detection.pipeline import detect_target
 from circlecal.errors import InputError
 from circlecal.parallel import parallel_map
 from circlecal.simulate.poses import look_at_pose
@@ -173,15 +173,15 @@ def run(task) -> dict:
     t0 = time.perf_counter()
     try:
         det = detect_target(r.image, target)
-        ids, centres = det.ids, det.centers.centers
+        ids, centers = det.ids, det.centers.centers
     except InputError:
-        ids, centres = [], np.zeros((0, 2))
+        ids, centers = [], np.zeros((0, 2))
     out["seconds"] = time.perf_counter() - t0
     all_truth = np.array([c["center_px"] for c in r.truth])
     # the identification is right up to a symmetry of the whole target (when all is seen)
     best = None
     for perm in symmetries(target):
-        e = np.array([np.linalg.norm(centres[k] - all_truth[perm[target.index_of(i)]])
+        e = np.array([np.linalg.norm(centers[k] - all_truth[perm[target.index_of(i)]])
                       for k, i in enumerate(ids)])
         if best is None or np.sum(e > 1.0) < np.sum(best[0] > 1.0):
             best = (e, perm)

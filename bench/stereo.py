@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 
 from _views import render_and_detect
-from circlecal.calibrate.mono import CalibrationOptions, calibrate
-from circlecal.calibrate.observations import bias_free_centers
-from circlecal.calibrate.stereo import calibrate_rig
+from circlecal.calibration.mono import CalibrationOptions, calibrate
+from circlecal.calibration.observations import bias_free_centers
+from circlecal.calibration.stereo import calibrate_rig
 from circlecal.camera import CameraModel
 from circlecal.rotations import (
     axis_angle_matrix,

@@ -1,20 +1,22 @@
-"""Shared fixtures. Tests that need ../shared/data skip cleanly when it is absent."""
+"""Shared fixtures. The real photos ship with circlecal (circlecal/data), so the tests that
+read them run on every clone."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from circlecal.camera import CameraModel
+from circlecal.datasets import DATA_DIR
 
-SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/helpers.py
 
 
 @pytest.fixture
 def shared_data() -> Path:
-    if not SHARED_DATA.is_dir():
-        pytest.skip("../shared/data is not present")
-    return SHARED_DATA
+    """The shipped real images (``circlecal/data``)."""
+    return DATA_DIR
 
 
 @pytest.fixture
@@ -29,3 +31,19 @@ def rational_camera() -> CameraModel:
     return CameraModel(1280, 960, 1100.0, 1105.0, 630.2, 470.9, 0.0,
                        np.array([-0.3, 0.12, 0.0008, -0.0006, -0.02, 0.05, 0.01, 0.002]),
                        model="rational8")
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """One `circlecal demo` per test session, shared by every test that reads it: the output
+    folder and what the command printed."""
+    import contextlib
+    import io
+
+    from circlecal.cli import main
+
+    out = tmp_path_factory.mktemp("demo")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["demo", "--out", str(out), "--quiet"]) == 0
+    return out, printed.getvalue()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from circlecal.calibrate.bundle import bundle_adjust
-from circlecal.calibrate.mono import (
+from circlecal.calibration.bundle import bundle_adjust
+from circlecal.calibration.mono import (
     CalibrationOptions,
     CalibrationView,
     calibrate,
@@ -17,7 +17,7 @@ from circlecal.calibrate.mono import (
     model_difference,
     projection_uncertainty,
 )
-from circlecal.calibrate.zhang import (
+from circlecal.calibration.zhang import (
     intrinsics_general,
     intrinsics_known_center,
 )
@@ -31,24 +31,9 @@ from circlecal.rotations import rotation_vector
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.scenes import calibration_views, exact_edge_points
 from circlecal.targets import load_target, target_from_dict
+from helpers import GRID, TRUE, exact_views
 
-GRID = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
-                                  "layout": "symmetric"}})
-TRUE = CameraModel(1280, 960, 1200, 1195, 640.5, 480.5, 0,
-                   np.array([-0.25, 0.1, 0.001, -0.0005]), "brown5")
-
-
-def _views(camera, n=8, seed=0, noise=0.0, target=GRID, tilt=(15, 45)):
-    """Views with exact (analytic) edge points: no rendering, known truth."""
-    rng = np.random.default_rng(seed)
-    poses = calibration_views(target, camera, n, (400, 700), tilt, rng)
-    views = []
-    for k, (R, t) in enumerate(poses):
-        edges = exact_edge_points(target, camera, R, t, noise_px=noise, rng=rng)
-        views.append(CalibrationView(f"v{k}", list(target.ids), target.points3d, edges,
-                                     [np.ones(len(e)) for e in edges],
-                                     [fit_ellipse_direct(e) for e in edges]))
-    return views, poses
+_views = exact_views
 
 
 def _homography(K, R, t):
@@ -73,6 +58,7 @@ def test_zhang_closed_forms_are_exact_on_exact_homographies():
                                 K[1, 2], square=True)
 
 
+@pytest.mark.slow
 def test_bundle_adjustment_converges_from_a_perturbed_start():
     rng = np.random.default_rng(2)
     poses = calibration_views(GRID, TRUE, 8, (400, 700), (15, 45), rng)
@@ -88,6 +74,7 @@ def test_bundle_adjustment_converges_from_a_perturbed_start():
     assert np.nanmax(model_difference(TRUE, res.camera)) < 1e-5
 
 
+@pytest.mark.slow
 def test_fixed_and_tied_parameters_are_respected():
     views, _ = _views(TRUE, n=6)
     cal = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3", "p1"),
@@ -98,7 +85,8 @@ def test_fixed_and_tied_parameters_are_respected():
     assert set(cal.std) >= {"fx", "fy", "cx", "cy", "k1", "k2", "p2"}
 
 
-def test_bias_free_calibration_recovers_the_truth_and_conic_centres_do_not():
+@pytest.mark.slow
+def test_bias_free_calibration_recovers_the_truth_and_conic_centers_do_not():
     views, poses = _views(TRUE, n=10)
     exact = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",)))
     conic = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",),
@@ -113,6 +101,7 @@ def test_bias_free_calibration_recovers_the_truth_and_conic_centres_do_not():
         assert np.linalg.norm(tv - t) < 0.05
 
 
+@pytest.mark.slow
 def test_standard_deviations_match_the_spread_of_noisy_calibrations():
     # the same poses with 12 noise draws: reported sigma vs the observed scatter of fx
     _, poses = _views(TRUE, n=8, seed=3)
@@ -167,6 +156,7 @@ def test_underdetermined_problems_fail_clearly():
         calibrate(flat, 1280, 960, CalibrationOptions(model="pinhole"))
 
 
+@pytest.mark.slow
 def test_global_search_reaches_the_same_calibration():
     views, _ = _views(TRUE, n=4)
     opt = dict(model="brown5", fix=("k3",))
@@ -176,6 +166,7 @@ def test_global_search_reaches_the_same_calibration():
     assert np.nanmax(model_difference(closed.camera, glob.camera)) < 1e-4
 
 
+@pytest.mark.slow
 def test_projection_uncertainty_and_holdout():
     views, _ = _views(TRUE, n=8, noise=0.05)
     opt = CalibrationOptions(model="brown5", fix=("k3",))
@@ -184,9 +175,9 @@ def test_projection_uncertainty_and_holdout():
     unc = projection_uncertainty(cal, px)
     assert np.all(np.isfinite(unc)) and np.all(unc > 0)
     assert unc[1] > unc[0]  # the corner is extrapolated, the centre is not
-    names, diff = holdout(views, 1280, 960, 2, opt, cal)
-    assert len(names) == 2
-    assert 0 < np.nanmax(diff) < 0.5
+    held = holdout(views, 1280, 960, 2, opt, cal)
+    assert len(held.left_out) == 2
+    assert 0 < held.rms_px <= held.max_px < 0.5
 
 
 def test_exports_read_back():
@@ -225,6 +216,7 @@ def rendered_set(tmp_path_factory):
     return d, cam, str(spec), paths
 
 
+@pytest.mark.slow
 def test_cli_calibrate_on_rendered_images(rendered_set, capsys):
     d, cam, spec, paths = rendered_set
     out = d / "cam.json"
@@ -244,6 +236,7 @@ def test_cli_calibrate_on_rendered_images(rendered_set, capsys):
     assert np.allclose(fs.getNode("camera_matrix").mat(), got.K)
 
 
+@pytest.mark.slow
 def test_cli_calibrate_jobs_give_the_same_camera_file(rendered_set, tmp_path, capsys):
     """Detection in 2 worker processes or in this one: the same CAMERA.json, byte for byte
     but for the time it took; and no progress bar when stderr is no terminal."""
@@ -263,6 +256,7 @@ def test_cli_calibrate_jobs_give_the_same_camera_file(rendered_set, tmp_path, ca
     assert "--jobs" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     _, _, spec, paths = rendered_set
     small = tmp_path / "small.png"
@@ -288,14 +282,13 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     assert "skipped" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_boofcv_real_photos_match_the_reference(shared_data):
     """The 9 real photos of BoofCV's asymmetric grid: fx within 1% of BoofCV's 702.3 px."""
-    from circlecal.detect.pipeline import detect_target
+    from circlecal.detection.pipeline import detect_target
     from circlecal.io import read_image
 
     folder = shared_data / "boofcv-circle-asym"
-    if not folder.is_dir():
-        pytest.skip("boofcv-circle-asym is not in ../shared/data")
     target = target_from_dict({"grid": {"rows": 5, "cols": 4, "spacing": 30, "radius": 10,
                                         "layout": "asymmetric"}})
     views = []

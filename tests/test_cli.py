@@ -67,6 +67,7 @@ def _assert_error(r, fragment):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_bad_inputs_give_one_line_and_write_nothing(scene_files):
     d = scene_files
     cam, pose = d / "camera.json", d / "pose.json"
@@ -122,9 +123,9 @@ def test_help_describes_commands():
     assert "POSE.json" in r.stdout and "TRUTH.json" in r.stdout
 
 
-def test_demo_reproduces_the_published_centres(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+@pytest.mark.slow
+def test_demo_reproduces_the_published_centers(demo_run):
+    tmp_path, out = demo_run
     truth = json.loads((tmp_path / "cumcm2008_truth.json").read_text())
     pub = published_tangent_px()
     for c in truth["circles"]:
@@ -135,8 +136,13 @@ def test_demo_reproduces_the_published_centres(tmp_path, capsys):
     assert "bias" in out and out.count("(") >= 15
     img = cv2.imread(str(tmp_path / "cumcm2008_render.png"), cv2.IMREAD_GRAYSCALE)
     assert img.shape == (768, 1024)
+    # task 2 on the problem's own image (shipped): every method beside the published values,
+    # and computed sentences comparing them
+    assert "the problem's own image" in out and "forum tangent" in out
+    assert out.count("agrees with") + out.count("differs from") == 3
 
 
+@pytest.mark.slow
 def test_demo_task4_recovers_the_true_rig():
     from circlecal.demo import origin_scene, task4_rig
     from circlecal.rotations import rotation_angle_deg
@@ -146,3 +152,20 @@ def test_demo_task4_recovers_the_true_rig():
         assert rotation_angle_deg(R @ t4.R_true.T) < 0.01
         assert np.linalg.norm(T - t4.T_true) < 0.05
     assert np.abs(t4.points - t4.points_true).max() < 0.05
+
+
+def test_the_cli_is_parsing_and_printing_only():
+    """cli.py imports no numerical library and no function of it exceeds 40 lines."""
+    import ast
+
+    import circlecal.cli as cli
+
+    tree = ast.parse(open(cli.__file__).read())
+    imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+                for a in n.names}
+    imported |= {(n.module or "").split(".")[0] for n in ast.walk(tree)
+                 if isinstance(n, ast.ImportFrom) and n.level == 0}
+    assert not imported & {"numpy", "scipy", "cv2"}
+    long = [(n.name, n.end_lineno - n.lineno + 1) for n in ast.walk(tree)
+            if isinstance(n, ast.FunctionDef) and n.end_lineno - n.lineno + 1 > 40]
+    assert long == []

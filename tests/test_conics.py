@@ -44,21 +44,21 @@ def test_non_ellipses_are_refused():
         cn.conic_to_ellipse(imaginary)
 
 
-def test_pole_of_vanishing_line_is_the_centre_image():
+def test_pole_of_vanishing_line_is_the_center_image():
     """The exactness the product rests on: c' = C'^-1 l_inf equals H c to 1e-9 px."""
     rng = np.random.default_rng(7)
-    worst_pole, worst_ellipse_centre = 0.0, 0.0
+    worst_pole, worst_ellipse_center = 0.0, 0.0
     for _ in range(200):
         H = _random_homography(rng)
-        centre = rng.uniform(-60, 60, 2)
-        C = cn.transform_conic(cn.circle_conic(centre, rng.uniform(3, 20)), H)
-        truth = cn.dehomogenize(H @ np.append(centre, 1.0))
+        center = rng.uniform(-60, 60, 2)
+        C = cn.transform_conic(cn.circle_conic(center, rng.uniform(3, 20)), H)
+        truth = cn.dehomogenize(H @ np.append(center, 1.0))
         got = cn.center_from_vanishing_line(C, cn.vanishing_line(H))
         worst_pole = max(worst_pole, np.abs(got - truth).max())
-        worst_ellipse_centre = max(worst_ellipse_centre,
+        worst_ellipse_center = max(worst_ellipse_center,
                                    np.abs(cn.conic_center(C) - truth).max())
     assert worst_pole < 1e-9
-    assert worst_ellipse_centre > 0.05  # the conic's own centre is biased
+    assert worst_ellipse_center > 0.05  # the conic's own centre is biased
 
 
 def test_transform_conic_maps_points():

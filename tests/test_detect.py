@@ -11,8 +11,8 @@ from circlecal.centers import METHODS, estimate_centers
 from circlecal.cli import main
 from circlecal.cumcm import cumcm_camera, published_tangent_px
 from circlecal.demo import SEED000_MODEL1_1BASED
-from circlecal.detect import detect_ellipses
-from circlecal.detect.pipeline import detect_target
+from circlecal.detection import detect_ellipses
+from circlecal.detection.pipeline import detect_target
 from circlecal.errors import InputError
 from circlecal.io import read_image
 from circlecal.simulate.poses import look_at_pose
@@ -32,6 +32,7 @@ def _scene(distance, tilt, roll, blur=0.7, noise=1.0, camera=None, **kw):
 @pytest.mark.parametrize("distance, tilt, roll", [
     (487, 30, 10), (300, 55, 200), (1500, 70, 300), (600, 65, 135), (350, 70, 270),
 ])
+@pytest.mark.slow
 def test_identification_under_rotation_and_tilt(distance, tilt, roll):
     r, truth = _scene(distance, tilt, roll)
     det = detect_target(r.image, CUMCM, "conic-center")
@@ -66,7 +67,7 @@ def test_exact_methods_against_ground_truth_noise_free():
     assert errs["conic-center"] > 1.0  # 300 mm and 55 degrees: the bias is large
 
 
-def test_ellipse_centres_match_the_truth_ellipse():
+def test_ellipse_centers_match_the_truth_ellipse():
     r, _ = _scene(400, 40, 45, blur=1.5, noise=2.0, gradient=(0.5, 0.25), vignetting=0.25)
     found = detect_ellipses(r.image)
     assert len(found) == 5
@@ -76,7 +77,8 @@ def test_ellipse_centres_match_the_truth_ellipse():
         assert np.linalg.norm(e.center - near["ellipse_center_px"]) < 0.03
 
 
-def test_distortion_aware_centres_with_a_known_camera():
+@pytest.mark.slow
+def test_distortion_aware_centers_with_a_known_camera():
     cam = CameraModel(1024, 768, 1577.0, 1577.0, 511.5, 383.5, 0.0,
                       np.array([-0.3, 0.1, 0.0005, -0.0005]))
     r, truth = _scene(450, 40, 30, camera=cam)
@@ -143,6 +145,7 @@ def test_origin_problem_image(shared_data):
             assert np.linalg.norm(c - pub[cid]) < 0.1, (m, cid)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radius_mm, distance", [(60, 235), (3, 600)])
 def test_ellipses_from_6_to_300_px_radius(radius_mm, distance):
     cam = CameraModel(1280, 960, 1200, 1200, 640.5, 480.5)

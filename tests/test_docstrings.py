@@ -4,12 +4,13 @@ import doctest
 
 import pytest
 
-from circlecal import conics, linalg, segments
-from circlecal.detect import edges
-from circlecal.simulate import surroundings
+from circlecal import api, camera, conics, datasets, demo, exports, linalg, segments
+from circlecal.detection import edges
+from circlecal.simulate import studies, surroundings
 
 
-@pytest.mark.parametrize("module", [conics, linalg, segments, edges, surroundings])
+@pytest.mark.parametrize("module", [api, camera, conics, datasets, demo, exports, linalg,
+                                    segments, edges, studies, surroundings])
 def test_docstring_examples(module):
     result = doctest.testmod(module)
     assert result.attempted > 0 and result.failed == 0

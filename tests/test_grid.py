@@ -7,8 +7,8 @@ import pytest
 
 from circlecal.camera import CameraModel
 from circlecal.cli import main
-from circlecal.detect.grid import Lattice, place_lattice, target_lattice
-from circlecal.detect.pipeline import detect_target
+from circlecal.detection.grid import Lattice, place_lattice, target_lattice
+from circlecal.detection.pipeline import detect_target
 from circlecal.errors import InputError
 from circlecal.io import encode_image
 from circlecal.simulate.poses import look_at_pose
@@ -46,6 +46,7 @@ def test_target_lattice_reproduces_the_layout(layout):
         assert np.isclose(np.linalg.norm(v), d)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("layout", list(GRIDS))
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_whole_grid_in_order_under_rotation_and_tilt(layout, seed):
@@ -61,6 +62,7 @@ def test_whole_grid_in_order_under_rotation_and_tilt(layout, seed):
     assert err.max() < 0.05
 
 
+@pytest.mark.slow
 def test_symmetric_grid_turned_by_half_a_turn_is_reported_upright():
     # a full 7x6 grid turned by 180 degrees looks identical: the convention is the upright view
     T = _grid("symmetric")
@@ -73,6 +75,7 @@ def test_symmetric_grid_turned_by_half_a_turn_is_reported_upright():
     assert np.linalg.norm(got[T.ids[0]] - truth[flipped[0]][0]) < 1.0
 
 
+@pytest.mark.slow
 def test_partial_grid_cut_by_the_image_border_is_identified():
     T = _grid("symmetric")
     # look at a point near the grid's right edge: its left column is cut by the image border
@@ -88,6 +91,7 @@ def test_partial_grid_cut_by_the_image_border_is_identified():
     assert max(err) < 0.05
 
 
+@pytest.mark.slow
 def test_partial_grid_hidden_inside_the_image_is_refused_as_ambiguous():
     # only a 3x3 block of a 7x6 grid is printed in view; where it sits on the grid is unknown
     T = _grid("symmetric")
@@ -114,6 +118,7 @@ def test_place_lattice_refuses_a_grid_that_does_not_fit():
     assert isinstance(lat, Lattice)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("layout", ["symmetric", "hexagonal"])
 def test_light_on_dark_grid(layout):
     T = target_from_dict({"grid": GRIDS[layout], "dark_on_light": False})
@@ -134,6 +139,7 @@ def test_light_on_dark_grid(layout):
     assert len(found) < len(T) // 2
 
 
+@pytest.mark.slow
 def test_cli_lists_found_and_missing_circles_of_a_partial_grid(tmp_path, capsys):
     T = _grid("symmetric")
     R, t = look_at_pose(250, 0, 90, 0, look_at=(135, 62))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from circlecal.calibrate.pose import solve_pose
+from circlecal.calibration.pose import solve_pose
 from circlecal.camera import project
 from circlecal.errors import InputError
 from circlecal.homography import apply_homography, fit_homography, pose_from_homography

@@ -10,9 +10,9 @@ import pytest
 
 from circlecal.camera import CameraModel
 from circlecal.cumcm import cumcm_camera
-from circlecal.detect.batch import detect_images
-from circlecal.detect.blobs import find_blobs
-from circlecal.detect.pipeline import detect_target
+from circlecal.detection.batch import detect_images
+from circlecal.detection.blobs import find_blobs
+from circlecal.detection.pipeline import detect_target
 from circlecal.errors import InputError
 from circlecal.progress import Progress
 from circlecal.simulate.poses import look_at_pose
@@ -58,6 +58,7 @@ def _outer(target, ids):
     ("printed frame 1.5 mm from the circles", framed_board(GRID, 6.5, frame_mm=5)),
     ("frame and rim", framed_board(GRID, 6, frame_mm=3, rim_mm=3)),
 ])
+@pytest.mark.slow
 def test_borders_beside_the_circles_do_not_shift_them(name, surroundings):
     """Every circle is found inside a dark ring, and the circles next to the border are as
     accurate as the inner ones: no systematic shift towards or away from it."""
@@ -72,6 +73,7 @@ def test_borders_beside_the_circles_do_not_shift_them(name, surroundings):
     assert np.linalg.norm(e, axis=1).max() < 0.03, name
 
 
+@pytest.mark.slow
 def test_the_old_detector_lost_a_board_in_a_dark_ring():
     """The ring of dark surround holds every circle in its hole: only the contour hierarchy
     keeps them (external contours alone found one blob, the ring)."""
@@ -79,6 +81,7 @@ def test_the_old_detector_lost_a_board_in_a_dark_ring():
     assert len(find_blobs(r.image)) >= len(GRID)
 
 
+@pytest.mark.slow
 def test_clutter_and_a_second_target_do_not_break_identification():
     rng = np.random.default_rng(4)
     x0, y0, x1, y1 = target_extent(GRID)
@@ -100,6 +103,7 @@ def test_clutter_and_a_second_target_do_not_break_identification():
     ({"read_noise": 5.0}, 0.05),
     ({"gradient": (0.4, -0.3), "vignetting": 0.5}, 0.02),
 ])
+@pytest.mark.slow
 def test_photometric_conditions(kw, tol):
     r = _render(GRID, framed_board(GRID, 10), **kw)
     det = detect_target(r.image, GRID)
@@ -142,6 +146,7 @@ def _explicit(circles, name):
     [(0, 0, 8), (90, 10, 8), (70, 80, 8), (-5, 60, 8)],  # 4 equal circles, no symmetry
     [(0, 0, 12), (80, 0, 8), (80, 80, 8), (0, 80, 8)],  # a square oriented by one radius
 ])
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_explicit_targets_are_identified_by_geometry(circles, seed):
     target = _explicit(circles, "explicit")
@@ -182,6 +187,7 @@ def test_explicit_targets_below_four_circles_are_refused():
 
 
 # ---------------------------------------------------------------------- renderer cases
+@pytest.mark.slow
 def test_surroundings_leave_the_truth_and_the_circles_unchanged():
     plain = _render(GRID)
     framed = _render(GRID, framed_board(GRID, 15, frame_mm=3, rim_mm=2))
@@ -218,6 +224,7 @@ def test_motion_kernel_is_normalised_and_symmetric():
 
 
 # ---------------------------------------------------------------------- jobs and progress
+@pytest.mark.slow
 def test_jobs_give_the_same_detections_as_one_process(tmp_path):
     import cv2
 

@@ -22,6 +22,7 @@ def _small_camera(dist=()):
     (0, ()), (45, ()), (70, (-0.3, 0.08, 0.001, 0.002)), (85, (-0.3, 0.08, 0.001, 0.002)),
     (60, (0.1, -0.02)),
 ])
+@pytest.mark.slow
 def test_adaptive_rendering_is_bit_identical_to_full_supersampling(tilt, dist):
     cam = _small_camera(dist)
     R, t = look_at_pose(300, tilt, 30, 5)
@@ -32,6 +33,7 @@ def test_adaptive_rendering_is_bit_identical_to_full_supersampling(tilt, dist):
     assert len(adaptive.edge_xy) < 0.2 * full.size  # and the adaptive path skipped most pixels
 
 
+@pytest.mark.slow
 def test_grid_rendering_is_bit_identical_too():
     grid = target_from_dict({"grid": {"rows": 3, "cols": 4, "spacing": 12, "radius": 4,
                                       "layout": "asymmetric"}})
@@ -44,7 +46,7 @@ def test_grid_rendering_is_bit_identical_too():
 @pytest.mark.parametrize("radius_mm, look_at, blur", [
     (10.0, (1.234, -0.567), 0.0), (6.0, (-2.2, 1.9), 0.8), (3.0, (0.31, 0.77), 0.5),
 ])
-def test_fronto_parallel_disk_centroid_is_the_projected_centre(radius_mm, look_at, blur):
+def test_fronto_parallel_disk_centroid_is_the_projected_center(radius_mm, look_at, blur):
     cam = CameraModel(256, 256, 1000.0, 1000.0, 127.5, 127.5, model="pinhole")
     disk = target_from_dict({"circles": [{"id": "a", "x": 0, "y": 0, "r": radius_mm}]})
     R, t = look_at_pose(500, 0, 0, 0, look_at=look_at)
@@ -98,7 +100,7 @@ def test_truth_ellipse_is_the_image_of_the_circle():
         assert rec["visibility"] == "full"
 
 
-def test_fronto_parallel_centred_circle_has_no_bias():
+def test_fronto_parallel_centered_circle_has_no_bias():
     cam = CameraModel(400, 400, 800.0, 800.0, 199.5, 199.5, model="pinhole")
     disk = target_from_dict({"circles": [{"id": "a", "x": 0, "y": 0, "r": 10}]})
     R, t = look_at_pose(400, 0, 0, 0)

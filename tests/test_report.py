@@ -14,6 +14,7 @@ from circlecal.simulate import studies as S
 from circlecal.simulate.studies import conic_center_bias, run_studies
 
 
+@pytest.mark.slow
 def test_distance_study_bias_falls_and_exact_stays_at_the_noise_floor():
     st = S.distance_sweep(distances=[150.0, 400.0, 700.0, 1200.0])
     d = st.column("distance [mm]")
@@ -29,6 +30,7 @@ def test_distance_study_bias_falls_and_exact_stays_at_the_noise_floor():
     assert "exact centres" in " ".join(st.notes)
 
 
+@pytest.mark.slow
 def test_tilt_study_and_the_fronto_parallel_case():
     st = S.tilt_sweep(angles=[-60.0, 0.0, 40.0], axis="y")
     b = st.column("conic bias, on axis [px]")
@@ -40,7 +42,14 @@ def test_conjecture_is_tested_and_refuted_off_axis():
     st = S.normal_axis_conjecture(offsets=np.array([0.0, 100.0]))
     bias = st.column("bias of a circle at the target centre [px]")
     assert bias[0] < 1e-9 and bias[1] > 0.05
-    assert "refuted" in st.notes[0]
+    assert st.notes[0] == S.conjecture_note(st.column("offset [mm]"), bias,
+                                            st.column("max bias of the 5 circles [px]"))
+    assert st.notes[0].startswith("refuted")
+    # the verdict follows the numbers: biases below the threshold make it hold
+    tiny = S.conjecture_note(np.array([0.0, 100.0]), np.array([0.0, 1e-5]),
+                             np.array([0.0, 2e-5]))
+    assert tiny.startswith("holds")
+    assert "no such minimum" in S.minimum_note(0.2) and "real" in S.minimum_note(1e-4)
 
 
 def test_conic_bias_vanishes_for_a_plane_parallel_to_the_image():
@@ -53,6 +62,7 @@ def test_conic_bias_vanishes_for_a_plane_parallel_to_the_image():
     assert np.nanmax(b) < 1e-9
 
 
+@pytest.mark.slow
 def test_noise_and_feature_studies_are_reproducible_and_sensible():
     a = S.noise_monte_carlo(levels=[0.0, 1.0], trials=20, seed=3)
     b = S.noise_monte_carlo(levels=[0.0, 1.0], trials=20, seed=3)
@@ -65,6 +75,7 @@ def test_noise_and_feature_studies_are_reproducible_and_sensible():
     assert rot[1] < rot[0]  # more points, smaller error
 
 
+@pytest.mark.slow
 def test_lens_and_blur_studies():
     st = S.lens_sweep(k1s=np.array([-0.25]))
     assert st.column("exact RMS [px]")[0] < 0.01
@@ -83,21 +94,20 @@ def test_study_cli_writes_plot_and_csv(tmp_path, capsys):
         run_studies(["nonsense"])
 
 
+@pytest.mark.slow
 def test_camera_report_contents(tmp_path):
-    from circlecal.calibrate.mono import CalibrationOptions, calibrate
-    from circlecal.exports import calibration_document
-    from circlecal.io import json_dumps
-    from test_calibrate import TRUE, _views
+    from circlecal.calibration.mono import CalibrationOptions, calibrate
+    from helpers import TRUE, exact_views
 
-    views, _ = _views(TRUE, n=4)
+    views, _ = exact_views(TRUE, n=4)
     opt = CalibrationOptions(model="brown5", fix=("k3",))
     cal = calibrate(views, 1280, 960, opt)
-    doc = calibration_document(cal, [v.name for v in views], "grid", opt)
     path = tmp_path / "cam.json"
-    path.write_text(json_dumps(doc))
+    cal.save(path)
     assert main(["report", str(path), "-o", str(tmp_path / "r.html")]) == 0
     html = (tmp_path / "r.html").read_text()
-    assert html.count("data:image/png;base64,") == 4  # vectors, heat map, coverage, distortion
+    # vectors, heat map, coverage, distortion, projection uncertainty
+    assert html.count("data:image/png;base64,") == 5
     for word in ("fx", "k1", "standard deviation", "residual", "distortion"):
         assert word in html
     bad = tmp_path / "bad.json"
@@ -105,13 +115,12 @@ def test_camera_report_contents(tmp_path):
     assert main(["report", str(bad)]) == 1
 
 
-@pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    assert main(["demo", "--out", str(out), "--quiet"]) == 0
-    return out
+@pytest.fixture
+def demo_dir(demo_run):
+    return demo_run[0]
 
 
+@pytest.mark.slow
 def test_demo_report_has_all_four_tasks(demo_dir):
     html = (demo_dir / "index.html").read_text()
     for part in ("Tasks 1 and 2", "Task 3", "Task 4", "problem frame", "conjecture"):
@@ -122,6 +131,7 @@ def test_demo_report_has_all_four_tasks(demo_dir):
         assert (demo_dir / "studies" / f"{name}.csv").is_file()
 
 
+@pytest.mark.slow
 def test_demo_report_in_a_real_browser(demo_dir):
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from circlecal.calibrate.mono import CalibrationView
-from circlecal.calibrate.stereo import average_rotations, calibrate_rig
+from circlecal.calibration.mono import CalibrationView
+from circlecal.calibration.stereo import average_rotations, calibrate_rig
 from circlecal.camera import CameraModel, project, undistort_pixels
 from circlecal.cli import main
 from circlecal.conics import fit_ellipse_direct
@@ -67,6 +67,7 @@ def test_three_relative_pose_methods_against_the_truth(pairs, method, rot_tol, t
     assert res.rms_px < 0.05
 
 
+@pytest.mark.slow
 def test_joint_standard_deviations_are_consistent_with_errors():
     z = []
     for seed in range(6):
@@ -81,10 +82,10 @@ def test_essential_matrix_refuses_a_single_plane(pairs):
         calibrate_rig(LEFT, RIGHT, pairs[0][:1], method="essential")
     # the default still works from one view pair and says why E was not used
     res = calibrate_rig(LEFT, RIGHT, pairs[0][:1], method="composition")
-    assert "essential_error" in res.compared
+    assert "one plane" in res.failed["essential"] and "essential" not in res.compared
 
 
-def test_essential_and_fundamental_matrices_hold_the_centres(pairs):
+def test_essential_and_fundamental_matrices_hold_the_centers(pairs):
     res = calibrate_rig(LEFT, RIGHT, pairs[0][0:4])
     rig = res.rig
     _, poses = pairs
@@ -188,6 +189,7 @@ def rendered_rig(tmp_path_factory):
     return d, str(spec), lp, rp, left, right, R, T
 
 
+@pytest.mark.slow
 def test_cli_stereo_locate_rectify(rendered_rig, capsys):
     d, spec, lp, rp, left, right, R, T = rendered_rig
     out = d / "rig.json"
@@ -224,6 +226,7 @@ def test_cli_stereo_locate_rectify(rendered_rig, capsys):
     assert html.count("data:image/png;base64,") == 6  # 2 distortion, 2 residual, epipolar, pair
 
 
+@pytest.mark.slow
 def test_cli_stereo_errors(rendered_rig, tmp_path, capsys):
     d, spec, lp, rp, *_ = rendered_rig
     out = tmp_path / "rig.json"

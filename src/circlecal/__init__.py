@@ -1,14 +1,55 @@
 """circlecal: bias-free camera calibration and binocular positioning from circle targets.
 
-Stages, each callable on its own (data flows one way):
-:mod:`circlecal.camera` (lens models), :mod:`circlecal.conics` (conic algebra),
-:mod:`circlecal.targets` (target geometry), :mod:`circlecal.simulate` (ground-truth renderer).
+The public API is flat: ``import circlecal`` and call, for example,
+``circlecal.calibrate(images, "cumcm2008")``. Names are loaded on first use, so importing the
+package stays cheap. The subpackages hold the stages (:mod:`circlecal.detection`,
+:mod:`circlecal.calibration`, :mod:`circlecal.simulate`, ...) for those who need them.
 """
 
-import os as _os
+from __future__ import annotations
 
-# OpenCV logs decoder warnings to stderr ("PNG input buffer is incomplete"); circlecal reports
-# every failure itself as one line, so OpenCV's own log is switched off.
-_os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+import importlib
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+
+#: public name -> (module, attribute), with one line of purpose each
+_EXPORTS = {
+    # targets
+    "Target": ("targets", "Target"),  # a planar circle target (ids, centres, radii, mm)
+    "load_target": ("targets", "load_target"),  # a built-in name or a YAML/JSON target file
+    # cameras
+    "Camera": ("camera", "CameraModel"),  # a lens model: project, undistort, K, dist
+    "load_camera": ("api", "load_camera"),  # the Camera of a CAMERA.json
+    # the tasks
+    "detect": ("api", "detect"),  # one image -> identified circles and their centre images
+    "detect_views": ("api", "detect_views"),  # many images of many cameras, in worker processes
+    "calibrate": ("api", "calibrate"),  # images of one camera -> Calibration
+    "calibrate_rig": ("api", "calibrate_rig"),  # image pairs of two cameras -> RigCalibration
+    "render": ("api", "render"),  # a target seen by a camera, with exact ground truth
+    # results and models
+    "Detection": ("detection.pipeline", "Detection"),  # ids, ellipses, centres of one image
+    "Calibration": ("calibration.mono", "Calibration"),  # camera + covariance; save, load
+    "CalibrationOptions": ("calibration.mono", "CalibrationOptions"),  # model, fix, ...
+    "RigCalibration": ("calibration.stereo", "StereoResult"),  # rig + diagnostics; save
+    "Rig": ("triangulate", "Rig"),  # two cameras and X_right = R X_left + T; triangulate, load
+    "load_rig": ("api", "load_rig"),  # the Rig of a RIG.json
+    "Rendering": ("simulate.render", "Rendering"),  # a rendered image and its truth
+    # errors
+    "InputError": ("errors", "InputError"),  # bad input: a file, a parameter, a scene
+    "TargetNotFound": ("errors", "TargetNotFound"),  # the image does not show the target
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        module, attr = _EXPORTS[name]
+        value = getattr(importlib.import_module(f".{module}", __name__), attr)
+        globals()[name] = value  # later lookups skip this function
+        return value
+    raise AttributeError(f"module 'circlecal' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

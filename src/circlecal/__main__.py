@@ -1,5 +1,8 @@
+"""``python -m circlecal``: the command line."""
+
 import sys
 
 from .cli import main
 
-sys.exit(main())
+if __name__ == "__main__":
+    sys.exit(main())

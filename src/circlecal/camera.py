@@ -104,9 +104,10 @@ class CameraModel:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_K(cls, K: np.ndarray, dist=(), width: int = 0, height: int = 0,
+    def from_K(cls, K: np.ndarray, dist, width: int, height: int,
                model: str | None = None) -> CameraModel:
-        """Build from a 3x3 camera matrix and OpenCV distortion coefficients."""
+        """Build from a 3x3 camera matrix, OpenCV distortion coefficients and the image size
+        (px); the model is the smallest that holds the coefficients unless given."""
         K = np.asarray(K, dtype=float)
         if K.shape != (3, 3):
             raise InputError("K must be a 3x3 matrix")
@@ -172,6 +173,23 @@ class CameraModel:
         return {"schema": "circlecal.camera/1", "width": int(self.width),
                 "height": int(self.height), "model": self.model,
                 "K": self.K.tolist(), "dist": self.dist_opencv().tolist()}
+
+    def project(self, points: np.ndarray, rvec=None, tvec=None) -> np.ndarray:
+        """(N, 2) pixels of (N, 3) points, mm: in the camera frame, or in a frame posed by
+        ``X_cam = R(rvec) X + tvec`` (see :func:`project`)."""
+        return project(self, points, rvec, tvec)
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """(N, 2) ideal pinhole pixels (no distortion, same K) of raw pixels; NaN where a
+        pixel lies outside the lens model's domain (see :func:`undistort_pixels`).
+
+        >>> cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5, dist=[-0.2])
+        >>> raw = cam.project(np.array([[0.1, -0.05, 1.0]]))
+        >>> cam.undistort(raw).round(9).tolist()
+        [[369.5, 214.5]]
+        """
+        uv, ok = undistort_pixels(self, pixels)
+        return np.where(ok[:, None], uv, np.nan)
 
     def without_distortion(self) -> CameraModel:
         """The same camera with all distortion coefficients zero (an ideal pinhole)."""
@@ -460,7 +478,40 @@ def undistort_pixels(camera: CameraModel, uv: np.ndarray) -> tuple[np.ndarray, n
     return _to_pixels(camera, xy), valid
 
 
+def undistort_point_sets(camera: CameraModel | None, point_sets: list[np.ndarray],
+                         weights: list[np.ndarray] | None = None, min_points: int = 6
+                         ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Many point sets (e.g. each circle's edge points) in ideal pixels, undistorted in one
+    call (the cost is per call, not per point), with their weights; points outside the lens
+    model's domain are dropped. Without a camera or distortion the sets are returned as they
+    are.
+
+    Raises
+    ------
+    InputError when a set keeps fewer than ``min_points`` points (an ellipse needs 5; one
+    more leaves a residual to judge the fit by).
+    """
+    sets = [np.asarray(e, float).reshape(-1, 2) for e in point_sets]
+    wts = [np.ones(len(e)) if weights is None or weights[k] is None else
+           np.asarray(weights[k], float).reshape(-1) for k, e in enumerate(sets)]
+    if camera is None or not camera.has_distortion or not sets:
+        return sets, wts
+    p, ok = undistort_pixels(camera, np.vstack(sets))
+    split = np.cumsum([len(e) for e in sets])[:-1]
+    out, wout = [], []
+    for pk, gk, wk in zip(np.split(p, split), np.split(ok, split), wts):
+        if gk.sum() < min_points:
+            raise InputError("a circle's edge points lie outside the lens model's valid domain")
+        out.append(pk[gk])
+        wout.append(wk[gk])
+    return out, wout
+
+
 def distort_pixels(camera: CameraModel, uv_ideal: np.ndarray) -> np.ndarray:
     """Ideal pinhole pixels to the distorted pixels of this camera."""
     xy = pixels_to_distorted(camera, uv_ideal)  # with no distortion, K^-1 is the whole inverse
     return _to_pixels(camera, distort(xy, camera.dist))
+
+
+#: The public name of :class:`CameraModel`.
+Camera = CameraModel

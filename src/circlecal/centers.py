@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import CameraModel, distort_pixels, undistort_pixels
+from .camera import CameraModel, distort_pixels, undistort_point_sets
 from .conics import (
     center_from_vanishing_line,
     circle_conic,
@@ -71,24 +71,6 @@ class CenterEstimate:
     method: str
     homography: np.ndarray | None
     detail: str
-
-
-def _ideal_edges(edge_sets, camera: CameraModel | None, weights=None):
-    """Edge points (and their weights) in ideal pixels; points outside the lens model's
-    valid domain are dropped."""
-    weights = weights or [np.ones(len(e)) for e in edge_sets]
-    if camera is None or not camera.has_distortion:
-        return [np.asarray(e, float) for e in edge_sets], [np.asarray(w) for w in weights]
-    sets = [np.asarray(e, float).reshape(-1, 2) for e in edge_sets]
-    p, ok = undistort_pixels(camera, np.vstack(sets))  # one call: the overhead is per call
-    out, wout = [], []
-    for rows, w in zip(np.split(np.arange(len(p)), np.cumsum([len(e) for e in sets])[:-1]),
-                       weights):
-        if ok[rows].sum() < 5:
-            raise InputError("edge points lie outside the lens model's valid domain")
-        out.append(p[rows][ok[rows]])
-        wout.append(np.asarray(w)[ok[rows]])
-    return out, wout
 
 
 def _to_image(points_ideal: np.ndarray, camera: CameraModel | None) -> np.ndarray:
@@ -132,9 +114,9 @@ def fit_plane_homography(edges: list[np.ndarray], centers_mm: np.ndarray, radii_
     s = 1.0 / np.sqrt(np.mean(np.sum((allpts - c0) ** 2, axis=1)))
     T = np.array([[s, 0, -s * c0[0]], [0, s, -s * c0[1]], [0, 0, 1.0]])
     if H0 is None:
-        conic_centres = np.array([conic_center(C) for C in _fit_conics(edges, weights)])
+        conic_centers = np.array([conic_center(C) for C in _fit_conics(edges, weights)])
         if len(edges) >= 4:
-            H0 = fit_homography(centers_mm, conic_centres)
+            H0 = fit_homography(centers_mm, conic_centers)
         else:
             raise InputError("the homography method needs a starting homography for fewer "
                              "than 4 circles")
@@ -264,7 +246,7 @@ def estimate_centers(ids: list[str], edge_sets: list[np.ndarray], target: Target
         raise InputError(f"unknown method {method!r}; expected one of " + ", ".join(METHODS))
     idx = [target.index_of(i) for i in ids]
     centers_mm, radii_mm = target.centers[idx], target.radii[idx]
-    edges, weights = _ideal_edges(edge_sets, camera, weights)
+    edges, weights = undistort_point_sets(camera, edge_sets, weights)
     ideal = camera is not None and camera.has_distortion
     if conics is None or ideal:
         conics = _fit_conics(edges, weights)

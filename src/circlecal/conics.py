@@ -199,16 +199,6 @@ def vanishing_line(H: np.ndarray) -> np.ndarray:
     return transform_line(np.array([0.0, 0.0, 1.0]), H)
 
 
-def line_through(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Homogeneous line through two Euclidean points."""
-    return np.cross(np.append(p, 1.0), np.append(q, 1.0))
-
-
-def intersect_lines(l1: np.ndarray, l2: np.ndarray) -> np.ndarray:
-    """Euclidean intersection of two homogeneous lines."""
-    return dehomogenize(np.cross(l1, l2))
-
-
 def intersect_line_conic(C: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Real intersection points of a line and a conic.
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibrate.pose import PoseEstimate, solve_pose
+from .calibration.pose import PoseEstimate, solve_pose
 from .camera import CameraModel
 from .cumcm import cumcm_camera, published_tangent_px
 from .simulate.render import Rendering, RenderSettings, render
@@ -28,6 +28,11 @@ class DemoScene:
     pose: PoseEstimate
     settings: RenderSettings
     rendering: Rendering
+
+    @property
+    def distance_mm(self) -> float:
+        """Distance from the camera to the target's origin (circle A), mm."""
+        return float(np.linalg.norm(self.pose.t))
 
 
 def origin_scene(settings: RenderSettings | None = None) -> DemoScene:
@@ -81,9 +86,6 @@ def write_scene(scene: DemoScene, out_dir: Path) -> dict[Path, bytes | str]:
     }
 
 
-#: The origin problem's image, when ../shared/data is beside the checkout.
-PROBLEM_IMAGE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "cumcm2008a" \
-    / "cumcm2008a.jpg"
 #: Seed 000's published centres (MATLAB 1-based): model 1 (conic centres) and model 2
 #: (common tangents).
 SEED000_MODEL1_1BASED = {"A": (322.89682, 189.61023), "B": (423.00273, 197.06280),
@@ -101,7 +103,7 @@ SEED000_MODEL2_1BASED = {"A": (323.30371, 189.87734), "B": (423.29359, 197.51240
 def detection_table(scene: DemoScene) -> str:
     """Every centre method on the rendered scene, against the renderer's truth."""
     from .centers import METHODS
-    from .detect.pipeline import detect_target, reestimate
+    from .detection.pipeline import detect_target, reestimate
 
     truth = {c["id"]: np.array(c["center_px"]) for c in scene.rendering.truth}
     lines = ["method         RMS error px   max error px   (rendered scene, vs truth)"]
@@ -113,18 +115,57 @@ def detection_table(scene: DemoScene) -> str:
     return "\n".join(lines)
 
 
-def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
-    """Every centre method on the problem's own image beside the published values, 0-based."""
+#: Two centre sets "agree" when their RMS difference is below this (px); the published values
+#: are given to 0.01 px and the problem image is a JPEG, so closer agreement is not expected.
+AGREE_PX = 0.2
+
+
+def agreement_note(ours: str, theirs: str, difference_px: np.ndarray,
+                   threshold_px: float = AGREE_PX) -> str:
+    """One sentence comparing two centre sets from their per-circle differences (px): whether
+    they agree within ``threshold_px`` (RMS), with the numbers.
+
+    >>> agreement_note("exact", "the forum", np.array([0.02, 0.04]))
+    'exact agrees with the forum within 0.2 px: RMS 0.032 px, max 0.040 px'
+    >>> agreement_note("exact", "the forum", np.array([0.5, 0.1]))
+    'exact differs from the forum by more than 0.2 px: RMS 0.361 px, max 0.500 px'
+    """
+    d = np.asarray(difference_px, float)
+    rms, worst = float(np.sqrt(np.mean(d**2))), float(np.max(d))
+    verb = f"agrees with {theirs} within" if rms < threshold_px else \
+        f"differs from {theirs} by more than"
+    return f"{ours} {verb} {threshold_px:g} px: RMS {rms:.3f} px, max {worst:.3f} px"
+
+
+@dataclass(frozen=True)
+class ProblemImage:
+    """Every centre method on the problem's own image beside the published values.
+
+    Attributes
+    ----------
+    table : text table, 0-based pixels
+    notes : sentences comparing our methods with the published ones, computed
+    centers : method -> {id: (x, y)} (ours, 0-based px)
+    """
+
+    table: str
+    notes: list[str]
+    centers: dict
+
+
+def problem_image(path: Path | None = None) -> ProblemImage:
+    """Every centre method on the problem's own image (shipped with circlecal) beside the
+    published values, 0-based pixels."""
     from .centers import METHODS
-    from .detect.pipeline import detect_target, reestimate
+    from .datasets import problem_image as shipped
+    from .detection.pipeline import detect_target, reestimate
     from .io import read_image
 
-    if not Path(path).is_file():
-        return None
-    img = read_image(path)
+    img = read_image(path or shipped())
     target = load_target("cumcm2008")
     det = detect_target(img, target)
     cols = {m: reestimate(det, target, m) for m in METHODS}
+    ours = {m: {i: c for i, c in zip(e.ids, e.centers)} for m, e in cols.items()}
     pub = published_tangent_px()
     s1 = {k: np.array(v) - 1 for k, v in SEED000_MODEL1_1BASED.items()}
     s2 = {k: np.array(v) - 1 for k, v in SEED000_MODEL2_1BASED.items()}
@@ -134,12 +175,20 @@ def problem_image_table(path: Path = PROBLEM_IMAGE) -> str | None:
     for cid in target.ids:
         row = f"{cid:<4}"
         for m in METHODS:
-            c = cols[m].centers[cols[m].ids.index(cid)]
+            c = ours[m][cid]
             row += f"  ({c[0]:7.2f},{c[1]:7.2f})"
         for ref in (s1, s2, pub, SEED001_PX):
             row += f"  ({ref[cid][0]:7.2f},{ref[cid][1]:7.2f})"
         lines.append(row)
-    return "\n".join(lines)
+
+    def diff(m, ref):
+        return np.array([np.linalg.norm(ours[m][i] - np.asarray(ref[i])) for i in target.ids])
+
+    notes = [agreement_note("conic-center", "seed 000's model 1 (the same method)",
+                            diff("conic-center", s1)),
+             agreement_note("exact", "the forum's tangent solution", diff("exact", pub)),
+             agreement_note("tangent", "the forum's tangent solution", diff("tangent", pub))]
+    return ProblemImage("\n".join(lines), notes, ours)
 
 
 @dataclass(frozen=True)
@@ -161,10 +210,10 @@ def task4_rig(scene: DemoScene, baseline_mm: float = 150.0) -> Task4Result:
 
     The rig convention is ``X_right = R X_left + T``.
     """
-    from .calibrate.mono import CalibrationView
-    from .calibrate.observations import bias_free_centers
-    from .calibrate.stereo import calibrate_rig
-    from .detect.pipeline import detect_target
+    from .calibration.mono import CalibrationView
+    from .calibration.observations import bias_free_centers
+    from .calibration.stereo import calibrate_rig
+    from .detection.pipeline import detect_target
     from .rotations import axis_angle_matrix
     from .triangulate import locate
 
@@ -213,11 +262,11 @@ def task4_table(t4: Task4Result) -> str:
     return "\n".join(lines)
 
 
-def centres_by_method(img: np.ndarray, target: Target, camera: CameraModel) -> dict:
+def centers_by_method(img: np.ndarray, target: Target, camera: CameraModel) -> dict:
     """Every method's centres of one image: method -> {id: (px (2,), problem-frame mm (3,))}."""
     from .centers import METHODS
     from .cumcm import problem_frame_mm
-    from .detect.pipeline import detect_target, reestimate
+    from .detection.pipeline import detect_target, reestimate
 
     det = detect_target(img, target)
     out = {}
@@ -228,7 +277,8 @@ def centres_by_method(img: np.ndarray, target: Target, camera: CameraModel) -> d
     return out
 
 
-def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict) -> str:
+def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict,
+                real: ProblemImage) -> str:
     """The origin problem's four tasks as one self-contained HTML page."""
     from .centers import METHODS
     from .cumcm import problem_frame_mm
@@ -252,7 +302,7 @@ def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict)
                "The rendered scene: the pose solved from the published tangent centres, "
                "rendered with blur 0.7 px and noise 1 grey level.")
     truth = {c["id"]: np.array(c["center_px"]) for c in scene.rendering.truth}
-    found = centres_by_method(scene.rendering.image, scene.target, scene.camera)
+    found = centers_by_method(scene.rendering.image, scene.target, scene.camera)
     header = ["circle", "true x [px]", "true y [px]", "exact x", "exact y",
               "conic-center x", "conic-center y", *[f"{m} error [px]" for m in METHODS]]
     rows = []
@@ -272,18 +322,11 @@ def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict)
     page.h3("The same centres in the problem frame (mm)")
     page.table(["circle", "true", "exact", "conic-center"], mm_rows)
     page.h3("The problem's own image")
-    real = problem_image_table()
-    if real:
-        page.p("0-based pixels; the published values of seed 000 and the forum (MATLAB, "
-               "1-based) are shifted by -1; seed 001's integer readings are shown as published "
-               "(its pixel base is not stated; they are off by up to 14 px, its method read the "
-               "feature points by hand). conic-center reproduces seed 000's model 1 to about "
-               "0.1 px (same method); exact and tangent agree with the published tangent "
-               "solution to about 0.03 px.")
-        page.pre(real)
-    else:
-        page.p("../shared/data/cumcm2008a is not beside this checkout: the problem's own image "
-               "was not measured (run circlecal detect IMAGE --target cumcm2008).")
+    page.p("0-based pixels; the published values of seed 000 and the forum (MATLAB, "
+           "1-based) are shifted by -1; seed 001's integer readings are shown as published "
+           "(its pixel base is not stated; its method read the feature points by hand). "
+           + "; ".join(real.notes) + ".")
+    page.pre(real.table)
     page.h2("Task 3: accuracy and stability (validation studies)")
     page.p("Each study is reproducible from its seed; the CSV files are beside this page in "
            "studies/. Rendered errors are RMS over the five circles against the renderer's "
@@ -305,3 +348,63 @@ def demo_report(scene: DemoScene, t4: Task4Result, studies: list, timings: dict)
     page.h2("Timings")
     page.table(["stage", "seconds"], [[k, float(v)] for k, v in timings.items()])
     return page.render()
+
+
+@dataclass(frozen=True)
+class DemoRun:
+    """The origin problem's four tasks, solved (:func:`run_demo`).
+
+    Attributes
+    ----------
+    scene : the rendered scene (tasks 1-2); real : the problem's own image (task 2)
+    truth, detection : text tables of the true centres and of every method's error
+    task4 : the two-camera rig; studies : the validation studies (task 3)
+    files : every file written, in ``out``; timings : seconds per task
+    """
+
+    scene: DemoScene
+    real: ProblemImage
+    truth: str
+    detection: str
+    task4: Task4Result
+    studies: list
+    files: list[Path]
+    timings: dict
+
+
+def run_demo(out: Path, seed: int = 0, full: bool = False, progress=None) -> DemoRun:
+    """Solve the origin problem's four tasks and write the report (``out/index.html``), the
+    rendered images, the truth and the studies' CSV files and plots into ``out``."""
+    import time
+
+    from .io import encode_image, write_files
+    from .report import plots
+    from .simulate.studies import run_studies
+
+    report = progress or (lambda label, fraction: None)
+    out = Path(out)
+    timings = {}
+    t0 = time.perf_counter()
+    report("rendering the scene", 0.0)
+    scene = origin_scene()
+    files = write_scene(scene, out)
+    tables = (truth_table(scene), detection_table(scene))
+    real = problem_image()
+    timings["tasks 1-2: render and detect"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    report("task 4: second camera", 0.1)
+    t4 = task4_rig(scene)
+    timings["task 4: second camera, rig, triangulation"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    studies = run_studies(seed=seed, quick=not full,
+                          progress=lambda label, f: report(label, 0.2 + 0.75 * f))
+    timings["task 3: validation studies"] = time.perf_counter() - t1
+    files[out / "cumcm2008_right.png"] = encode_image(t4.right_image, ".png")
+    for st in studies:
+        files[out / "studies" / f"{st.name}.csv"] = st.csv()
+        files[out / "studies" / f"{st.name}.png"] = plots.study_plot(st)
+    timings["total"] = time.perf_counter() - t0
+    files[out / "index.html"] = demo_report(scene, t4, studies, timings, real)
+    (out / "studies").mkdir(parents=True, exist_ok=True)
+    write_files(files)
+    return DemoRun(scene, real, *tables, t4, studies, list(files), timings)

@@ -8,3 +8,7 @@ class CirclecalError(Exception):
 
 class InputError(CirclecalError, ValueError):
     """Bad input: a malformed file, an impossible parameter, a target not in view."""
+
+
+class TargetNotFound(InputError):
+    """The image does not show the target (no circle could be identified)."""

@@ -15,8 +15,12 @@ FORMATS = ("json", "opencv", "ros")
 
 
 def format_for(path: str, explicit: str | None = None) -> str:
-    """The export format of an output path: ``--format`` if given, else by extension
-    (``.json`` circlecal, ``.yaml``/``.yml``/``.xml`` OpenCV)."""
+    """The export format of an output path: ``explicit`` if given, else by extension
+    (``.json`` circlecal, ``.yaml``/``.yml`` OpenCV's YAML).
+
+    >>> format_for("cam.yml"), format_for("cam.yaml", "ros")
+    ('opencv', 'ros')
+    """
     if explicit:
         if explicit not in FORMATS:
             raise InputError(f"unknown format {explicit!r}; expected one of "
@@ -79,11 +83,29 @@ def ros_camera_info(camera: CameraModel, name: str = "camera") -> str:
     return out
 
 
-def calibration_document(cal, images: list[str], target_name: str, options,
-                         extra: dict | None = None) -> dict:
-    """The ``circlecal.camera/1`` document of a :class:`~circlecal.calibrate.mono.Calibration`:
-    the camera's core keys, then standard deviations, options and per-view poses and
-    residuals."""
+def pose_parameter_names(views: int) -> list[str]:
+    """Names of the pose parameters in a covariance: ``view{k}.r{x,y,z}`` (Rodrigues vector,
+    radians) and ``view{k}.t{x,y,z}`` (mm) per view, in order."""
+    return [f"view{k}.{c}" for k in range(views)
+            for c in ("rx", "ry", "rz", "tx", "ty", "tz")]
+
+
+def _options_document(options) -> dict:
+    return {"model": options.model, "centers": options.centers, "fix": list(options.fix),
+            "free_skew": options.free_skew, "tie_fxfy": options.tie_fxfy,
+            "focal": options.focal,
+            "principal_point": None if options.principal_point is None else
+            list(options.principal_point), "loss": options.loss, "f_scale": options.f_scale,
+            "outlier_sigma": options.outlier_sigma, "tol_px": options.tol_px,
+            "max_rounds": options.max_rounds, "global_search": options.global_search}
+
+
+def calibration_document(cal) -> dict:
+    """The ``circlecal.camera/1`` document of a :class:`~circlecal.calibration.mono.Calibration`:
+    the camera's core keys, then standard deviations, options, per-view poses and residuals,
+    the covariance of every free parameter (intrinsics, then each view's pose) and the
+    projection uncertainty on a 16x12 pixel grid."""
+    from .calibration.mono import pixel_grid
     from .rotations import rotation_matrix
 
     doc = cal.camera.to_dict()
@@ -91,13 +113,9 @@ def calibration_document(cal, images: list[str], target_name: str, options,
     doc["sigma_px"] = cal.bundle.sigma_px
     doc["std"] = dict(cal.std)
     doc["free"] = list(cal.bundle.free)
-    doc["target"] = target_name
-    doc["images"] = list(images)
-    doc["options"] = {"model": options.model, "centers": options.centers,
-                      "fix": list(options.fix), "free_skew": options.free_skew,
-                      "tie_fxfy": options.tie_fxfy, "focal": options.focal,
-                      "principal_point": options.principal_point, "loss": options.loss,
-                      "outlier_sigma": options.outlier_sigma}
+    doc["target"] = cal.target
+    doc["images"] = list(cal.views)
+    doc["options"] = _options_document(cal.options)
     doc["initialisation"] = cal.init
     doc["bias_free_rounds"] = cal.rounds
     pose_std = cal.bundle.pose_std
@@ -111,15 +129,102 @@ def calibration_document(cal, images: list[str], target_name: str, options,
                       "residuals_px": cal.residuals[v].tolist()})
     doc["views"] = views
     doc["dropped"] = [{"image": i, "id": c, "residual_px": e} for i, c, e in cal.dropped]
-    if extra:
-        doc.update(extra)
+    if cal.bundle.covariance is not None:
+        doc["covariance"] = {
+            "parameters": list(cal.bundle.free) + pose_parameter_names(len(cal.views)),
+            "matrix": np.asarray(cal.bundle.covariance).tolist()}
+        grid = pixel_grid(*cal.camera.size, 16, 12)
+        doc["projection_std_px"] = {"pixels": grid.tolist(), "shape": [16, 12],
+                                    "std_px": cal.projection_std(grid).tolist()}
+    doc["skipped"] = list(cal.skipped)
+    if cal.holdout is not None:
+        doc["holdout"] = {"left_out": list(cal.holdout.left_out),
+                          "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px}
     return doc
 
 
-def rig_document(res, extra: dict | None = None) -> dict:
-    """The ``circlecal.rig/1`` document of a :class:`~circlecal.calibrate.stereo.StereoResult`:
+def _get(doc: dict, key: str, what: str = "calibration file"):
+    if key not in doc:
+        raise InputError(f"{what} lacks {key!r}")
+    return doc[key]
+
+
+def calibration_from_document(doc: dict):
+    """A :class:`~circlecal.calibration.mono.Calibration` from its ``circlecal.camera/1``
+    document. A document without ``covariance`` (older files) loads with none."""
+    from .calibration.bundle import BundleResult
+    from .calibration.mono import Calibration, CalibrationOptions, Holdout
+
+    if not isinstance(doc, dict) or doc.get("schema") != "circlecal.camera/1":
+        raise InputError("not a circlecal.camera/1 file")
+    camera = CameraModel.from_dict(doc)
+    try:
+        views = _get(doc, "views")
+        rvecs = np.array([v["rvec"] for v in views], float).reshape(-1, 3)
+        tvecs = np.array([v["t"] for v in views], float).reshape(-1, 3)
+        residuals = [np.array(v["residuals_px"], float).reshape(-1, 2) for v in views]
+        observations = [np.array(v.get("points_px", []), float).reshape(-1, 2) for v in views]
+        ids = [list(v["ids"]) for v in views]
+        names = [str(v["image"]) for v in views]
+        free = tuple(str(n) for n in _get(doc, "free"))
+        std = {str(k): float(x) for k, x in _get(doc, "std").items()}
+        cov = None
+        if "covariance" in doc:
+            cov = np.array(doc["covariance"]["matrix"], float)
+            n = len(free) + 6 * len(views)
+            if cov.shape != (n, n) or not np.all(np.isfinite(cov)):
+                raise InputError(f"calibration file's covariance is not {n}x{n} finite "
+                                 "numbers")
+        o = doc.get("options", {})
+        known = CalibrationOptions.__dataclass_fields__
+        opts = {k: v for k, v in o.items() if k in known}
+        for k in ("fix",):
+            if k in opts:
+                opts[k] = tuple(opts[k])
+        if opts.get("principal_point") is not None:
+            opts["principal_point"] = tuple(opts["principal_point"])
+        options = CalibrationOptions(**opts)
+        dropped = [(str(d["image"]), str(d["id"]), float(d["residual_px"]))
+                   for d in doc.get("dropped", [])]
+        h = doc.get("holdout")
+        hold = None if h is None else Holdout(list(h["left_out"]), float(h["rms_px"]),
+                                              float(h["max_px"]))
+        bundle = BundleResult(camera, rvecs, tvecs, residuals, float(_get(doc, "rms_px")),
+                              float(_get(doc, "sigma_px")), free, cov, std)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"calibration file has a malformed value: {exc}") from None
+    return Calibration(camera, names, rvecs, tvecs, residuals, ids, dropped, bundle,
+                       int(doc.get("bias_free_rounds", 0)), [], str(doc.get("initialisation",
+                                                                            "")),
+                       observations, options, str(doc.get("target", "")),
+                       list(doc.get("skipped", [])), hold)
+
+
+def save_calibration(cal, path, format: str | None = None) -> str:
+    """Write a calibration as CAMERA.json, OpenCV YAML or ROS camera_info (see
+    :func:`format_for`); returns the format written."""
+    from pathlib import Path
+
+    from .io import json_dumps, write_files
+
+    fmt = format_for(str(path), format)
+    if fmt == "json":
+        content = json_dumps(calibration_document(cal))
+    elif fmt == "opencv":
+        content = opencv_yaml(cal.camera, cal.rms_px)
+    else:
+        content = ros_camera_info(cal.camera, Path(path).stem)
+    write_files({path: content})
+    return fmt
+
+
+def rig_document(res) -> dict:
+    """The ``circlecal.rig/1`` document of a :class:`~circlecal.calibration.stereo.StereoResult`:
     both cameras, R, T (X_right = R X_left + T, mm), E, F (ideal pixels), the RMS, standard
-    deviations and the per-method comparison."""
+    deviations, the per-method comparison, and the covariance of the joint adjustment's free
+    parameters."""
     rig = res.rig
     doc = {"schema": "circlecal.rig/1", "left": rig.left.to_dict(), "right": rig.right.to_dict(),
            "R": rig.R.tolist(), "T": rig.T.tolist(), "E": rig.E.tolist(), "F": rig.F.tolist(),
@@ -128,20 +233,33 @@ def rig_document(res, extra: dict | None = None) -> dict:
            "translation_std_mm": list(res.translation_std_mm),
            "baseline_mm": float(np.linalg.norm(rig.T)), "views": list(res.views),
            "skipped": list(res.skipped), "bias_free_rounds": res.rounds}
-    methods = {}
-    for name, value in res.compared.items():
-        if name.endswith("_error"):
-            methods[name[:-6]] = {"error": value}
-        else:
-            methods[name] = {"R": np.asarray(value[0]).tolist(), "T": np.asarray(value[1]).tolist()}
+    methods = {name: {"R": p.R.tolist(), "T": np.asarray(p.T).tolist()}
+               for name, p in res.compared.items()}
+    methods.update({name: {"error": why} for name, why in res.failed.items()})
     doc["methods"] = methods
     doc["residuals_px"] = {"left": [r.tolist() for r in res.residuals_left],
                            "right": [r.tolist() for r in res.residuals_right]}
     doc["points_px"] = {"left": [np.asarray(o).tolist() for o in res.observations_left],
                         "right": [np.asarray(o).tolist() for o in res.observations_right]}
-    if extra:
-        doc.update(extra)
+    if res.covariance is not None:
+        doc["covariance"] = {"parameters": list(res.parameters),
+                             "matrix": np.asarray(res.covariance).tolist()}
+    doc["target"] = res.target
+    doc["notes"] = list(res.notes)
     return doc
+
+
+def save_rig(res, path, format: str | None = None) -> str:
+    """Write a rig calibration as RIG.json or OpenCV's stereo YAML; returns the format."""
+    from .io import json_dumps, write_files
+
+    fmt = format_for(str(path), format)
+    if fmt == "ros":
+        raise InputError("a rig has no ROS camera_info format; use .json or .yaml")
+    content = json_dumps(rig_document(res)) if fmt == "json" else \
+        rig_opencv_yaml(res.rig, res.rms_px)
+    write_files({path: content})
+    return fmt
 
 
 def rig_from_document(doc: dict):

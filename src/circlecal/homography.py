@@ -9,15 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError
-from .linalg import null_vector
+from .linalg import normalizing_similarity, null_vector
 from .rotations import nearest_rotation
-
-
-def _normalizer(p: np.ndarray) -> np.ndarray:
-    c = p.mean(axis=0)
-    d = np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1)))
-    s = np.sqrt(2.0) / max(d, 1e-300)
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
 
 
 def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -35,7 +28,7 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     dst = np.asarray(dst, dtype=float).reshape(-1, 2)
     if len(src) < 4 or len(src) != len(dst):
         raise InputError("a homography needs at least 4 point pairs")
-    Ts, Td = _normalizer(src), _normalizer(dst)
+    Ts, Td = normalizing_similarity(src), normalizing_similarity(dst)
     s = src @ Ts[:2, :2].T + Ts[:2, 2]
     d = dst @ Td[:2, :2].T + Td[:2, 2]
     n = len(s)

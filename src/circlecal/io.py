@@ -7,6 +7,7 @@ for several outputs at once: all are written first, then all are renamed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -19,11 +20,6 @@ import numpy as np
 
 from .camera import CameraModel
 from .errors import InputError
-
-try:  # the environment variable covers import time; this covers a cv2 imported earlier
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-except AttributeError:
-    pass
 
 #: Largest JSON input (bytes) and largest image file (bytes) and image area (pixels) read.
 MAX_JSON_BYTES = 64 * 1024 * 1024
@@ -92,6 +88,22 @@ def read_camera(path: str | os.PathLike) -> CameraModel:
     return CameraModel.from_dict(read_json(path, "camera file"))
 
 
+@contextlib.contextmanager
+def _opencv_quiet():
+    """OpenCV's log silenced while decoding (it warns on stderr of truncated files, which
+    circlecal reports itself as one error), then restored: the caller's setting is theirs."""
+    log = getattr(getattr(cv2, "utils", None), "logging", None)
+    if log is None:
+        yield
+        return
+    before = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        log.setLogLevel(before)
+
+
 def read_image(path: str | os.PathLike, grey: bool = True) -> np.ndarray:
     """Read an image (8 or 16 bit) as a 2-D array, with size checks and one-line errors.
 
@@ -103,7 +115,8 @@ def read_image(path: str | os.PathLike, grey: bool = True) -> np.ndarray:
     if data.size == 0:
         raise InputError(f"image {p} is empty")
     # refuse decompression bombs before decoding: the header tells the size
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    with _opencv_quiet():
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"image {p} cannot be decoded (unreadable, truncated or not an image)")
     if img.size > MAX_IMAGE_PIXELS:
@@ -161,3 +174,36 @@ def write_files(outputs: dict[str | os.PathLike, bytes | str]) -> None:
                 os.unlink(tmp)
             except OSError:
                 pass
+
+
+def read_pixel_pairs(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) (N, 2) pixel arrays from a CSV file of ``xl,yl,xr,yr`` rows (a header
+    line and ``#`` comments are skipped)."""
+    import csv
+
+    path = Path(path)
+    _check_size(path, MAX_JSON_BYTES, "CSV file")
+    rows = []
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            for k, row in enumerate(csv.reader(fh)):
+                if not row or row[0].strip().startswith("#"):
+                    continue
+                try:
+                    vals = [float(v) for v in row]
+                except ValueError:
+                    if k == 0:
+                        continue  # a header
+                    raise InputError(f"{path}: line {k + 1} is not numbers") from None
+                if len(vals) != 4 or not np.all(np.isfinite(vals)):
+                    raise InputError(f"{path}: line {k + 1} needs 4 finite numbers "
+                                     "xl,yl,xr,yr")
+                rows.append(vals)
+    except UnicodeDecodeError:
+        raise InputError(f"{path} is not UTF-8 text") from None
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if not rows:
+        raise InputError(f"{path} holds no point pairs")
+    a = np.array(rows)
+    return a[:, :2], a[:, 2:]

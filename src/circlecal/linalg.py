@@ -20,3 +20,20 @@ def null_vector(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     A = np.asarray(A, dtype=float)
     _, s, Vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])
     return s, Vt[-1]
+
+
+def normalizing_similarity(points: np.ndarray) -> np.ndarray:
+    """Hartley's normalisation of 2-D points: the 3x3 similarity that moves their centroid to
+    the origin and scales their RMS distance from it to sqrt(2). DLT-type estimators (the
+    homography, the essential matrix) are solved in these coordinates, where the design
+    matrix is well conditioned, and mapped back.
+
+    >>> T = normalizing_similarity(np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0], [2.0, 2.0]]))
+    >>> (T @ [1.0, 1.0, 1.0]).tolist(), float(T[0, 0])
+    ([0.0, 0.0, 1.0], 1.0)
+    """
+    p = np.asarray(points, dtype=float)
+    c = p.mean(axis=0)
+    d = np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1)))
+    s = np.sqrt(2.0) / max(d, 1e-300)
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])

@@ -74,6 +74,19 @@ class Target:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def save(self, path) -> None:
+        """Write the printable target at 1:1 scale: ``.svg`` or ``.pdf`` by extension."""
+        from .io import write_files
+
+        ext = Path(path).suffix.lower()
+        if ext == ".svg":
+            content: bytes | str = target_svg(self)
+        elif ext == ".pdf":
+            content = target_pdf(self)
+        else:
+            raise InputError(f"output must end in .svg or .pdf, not {Path(path).name!r}")
+        write_files({path: content})
+
     @property
     def points3d(self) -> np.ndarray:
         """(N, 3) circle centres with z = 0, mm."""

@@ -65,6 +65,20 @@ class Rig:
         Pr = self.right.K @ np.hstack([self.R, self.T.reshape(3, 1)])
         return Pl, Pr
 
+    def triangulate(self, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float = 0.05,
+                    method: str = "optimal") -> Located:
+        """3-D points (left camera frame, mm) from raw (distorted) pixel pairs ((N, 2) each),
+        with their covariance for ``sigma_px`` of pixel noise: see :func:`locate`."""
+        return locate(self, left_px, right_px, sigma_px, method)
+
+    @classmethod
+    def load(cls, path) -> Rig:
+        """The rig of a RIG.json (``circlecal.rig/1``)."""
+        from .exports import rig_from_document
+        from .io import read_json
+
+        return rig_from_document(read_json(path, "rig file"))
+
 
 def right_poses(R: np.ndarray, T: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -96,10 +110,47 @@ class Rectification:
 
     def remap(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The rectified pair of a left and a right image."""
+        return self.remap_one(left, "left"), self.remap_one(right, "right")
+
+    def remap_one(self, image: np.ndarray, side: str) -> np.ndarray:
+        """One rectified image of the ``left`` or ``right`` camera."""
         import cv2
 
-        return (cv2.remap(left, *self.left_maps, cv2.INTER_LINEAR),
-                cv2.remap(right, *self.right_maps, cv2.INTER_LINEAR))
+        maps = self.left_maps if side == "left" else self.right_maps
+        if image.shape[:2] != maps[0].shape[:2]:
+            raise InputError(f"the {side} image is {image.shape[1]}x{image.shape[0]}, not "
+                             f"{maps[0].shape[1]}x{maps[0].shape[0]}")
+        return cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR)
+
+    def npz_bytes(self) -> bytes:
+        """The maps and matrices as one compressed NumPy archive."""
+        import io
+
+        buf = io.BytesIO()
+        np.savez_compressed(buf, left_map_x=self.left_maps[0], left_map_y=self.left_maps[1],
+                            right_map_x=self.right_maps[0], right_map_y=self.right_maps[1],
+                            R1=self.R1, R2=self.R2, P1=self.P1, P2=self.P2, Q=self.Q)
+        return buf.getvalue()
+
+
+def save_rectification(rig: Rig, out_dir, left=None, right=None) -> list:
+    """Write ``rectify_maps.npz`` and, for the images given (paths), ``rectified_left.png``
+    and ``rectified_right.png`` into the existing folder ``out_dir``; returns the paths."""
+    from pathlib import Path
+
+    from .io import encode_image, read_image, write_files
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise InputError(f"output folder {out} does not exist")
+    rect = rectify(rig)
+    files = {out / "rectify_maps.npz": rect.npz_bytes()}
+    for side, path in (("left", left), ("right", right)):
+        if path:
+            img = rect.remap_one(read_image(path, grey=False), side)
+            files[out / f"rectified_{side}.png"] = encode_image(img, ".png")
+    write_files(files)
+    return list(files)
 
 
 def rectify(rig: Rig) -> Rectification:
@@ -176,6 +227,26 @@ class Located:
     covariance: np.ndarray
     method: str
 
+    @property
+    def std(self) -> np.ndarray:
+        """(N, 3) standard deviations of the points' X, Y, Z, mm."""
+        return np.sqrt(np.einsum("nii->ni", self.covariance))
+
+    def to_document(self, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float) -> dict:
+        """The ``circlecal.points/1`` document of these points and the pixels they came
+        from."""
+        pts = []
+        for k in range(len(self.points)):
+            pts.append({"left_px": np.asarray(left_px[k]).tolist(),
+                        "right_px": np.asarray(right_px[k]).tolist(),
+                        "point_mm": self.points[k].tolist(),
+                        "reprojection_px": [float(self.reprojection_left[k]),
+                                            float(self.reprojection_right[k])],
+                        "std_mm": self.std[k].tolist(),
+                        "covariance_mm2": self.covariance[k].tolist()})
+        return {"schema": "circlecal.points/1", "frame": "left camera, mm",
+                "sigma_px": sigma_px, "method": self.method, "points": pts}
+
 
 def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float = 0.05,
            method: str = "optimal") -> Located:
@@ -188,6 +259,8 @@ def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float 
     """
     if method not in ("optimal", "linear"):
         raise InputError(f"unknown triangulation method {method!r}")
+    if not (np.isfinite(sigma_px) and sigma_px >= 0):
+        raise InputError("the pixel sigma must be a non-negative number")
     left_px = np.asarray(left_px, float).reshape(-1, 2)
     right_px = np.asarray(right_px, float).reshape(-1, 2)
     if len(left_px) != len(right_px):

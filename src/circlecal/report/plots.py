@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..calibrate.mono import pixel_grid
+from ..calibration.mono import pixel_grid
 from ..camera import CameraModel, distort_pixels
 
 DPI = 110

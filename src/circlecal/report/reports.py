@@ -138,3 +138,29 @@ def rig_report(doc: dict, left_img: np.ndarray | None = None,
                                                       "on the same row"),
                    "The rectified images with horizontal lines.")
     return page.render()
+
+
+def write_report(input_path, output=None, left=None, right=None) -> str:
+    """Write the HTML report of a CAMERA.json or RIG.json (default: beside it, .html); a rig
+    report may show a rectified pair of ``left`` and ``right`` images. Returns the path."""
+    from pathlib import Path
+
+    from ..errors import InputError
+    from ..io import read_image, read_json, write_files
+
+    doc = read_json(input_path, "calibration file")
+    schema = doc.get("schema") if isinstance(doc, dict) else None
+    if schema == "circlecal.camera/1":
+        if left or right:
+            raise InputError("--left/--right images belong to a rig report")
+        text = camera_report(doc)
+    elif schema == "circlecal.rig/1":
+        if bool(left) != bool(right):
+            raise InputError("give both --left and --right images, or neither")
+        imgs = (read_image(left), read_image(right)) if left else (None, None)
+        text = rig_report(doc, *imgs)
+    else:
+        raise InputError(f"{input_path} is neither circlecal.camera/1 nor circlecal.rig/1")
+    output = str(output or Path(input_path).with_suffix(".html"))
+    write_files({output: text})
+    return output

@@ -614,17 +614,49 @@ def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarr
 
 @dataclass(frozen=True)
 class Rendering:
-    """A rendered image with its ground truth."""
+    """A rendered image with its ground truth.
+
+    Attributes
+    ----------
+    image : (H, W) the rendered image
+    coverage : (H, W) the ink coverage of each pixel in [0, 1], before blur and noise
+    truth : per circle, the ground-truth record of :func:`circle_truth`
+    R, t : the pose, ``X_cam = R X_target + t`` (mm)
+    settings : the :class:`RenderSettings` used
+    """
 
     image: np.ndarray
     coverage: np.ndarray
     truth: list[dict]
     R: np.ndarray
     t: np.ndarray
+    settings: RenderSettings | None = None
+
+    def centers_px(self, ids=None) -> np.ndarray:
+        """(N, 2) exact (distorted) images of the circles' centres, px, for ``ids`` (default:
+        every circle, in target order)."""
+        by_id = {rec["id"]: rec["center_px"] for rec in self.truth}
+        return np.array([by_id[i] for i in (ids if ids is not None else by_id)], dtype=float)
+
+    def save(self, image_path, target: Target, camera: CameraModel, truth_path=None) -> None:
+        """Write the image (.png, .tif or .pgm: lossless) and optionally its
+        ``circlecal.truth/1`` document, all or nothing."""
+        from pathlib import Path
+
+        from ..errors import InputError
+        from ..io import encode_image, json_dumps, write_files
+
+        if Path(image_path).suffix.lower() not in (".png", ".tif", ".tiff", ".pgm"):
+            raise InputError("the rendered image must be .png, .tif or .pgm (lossless)")
+        outputs: dict = {image_path: encode_image(self.image, image_path)}
+        if truth_path:
+            outputs[truth_path] = json_dumps(self.truth_document(target, camera))
+        write_files(outputs)
 
     def truth_document(self, target: Target, camera: CameraModel,
-                       settings: RenderSettings) -> dict:
+                       settings: RenderSettings | None = None) -> dict:
         """The ``circlecal.truth/1`` JSON document."""
+        settings = settings or self.settings or RenderSettings()
         camera_center = -(self.R.T @ self.t)  # in the target frame; the front is +z
         return {"schema": "circlecal.truth/1", "target": target.name,
                 "width": camera.size[0], "height": camera.size[1],
@@ -663,4 +695,4 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
         layer = render_layer(surroundings, padded, R, t, ground, ink, settings.psf_sigma)
     img = form_image(cov, settings, target.dark_on_light, crop=m, background=layer)
     values = cov.values[m:m + camera.height, m:m + camera.width] if m else cov.values
-    return Rendering(img, values, circle_truth(target, camera, R, t), R, t)
+    return Rendering(img, values, circle_truth(target, camera, R, t), R, t, settings)

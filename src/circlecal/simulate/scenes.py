@@ -50,12 +50,12 @@ def random_view(target: Target, camera: CameraModel, distance: float, tilt_deg: 
     ------
     InputError when the target cannot be fitted into the image at this distance.
     """
-    centre = target.centers.mean(axis=0)
+    center = target.centers.mean(axis=0)
     for k in range(tries):
         shrink = 1.0 - k / tries
         axis = rng.uniform(0.0, 360.0) if tilt_axis_deg is None else tilt_axis_deg
         roll = rng.uniform(-max_roll_deg, max_roll_deg) * shrink
-        R, t = look_at_pose(distance, tilt_deg, axis, roll, look_at=tuple(centre))
+        R, t = look_at_pose(distance, tilt_deg, axis, roll, look_at=tuple(center))
         pan = np.radians(rng.uniform(-max_pan_deg, max_pan_deg, 2) * shrink)
         turn = axis_angle_matrix(np.array([1.0, 0, 0]), pan[0]) @ \
             axis_angle_matrix(np.array([0, 1.0, 0]), pan[1])

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..calibrate.bundle import bundle_adjust
+from ..calibration.bundle import bundle_adjust
 from ..camera import CameraModel, project
 from ..centers import METHODS
 from ..conics import circle_conic, conic_center, is_ellipse, transform_conic
@@ -93,7 +93,7 @@ def conic_center_bias(camera: CameraModel, target, R, t) -> np.ndarray:
 def _detect_errors(target, camera, R, t, settings, use_camera: bool = False) -> dict:
     """Render, detect, and each method's RMS centre error (px) against the truth; NaNs when the
     target is not wholly in view or not found."""
-    from ..detect.pipeline import detect_target, reestimate
+    from ..detection.pipeline import detect_target, reestimate
 
     nan = {m: np.nan for m in METHODS}
     if not all_visible(target, camera, R, t, margin_px=3.0):
@@ -219,10 +219,7 @@ def tilt_sweep(angles=None, axis: str = "x", seed: int = 0, render_images: bool 
     if axis == "y":
         R45, t45 = _seed000_pose(0.0, -np.pi / 4, 350.0)
         b45 = _max_or_nan(conic_center_bias(cam, target, R45, t45))
-        st.notes.append(f"seed 000 saw a second near-zero minimum at b = -45 degrees, where the "
-                        f"target's normal axis meets the optical centre; the exact image conic "
-                        f"has a bias of {b45:.3f} px there, so no such minimum exists for the "
-                        "conic centre (see the conjecture study)")
+        st.notes.append(minimum_note(b45))
     return st
 
 
@@ -244,8 +241,8 @@ def normal_axis_conjecture(offsets=None, distance: float = 490.0) -> Study:
             else np.eye(3)
         R = turn @ FRONTAL
         bias = conic_center_bias(cam, target, R, t)
-        centre_bias = conic_center_bias(cam, _centre_circle(target), R, t)[0]
-        rows.append((float(off), float(np.degrees(ang)), float(centre_bias),
+        center_bias = conic_center_bias(cam, _center_circle(target), R, t)[0]
+        rows.append((float(off), float(np.degrees(ang)), float(center_bias),
                      float(np.nanmax(bias))))
     st = Study("conjecture", "Seed 000's conjecture: normal axis through the optical centre",
                ["offset [mm]", "tilt to face the camera [deg]",
@@ -254,15 +251,55 @@ def normal_axis_conjecture(offsets=None, distance: float = 490.0) -> Study:
                                      "max bias of the 5 circles [px]"], "conic-centre bias [px]")
     cb = st.column("bias of a circle at the target centre [px]")
     mb = st.column("max bias of the 5 circles [px]")
-    st.notes.append(
-        f"refuted except on the optical axis: with the normal axis through the optical centre "
-        f"the circle on that axis still has a bias of up to {np.max(cb):.3f} px once the target "
-        f"is off-axis, and the five circles up to {np.max(mb):.3f} px; the bias vanishes only "
-        f"when the plane is parallel to the image plane (offset 0: {mb[0]:.2e} px)")
+    st.notes.append(conjecture_note(st.column("offset [mm]"), cb, mb))
     return st
 
 
-def _centre_circle(target):
+#: A conic-centre bias below this (px) is "no bias": a tenth of the best centre error measured
+#: on renders (0.002-0.005 px RMS) would be invisible in any image.
+NO_BIAS_PX = 1e-3
+
+
+def minimum_note(bias_px: float, threshold_px: float = NO_BIAS_PX) -> str:
+    """Seed 000's second minimum of the conic-centre bias at b = -45 degrees, judged by the
+    exact bias there.
+
+    >>> minimum_note(0.25).split("; ")[-1]
+    'the exact image conic has a bias of 0.250 px there (above 0.001 px): no such minimum exists'
+    >>> minimum_note(0.0002).split(": ")[-1]
+    'the minimum is real'
+    """
+    verdict = (f"(above {threshold_px:g} px): no such minimum exists" if bias_px > threshold_px
+               else f"(below {threshold_px:g} px): the minimum is real")
+    return ("seed 000 saw a second near-zero minimum at b = -45 degrees, where the target's "
+            "normal axis meets the optical centre; the exact image conic has a bias of "
+            f"{bias_px:.3f} px there {verdict}")
+
+
+def conjecture_note(offsets: np.ndarray, center_bias: np.ndarray, max_bias: np.ndarray,
+                    threshold_px: float = NO_BIAS_PX) -> str:
+    """Seed 000's conjecture (no conic-centre bias when the target's normal axis passes
+    through the optical centre), judged by the exact biases at each off-axis offset.
+
+    >>> conjecture_note(np.array([0, 100.0]), np.array([0, 0.2]), np.array([0, 0.3]))[:40]
+    'refuted off the optical axis: with the n'
+    >>> conjecture_note(np.array([0, 100.0]), np.array([0, 1e-5]), np.array([0, 2e-5]))[:40]
+    'holds (bias below 0.001 px at every offs'
+    """
+    off = np.asarray(offsets) > 0
+    worst = float(np.max(max_bias[off])) if off.any() else 0.0
+    if worst > threshold_px:
+        first = float(np.asarray(offsets)[off][np.argmax(max_bias[off] > threshold_px)])
+        return (f"refuted off the optical axis: with the normal axis through the optical centre "
+                f"the circle on that axis has a bias of up to {np.max(center_bias[off]):.3f} px "
+                f"and the five circles up to {worst:.3f} px (above {threshold_px:g} px from "
+                f"{first:.0f} mm off-axis); on the axis (offset 0) "
+                f"{float(max_bias[~off].max()) if (~off).any() else float('nan'):.2e} px")
+    return (f"holds (bias below {threshold_px:g} px at every offset tested, at most "
+            f"{worst:.2e} px)")
+
+
+def _center_circle(target):
     from ..targets import target_from_dict
 
     r = float(target.radii[0])
@@ -447,3 +484,22 @@ def run_studies(names=None, seed: int = 0, quick: bool = False, progress=None,
         tasks.append((n, kw))
     return parallel_map(_run_study, tasks, jobs, progress, [f"study {n}" for n in names],
                         preload=["circlecal.simulate.studies"])
+
+
+def write_studies(studies: list[Study], out) -> list:
+    """Write each study's CSV and PNG plot into the existing folder ``out``; returns the
+    paths, all written or none."""
+    from pathlib import Path
+
+    from ..io import write_files
+    from ..report import plots
+
+    out = Path(out)
+    if not out.is_dir():
+        raise InputError(f"output folder {out} does not exist")
+    files = {}
+    for st in studies:
+        files[out / f"{st.name}.csv"] = st.csv()
+        files[out / f"{st.name}.png"] = plots.study_plot(st)
+    write_files(files)
+    return list(files)

@@ -52,6 +52,7 @@ class CalibrationView:
     edge_points : per circle (K, 2) edge points, px
     edge_weights : per circle (K,) relative inverse variances
     conics : per circle the fitted image conic (distorted pixels)
+    size : (width, height) of the image, px, when known
     """
 
     name: str
@@ -60,13 +61,14 @@ class CalibrationView:
     edge_points: list[np.ndarray]
     edge_weights: list[np.ndarray]
     conics: list[np.ndarray]
+    size: tuple[int, int] | None = None
 
     @classmethod
     def from_detection(cls, name: str, det, target) -> CalibrationView:
         idx = [target.index_of(i) for i in det.ids]
         return cls(name, list(det.ids), target.points3d[idx],
                    [e.edge_points for e in det.ellipses], [e.edge_weights for e in det.ellipses],
-                   [e.conic for e in det.ellipses])
+                   [e.conic for e in det.ellipses], (int(det.width), int(det.height)))
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,11 @@ class CalibrationOptions:
         if unknown:
             raise InputError("unknown parameter(s) to fix: " + ", ".join(unknown)
                              + "; names are " + ", ".join(INTRINSIC_NAMES))
+        if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0):
+            raise InputError("the focal length must be a positive number of pixels")
+        if self.principal_point is not None and not (
+                len(self.principal_point) == 2 and np.all(np.isfinite(self.principal_point))):
+            raise InputError("the principal point must be two finite numbers")
         names = ["fx", "fy", "cx", "cy"] + (["skew"] if self.free_skew else [])
         names += list(MODELS[self.model])
         fixed = set(self.fix)
@@ -122,8 +129,36 @@ class CalibrationOptions:
 
 
 @dataclass(frozen=True)
+class Holdout:
+    """A refit without some views, compared with the full fit (:func:`holdout`).
+
+    Attributes
+    ----------
+    left_out : names of the views left out
+    rms_px, max_px : RMS and largest model difference over a 16x12 pixel grid, px, after
+        fitting the two camera frames' rotation (:func:`model_difference`)
+    """
+
+    left_out: list[str]
+    rms_px: float
+    max_px: float
+
+
+@dataclass(frozen=True)
+class UncertaintySummary:
+    """Projection 1-sigma at the image centre and the worst of the corners (px)."""
+
+    center_px: float
+    worst_corner_px: float
+
+
+@dataclass(frozen=True)
 class Calibration:
-    """A calibrated camera with its diagnostics.
+    """A calibrated camera with its diagnostics, and what its uncertainty needs.
+
+    A calibration keeps the covariance of all its free parameters (intrinsics and every
+    view's pose) and the poses themselves, so :meth:`projection_std` can be recomputed from a
+    saved CAMERA.json (:meth:`load`), as mrcal's models carry their optimisation inputs.
 
     Attributes
     ----------
@@ -133,10 +168,14 @@ class Calibration:
     residuals : per view (N_v, 2) predicted minus observed, px (inliers)
     ids : per view the circle ids used (inliers)
     dropped : list of (view name, circle id, residual px) removed as outliers
-    bundle : the final :class:`~circlecal.calibrate.bundle.BundleResult`
+    bundle : the final :class:`~circlecal.calibration.bundle.BundleResult`
     rounds : bias-free rounds run; moves_px: the largest observation change of each round
     init : how the intrinsics were initialised
     observations : per view (N_v, 2) the final observed centres, px (inliers)
+    options : the :class:`CalibrationOptions` used
+    target : the target's name
+    skipped : names of images without the target that were skipped
+    holdout : the leave-out comparison, when one was run
     """
 
     camera: CameraModel
@@ -151,6 +190,10 @@ class Calibration:
     moves_px: list[float] = field(default_factory=list)
     init: str = ""
     observations: list[np.ndarray] = field(default_factory=list)
+    options: CalibrationOptions = field(default_factory=CalibrationOptions)
+    target: str = ""
+    skipped: list[str] = field(default_factory=list)
+    holdout: Holdout | None = None
 
     @property
     def rms_px(self) -> float:
@@ -162,6 +205,43 @@ class Calibration:
 
     def view_rms(self) -> list[float]:
         return [float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) for r in self.residuals]
+
+    def projection_std(self, pixels: np.ndarray, distance_mm: float | None = None
+                       ) -> np.ndarray:
+        """1-sigma radius (px) of the projection of points seen at ``pixels`` ((N, 2)), from
+        the covariance of every free parameter: see :func:`projection_uncertainty`."""
+        return projection_uncertainty(self, pixels, distance_mm)
+
+    def uncertainty_summary(self) -> UncertaintySummary:
+        """Projection 1-sigma at the image centre and at the worst of the 3x3 grid's corners
+        and edges (px)."""
+        w, h = self.camera.size
+        probe = np.vstack([[(w - 1) / 2, (h - 1) / 2], pixel_grid(w, h, 3, 3)])
+        unc = self.projection_std(probe)
+        return UncertaintySummary(float(unc[0]), float(np.nanmax(unc[1:])))
+
+    def to_document(self) -> dict:
+        """The ``circlecal.camera/1`` document (see :mod:`circlecal.exports`)."""
+        from ..exports import calibration_document
+
+        return calibration_document(self)
+
+    def save(self, path, format: str | None = None) -> str:
+        """Write the calibration: CAMERA.json (``json``), OpenCV YAML (``opencv``) or ROS
+        camera_info (``ros``); the format comes from the extension unless given. Returns the
+        format written."""
+        from ..exports import save_calibration
+
+        return save_calibration(self, path, format)
+
+    @classmethod
+    def load(cls, path) -> Calibration:
+        """A calibration from its CAMERA.json. Files written before the covariance was stored
+        load too; their :meth:`projection_std` is refused."""
+        from ..exports import calibration_from_document
+        from ..io import read_json
+
+        return calibration_from_document(read_json(path, "calibration file"))
 
 
 # ---------------------------------------------------------------------- initialisation
@@ -328,7 +408,7 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     ids = [[i for i, keep in zip(v.ids, a) if keep] for v, a in zip(views, active)]
     return Calibration(ba.camera, [v.name for v in views], ba.rvecs, ba.tvecs, ba.residuals,
                        ids, dropped, ba, rounds, moves, how,
-                       [o[a] for o, a in zip(obs, active)])
+                       [o[a] for o, a in zip(obs, active)], options or CalibrationOptions())
 
 
 # ---------------------------------------------------------------------- diagnostics
@@ -378,8 +458,13 @@ def projection_uncertainty(cal: Calibration, pixels: np.ndarray,
     principal-point error is nearly a rotation of the camera frame, which the poses absorb, so
     intrinsics alone would overstate the uncertainty of where points project.
     """
+    if cal.bundle.covariance is None:
+        raise InputError("this calibration carries no covariance (a file written before "
+                         "circlecal 0.2); calibrate again for the projection uncertainty")
     cam = cal.camera
     px = np.asarray(pixels, float).reshape(-1, 2)
+    if not np.all(np.isfinite(px)):
+        raise InputError("pixels must be finite")
     rays, ok = unproject(cam, px)
     Z = distance_mm or float(np.median(np.linalg.norm(cal.tvecs, axis=1)))
     X = np.nan_to_num(rays) * (Z / np.where(ok, np.nan_to_num(rays[:, 2], nan=1.0), 1.0))[:, None]
@@ -409,14 +494,9 @@ def projection_uncertainty(cal: Calibration, pixels: np.ndarray,
 
 def holdout(views: list[CalibrationView], width: int, height: int, k: int,
             options: CalibrationOptions | None = None, full: Calibration | None = None,
-            seed: int = 0) -> tuple[list[str], np.ndarray]:
-    """Refit without k views (chosen at random with ``seed``) and compare with the full fit.
-
-    Returns
-    -------
-    left_out : the names of the views left out
-    difference : (P,) per grid pixel, px, after fitting the frames' rotation (see
-        :func:`model_difference`)
+            seed: int = 0) -> Holdout:
+    """Refit without k views (chosen at random with ``seed``) and compare with the full fit
+    over a 16x12 pixel grid, after fitting the frames' rotation (:func:`model_difference`).
     """
     if not 1 <= k < len(views):
         raise InputError(f"--holdout needs 1 <= K < {len(views)} views, not {k}")
@@ -426,6 +506,7 @@ def holdout(views: list[CalibrationView], width: int, height: int, k: int,
     out = set(rng.choice(len(views), size=k, replace=False).tolist())
     keep = [v for i, v in enumerate(views) if i not in out]
     part = calibrate(keep, width, height, opt)
-    return [views[i].name for i in sorted(out)], model_difference(full.camera, part.camera,
-                                                                   fit_rotation=True)
+    diff = model_difference(full.camera, part.camera, fit_rotation=True)
+    return Holdout([views[i].name for i in sorted(out)], float(np.sqrt(np.nanmean(diff**2))),
+                   float(np.nanmax(diff)))
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import CameraModel, distort_pixels, undistort_pixels
+from ..camera import CameraModel, distort_pixels, undistort_point_sets
 from ..conics import center_from_vanishing_line, fit_ellipses_geometric, normalize_conic
 from ..errors import InputError
 from ..rotations import rotation_matrix
@@ -29,15 +29,7 @@ def ideal_conics(camera: CameraModel, edge_sets: list[np.ndarray],
                  weights: list[np.ndarray] | None = None,
                  initial: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """Conics of edge-point sets after undistortion by ``camera`` (ideal pixels)."""
-    sizes = [len(e) for e in edge_sets]
-    pts, ok = undistort_pixels(camera, np.vstack(edge_sets))
-    split = np.cumsum(sizes)[:-1]
-    sets, wts = [], []
-    for k, (p, g) in enumerate(zip(np.split(pts, split), np.split(ok, split))):
-        if g.sum() < 6:
-            raise InputError("a circle's edge points lie outside the lens model's valid domain")
-        sets.append(p[g])
-        wts.append(None if weights is None else np.asarray(weights[k])[g])
+    sets, wts = undistort_point_sets(camera, edge_sets, weights)
     fits = fit_ellipses_geometric(sets, initial, wts, loss="soft_l1", f_scale=0.1,
                                   step_tol=1e-8, max_rounds=1)
     out = []

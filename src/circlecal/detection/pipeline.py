@@ -9,7 +9,7 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..centers import CenterEstimate, estimate_centers
-from ..errors import InputError
+from ..errors import InputError, TargetNotFound
 from ..targets import Target
 from .ellipses import DetectedEllipse, EllipseConfig, detect_ellipses
 from .identify import identify
@@ -35,6 +35,11 @@ class Detection:
     height: int
     timings: dict = field(default_factory=dict, compare=False)
 
+    def to_document(self, target: Target, image_name: str = "image",
+                    camera: CameraModel | None = None) -> dict:
+        """The ``circlecal.detection/1`` document (see :func:`detection_document`)."""
+        return detection_document(self, target, image_name, camera)
+
 
 def detect_target(img: np.ndarray, target: Target, method: str = "exact",
                   camera: CameraModel | None = None,
@@ -43,7 +48,8 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
 
     Raises
     ------
-    InputError when no circle of the target can be identified.
+    TargetNotFound when no circle of the target can be identified; InputError for a camera
+    of another size.
     """
     H, W = img.shape
     if camera is not None and camera.size != (W, H):
@@ -53,12 +59,12 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
     timings: dict[str, float] = {}
     ellipses = detect_ellipses(img, target.dark_on_light, config, timings)
     if not ellipses:
-        raise InputError("no target in view: no elliptic blob was found")
+        raise TargetNotFound("no target in view: no elliptic blob was found")
     t1 = time.perf_counter()
     assignment = identify(ellipses, target, (W, H))
     timings["identify"] = time.perf_counter() - t1
     if not assignment:
-        raise InputError(f"no target in view: {len(ellipses)} ellipses found, but none "
+        raise TargetNotFound(f"no target in view: {len(ellipses)} ellipses found, but none "
                          f"could be identified as circles of {target.name!r}")
     ids = [i for i in target.ids if i in assignment]
     chosen = [ellipses[assignment[i]] for i in ids]

@@ -93,7 +93,7 @@ def _fit_all(edge_sets, cfg: EllipseConfig, final: bool, starts=None) -> list:
     return out
 
 
-def refine_ellipses(img: np.ndarray, initial: list[tuple], dark: bool = True,
+def refine_ellipses(img: np.ndarray, initial: list[tuple],
                     config: EllipseConfig | None = None) -> list[DetectedEllipse | None]:
     """Refine many ellipses from initial guesses (centre, semi-axes, angle), all at once.
 
@@ -171,7 +171,7 @@ def detect_ellipses(img: np.ndarray, dark: bool = True, config: EllipseConfig | 
     t0 = time.perf_counter()
     blobs = find_blobs(img, dark, cfg.blobs)
     t1 = time.perf_counter()
-    refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], dark, cfg)
+    refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], cfg)
     if timings is not None:
         timings["blobs"] = t1 - t0
         timings["ellipses"] = time.perf_counter() - t1

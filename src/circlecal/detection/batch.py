@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, TargetNotFound
 from ..parallel import parallel_map
 from ..targets import Target
 
@@ -28,7 +28,7 @@ class ImageDetection:
     ----------
     name : the image's file name
     size : (width, height), px
-    view : the :class:`circlecal.calibrate.mono.CalibrationView`, or None when the target is
+    view : the :class:`circlecal.calibration.mono.CalibrationView`, or None when the target is
         not in view
     reason : why there is no view ("" when there is one)
     """
@@ -45,10 +45,10 @@ def detect_one(path: str | os.PathLike | np.ndarray, target: Target, name: str |
 
     Raises
     ------
-    InputError for an unreadable image, and for an error that is not "no target in view"
-    (named by the image).
+    InputError for an unreadable image, and for any error but the target's absence (named by
+    the image).
     """
-    from ..calibrate.mono import CalibrationView
+    from ..calibration.mono import CalibrationView
     from ..io import read_image
     from .pipeline import detect_target
 
@@ -59,10 +59,10 @@ def detect_one(path: str | os.PathLike | np.ndarray, target: Target, name: str |
     size = (int(img.shape[1]), int(img.shape[0]))
     try:
         det = detect_target(img, target, method)
-    except InputError as exc:
-        if "no target in view" not in str(exc):
-            raise InputError(f"{name}: {exc}") from None
+    except TargetNotFound as exc:
         return ImageDetection(name, size, None, str(exc))
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
     return ImageDetection(name, size, CalibrationView.from_detection(name, det, target))
 
 
@@ -98,4 +98,4 @@ def detect_images(images: Sequence, target: Target, jobs: int | None = None,
     return parallel_map(_detect_task, [(img, target, method, nm) for img, nm in
                                        zip(images, names)], jobs, progress,
                         [f"detecting {nm}" for nm in names],
-                        preload=["circlecal.detect.pipeline", "circlecal.calibrate.mono"])
+                        preload=["circlecal.detection.pipeline", "circlecal.calibration.mono"])

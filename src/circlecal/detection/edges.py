@@ -276,7 +276,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     measurable levels.
     """
     blob = band.blob
-    centre, a = params[:, :2], params[:, 2]
+    center, a = params[:, :2], params[:, 2]
     scale = a + bands
     quadric = a > 40
     ncols = np.where(quadric, 6, 3)
@@ -285,7 +285,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     # the paper surface is fitted to the far-out pixels only
     fo = band.take(far_out)
     columns = 6 if quadric.any() else 3
-    q = (fo.xy - centre[fo.blob]) / scale[fo.blob, None]
+    q = (fo.xy - center[fo.blob]) / scale[fo.blob, None]
     A = _design(q, quadric[fo.blob], columns)
     v, fb = fo.vals, fo.blob
     ok = np.bincount(fb, minlength=n) >= 3 * ncols
@@ -314,7 +314,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     def paper_at(px: _Pixels) -> np.ndarray:
         if constant.all():  # the usual case: no surface to evaluate
             return coef[px.blob, 0]
-        qq = (px.xy - centre[px.blob]) / scale[px.blob, None]
+        qq = (px.xy - center[px.blob]) / scale[px.blob, None]
         return np.einsum("ij,ij->i", _design(qq, quadric[px.blob], columns), coef[px.blob])
 
     ink_px = _Pixels(np.vstack([band.xy[deep_in], interior.xy]),

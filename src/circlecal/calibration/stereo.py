@@ -26,7 +26,7 @@ from scipy.optimize import least_squares
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project, undistort
 from ..errors import InputError
-from ..linalg import null_vector
+from ..linalg import normalizing_similarity, null_vector
 from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
 from ..triangulate import Rig, right_poses, triangulate_linear
 from .mono import CalibrationView, _start_centers
@@ -61,12 +61,6 @@ def relative_pose_composition(left_poses, right_poses) -> tuple[np.ndarray, np.n
 
 
 # ---------------------------------------------------------------------- essential matrix
-def _normaliser(p):
-    c = p.mean(axis=0)
-    s = np.sqrt(2) / np.mean(np.linalg.norm(p - c, axis=1))
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
-
-
 def essential_eight_point(xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
     """E with ``xr^T E xl = 0`` from >= 8 normalised-ray correspondences (N, 2).
 
@@ -76,7 +70,7 @@ def essential_eight_point(xl: np.ndarray, xr: np.ndarray) -> np.ndarray:
     """
     if len(xl) < 8:
         raise InputError("the essential matrix needs at least 8 correspondences")
-    Tl, Tr = _normaliser(xl), _normaliser(xr)
+    Tl, Tr = normalizing_similarity(xl), normalizing_similarity(xr)
     a = np.c_[xl, np.ones(len(xl))] @ Tl.T
     b = np.c_[xr, np.ones(len(xr))] @ Tr.T
     A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)
@@ -147,6 +141,14 @@ def relative_pose_essential(left: CameraModel, right: CameraModel, views_l: list
 
 # ---------------------------------------------------------------------- joint adjustment
 @dataclass(frozen=True)
+class RelativePose:
+    """A rig's relative pose ``X_right = R X_left + T`` (mm)."""
+
+    R: np.ndarray
+    T: np.ndarray
+
+
+@dataclass(frozen=True)
 class StereoResult:
     """A calibrated rig and its diagnostics.
 
@@ -161,7 +163,13 @@ class StereoResult:
     rms_px : over both cameras
     rotation_std_deg : RMS angular standard deviation of R (sqrt of the trace), degrees
     translation_std_mm : (3,) standard deviations of T
-    compared : method -> (R, T) for every method that ran
+    compared : method -> :class:`RelativePose` for every method that ran
+    failed : method -> why it could not run
+    rounds : bias-free rounds of the joint adjustment
+    observations_left, observations_right : per view (N, 2) the final observed centres, px
+    covariance : covariance of the joint adjustment's free parameters, named by
+        ``parameters`` (``left.*``, ``right.*`` intrinsics, ``rig.rx..tz``, ``view{k}.*``)
+    target : the target's name; notes : what was done beside the adjustment
     """
 
     rig: Rig
@@ -175,10 +183,93 @@ class StereoResult:
     rms_px: float
     rotation_std_deg: float
     translation_std_mm: np.ndarray
-    compared: dict = field(default_factory=dict)
+    compared: dict[str, RelativePose] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)
     rounds: int = 0
     observations_left: list = field(default_factory=list)
     observations_right: list = field(default_factory=list)
+    covariance: np.ndarray | None = None
+    parameters: list[str] = field(default_factory=list)
+    target: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def rotation_deg(self) -> float:
+        """The rig's rotation angle, degrees."""
+        from ..rotations import rotation_angle_deg
+
+        return rotation_angle_deg(self.rig.R)
+
+    @property
+    def rotation_vector_deg(self) -> np.ndarray:
+        """The rig's rotation as an axis-angle vector, degrees."""
+        return np.degrees(rotation_vector(self.rig.R))
+
+    @property
+    def baseline_mm(self) -> float:
+        """|T|, mm."""
+        return float(np.linalg.norm(self.rig.T))
+
+    def differences(self) -> dict[str, tuple[float, float]]:
+        """Per other method that ran: how far its R (degrees) and T (mm) are from the rig's."""
+        from ..rotations import rotation_angle_deg
+
+        return {name: (rotation_angle_deg(p.R @ self.rig.R.T),
+                       float(np.linalg.norm(p.T - self.rig.T)))
+                for name, p in self.compared.items() if name != self.method}
+
+    def triangulate(self, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float = 0.05):
+        """3-D points (left camera frame, mm) from raw pixel pairs: see
+        :meth:`~circlecal.triangulate.Rig.triangulate`."""
+        return self.rig.triangulate(left_px, right_px, sigma_px)
+
+    def to_document(self) -> dict:
+        """The ``circlecal.rig/1`` document (see :func:`circlecal.exports.rig_document`)."""
+        from ..exports import rig_document
+
+        return rig_document(self)
+
+    def save(self, path, format: str | None = None) -> str:
+        """Write RIG.json (``json``) or OpenCV's stereo YAML (``opencv``), by extension unless
+        given. Returns the format written."""
+        from ..exports import save_rig
+
+        return save_rig(self, path, format)
+
+
+@dataclass(frozen=True)
+class JointAdjustment:
+    """Result of :func:`joint_adjust`.
+
+    Attributes
+    ----------
+    left, right : the refined cameras
+    R, T : the rig, ``X_right = R X_left + T`` (mm)
+    rvecs, tvecs : (V, 3) the target poses in the left frame
+    residuals_left, residuals_right : per view (N, 2) predicted minus observed, px
+    covariance : (n, n) of every free parameter, named by ``parameters``
+    parameters : ``left.<name>``, ``right.<name>``, ``rig.rx..rz, rig.tx..tz``, then
+        ``view{k}.rx..tz``
+    sigma_px : residual standard deviation per coordinate
+    """
+
+    left: CameraModel
+    right: CameraModel
+    R: np.ndarray
+    T: np.ndarray
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    residuals_left: list[np.ndarray]
+    residuals_right: list[np.ndarray]
+    covariance: np.ndarray
+    parameters: list[str]
+    sigma_px: float
+
+    @property
+    def rig_covariance(self) -> np.ndarray:
+        """(6, 6) covariance of the rig's (rotation vector, T)."""
+        k = self.parameters.index("rig.rx")
+        return self.covariance[k:k + 6, k:k + 6]
 
 
 def _free_columns(names):
@@ -193,8 +284,7 @@ def joint_adjust(left: CameraModel, right: CameraModel, R0: np.ndarray, T0: np.n
 
     Returns
     -------
-    left, right, R, T, rvecs, tvecs, residuals (left list, right list), covariance of the
-    rig's (rvec, T) block, residual sigma.
+    :class:`JointAdjustment`
     """
     V = len(object_points)
     fl, fr = _free_columns(free_left), _free_columns(free_right)
@@ -285,9 +375,14 @@ def joint_adjust(left: CameraModel, right: CameraModel, R0: np.ndarray, T0: np.n
         row += 2 * k
         res_r.append(r[row:row + 2 * k].reshape(-1, 2))
         row += 2 * k
-    rig_cov = cov[off_rig:off_view, off_rig:off_view]
-    return (cl, cr, rotation_matrix(rr), T.copy(), poses[:, :3].copy(), poses[:, 3:].copy(),
-            res_l, res_r, rig_cov, float(np.sqrt(sigma2)))
+    from ..exports import pose_parameter_names
+
+    names = ([f"left.{n}" for n in free_left] + [f"right.{n}" for n in free_right] +
+             [f"rig.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")] +
+             pose_parameter_names(V))
+    return JointAdjustment(cl, cr, rotation_matrix(rr), T.copy(), poses[:, :3].copy(),
+                           poses[:, 3:].copy(), res_l, res_r, cov, names,
+                           float(np.sqrt(sigma2)))
 
 
 def _pose_vectors(camera: CameraModel, object_points, centers) -> tuple[np.ndarray, np.ndarray]:
@@ -344,24 +439,28 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
         obs_r, _ = bias_free_centers(right, *rp, er, wr)
         lp = _pose_vectors(left, obj, obs_l)
         rp = _pose_vectors(right, obj, obs_r)
-    compared = {"composition": relative_pose_composition(
+    compared = {"composition": RelativePose(*relative_pose_composition(
         [(rotation_matrix(r), t) for r, t in zip(*lp)],
-        [(rotation_matrix(r), t) for r, t in zip(*rp)])}
+        [(rotation_matrix(r), t) for r, t in zip(*rp)]))}
+    failed = {}
     try:
         R_e, T_e, _ = relative_pose_essential(left, right, obs_l, obs_r, obj)
-        compared["essential"] = (R_e, T_e)
+        compared["essential"] = RelativePose(R_e, T_e)
     except InputError as exc:
         if method == "essential":
             raise
-        compared["essential_error"] = str(exc)
-    R, T = compared["composition"]
+        failed["essential"] = str(exc)
+    R, T = compared["composition"].R, compared["composition"].T
     rvecs, tvecs = lp
     rounds = 0
     if method == "joint":
         cl, cr = left, right
         for _ in range(max_rounds if mode == "exact" else 1):
-            cl, cr, R, T, rvecs, tvecs, res_l, res_r, rig_cov, _ = joint_adjust(
-                cl, cr, R, T, rvecs, tvecs, obj, obs_l, obs_r, free_left, free_right)
+            adj = joint_adjust(cl, cr, R, T, rvecs, tvecs, obj, obs_l, obs_r, free_left,
+                               free_right)
+            cl, cr, R, T, rvecs, tvecs = adj.left, adj.right, adj.R, adj.T, adj.rvecs, \
+                adj.tvecs
+            res_l, res_r = adj.residuals_left, adj.residuals_right
             if mode != "exact":
                 break
             new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl)
@@ -372,28 +471,30 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
             rounds += 1
             if move < tol_px:
                 break
-        compared["joint"] = (R, T)
+        compared["joint"] = RelativePose(R, T)
         left, right = cl, cr
     else:
-        R, T = compared[method]
+        R, T = compared[method].R, compared[method].T
         # residuals and covariance of the chosen R, T with intrinsics and poses held
-        res_l, res_r, rig_cov = _fixed_rig_residuals(left, right, R, T, rvecs, tvecs, obj,
-                                                     obs_l, obs_r)
+        res_l, res_r, adj = _fixed_rig_residuals(left, right, R, T, rvecs, tvecs, obj,
+                                                 obs_l, obs_r)
+    rig_cov = adj.rig_covariance
     rms = float(np.sqrt(np.mean(np.concatenate([np.sum(r**2, axis=1)
                                                 for r in res_l + res_r]))))
     rot_std = float(np.degrees(np.sqrt(np.trace(rig_cov[:3, :3]))))
     t_std = np.sqrt(np.clip(np.diag(rig_cov)[3:], 0, None))
     return StereoResult(Rig(left, right, R, T), method, names,
                         [vl.name for vl, _ in pairs if vl.name not in names], rvecs, tvecs,
-                        res_l, res_r, rms, rot_std, t_std, compared, rounds, obs_l, obs_r)
+                        res_l, res_r, rms, rot_std, t_std, compared, failed, rounds, obs_l,
+                        obs_r, adj.covariance, adj.parameters)
 
 
 def _fixed_rig_residuals(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r):
     """Residuals of a given rig: each view's pose (rvecs, tvecs) from the left camera alone, the
     right camera's predictions through the rig. The covariance is that of the joint adjustment
     on the same data (the precision the data support, not that of this estimator)."""
-    rig_cov = joint_adjust(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r)[8]
+    adj = joint_adjust(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r)
     rv_r, tv_r = right_poses(R, T, rvecs, tvecs)
     res_l = [project(left, o, rv, tv) - c for o, c, rv, tv in zip(obj, obs_l, rvecs, tvecs)]
     res_r = [project(right, o, rv, tv) - c for o, c, rv, tv in zip(obj, obs_r, rv_r, tv_r)]
-    return res_l, res_r, rig_cov
+    return res_l, res_r, adj

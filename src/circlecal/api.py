@@ -1,0 +1,339 @@
+"""The public Python API: each task in one call, images as paths or arrays.
+
+The command line is argument parsing and printing over these functions, so a Python user and
+the CLI get the same results and write the same files.
+
+>>> import circlecal
+>>> target = circlecal.load_target("cumcm2008")
+>>> camera = circlecal.Camera(1024, 768, 1577.0, 1577.0, 511.5, 383.5, model="pinhole")
+>>> shot = circlecal.render(target, camera, {"distance": 500, "tilt": 30}, blur=0.8,
+...                         supersample=4)
+>>> found = circlecal.detect(shot.image, target)
+>>> found.ids
+['A', 'B', 'C', 'D', 'E']
+>>> truth = shot.centers_px()
+>>> bool(abs(found.centers.centers - truth).max() < 0.02)
+True
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .camera import MODELS, CameraModel
+from .errors import InputError
+from .targets import Target, load_target
+
+Progress = Callable[[str, float], None]
+
+
+def as_target(target) -> Target:
+    """A :class:`Target` from itself, a built-in name, a YAML/JSON file or a dictionary."""
+    if isinstance(target, Target):
+        return target
+    if isinstance(target, dict):
+        from .targets import target_from_dict
+
+        return target_from_dict(target)
+    return load_target(target)
+
+
+def as_camera(camera) -> CameraModel | None:
+    """A :class:`CameraModel` from itself or a CAMERA.json path (None stays None)."""
+    if camera is None or isinstance(camera, CameraModel):
+        return camera
+    from .io import read_camera
+
+    return read_camera(camera)
+
+
+def _image_array(image) -> np.ndarray:
+    from .io import read_image
+
+    if isinstance(image, np.ndarray):
+        if image.ndim == 3:
+            import cv2
+
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        if image.ndim != 2 or image.size == 0:
+            raise InputError("an image must be a non-empty grey (H, W) or colour (H, W, 3) "
+                             "array")
+        return image
+    return read_image(image)
+
+
+def detect(image, target, camera=None, method: str = "exact"):
+    """Find the target's circles in one image and estimate the image of each centre.
+
+    Parameters
+    ----------
+    image : path, or a grey (H, W) or BGR (H, W, 3) array
+    target : :class:`Target`, built-in name or target file
+    camera : optional :class:`CameraModel` or CAMERA.json: the edge points are undistorted
+        first (the most accurate centres), and it must match the image size
+    method : centre estimator: ``exact`` (default), ``conic-center``, ``tangent``,
+        ``homography`` or ``pole-polar``
+
+    Returns
+    -------
+    :class:`~circlecal.detection.pipeline.Detection` (ids, ellipses, centres in px)
+    """
+    from .detection.pipeline import detect_target
+
+    return detect_target(_image_array(image), as_target(target), method, as_camera(camera))
+
+
+@dataclass(frozen=True)
+class CameraViews:
+    """The detected views of one camera's images, in the input order.
+
+    Attributes
+    ----------
+    views : per image, a :class:`~circlecal.calibration.mono.CalibrationView`, or None where
+        the target is not in view
+    names : the images' names
+    size : (width, height), px, common to all images
+    """
+
+    views: list
+    names: list[str]
+    size: tuple[int, int]
+
+    @property
+    def found(self) -> list:
+        return [v for v in self.views if v is not None]
+
+    @property
+    def missing(self) -> list[str]:
+        return [n for n, v in zip(self.names, self.views) if v is None]
+
+
+def _as_view(item, target: Target, k: int):
+    """An already detected input: a CalibrationView, an ImageDetection or a Detection."""
+    from .calibration.mono import CalibrationView
+    from .detection.batch import ImageDetection
+    from .detection.pipeline import Detection
+
+    if isinstance(item, CalibrationView):
+        return item.name, item, item.size
+    if isinstance(item, ImageDetection):
+        return item.name, item.view, item.size
+    if isinstance(item, Detection):
+        name = f"image {k}"
+        return name, CalibrationView.from_detection(name, item, target), (item.width,
+                                                                          item.height)
+    return None
+
+
+def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
+                 progress: Progress | None = None) -> list[CameraViews]:
+    """Detect the target in every image of every camera, all in one pool of worker
+    processes (``jobs``, default all cores; the results do not depend on it).
+
+    ``cameras`` holds one sequence per camera of image paths, arrays, or already detected
+    views. One camera means one image size: another size is refused, by name.
+    """
+    from .detection.batch import detect_images
+
+    target = as_target(target)
+    todo = [(c, k, img) for c, group in enumerate(cameras) for k, img in enumerate(group)
+            if _as_view(img, target, k) is None]
+    found = detect_images([img for _, _, img in todo], target, jobs, progress)
+    fresh = {(c, k): (r.name, r.view, r.size) for (c, k, _), r in zip(todo, found)}
+    out = []
+    for c, group in enumerate(cameras):
+        items = [fresh.get((c, k)) or _as_view(img, target, k) for k, img in enumerate(group)]
+        if not items:
+            raise InputError("no images given")
+        size = next((s for _, _, s in items if s is not None), None)
+        for name, _, s in items:
+            if s is not None and s != size:
+                raise InputError(f"{name} is {s[0]}x{s[1]} but the first image is "
+                                 f"{size[0]}x{size[1]}; one camera, one image size")
+        out.append(CameraViews([v for _, v, _ in items], [n for n, _, _ in items], size))
+    return out
+
+
+def _scaled(progress: Progress | None, start: float, share: float) -> Progress:
+    if progress is None:
+        return lambda label, fraction: None
+    return lambda label, fraction: progress(label, start + share * fraction)
+
+
+def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: int = 0,
+              jobs: int | None = None, progress: Progress | None = None, **options):
+    """Calibrate one camera from images of the target.
+
+    Parameters
+    ----------
+    images : image paths or arrays (one camera, one size), or views already detected
+        (:func:`detect` results, :class:`~circlecal.detection.batch.ImageDetection`)
+    target : :class:`Target`, built-in name or target file
+    skip_missing : skip images without the target (else such an image is an error)
+    holdout : also refit without this many random views and record the model difference
+    jobs : worker processes for detection (default all cores)
+    progress : optional ``progress(label, fraction)``
+    **options : :class:`~circlecal.calibration.mono.CalibrationOptions` fields: ``model``
+        (pinhole, radial2, brown5, rational8), ``fix``, ``focal``, ``principal_point``,
+        ``centers``, ``loss``, ``outlier_sigma``, ...
+
+    Returns
+    -------
+    :class:`~circlecal.calibration.mono.Calibration`, with ``save``, ``projection_std`` and
+    the covariance of every free parameter.
+    """
+    from .calibration import mono
+
+    target = as_target(target)
+    if "fix" in options:
+        options["fix"] = tuple(options["fix"])
+    try:
+        opts = mono.CalibrationOptions(**options)
+    except TypeError as exc:
+        raise InputError(f"unknown calibration option: {exc}") from None
+    opts.free_names()  # refuse bad options before the slow part
+    [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5))
+    if cam.missing and not skip_missing:
+        raise InputError(f"{cam.missing[0]}: no target in view (skip_missing / "
+                         "--skip-missing skips such images)")
+    views = cam.found
+    if not views:
+        raise InputError("no image shows the target")
+    w, h = cam.size
+    cal = mono.calibrate(views, w, h, opts, _scaled(progress, 0.5, 0.45))
+    held = None
+    if holdout:
+        _scaled(progress, 0.95, 0.05)("leave-out refit", 0.0)
+        held = mono.holdout(views, w, h, holdout, opts, cal)
+    return replace(cal, target=target.name, skipped=cam.missing, holdout=held)
+
+
+def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str, ...]:
+    """The intrinsics a rig adjustment refines: each camera's own model decides which
+    coefficients may move; ``fix`` holds some, ``hold`` all."""
+    if hold:
+        return ()
+    return tuple(n for n in ("fx", "fy", "cx", "cy", *MODELS[camera.model]) if n not in fix)
+
+
+def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
+                  right_camera=None, method: str = "joint", hold_intrinsics: bool = False,
+                  model: str = "brown5", fix: Sequence[str] = (), centers: str = "exact",
+                  jobs: int | None = None, progress: Progress | None = None):
+    """Calibrate a two-camera rig (``X_right = R X_left + T``, mm) from image pairs.
+
+    Parameters
+    ----------
+    left, right : the two cameras' images (paths, arrays or detected views), in pairs
+    target : :class:`Target`, built-in name or target file
+    left_camera, right_camera : optional :class:`CameraModel` or CAMERA.json per camera;
+        a camera not given is calibrated from its own images first (``model``, ``fix``,
+        ``centers``)
+    method : ``joint`` (default: one bundle adjustment of both cameras and every board
+        pose), ``composition`` or ``essential``
+    hold_intrinsics : hold both cameras' intrinsics (else refined jointly, and their
+        uncertainty enters the rig's)
+    jobs, progress : as :func:`calibrate`
+
+    Returns
+    -------
+    :class:`~circlecal.calibration.stereo.StereoResult` (``.rig`` is the
+    :class:`~circlecal.triangulate.Rig`; ``save`` writes RIG.json)
+    """
+    from .calibration.mono import CalibrationOptions
+    from .calibration.mono import calibrate as calibrate_views
+    from .calibration.stereo import calibrate_rig as adjust_rig
+
+    left, right = list(left), list(right)
+    if len(left) != len(right):
+        raise InputError(f"{len(left)} left images but {len(right)} right images; give them "
+                         "in pairs, in the same order")
+    target = as_target(target)
+    given = {"left": as_camera(left_camera), "right": as_camera(right_camera)}
+    fix = tuple(fix)
+    opts = CalibrationOptions(model=model, fix=fix, centers=centers)
+    opts.free_names()
+    cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5))
+    pairs, skipped, notes = [], [], []
+    for nl, nr, vl, vr in zip(cams[0].names, cams[1].names, cams[0].views, cams[1].views):
+        if vl is None or vr is None:
+            skipped.append(f"{nl}|{nr}")
+        else:
+            pairs.append((vl, vr))
+    if skipped:
+        notes.append("skipped (one camera misses the target): " + ", ".join(skipped))
+    if not pairs:
+        raise InputError("no pair of images shows the target in both cameras")
+    models = {}
+    for side, found in (("left", cams[0]), ("right", cams[1])):
+        if given[side] is not None:
+            if given[side].size != found.size:
+                raise InputError(f"the {side} camera file is {given[side].width}x"
+                                 f"{given[side].height} but its images are "
+                                 f"{found.size[0]}x{found.size[1]}")
+            models[side] = given[side]
+            continue
+        _scaled(progress, 0.6, 0.2)(f"calibrating the {side} camera", 0.0)
+        models[side] = calibrate_views(found.found, *found.size, opts).camera
+        notes.append(f"{side} camera calibrated from its {len(found.found)} images")
+    _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
+    res = adjust_rig(models["left"], models["right"], pairs, method,
+                     _mono_free(models["left"], fix, hold_intrinsics),
+                     _mono_free(models["right"], fix, hold_intrinsics), centers)
+    return replace(res, target=target.name, notes=notes)
+
+
+def render(target, camera, pose, *, surroundings=None, **settings):
+    """Render a target seen by a camera at a pose, with its exact ground truth.
+
+    Parameters
+    ----------
+    target : :class:`Target`, built-in name or target file
+    camera : :class:`CameraModel` or CAMERA.json
+    pose : ``(R, t)`` (``X_cam = R X_target + t``, mm), a POSE.json path, or a dictionary:
+        ``{"R", "t"}`` or a look-at ``{"distance" (mm), "tilt", "tilt_axis", "roll"
+        (degrees), "look_at" [x, y] mm}``
+    surroundings : optional :class:`~circlecal.simulate.surroundings.Surroundings`
+    **settings : :class:`~circlecal.simulate.render.RenderSettings` fields (``blur`` is
+        accepted for ``psf_sigma``, ``noise`` for ``read_noise``)
+
+    Returns
+    -------
+    :class:`~circlecal.simulate.render.Rendering` (``image``, ``truth``, ``centers_px()``)
+    """
+    from .simulate.poses import pose_from_dict
+    from .simulate.render import RenderSettings
+    from .simulate.render import render as render_scene
+
+    target, camera = as_target(target), as_camera(camera)
+    if isinstance(pose, (str, os.PathLike)):
+        from .io import read_json
+
+        pose = read_json(pose, "pose file")
+    R, t = pose_from_dict(pose) if isinstance(pose, dict) else \
+        pose_from_dict({"R": np.asarray(pose[0]).tolist(), "t": np.asarray(pose[1]).tolist()})
+    aliases = {"blur": "psf_sigma", "noise": "read_noise"}
+    settings = {aliases.get(k, k): v for k, v in settings.items()}
+    try:
+        rs = RenderSettings(**settings)
+    except TypeError as exc:
+        raise InputError(f"unknown render setting: {exc}") from None
+    return render_scene(target, camera, R, t, rs, surroundings)
+
+
+def load_rig(path):
+    """The :class:`~circlecal.triangulate.Rig` of a RIG.json (circlecal.rig/1)."""
+    from .exports import rig_from_document
+    from .io import read_json
+
+    return rig_from_document(read_json(Path(path), "rig file"))
+
+
+def load_camera(path) -> CameraModel:
+    """The :class:`CameraModel` of a CAMERA.json (circlecal.camera/1)."""
+    return as_camera(Path(path))

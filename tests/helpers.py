@@ -1,0 +1,27 @@
+"""Helpers shared by several test modules (no test module imports another's)."""
+
+import numpy as np
+
+from circlecal.calibration.mono import CalibrationView
+from circlecal.camera import CameraModel
+from circlecal.conics import fit_ellipse_direct
+from circlecal.simulate.scenes import calibration_views, exact_edge_points
+from circlecal.targets import target_from_dict
+
+GRID = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
+                                  "layout": "symmetric"}})
+TRUE = CameraModel(1280, 960, 1200, 1195, 640.5, 480.5, 0,
+                   np.array([-0.25, 0.1, 0.001, -0.0005]), "brown5")
+
+
+def exact_views(camera, n=8, seed=0, noise=0.0, target=GRID, tilt=(15, 45)):
+    """Views with exact (analytic) edge points: no rendering, known truth."""
+    rng = np.random.default_rng(seed)
+    poses = calibration_views(target, camera, n, (400, 700), tilt, rng)
+    views = []
+    for k, (R, t) in enumerate(poses):
+        edges = exact_edge_points(target, camera, R, t, noise_px=noise, rng=rng)
+        views.append(CalibrationView(f"v{k}", list(target.ids), target.points3d, edges,
+                                     [np.ones(len(e)) for e in edges],
+                                     [fit_ellipse_direct(e) for e in edges], camera.size))
+    return views, poses
