@@ -369,10 +369,31 @@ def noise_monte_carlo(levels=None, trials: int = 100, seed: int = 0,
     f_mean, f_sd = st.column("mean f [px]"), st.column("sd f [px]")
     z = (f_mean[1:] - cam.fx) / (f_sd[1:] / np.sqrt(trials))
     st.notes.append(f"unknown focal length (true {cam.fx:.0f} px): mean {f_mean[-1]:.1f} px, sd "
-                    f"{f_sd[-1]:.1f} px at {levels[-1]} px noise; the sd grows about linearly "
-                    f"({f_sd[-1] / levels[-1]:.1f} px per px of noise); mean minus truth within "
+                    f"{f_sd[-1]:.1f} px at {levels[-1]} px noise; "
+                    f"{linearity_note(st.column('noise [px]'), f_sd)}; mean minus truth within "
                     f"{np.max(np.abs(z)):.1f} standard errors over all levels")
     return st
+
+
+def linearity_note(x: np.ndarray, y: np.ndarray, tolerance: float = 0.2) -> str:
+    """Whether y grows in proportion to x: the least-squares slope through the origin, and
+    the largest relative departure from it over the points with x > 0 (within ``tolerance``
+    is "about linearly").
+
+    >>> linearity_note(np.array([0.0, 1, 2]), np.array([0.0, 10, 21]))
+    'the sd grows about linearly (10.4 px per px of noise, off it by at most 4 %)'
+    >>> linearity_note(np.array([1.0, 2, 3]), np.array([1.0, 4, 9]))
+    'the sd does not grow linearly (2.6 px per px of noise, off it by up to 61 %)'
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    use = x > 0
+    k = float(np.sum(x[use] * y[use]) / np.sum(x[use] ** 2))
+    dev = float(np.max(np.abs(y[use] - k * x[use]) / (k * x[use])))
+    if dev <= tolerance:
+        return (f"the sd grows about linearly ({k:.1f} px per px of noise, off it by at most "
+                f"{100 * dev:.0f} %)")
+    return f"the sd does not grow linearly ({k:.1f} px per px of noise, off it by up to " \
+           f"{100 * dev:.0f} %)"
 
 
 def feature_count(counts=(4, 7, 13), noise: float = 0.5, trials: int = 200,
