@@ -9,7 +9,7 @@ from circlecal.conics import ellipse_distances, ellipse_to_conic
 from circlecal.errors import InputError
 from circlecal.simulate.poses import FRONTAL, look_at_pose, pose_from_dict
 from circlecal.simulate.render import RenderSettings, coverage_samples, render, render_coverage
-from circlecal.targets import load_target, target_from_dict
+from circlecal.targets import Target, load_target, target_from_dict
 
 CUMCM = load_target("cumcm2008")
 
@@ -67,8 +67,8 @@ def test_edge_profile_matches_the_analytic_psf_profile(sigma):
     E(x) = F(xe - x + 1/2) - F(xe - x - 1/2), F(z) = z Phi(z/s) + s phi(z/s)."""
     cam = CameraModel(160, 40, 1000.0, 1000.0, 79.5, 19.5, model="pinhole")
     big, xe = 1e7, 80.3  # a huge circle: its edge is straight to 1e-4 px over the image
-    target = target_from_dict({"circles": [{"id": "a", "x": -big + (xe - 79.5), "y": 0,
-                                            "r": big}]})
+    # built directly: a target spec refuses sizes beyond 10 m (not printable)
+    target = Target("edge", ("a",), np.array([[-big + (xe - 79.5), 0.0]]), np.array([big]))
     R, t = look_at_pose(1000, 0, 0, 0)  # 1 px per mm
     img = render(target, cam, R, t, RenderSettings(psf_sigma=sigma, bit_depth=None)).image
     x = np.arange(160.0)

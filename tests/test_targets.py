@@ -57,9 +57,9 @@ def test_explicit_circles_from_yaml_and_json(tmp_path):
      "overlap"),
     ({"circles": [{"id": "a", "x": 0, "y": 0, "r": 5}, {"id": "b", "x": 10, "y": 0, "r": 5}]},
      "overlap"),  # touching circles cannot be told apart either
-    ({"circles": [{"id": "a", "x": 0, "y": 0, "r": 0}]}, "radius must be positive"),
-    ({"circles": [{"id": "a", "x": 0, "y": 0, "r": -2}]}, "radius must be positive"),
-    ({"grid": {"rows": 2, "cols": 2, "spacing": 10, "radius": -1}}, "radius must be positive"),
+    ({"circles": [{"id": "a", "x": 0, "y": 0, "r": 0}]}, "radius must be between"),
+    ({"circles": [{"id": "a", "x": 0, "y": 0, "r": -2}]}, "radius must be between"),
+    ({"grid": {"rows": 2, "cols": 2, "spacing": 10, "radius": -1}}, "radius must be between"),
     ({"circles": [{"id": "a", "x": 0, "y": 0, "r": 1, "colour": "red"}]}, "unknown key"),
     ({"circles": [], "units": "mm"}, "unknown key"),
     ({"grid": {"rows": 2, "cols": 2, "spacing": 10, "radius": 1, "pitch": 3}}, "unknown key"),

@@ -150,11 +150,13 @@ def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
         items = [fresh.get((c, k)) or _as_view(img, target, k) for k, img in enumerate(group)]
         if not items:
             raise InputError("no images given")
-        size = next((s for _, _, s in items if s is not None), None)
+        sizes = [s for _, _, s in items if s is not None]
+        # the size most images share is the camera's: the odd one out is named
+        size = max(sizes, key=sizes.count) if sizes else None
         for name, _, s in items:
             if s is not None and s != size:
-                raise InputError(f"{name} is {s[0]}x{s[1]} but the first image is "
-                                 f"{size[0]}x{size[1]}; one camera, one image size")
+                raise InputError(f"{name} is {s[0]}x{s[1]} but the other images of this "
+                                 f"camera are {size[0]}x{size[1]}; one camera, one image size")
         out.append(CameraViews([v for _, v, _ in items], [n for n, _, _ in items], size))
     return out
 
@@ -204,13 +206,19 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     views = cam.found
     if not views:
         raise InputError("no image shows the target")
+    # a view repeated (the same file twice, a board that did not move) is counted once
+    dups = mono.duplicate_views(views)
+    repeated = {j for j, _ in dups}
+    duplicates = [(views[j].name, views[i].name) for j, i in dups]
+    views = [v for k, v in enumerate(views) if k not in repeated]
     w, h = cam.size
     cal = mono.calibrate(views, w, h, opts, _scaled(progress, 0.5, 0.45))
     held = None
     if holdout:
         _scaled(progress, 0.95, 0.05)("leave-out refit", 0.0)
         held = mono.holdout(views, w, h, holdout, opts, cal)
-    return replace(cal, target=target.name, skipped=cam.missing, holdout=held)
+    return replace(cal, target=target.name, skipped=cam.missing, holdout=held,
+                   duplicates=duplicates)
 
 
 def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str, ...]:
@@ -269,6 +277,9 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
         notes.append("skipped (one camera misses the target): " + ", ".join(skipped))
     if not pairs:
         raise InputError("no pair of images shows the target in both cameras")
+    pairs, repeated = _distinct_pairs(pairs)
+    if repeated:
+        notes.append("counted once (a pair repeats an earlier one): " + ", ".join(repeated))
     models = {}
     for side, found in (("left", cams[0]), ("right", cams[1])):
         if given[side] is not None:
@@ -281,11 +292,42 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
         _scaled(progress, 0.6, 0.2)(f"calibrating the {side} camera", 0.0)
         models[side] = calibrate_views(found.found, *found.size, opts).camera
         notes.append(f"{side} camera calibrated from its {len(found.found)} images")
+    if given["left"] is not None and given["right"] is not None:
+        _check_sides(models["left"], models["right"], pairs)
     _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
     res = adjust_rig(models["left"], models["right"], pairs, method,
                      _mono_free(models["left"], fix, hold_intrinsics),
                      _mono_free(models["right"], fix, hold_intrinsics), centers)
+    if res.mispaired:
+        notes.append("left out, their relative pose disagrees with the other pairs' "
+                     "(mis-paired images?): " + ", ".join(res.mispaired))
     return replace(res, target=target.name, notes=notes)
+
+
+def _distinct_pairs(pairs: list) -> tuple[list, list[str]]:
+    """Pairs without those whose left and right views both repeat one earlier pair."""
+    from .calibration.mono import duplicate_views
+
+    dl = dict(duplicate_views([p[0] for p in pairs]))
+    dr = dict(duplicate_views([p[1] for p in pairs]))
+    same = {j for j in dl if dr.get(j) == dl[j]}
+    return ([p for k, p in enumerate(pairs) if k not in same],
+            [f"{pairs[j][0].name}|{pairs[j][1].name}" for j in sorted(same)])
+
+
+def _check_sides(left: CameraModel, right: CameraModel, pairs: list) -> None:
+    """Refuse camera files given on the wrong sides: each camera's model must explain its own
+    images better than the other camera's images (pose-fit RMS, px)."""
+    from .calibration.stereo import views_fit_rms
+
+    lv, rv = [p[0] for p in pairs], [p[1] for p in pairs]
+    own = views_fit_rms(left, lv) + views_fit_rms(right, rv)
+    crossed = views_fit_rms(right, lv) + views_fit_rms(left, rv)
+    if crossed < 0.5 * own:
+        raise InputError(f"the camera files look swapped: the left images fit the right "
+                         f"camera's model and the right images the left's (pose-fit RMS "
+                         f"{crossed / 2:.3f} px against {own / 2:.3f} px); give "
+                         "--left-camera and --right-camera on their own sides")
 
 
 def render(target, camera, pose, *, surroundings=None, **settings):

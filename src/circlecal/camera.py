@@ -44,6 +44,9 @@ INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "skew",
 #: Names of the distortion coefficients, OpenCV's order.
 DIST_NAMES = INTRINSIC_NAMES[5:]
 
+#: Largest image side (px) and largest distortion coefficient a camera may have.
+MAX_IMAGE_SIDE = 100_000
+MAX_DIST_COEFFICIENT = 1e4
 #: Lens models and the distortion coefficients each one may have non-zero.
 MODELS = {
     "pinhole": (),
@@ -96,11 +99,26 @@ class CameraModel:
         vals = np.array([self.fx, self.fy, self.cx, self.cy, self.skew, *d])
         if not np.all(np.isfinite(vals)):
             raise InputError("camera parameters must be finite numbers")
-        if self.fx <= 0 or self.fy <= 0:
-            raise InputError("camera focal lengths fx and fy must be positive")
         if int(self.width) != self.width or int(self.height) != self.height or \
-                self.width <= 0 or self.height <= 0:
-            raise InputError("camera width and height must be positive integers")
+                not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE):
+            raise InputError(f"camera width and height must be integers in 1..{MAX_IMAGE_SIDE}")
+        # physical ranges: a focal length of a thousandth of the image to a thousand images,
+        # the principal point within ten image sizes, distortion coefficients of real lenses
+        side = float(max(self.width, self.height))
+        if not (1e-3 * side <= self.fx <= 1e3 * side and 1e-3 * side <= self.fy <= 1e3 * side):
+            raise InputError(f"camera focal lengths must be positive and within "
+                             f"{1e-3 * side:g}-{1e3 * side:g} px for a {side:.0f} px image, not "
+                             f"fx={self.fx:g}, fy={self.fy:g}")
+        if max(abs(self.cx), abs(self.cy), abs(self.skew)) > 10 * side:
+            raise InputError("camera principal point and skew must lie within ten image sizes")
+        if np.abs(d).max() > MAX_DIST_COEFFICIENT:
+            raise InputError(f"camera distortion coefficients must be within "
+                             f"+-{MAX_DIST_COEFFICIENT:g}, not {np.abs(d).max():g}")
+        extra = [n for n, v in zip(DIST_NAMES, d) if v != 0 and n not in MODELS[self.model]]
+        if extra:
+            raise InputError(f"camera model {self.model!r} has no " + ", ".join(extra)
+                             + f", but they are non-zero; use model "
+                             f"{model_for_dist(d)!r} or set them to 0")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -129,6 +147,9 @@ class CameraModel:
         """Build from a ``circlecal.camera/1`` dictionary (keys width, height, K, dist, model)."""
         if not isinstance(d, dict):
             raise InputError("a camera file must hold a JSON object")
+        schema = d.get("schema", "circlecal.camera/1")
+        if schema != "circlecal.camera/1":
+            raise InputError(f"this is a {schema} file, not a camera file (circlecal.camera/1)")
         missing = [k for k in ("width", "height", "K") if k not in d]
         if missing:
             raise InputError("camera file lacks " + ", ".join(missing))

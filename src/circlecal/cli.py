@@ -21,8 +21,25 @@ MODELS = ("pinhole", "radial2", "brown5", "rational8")
 CENTER_METHODS = ("exact", "conic-center", "tangent", "homography", "pole-polar")
 
 
+class _Help(argparse.HelpFormatter):
+    """Every option's help shows its default, when it has one worth showing."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if "default" in text or default is None or default is False or \
+                default == argparse.SUPPRESS or not action.option_strings:
+            return text
+        return f"{text} (default: {default})"
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line, as the contract requires."""
+    """argparse, but a usage error is one line, as the contract requires, and every option's
+    help shows its default."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         raise _UsageError(message)
@@ -47,6 +64,14 @@ def _names(text: str | None) -> tuple[str, ...]:
     return tuple(n.strip() for n in text.split(",") if n.strip()) if text else ()
 
 
+def _guard(outputs, inputs) -> None:
+    """Refuse before any work: an output over an input, two outputs on one path, an output
+    that cannot be written (:func:`circlecal.io.check_outputs`)."""
+    from .io import check_outputs
+
+    check_outputs(outputs, inputs)
+
+
 def _progress(args):
     from .progress import Progress
 
@@ -57,6 +82,7 @@ def _progress(args):
 def cmd_target(args) -> int:
     from .api import as_target
 
+    _guard([args.output], [args.target])
     target = as_target(args.target)
     target.save(args.output)
     print(f"wrote {args.output} ({target.name}, {len(target)} circles, 1:1 mm scale)")
@@ -67,6 +93,7 @@ def cmd_render(args) -> int:
     from .api import as_camera, as_target, render
     from .simulate.surroundings import framed_board
 
+    _guard([args.output, args.truth], [args.target, args.camera, args.pose])
     target, camera = as_target(args.target), as_camera(args.camera)
     surroundings = None
     if args.board_margin is not None:
@@ -110,7 +137,7 @@ def cmd_detect(args) -> int:
         return 0
     print(f"{args.image}: {len(det.ids)}/{len(target)} circles of {target.name} found; "
           f"method {det.centers.method} ({det.centers.detail})")
-    _print_circles(doc["circles"], camera is not None)
+    _print_circles(doc["circles"], any("center_problem_mm" in c for c in doc["circles"]))
     missing = [i for i in target.ids if i not in det.ids]
     if missing:
         print("not found: " + ", ".join(missing))
@@ -142,6 +169,7 @@ def cmd_calibrate(args) -> int:
                "loss": args.loss, "f_scale": args.f_scale,
                "outlier_sigma": None if args.keep_outliers else args.outlier_sigma,
                "global_search": args.global_search}
+    _guard([args.output], [*args.images, args.target])
     progress = _progress(args)
     t0 = time.perf_counter()
     try:
@@ -179,6 +207,9 @@ def _print_calibration(cal, seconds: float) -> None:
                                                  for i, c_, e in cal.dropped))
     if cal.skipped:
         print("  skipped (no target): " + ", ".join(cal.skipped))
+    if cal.duplicates:
+        print("  counted once (the same view as an earlier image): "
+              + ", ".join(f"{a} = {b}" for a, b in cal.duplicates))
     if cal.holdout is not None:
         h = cal.holdout
         print(f"  leave-{len(h.left_out)}-out ({', '.join(h.left_out)}): model difference "
@@ -189,6 +220,8 @@ def _print_calibration(cal, seconds: float) -> None:
 def cmd_stereo(args) -> int:
     from .api import calibrate_rig
 
+    _guard([args.output], [*args.left, *args.right, args.target, args.left_camera,
+                           args.right_camera])
     progress = _progress(args)
     t0 = time.perf_counter()
     try:
@@ -229,30 +262,40 @@ def cmd_locate(args) -> int:
     from .api import load_rig
     from .io import json_dumps, read_pixel_pairs
 
+    if args.csv and (args.left or args.right):
+        raise InputError("give --left X,Y and --right X,Y, or --csv FILE, not both")
     rig = load_rig(args.rig)
     if args.csv:
-        left, right = read_pixel_pairs(args.csv)
+        pairs = read_pixel_pairs(args.csv)
+        left, right, rows = pairs.left, pairs.right, pairs.lines
     elif args.left and args.right:
         left, right = [_floats(args.left, 2, "--left")], [_floats(args.right, 2, "--right")]
+        rows = ["-"]
     else:
         raise InputError("give --left X,Y and --right X,Y, or --csv FILE")
     res = rig.triangulate(left, right, args.sigma_px)
     if args.json:
         sys.stdout.write(json_dumps(res.to_document(left, right, args.sigma_px)))
         return 0
-    print(f"{'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} {'sd Z':>7}"
-          f"   reproj L/R px   (left camera frame, sigma {args.sigma_px} px)")
-    for x, sd, el, er in zip(res.points, res.std, res.reprojection_left,
-                             res.reprojection_right):
-        print(f"{x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
+    print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
+          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {args.sigma_px} px)")
+    for row, x, sd, el, er in zip(rows, res.points, res.std, res.reprojection_left,
+                                  res.reprojection_right):
+        print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
               f"{sd[2]:7.4f}   {el:.4f} / {er:.4f}")
     return 0
 
 
 def cmd_rectify(args) -> int:
+    from pathlib import Path
+
     from .api import load_rig
     from .triangulate import save_rectification
 
+    out = Path(args.out)
+    _guard([out / "rectify_maps.npz", *[out / f"rectified_{side}.png" for side, img in
+                                        (("left", args.left), ("right", args.right)) if img]],
+           [args.rig, args.left, args.right])
     files = save_rectification(load_rig(args.rig), args.out, args.left, args.right)
     print("wrote " + ", ".join(str(p) for p in files))
     return 0
@@ -260,12 +303,19 @@ def cmd_rectify(args) -> int:
 
 # ---------------------------------------------------------------------- study, report, demo
 def cmd_study(args) -> int:
-    from .simulate.studies import run_studies, write_studies
+    from pathlib import Path
 
+    from .simulate.studies import STUDIES, run_studies, write_studies
+
+    names = _names(args.only)
+    if args.only is not None and not names:
+        raise InputError("--only names no study; studies are " + ", ".join(STUDIES))
+    _guard([Path(args.out) / f"{n}.{ext}" for n in names or STUDIES for ext in ("csv", "png")
+            if n in STUDIES], [])
     progress = _progress(args)
     t0 = time.perf_counter()
     try:
-        studies = run_studies(_names(args.only) or None, seed=args.seed, quick=args.quick,
+        studies = run_studies(names or None, seed=args.seed, quick=args.quick,
                               progress=progress, jobs=args.jobs)
     finally:
         progress.close()
@@ -280,9 +330,13 @@ def cmd_study(args) -> int:
 
 
 def cmd_report(args) -> int:
+    from pathlib import Path
+
     from .report.reports import write_report
 
-    print(f"wrote {write_report(args.input, args.output, args.left, args.right)}")
+    output = args.output or str(Path(args.input).with_suffix(".html"))
+    _guard([output], [args.input, args.left, args.right])
+    print(f"wrote {write_report(args.input, output, args.left, args.right)}")
     return 0
 
 
@@ -388,8 +442,9 @@ def _parser_detect(sub) -> None:
                                    "conic-center). --json prints circlecal.detection/1.")
     d.add_argument("image", help="input image (any format OpenCV reads)")
     d.add_argument("--target", required=True, help="built-in name or target file")
-    d.add_argument("--camera", help="CAMERA.json; edge points are undistorted first, and "
-                                    "centres are also given in the origin problem's frame")
+    d.add_argument("--camera", help="CAMERA.json; edge points are undistorted first (and for "
+                                    "cumcm2008 centres are also given in the problem's frame, "
+                                    "mm)")
     d.add_argument("--method", default="exact", choices=CENTER_METHODS,
                    help="centre estimator (default exact: the most accurate available)")
     d.add_argument("--json", action="store_true", help="print one JSON document")
@@ -541,18 +596,39 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ---------------------------------------------------------------------- main
+#: Options whose value is X,Y numbers, which may start with a minus sign.
+_XY_OPTIONS = ("--left", "--right", "--principal-point", "--gradient", "--motion-blur")
+
+
+def _glue_negative_values(argv: list[str]) -> list[str]:
+    """``--left -5000,240`` as ``--left=-5000,240``: argparse would take the value for an
+    option because it starts with a minus sign."""
+    out, k = [], 0
+    while k < len(argv):
+        a = argv[k]
+        if a in _XY_OPTIONS and k + 1 < len(argv) and argv[k + 1][:1] == "-" and \
+                argv[k + 1][1:2].isdigit() | (argv[k + 1][1:2] == "."):
+            out.append(f"{a}={argv[k + 1]}")
+            k += 2
+            continue
+        out.append(a)
+        k += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     # OpenCV logs decoder warnings to stderr; the command line reports every failure itself
     # as one line, so its log is off for the process (and its workers) before cv2 loads
     os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+    argv = _glue_negative_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
-    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    debug = "--debug" in argv
     try:
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             parser.print_help()
             return EXIT_USAGE
-        return args.func(args)
+        return _run(args)
     except _UsageError as exc:
         print(f"circlecal: error: {exc} (see circlecal --help)", file=sys.stderr)
         return EXIT_USAGE
@@ -567,12 +643,37 @@ def main(argv: list[str] | None = None) -> int:
     except MemoryError:
         print("circlecal: error: out of memory (is the input too large?)", file=sys.stderr)
         return EXIT_INPUT
+    except (Warning, FloatingPointError, OverflowError, ZeroDivisionError) as exc:
+        return _numerical_failure(exc, debug)
     except Exception as exc:  # a bug: still one line, unless --debug
+        if type(exc).__name__ == "LinAlgError":  # numpy's, without importing numpy here
+            return _numerical_failure(exc, debug)
         if debug:
             raise
         print(f"circlecal: error: internal error: {type(exc).__name__}: {_one_line(exc)} "
               "(rerun with --debug for details)", file=sys.stderr)
         return EXIT_INTERNAL
+
+
+def _run(args) -> int:
+    """Run a command with the numerical core's warnings as errors: an overflow or an invalid
+    operation that no code expects stops the command with one line instead of printing a
+    warning and carrying NaN into a result. Worker processes inherit the setting."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return args.func(args)
+
+
+def _numerical_failure(exc: BaseException, debug: bool) -> int:
+    """An input beyond what the arithmetic holds (an overflow, a singular system): one line,
+    exit 1, as bad input."""
+    if debug:
+        raise exc
+    print(f"circlecal: error: the input leads to a numerical failure ({type(exc).__name__}: "
+          f"{_one_line(exc)}); is a value extreme or degenerate?", file=sys.stderr)
+    return EXIT_INPUT
 
 
 def _quiet_exit() -> int:

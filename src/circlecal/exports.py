@@ -137,6 +137,8 @@ def calibration_document(cal) -> dict:
         doc["projection_std_px"] = {"pixels": grid.tolist(), "shape": [16, 12],
                                     "std_px": cal.projection_std(grid).tolist()}
     doc["skipped"] = list(cal.skipped)
+    if cal.duplicates:
+        doc["duplicates"] = [{"image": a, "same_as": b} for a, b in cal.duplicates]
     if cal.holdout is not None:
         doc["holdout"] = {"left_out": list(cal.holdout.left_out),
                           "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px}
@@ -199,7 +201,8 @@ def calibration_from_document(doc: dict):
                        int(doc.get("bias_free_rounds", 0)), [], str(doc.get("initialisation",
                                                                             "")),
                        observations, options, str(doc.get("target", "")),
-                       list(doc.get("skipped", [])), hold)
+                       list(doc.get("skipped", [])), hold,
+                       [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])])
 
 
 def save_calibration(cal, path, format: str | None = None) -> str:
@@ -244,6 +247,10 @@ def rig_document(res) -> dict:
     if res.covariance is not None:
         doc["covariance"] = {"parameters": list(res.parameters),
                              "matrix": np.asarray(res.covariance).tolist()}
+        sd = np.sqrt(np.clip(np.diag(res.covariance), 0, None))
+        for side in ("left", "right"):  # each camera's refined intrinsics' sigma
+            doc[f"{side}_std"] = {n.split(".", 1)[1]: float(v) for n, v in
+                                  zip(res.parameters, sd) if n.startswith(f"{side}.")}
     doc["target"] = res.target
     doc["notes"] = list(res.notes)
     return doc
@@ -273,12 +280,17 @@ def rig_from_document(doc: dict):
         if key not in doc:
             raise InputError(f"rig file lacks {key!r}")
     try:
-        R = check_rotation(np.asarray(doc["R"], dtype=float), "rig R")
+        R = np.asarray(doc["R"], dtype=float)
         T = np.asarray(doc["T"], dtype=float).reshape(3)
     except (TypeError, ValueError):
-        raise InputError("rig R must be 3x3 and T 3 numbers") from None
+        raise InputError("rig R must be a 3x3 matrix and T 3 numbers") from None
+    R = check_rotation(R, "rig R")
     if not np.all(np.isfinite(T)):
         raise InputError("rig T must be finite")
+    baseline = float(np.linalg.norm(T))
+    if not 1e-6 < baseline <= 1e7:
+        raise InputError(f"the rig's baseline |T| = {baseline:g} mm is not a rig: the cameras "
+                         "must stand apart (and within 10 km)")
     return Rig(CameraModel.from_dict(doc["left"]), CameraModel.from_dict(doc["right"]), R, T)
 
 

@@ -11,7 +11,9 @@ import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -90,18 +92,33 @@ def read_camera(path: str | os.PathLike) -> CameraModel:
 
 @contextlib.contextmanager
 def _opencv_quiet():
-    """OpenCV's log silenced while decoding (it warns on stderr of truncated files, which
-    circlecal reports itself as one error), then restored: the caller's setting is theirs."""
+    """OpenCV's log and the decoders' own messages silenced while decoding, then restored.
+
+    A truncated file makes OpenCV log a warning and libpng or libjpeg print their own message
+    straight to file descriptor 2; circlecal reports the failure itself as one error. The log
+    level is the caller's again afterwards, and descriptor 2 points where it did.
+    """
     log = getattr(getattr(cv2, "utils", None), "logging", None)
-    if log is None:
-        yield
-        return
-    before = log.getLogLevel()
-    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    before = log.getLogLevel() if log is not None else None
+    if log is not None:
+        log.setLogLevel(log.LOG_LEVEL_SILENT)
+    saved = None
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+    except OSError:
+        saved = None
     try:
         yield
     finally:
-        log.setLogLevel(before)
+        if saved is not None:
+            os.dup2(saved, 2)
+            os.close(saved)
+        if log is not None:
+            log.setLogLevel(before)
 
 
 def read_image(path: str | os.PathLike, grey: bool = True) -> np.ndarray:
@@ -145,29 +162,96 @@ def _umask() -> int:
     return old
 
 
+def _identity(path: Path):
+    """What makes two paths one file: the resolved path, and (device, inode) when it exists
+    (hard links, bind mounts)."""
+    resolved = Path(os.path.abspath(path)).resolve()
+    try:
+        st = resolved.stat()
+        return resolved, (st.st_dev, st.st_ino)
+    except OSError:
+        return resolved, None
+
+
+def check_outputs(outputs, inputs=()) -> None:
+    """Refuse, before any work, outputs that would lose data or cannot be written.
+
+    An output may not be one of the inputs (compared after resolving symlinks and ``./``, and
+    by inode), two outputs may not share a path, an output may not be a folder, and each
+    output's folder must exist and take a new file (tried, not guessed from the mode bits).
+
+    Parameters
+    ----------
+    outputs : the paths to be written
+    inputs : the paths read (None entries are skipped)
+
+    Raises
+    ------
+    InputError naming the path.
+    """
+    ins = {}
+    for p in inputs:
+        if p is not None and not isinstance(p, np.ndarray):
+            resolved, inode = _identity(Path(p))
+            ins[resolved] = p
+            if inode is not None:
+                ins[inode] = p
+    seen = {}
+    for p in outputs:
+        if p is None:
+            continue
+        resolved, inode = _identity(Path(p))
+        for key in (resolved, inode):
+            if key is not None and key in ins:
+                raise InputError(f"output {p} is the input {ins[key]}: it would be "
+                                 "overwritten; choose another output path")
+        if resolved in seen:
+            raise InputError(f"outputs {seen[resolved]} and {p} are the same file")
+        seen[resolved] = p
+        if resolved.is_dir():
+            raise InputError(f"output {p} is a folder, not a file")
+        folder = resolved.parent
+        if not folder.is_dir():
+            raise InputError(f"output folder {folder} of {p} does not exist")
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=".circlecal-probe.", dir=folder)
+            os.close(fd)
+            os.unlink(tmp)
+        except OSError as exc:
+            raise InputError(f"cannot write {p}: {exc.strerror or exc}") from None
+
+
 def write_files(outputs: dict[str | os.PathLike, bytes | str]) -> None:
     """Write several files atomically: each to a temporary file, then all renamed.
 
     If anything fails before the renames, no output exists; the temporary files are removed.
+    A file that is replaced keeps its permission bits; a symlink keeps pointing where it did
+    and the file it points to is replaced.
     """
     temps: list[tuple[str, Path]] = []
+    current = None
     try:
         for path, content in outputs.items():
-            dest = Path(path)
-            folder = dest.parent if str(dest.parent) else Path(".")
+            current = path
+            dest = Path(os.path.abspath(path)).resolve()  # through symlinks, to the real file
+            folder = dest.parent
             if not folder.is_dir():
-                raise InputError(f"output folder {folder} does not exist")
+                raise InputError(f"output folder {folder} of {path} does not exist")
+            if dest.is_dir():
+                raise InputError(f"output {path} is a folder, not a file")
+            mode = dest.stat().st_mode & 0o7777 if dest.exists() else 0o666 & ~_umask()
             data = content.encode("utf-8") if isinstance(content, str) else content
             fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=folder)
             temps.append((tmp, dest))
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
-            os.chmod(tmp, 0o666 & ~_umask())
+            os.chmod(tmp, mode)
         for tmp, dest in temps:
+            current = dest
             os.replace(tmp, dest)
         temps = []
     except OSError as exc:
-        raise InputError(f"cannot write output: {exc.strerror or exc}") from None
+        raise InputError(f"cannot write {current}: {exc.strerror or exc}") from None
     finally:
         for tmp, _ in temps:
             try:
@@ -176,34 +260,68 @@ def write_files(outputs: dict[str | os.PathLike, bytes | str]) -> None:
                 pass
 
 
-def read_pixel_pairs(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) (N, 2) pixel arrays from a CSV file of ``xl,yl,xr,yr`` rows (a header
-    line and ``#`` comments are skipped)."""
+@dataclass(frozen=True)
+class PixelPairs:
+    """Pixel pairs read from a CSV file.
+
+    Attributes
+    ----------
+    left, right : (N, 2) raw pixels of each camera
+    lines : (N,) the file's line number of each pair (1-based)
+    """
+
+    left: np.ndarray
+    right: np.ndarray
+    lines: list[int]
+
+
+def read_pixel_pairs(path: str | os.PathLike) -> PixelPairs:
+    """Pixel pairs from a CSV file of ``xl,yl,xr,yr`` rows.
+
+    A byte-order mark is accepted; ``#`` lines and blank lines are skipped; the first line is
+    a header only when none of its fields is a number (a line of numbers is always data, and
+    a bad line is an error naming its number, never dropped).
+    """
     import csv
 
     path = Path(path)
     _check_size(path, MAX_JSON_BYTES, "CSV file")
-    rows = []
+    rows, lines = [], []
+    first = True
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             for k, row in enumerate(csv.reader(fh)):
-                if not row or row[0].strip().startswith("#"):
+                if not row or not "".join(row).strip() or row[0].strip().startswith("#"):
                     continue
                 try:
                     vals = [float(v) for v in row]
                 except ValueError:
-                    if k == 0:
+                    if first and not any(_is_number(v) for v in row):
+                        first = False
                         continue  # a header
-                    raise InputError(f"{path}: line {k + 1} is not numbers") from None
+                    raise InputError(f"{path}: line {k + 1} is not 4 numbers "
+                                     "xl,yl,xr,yr") from None
+                first = False
                 if len(vals) != 4 or not np.all(np.isfinite(vals)):
                     raise InputError(f"{path}: line {k + 1} needs 4 finite numbers "
                                      "xl,yl,xr,yr")
                 rows.append(vals)
+                lines.append(k + 1)
     except UnicodeDecodeError:
         raise InputError(f"{path} is not UTF-8 text") from None
+    except csv.Error as exc:
+        raise InputError(f"{path} is not a CSV file: {exc}") from None
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not rows:
         raise InputError(f"{path} holds no point pairs")
     a = np.array(rows)
-    return a[:, :2], a[:, 2:]
+    return PixelPairs(a[:, :2], a[:, 2:], lines)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -19,11 +19,22 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _worker_init() -> None:
+def _warnings_are_errors() -> bool:
+    """Whether this process turns every warning into an error (the command line does)."""
+    import warnings
+
+    return bool(warnings.filters) and warnings.filters[0][0] == "error" and \
+        warnings.filters[0][2] is Warning
+
+
+def _worker_init(warnings_as_errors: bool = False) -> None:
     import signal
+    import warnings
 
     import cv2
 
+    if warnings_as_errors:  # as in the parent: the same failures, wherever the task runs
+        warnings.simplefilter("error")
     # Ctrl-C is the parent's to handle: a worker stops when the parent ends it, silently
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # one task per worker at a time: OpenCV's own threads would only compete with the others
@@ -72,7 +83,7 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
     results: list = [None] * n
     errors: dict[int, BaseException] = {}
     pool = ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=ctx,
-                               initializer=_worker_init)
+                               initializer=_worker_init, initargs=(_warnings_are_errors(),))
     try:
         futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
         for done, fut in enumerate(as_completed(futures), start=1):

@@ -120,6 +120,32 @@ BUILTIN_TARGETS = {"cumcm2008": _cumcm2008}
 
 
 # ---------------------------------------------------------------------- parsing
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a mapping that repeats a key (the plain loader keeps the
+    last one silently, so a typo'd duplicate would change the target without a word)."""
+
+    def construct_mapping(self, node, deep=False):
+        keys = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in keys:
+                raise InputError(f"duplicate key {key!r} in the target file (line "
+                                 f"{key_node.start_mark.line + 1})")
+            keys.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def _load_json(text: str):
+    def unique(pairs):
+        keys = [k for k, _ in pairs]
+        dup = next((k for k in keys if keys.count(k) > 1), None)
+        if dup is not None:
+            raise InputError(f"duplicate key {dup!r} in the target file")
+        return dict(pairs)
+
+    return json.loads(text, object_pairs_hook=unique)
+
+
 def load_target(spec: str | os.PathLike) -> Target:
     """A target from a built-in name or a YAML/JSON file.
 
@@ -148,7 +174,8 @@ def load_target(spec: str | os.PathLike) -> Target:
     except UnicodeDecodeError:
         raise InputError(f"target file {key} is not UTF-8 text (YAML or JSON)") from None
     try:
-        data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+        data = _load_json(text) if path.suffix.lower() == ".json" else \
+            yaml.load(text, Loader=_UniqueKeyLoader)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
         kind = "JSON" if path.suffix.lower() == ".json" else "YAML"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -157,12 +184,29 @@ def load_target(spec: str | os.PathLike) -> Target:
     return target_from_dict(data, default_name=default_name)
 
 
+#: Printable sizes (mm): a radius or spacing below the first is below any printer's dot, an
+#: extent beyond the second is not a board; positions stay within the second too.
+MIN_SIZE_MM, MAX_SIZE_MM = 0.01, 10_000.0
+
+
 def _number(value, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{what} must be a number, not {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InputError(f"{what} is too large: {value!r}") from None
     if not math.isfinite(v):
         raise InputError(f"{what} must be finite, not {value!r}")
+    return v
+
+
+def _size(value, what: str) -> float:
+    """A printable length (mm): positive, within [MIN_SIZE_MM, MAX_SIZE_MM]."""
+    v = _number(value, what)
+    if not MIN_SIZE_MM <= v <= MAX_SIZE_MM:
+        raise InputError(f"{what} must be between {MIN_SIZE_MM} mm and {MAX_SIZE_MM:g} mm "
+                         f"(printable), not {value!r}")
     return v
 
 
@@ -223,9 +267,10 @@ def _circles_target(circles, name: str, dark: bool) -> Target:
             raise InputError(f"{where}: id must be a non-empty string or an integer")
         cid = str(cid)
         where = f"circle {cid!r}"
-        x, y, r = (_number(c[key], f"{where}: {key}") for key in ("x", "y", "r"))
-        if r <= 0:
-            raise InputError(f"{where}: radius must be positive, not {c['r']!r}")
+        x, y = (_number(c[key], f"{where}: {key}") for key in ("x", "y"))
+        if max(abs(x), abs(y)) > MAX_SIZE_MM:
+            raise InputError(f"{where}: position beyond {MAX_SIZE_MM:g} mm")
+        r = _size(c["r"], f"{where}: radius")
         ids.append(cid)
         centers.append((x, y))
         radii.append(r)
@@ -264,12 +309,10 @@ def _grid_target(grid, name: str, dark: bool) -> Target:
     cols = _positive_int(grid["cols"], "grid cols")
     if rows * cols > MAX_CIRCLES:
         raise InputError(f"a target may have at most {MAX_CIRCLES} circles")
-    spacing = _number(grid["spacing"], "grid spacing")
-    radius = _number(grid["radius"], "grid radius")
-    if spacing <= 0:
-        raise InputError(f"grid spacing must be positive, not {grid['spacing']!r}")
-    if radius <= 0:
-        raise InputError(f"grid radius must be positive, not {grid['radius']!r}")
+    spacing = _size(grid["spacing"], "grid spacing")
+    radius = _size(grid["radius"], "grid radius")
+    if max(rows, cols) * spacing > MAX_SIZE_MM:
+        raise InputError(f"the grid is more than {MAX_SIZE_MM:g} mm across")
     layout = grid.get("layout", "symmetric")
     if layout not in GRID_LAYOUTS:
         raise InputError(f"unknown grid layout {layout!r}; expected one of "

@@ -267,6 +267,12 @@ def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float 
         raise InputError("locate needs as many left as right pixels")
     if not (np.all(np.isfinite(left_px)) and np.all(np.isfinite(right_px))):
         raise InputError("pixel coordinates must be finite")
+    for side, px, cam in (("left", left_px, rig.left), ("right", right_px, rig.right)):
+        far = np.abs(px - np.array(cam.size) / 2).max(axis=1) > 10 * max(cam.size)
+        if far.any():
+            k = int(np.argmax(far))
+            raise InputError(f"{side} pixel {k + 1} ({px[k, 0]:g}, {px[k, 1]:g}) lies far "
+                             f"outside the {cam.width}x{cam.height} image")
     ul, okl = undistort_pixels(rig.left, left_px)
     ur, okr = undistort_pixels(rig.right, right_px)
     if not (okl.all() and okr.all()):

@@ -113,8 +113,27 @@ class CalibrationOptions:
         if unknown:
             raise InputError("unknown parameter(s) to fix: " + ", ".join(unknown)
                              + "; names are " + ", ".join(INTRINSIC_NAMES))
-        if self.focal is not None and not (np.isfinite(self.focal) and self.focal > 0):
-            raise InputError("the focal length must be a positive number of pixels")
+        own = ("fx", "fy", "cx", "cy", "skew", *MODELS[self.model])
+        absent = [n for n in self.fix if n not in own]
+        if absent:
+            raise InputError(f"model {self.model} has no " + ", ".join(absent) + " to fix (its "
+                             "parameters: " + ", ".join(own) + ")")
+        if self.outlier_sigma is not None and not (np.isfinite(self.outlier_sigma)
+                                                   and self.outlier_sigma > 0):
+            raise InputError("the outlier sigma must be a positive number (or keep outliers)")
+        if not (np.isfinite(self.f_scale) and 0 < self.f_scale <= 1e6):
+            raise InputError("the robust loss scale must be a positive number of pixels")
+        if self.loss not in ("linear", "soft_l1", "huber", "cauchy"):
+            raise InputError(f"unknown loss {self.loss!r}")
+        if self.centers not in CENTER_MODES:
+            raise InputError(f"unknown centre mode {self.centers!r}; expected one of "
+                             + ", ".join(CENTER_MODES))
+        if not (np.isfinite(self.tol_px) and self.tol_px > 0) or int(self.max_rounds) != \
+                self.max_rounds or self.max_rounds < 0:
+            raise InputError("tol_px must be positive and max_rounds a whole number >= 0")
+        if self.focal is not None and not (np.isfinite(self.focal) and 0 < self.focal <= 1e8):
+            raise InputError("the focal length must be a positive number of pixels (at most "
+                             "1e8)")
         if self.principal_point is not None and not (
                 len(self.principal_point) == 2 and np.all(np.isfinite(self.principal_point))):
             raise InputError("the principal point must be two finite numbers")
@@ -176,6 +195,8 @@ class Calibration:
     target : the target's name
     skipped : names of images without the target that were skipped
     holdout : the leave-out comparison, when one was run
+    duplicates : (image, the earlier image it repeats) for views counted once
+        (:func:`duplicate_views`)
     """
 
     camera: CameraModel
@@ -194,6 +215,7 @@ class Calibration:
     target: str = ""
     skipped: list[str] = field(default_factory=list)
     holdout: Holdout | None = None
+    duplicates: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def rms_px(self) -> float:
@@ -242,6 +264,34 @@ class Calibration:
         from ..io import read_json
 
         return calibration_from_document(read_json(path, "calibration file"))
+
+
+# ---------------------------------------------------------------------- duplicates
+#: Two views whose common centres differ by less than this RMS (px) are one view: the same
+#: image twice, or a board that did not move (their noise is independent, their geometry not).
+DUPLICATE_PX = 0.25
+
+
+def duplicate_views(views: list[CalibrationView], tol_px: float = DUPLICATE_PX
+                    ) -> list[tuple[int, int]]:
+    """Pairs (later, earlier) of views that show the target in the same place.
+
+    Views are compared by the conic centres of the circles they share (at least 4): a view
+    that repeats an earlier one adds no geometry, and counting it again would shrink every
+    standard deviation by sqrt(2).
+    """
+    centers = [{i: conic_center(C) for i, C in zip(v.ids, v.conics)} for v in views]
+    out = []
+    for j in range(len(views)):
+        for i in range(j):
+            common = [c for c in centers[j] if c in centers[i]]
+            if len(common) < 4:
+                continue
+            d = np.array([centers[j][c] - centers[i][c] for c in common])
+            if float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) < tol_px:
+                out.append((j, i))
+                break
+    return out
 
 
 # ---------------------------------------------------------------------- initialisation

@@ -170,6 +170,8 @@ class StereoResult:
     covariance : covariance of the joint adjustment's free parameters, named by
         ``parameters`` (``left.*``, ``right.*`` intrinsics, ``rig.rx..tz``, ``view{k}.*``)
     target : the target's name; notes : what was done beside the adjustment
+    mispaired : view names left out because their pair's relative pose disagrees with the
+        others' (see :func:`check_pairing`)
     """
 
     rig: Rig
@@ -192,6 +194,7 @@ class StereoResult:
     parameters: list[str] = field(default_factory=list)
     target: str = ""
     notes: list[str] = field(default_factory=list)
+    mispaired: list[str] = field(default_factory=list)
 
     @property
     def rotation_deg(self) -> float:
@@ -391,6 +394,69 @@ def _pose_vectors(camera: CameraModel, object_points, centers) -> tuple[np.ndarr
     return np.array([rotation_vector(p.R) for p in poses]), np.array([p.t for p in poses])
 
 
+@dataclass(frozen=True)
+class Pairing:
+    """The agreement of each view pair's own relative pose with the others'.
+
+    Attributes
+    ----------
+    rotation_deg, translation_mm : (V,) each pair's difference from the most central pair's
+        relative pose (the medoid)
+    disagree : (V,) bool, beyond the limits
+    """
+
+    rotation_deg: np.ndarray
+    translation_mm: np.ndarray
+    disagree: np.ndarray
+
+
+def check_pairing(left_poses, right_poses) -> Pairing:
+    """Whether the image pairs agree on the rig.
+
+    Each pair gives its own relative pose from the two cameras' poses of one board placement
+    (``R_i = R_r R_l^T``, ``T_i = t_r - R_i t_l``); pairs of one rig agree within their pose
+    noise. A pair made of two different placements (lists in different orders, a wrong file)
+    gives a pose off by degrees. The reference is the medoid pair; a pair disagrees beyond
+    max(0.5 deg, 6 robust sigmas) in rotation or max(1 mm + 2 % of the baseline, 6 robust
+    sigmas) in translation.
+
+    Parameters
+    ----------
+    left_poses, right_poses : (rvecs (V, 3), tvecs (V, 3)) per camera
+    """
+    from ..rotations import rotation_angle_deg
+
+    Rs, Ts = [], []
+    for rl, tl, rr, tr in zip(*left_poses, *right_poses):
+        R = rotation_matrix(rr) @ rotation_matrix(rl).T
+        Rs.append(R)
+        Ts.append(tr - R @ tl)
+    V = len(Rs)
+    ang = np.array([[rotation_angle_deg(Rs[i] @ Rs[j].T) for j in range(V)] for i in range(V)])
+    dT = np.linalg.norm(np.array(Ts)[:, None] - np.array(Ts)[None], axis=2)
+    base = float(np.median(np.linalg.norm(Ts, axis=1)))
+    t_floor = 1.0 + 0.02 * base
+    m = int(np.argmin(np.sum(ang / 0.5 + dT / t_floor, axis=1)))
+    da, dt = ang[m], dT[m]
+    others = np.arange(V) != m
+    sa = 1.4826 * float(np.median(da[others])) if others.any() else 0.0
+    st = 1.4826 * float(np.median(dt[others])) if others.any() else 0.0
+    bad = (da > max(0.5, 6 * sa)) | (dt > max(t_floor, 6 * st))
+    return Pairing(da, dt, bad)
+
+
+def views_fit_rms(camera: CameraModel, views: list[CalibrationView]) -> float:
+    """Median over views of the reprojection RMS (px) of each view's own pose fit with this
+    camera: how well a lens model explains these images."""
+    rms = []
+    for v in views:
+        try:
+            rms.append(solve_pose(camera, v.object_points, _start_centers(v, "exact")).rms_px)
+        except InputError:
+            rms.append(np.inf)
+    return float(np.median(rms))
+
+
 def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[CalibrationView,
                                                                           CalibrationView]],
                   method: str = "joint", free_left: tuple[str, ...] = (),
@@ -439,6 +505,22 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
         obs_r, _ = bias_free_centers(right, *rp, er, wr)
         lp = _pose_vectors(left, obj, obs_l)
         rp = _pose_vectors(right, obj, obs_r)
+    pairing = check_pairing(lp, rp)
+    mispaired = [names[k] for k in np.flatnonzero(pairing.disagree)]
+    if mispaired:
+        detail = ", ".join(f"{names[k]} ({pairing.rotation_deg[k]:.2f} deg, "
+                           f"{pairing.translation_mm[k]:.1f} mm)"
+                           for k in np.flatnonzero(pairing.disagree))
+        if 2 * len(mispaired) >= len(names) or len(names) - len(mispaired) < 2:
+            raise InputError(f"the image pairs disagree on the rig: {detail} differ from the "
+                             "others' relative pose; are the left and right images given in "
+                             "the same order, and the camera files on their sides?")
+        keep = np.flatnonzero(~pairing.disagree)
+        obj, el, er, wl, wr = ([x[k] for k in keep] for x in (obj, el, er, wl, wr))
+        obs_l, obs_r = [obs_l[k] for k in keep], [obs_r[k] for k in keep]
+        names = [names[k] for k in keep]
+        lp = (lp[0][keep], lp[1][keep])
+        rp = (rp[0][keep], rp[1][keep])
     compared = {"composition": RelativePose(*relative_pose_composition(
         [(rotation_matrix(r), t) for r, t in zip(*lp)],
         [(rotation_matrix(r), t) for r, t in zip(*rp)]))}
@@ -483,10 +565,18 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                                                 for r in res_l + res_r]))))
     rot_std = float(np.degrees(np.sqrt(np.trace(rig_cov[:3, :3]))))
     t_std = np.sqrt(np.clip(np.diag(rig_cov)[3:], 0, None))
+    baseline, t_sigma = float(np.linalg.norm(T)), float(np.linalg.norm(t_std))
+    distance = float(np.median(np.linalg.norm(tvecs, axis=1)))
+    if baseline <= 5 * t_sigma or baseline < 1e-4 * distance:
+        raise InputError(f"the baseline {baseline:.4f} mm is not significant (its sigma "
+                         f"{t_sigma:.4f} mm, the board at {distance:.0f} mm): the left and right "
+                         "images show the same camera's views, or the cameras stand at one "
+                         "place")
     return StereoResult(Rig(left, right, R, T), method, names,
-                        [vl.name for vl, _ in pairs if vl.name not in names], rvecs, tvecs,
+                        [vl.name for vl, _ in pairs
+                         if vl.name not in names and vl.name not in mispaired], rvecs, tvecs,
                         res_l, res_r, rms, rot_std, t_std, compared, failed, rounds, obs_l,
-                        obs_r, adj.covariance, adj.parameters)
+                        obs_r, adj.covariance, adj.parameters, mispaired=mispaired)
 
 
 def _fixed_rig_residuals(left, right, R, T, rvecs, tvecs, obj, obs_l, obs_r):

@@ -105,6 +105,101 @@ def _is_cumcm(target: Target) -> bool:
                     for k, i in enumerate(ref.ids)))
 
 
+#: An ellipse "is like the target's circles" when its radius on the target plane (through the
+#: identification's homography) is within this factor of theirs.
+SIZE_BAND = (0.6, 1.6)
+
+
+def _plane_radii(H: np.ndarray, centers: np.ndarray, axes: np.ndarray):
+    """Target-plane positions and radii (target units) of image ellipses, through the
+    homography ``H`` (target -> image): the area of a small ellipse is pi a b = pi r^2 |det J|,
+    and the Jacobian of a plane homography at x has det J = det H / w(x)^3."""
+    Hinv = np.linalg.inv(H)
+    x = apply_homography(Hinv, centers)
+    w = x @ H[2, :2] + H[2, 2]
+    det_j = np.abs(np.linalg.det(H) / w**3)
+    return x, np.sqrt(axes[:, 0] * axes[:, 1] / np.maximum(det_j, 1e-300))
+
+
+def _continuation(target: Target) -> np.ndarray:
+    """Where a lattice target's pattern would continue beyond its border: the target moved by
+    each nearest-neighbour step, less the positions it already has (target units)."""
+    c = target.centers
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    nn = float(np.min(d[d > 0]))
+    steps = c[np.abs(d[0] - d[0][d[0] > 0].min()) < 0.25 * nn] - c[0]
+    steps = np.vstack([steps, -steps])
+    out = []
+    for v in steps:
+        moved = c + v
+        dist = np.linalg.norm(moved[:, None] - c[None], axis=2).min(axis=1)
+        out.append(moved[dist > 0.25 * nn])
+    pts = np.vstack(out)
+    keep = []
+    for p in pts:  # the same position reached by several steps counts once
+        if all(np.linalg.norm(p - q) > 0.25 * nn for q in keep):
+            keep.append(p)
+    return np.array(keep).reshape(-1, 2)
+
+
+def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes: np.ndarray,
+                          target: Target) -> None:
+    """Test an identification against what else the image holds.
+
+    The identification's homography predicts the whole target plane. It is refused when
+    - the circles found are not the target's size on that plane (their radius, divided by
+      the target's, is outside :data:`SIZE_BAND`): five dots of a grid are not ``cumcm2008``;
+    - ellipses like the target's circles lie where the target has none: inside the target's
+      own outline (an explicit target), or at three or more of the positions where a lattice
+      target's pattern would continue beyond its border (a 4x5 block of a 7x6 grid is not a
+      4x5 target).
+
+    Raises
+    ------
+    InputError naming what contradicts the identification.
+    """
+    ids = [i for i in target.ids if i in assignment]
+    if len(ids) < 4:
+        return
+    idx = [target.index_of(i) for i in ids]
+    used = [assignment[i] for i in ids]
+    try:
+        H = fit_homography(target.centers[idx], centers[used])
+    except InputError:
+        return
+    plane, radius = _plane_radii(H, centers, axes)
+    ratio = float(np.median(radius[used] / target.radii[idx]))
+    if not SIZE_BAND[0] <= ratio <= SIZE_BAND[1]:
+        raise InputError(f"the circles that fit the layout of {target.name} are {ratio:.2f} "
+                         "times its radius: this is not the target (is the target spec right?)")
+    others = np.setdiff1d(np.arange(len(centers)), used)
+    if not len(others):
+        return
+    r_t = float(np.median(target.radii))
+    alike = others[(radius[others] > SIZE_BAND[0] * r_t) & (radius[others] < SIZE_BAND[1] * r_t)]
+    if not len(alike):
+        return
+    if target.layout in GRID_LAYOUTS:
+        spots = _continuation(target)
+        near = np.linalg.norm(plane[alike][:, None] - spots[None], axis=2).min(axis=0)
+        nn = float(target.spacing or 1.0)
+        hits = int(np.sum(near < 0.25 * nn))
+        if hits >= 3:
+            raise InputError(f"the grid continues beyond the target {target.name}: {hits} more "
+                             "circles of its size lie where its rows and columns would go on; "
+                             "the target spec is smaller than the printed grid")
+        return
+    import cv2
+
+    hull = cv2.convexHull(target.centers.astype(np.float32))
+    inside = [k for k in alike if cv2.pointPolygonTest(hull, tuple(map(float, plane[k])), True)
+              > -float(target.radii.max())]
+    if inside:
+        raise InputError(f"{len(inside)} more circle(s) of the size of {target.name} lie inside "
+                         f"its outline, where it has none: the {len(ids)} circles that fit its "
+                         "layout are part of another pattern")
+
+
 def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str, int]:
     """Assign target ids to detected ellipses (dict id -> index).
 
@@ -116,16 +211,21 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
 
     Raises
     ------
-    InputError for an ambiguous view (a partial grid, a symmetric explicit layout), and for
+    InputError for an ambiguous view (a partial grid, a symmetric explicit layout, a target
+    not distinguishable from the rest of the scene: :func:`check_distinguishable`), and for
     an explicit target of fewer than 4 circles.
     """
     centers = np.array([e.center for e in ellipses]).reshape(-1, 2)
     axes = np.array([e.axes for e in ellipses]).reshape(-1, 2)
     angles = np.array([e.angle for e in ellipses])
     if target.layout in GRID_LAYOUTS:
-        return identify_grid(centers, axes, angles, target, *image_size)
-    if _is_cumcm(target):
-        return identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
-    from .explicit import identify_explicit
+        found = identify_grid(centers, axes, angles, target, *image_size)
+    elif _is_cumcm(target):
+        found = identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
+    else:
+        from .explicit import identify_explicit
 
-    return identify_explicit(centers, axes, angles, target)
+        found = identify_explicit(centers, axes, angles, target)
+    if found:
+        check_distinguishable(found, centers, axes, target)
+    return found

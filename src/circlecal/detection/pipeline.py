@@ -14,6 +14,9 @@ from ..targets import Target
 from .ellipses import DetectedEllipse, EllipseConfig, detect_ellipses
 from .identify import identify
 
+#: Smallest image side (px) detection accepts: five circles of a few pixels need this much.
+MIN_IMAGE_SIDE = 16
+
 
 @dataclass(frozen=True)
 class Detection:
@@ -51,7 +54,12 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
     TargetNotFound when no circle of the target can be identified; InputError for a camera
     of another size.
     """
+    if img.ndim != 2:
+        raise InputError("detection needs a single-channel (grey) image")
     H, W = img.shape
+    if min(H, W) < MIN_IMAGE_SIDE:
+        raise InputError(f"the image is {W}x{H}: too small to hold a target (at least "
+                         f"{MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} px)")
     if camera is not None and camera.size != (W, H):
         raise InputError(f"the camera is {camera.width}x{camera.height} but the image is "
                          f"{W}x{H}")
@@ -100,7 +108,8 @@ def detection_document(det: Detection, target: Target, image_name: str,
                "ellipse": {"center_px": e.center.tolist(), "axes_px": e.axes.tolist(),
                            "angle_deg": float(np.degrees(e.angle))},
                "edge_points": len(e.edge_points), "fit_rms_px": e.fit_rms}
-        if camera is not None:
+        if camera is not None and target.name == "cumcm2008":
+            # the origin problem's frame needs its pixel size (3.78 px/mm): only its target
             rec["center_problem_mm"] = problem_frame_mm(det.centers.centers[k][None],
                                                         camera)[0].tolist()
         circles.append(rec)

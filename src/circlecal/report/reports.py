@@ -117,7 +117,8 @@ def rig_report(doc: dict, left_img: np.ndarray | None = None,
     for side in ("left", "right"):
         page.h2(f"{side} camera")
         cam = CameraModel.from_dict(doc[side])
-        page.table(["parameter", "value", "standard deviation"], _param_rows(cam, {}))
+        page.table(["parameter", "value", "standard deviation"],
+                   _param_rows(cam, doc.get(f"{side}_std", {})))
         page.image(plots.distortion_field(cam), f"Distortion of the {side} camera.")
         pts = [np.asarray(p, float).reshape(-1, 2) for p in doc.get("points_px", {}).get(side,
                                                                                           [])]

@@ -31,8 +31,11 @@ def look_at_pose(distance: float, tilt_deg: float = 0.0, tilt_axis_deg: float = 
     vals = [distance, tilt_deg, tilt_axis_deg, roll_deg, *look_at]
     if not np.all(np.isfinite(vals)):
         raise InputError("pose values must be finite")
-    if distance <= 0:
-        raise InputError("the look-at distance must be positive")
+    if not 0 < distance <= MAX_DISTANCE_MM:
+        raise InputError(f"the look-at distance must be positive and at most "
+                         f"{MAX_DISTANCE_MM:g} mm")
+    if max(abs(v) for v in look_at) > MAX_DISTANCE_MM:
+        raise InputError(f"look_at must be within {MAX_DISTANCE_MM:g} mm")
     if abs(tilt_deg) >= 90:
         raise InputError("the tilt must be less than 90 degrees in magnitude")
     phi = np.radians(tilt_axis_deg)
@@ -53,6 +56,9 @@ def check_rotation(R: np.ndarray, what: str = "R") -> np.ndarray:
         raise InputError(f"{what} is not a rotation matrix (orthonormal, determinant +1)")
     return R
 
+
+#: The farthest a pose may place the target (mm): beyond it no camera resolves a circle.
+MAX_DISTANCE_MM = 1e7
 
 _LOOK_AT_KEYS = {"distance", "tilt", "tilt_axis", "roll", "look_at"}
 
@@ -79,6 +85,8 @@ def pose_from_dict(d) -> tuple[np.ndarray, np.ndarray]:
             raise InputError("pose R and t must be numeric") from None
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise InputError("pose t must be 3 finite numbers")
+        if np.abs(t).max() > MAX_DISTANCE_MM:
+            raise InputError(f"pose t must be within {MAX_DISTANCE_MM:g} mm (10 km)")
         return check_rotation(R), t
     if "distance" not in keys:
         raise InputError("a pose needs R and t, or a look-at description with 'distance'")

@@ -89,8 +89,17 @@ class RenderSettings:
                 self.read_noise, self.electrons_per_level, self.gamma, *self.motion_blur]
         if not np.all(np.isfinite(vals)):
             raise InputError("render settings must be finite")
-        if self.psf_sigma < 0 or self.read_noise < 0 or self.electrons_per_level < 0:
-            raise InputError("psf_sigma, read_noise and electrons_per_level must be >= 0")
+        if not (0 <= self.psf_sigma <= 50 and 0 <= self.read_noise <= 1e4 and
+                0 <= self.electrons_per_level <= 1e9):
+            raise InputError("psf_sigma (<= 50 px), read_noise (<= 1e4) and "
+                             "electrons_per_level (<= 1e9) must be >= 0")
+        if not (-1e4 <= min(self.paper, self.ink) and max(self.paper, self.ink) <= 1e6):
+            raise InputError("paper and ink levels must be within -1e4..1e6")
+        if not (max(abs(g) for g in self.gradient) < 1 and 0.01 <= self.gamma <= 100):
+            raise InputError("the gradient must be within (-1, 1) and gamma within 0.01-100")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or \
+                not 0 <= self.seed < 2**63:
+            raise InputError(f"the seed must be a whole number >= 0, not {self.seed!r}")
         if self.gamma <= 0:
             raise InputError("gamma must be positive")
         if not 0 <= self.vignetting < 1:
