@@ -144,3 +144,27 @@ def test_the_namespace_is_flat_documented_and_cheap():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={k: v for k, v in os.environ.items() if k != "OPENCV_LOG_LEVEL"})
     assert out.stdout.split() == ["False", "False", "False"]
+
+
+@pytest.mark.slow
+def test_worker_processes_do_not_rerun_the_callers_script(tmp_path):
+    """A script without an ``if __name__ == "__main__"`` guard, and one read from standard
+    input, detect in worker processes and run once."""
+    import subprocess
+    import sys
+
+    script = ("import circlecal\n"
+              "from circlecal.datasets import image_set\n"
+              "print('start', flush=True)\n"
+              "target = {'grid': {'rows': 5, 'cols': 4, 'spacing': 30, 'radius': 10,\n"
+              "                   'layout': 'asymmetric'}}\n"
+              "[cam] = circlecal.detect_views([image_set('boofcv-circle-asym')[:3]], target,\n"
+              "                               jobs=2)\n"
+              "print('found', len(cam.found))\n")
+    path = tmp_path / "unguarded.py"
+    path.write_text(script)
+    for args, stdin in (([str(path)], None), (["-"], script)):
+        r = subprocess.run([sys.executable, *args], input=stdin, capture_output=True,
+                           text=True, timeout=120, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.split() == ["start", "found", "3"]

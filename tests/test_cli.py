@@ -80,7 +80,7 @@ def test_bad_inputs_give_one_line_and_write_nothing(scene_files):
         (["--pose", d / "bad_pose.json"], "NaN"),
         (["--camera", d / "trunc.json"], "not valid JSON"),
         (["--camera", d / "missing.json"], "does not exist"),
-        (["--target", d / "bad_target.yaml"], "radius must be positive"),
+        (["--target", d / "bad_target.yaml"], "radius must be between"),
         (["--target", d / "huge.yaml"], "limit"),
         (["--target", "nosuchtarget"], "neither a built-in"),
         (["--truth", d / "nofolder" / "t.json"], "does not exist"),

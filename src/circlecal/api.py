@@ -356,9 +356,17 @@ def render(target, camera, pose, *, surroundings=None, **settings):
     if isinstance(pose, (str, os.PathLike)):
         from .io import read_json
 
-        pose = read_json(pose, "pose file")
-    R, t = pose_from_dict(pose) if isinstance(pose, dict) else \
-        pose_from_dict({"R": np.asarray(pose[0]).tolist(), "t": np.asarray(pose[1]).tolist()})
+        R, t = pose_from_dict(read_json(pose, "pose file"))
+    elif isinstance(pose, (tuple, list)) and len(pose) == 2:
+        try:
+            R, t = pose_from_dict({"R": np.asarray(pose[0], float).tolist(),
+                                   "t": np.asarray(pose[1], float).tolist()})
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError("a pose (R, t) needs a 3x3 R and 3 numbers t") from None
+    else:
+        R, t = pose_from_dict(pose)
     aliases = {"blur": "psf_sigma", "noise": "read_noise"}
     settings = {aliases.get(k, k): v for k, v in settings.items()}
     try:

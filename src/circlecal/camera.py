@@ -93,7 +93,7 @@ class CameraModel:
             raise InputError(f"distortion has {given.size} coefficients; at most 8 are supported")
         d[: given.size] = given
         object.__setattr__(self, "dist", d)
-        if self.model not in MODELS:
+        if not isinstance(self.model, str) or self.model not in MODELS:
             raise InputError(f"unknown camera model {self.model!r}; expected one of "
                              + ", ".join(MODELS))
         vals = np.array([self.fx, self.fy, self.cx, self.cy, self.skew, *d])
@@ -149,7 +149,8 @@ class CameraModel:
             raise InputError("a camera file must hold a JSON object")
         schema = d.get("schema", "circlecal.camera/1")
         if schema != "circlecal.camera/1":
-            raise InputError(f"this is a {schema} file, not a camera file (circlecal.camera/1)")
+            raise InputError(f"this is a {str(schema)[:40]} file, not a camera file "
+                             "(circlecal.camera/1)")
         missing = [k for k in ("width", "height", "K") if k not in d]
         if missing:
             raise InputError("camera file lacks " + ", ".join(missing))

@@ -1,8 +1,8 @@
 """The ``circlecal`` command line: argument parsing and printing over the public API
 (:mod:`circlecal.api` and the result objects' methods). No mathematics here.
 
-Error contract (DESIGN.md): bad input prints one line ``circlecal: error: ...`` to stderr,
-exits non-zero, prints no traceback and leaves no partial output file.
+Error contract (docs/FORMATS.md): bad input prints one line ``circlecal: error: ...`` to
+stderr, exits non-zero, prints no traceback and leaves no partial output file.
 """
 
 from __future__ import annotations
@@ -671,7 +671,9 @@ def _numerical_failure(exc: BaseException, debug: bool) -> int:
     exit 1, as bad input."""
     if debug:
         raise exc
-    print(f"circlecal: error: the input leads to a numerical failure ({type(exc).__name__}: "
+    kind = "overflow or invalid arithmetic" if isinstance(exc, Warning) else "singular system" \
+        if type(exc).__name__ == "LinAlgError" else type(exc).__name__
+    print(f"circlecal: error: the input leads to a numerical failure ({kind}: "
           f"{_one_line(exc)}); is a value extreme or degenerate?", file=sys.stderr)
     return EXIT_INPUT
 

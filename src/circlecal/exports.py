@@ -287,7 +287,7 @@ def rig_from_document(doc: dict):
     R = check_rotation(R, "rig R")
     if not np.all(np.isfinite(T)):
         raise InputError("rig T must be finite")
-    baseline = float(np.linalg.norm(T))
+    baseline = float(np.linalg.norm(T)) if np.abs(T).max() <= 1e7 else np.inf
     if not 1e-6 < baseline <= 1e7:
         raise InputError(f"the rig's baseline |T| = {baseline:g} mm is not a rig: the cameras "
                          "must stand apart (and within 10 km)")

@@ -7,7 +7,10 @@ after another in this process, in the same order (nothing is shared between task
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import types
 from collections.abc import Callable, Sequence
 
 
@@ -17,6 +20,25 @@ def default_jobs() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def _main_module_hidden():
+    """Start workers without the caller's main module.
+
+    The tasks are circlecal's own functions, so a worker needs none of the user's script. A
+    new process would otherwise import the script again (as ``__mp_main__``): one without an
+    ``if __name__ == "__main__":`` guard would run again in every worker, and one read from
+    standard input or a notebook cell cannot be imported at all. While the workers start,
+    ``__main__`` is a bare module, so the start-up data names no script.
+    """
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        if main is not None:
+            sys.modules["__main__"] = main
 
 
 def _warnings_are_errors() -> bool:
@@ -85,7 +107,8 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
     pool = ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=ctx,
                                initializer=_worker_init, initargs=(_warnings_are_errors(),))
     try:
-        futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
+        with _main_module_hidden():
+            futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
         for done, fut in enumerate(as_completed(futures), start=1):
             k = futures[fut]
             try:

@@ -1,4 +1,4 @@
-"""Planar circle targets: geometry, the spec format of DESIGN.md, and printable files.
+"""Planar circle targets: geometry, the spec format (docs/FORMATS.md), printable files.
 
 Target frame
 ------------
@@ -7,7 +7,7 @@ face is its +z side: seen from the front, x runs to the right and y *up* (the bu
 ``cumcm2008`` has A (-50, 50) top-left). The printable SVG/PDF is drawn that way, so a camera
 looking at the print from the front has ``R = diag(1, -1, -1)`` in its frontal pose.
 
-Spec format (binding, DESIGN.md)
+Spec format (binding, docs/FORMATS.md)
 --------------------------------
 Explicit circles::
 
@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -190,6 +191,10 @@ MIN_SIZE_MM, MAX_SIZE_MM = 0.01, 10_000.0
 
 
 def _number(value, what: str) -> float:
+    if isinstance(value, str) and re.fullmatch(r"\s*[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+\s*",
+                                               value):
+        # YAML 1.1 reads 1e-3 (no dot in the mantissa) as a string: it is meant as a number
+        value = float(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{what} must be a number, not {value!r}")
     try:

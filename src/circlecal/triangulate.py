@@ -1,6 +1,6 @@
 """Binocular positioning: 3-D points from a calibrated rig and a pixel in each camera.
 
-Rig convention (DESIGN.md): ``X_right = R X_left + T``; points are returned in the left
+Rig convention (docs/FORMATS.md): ``X_right = R X_left + T``; points are in the left
 camera's frame, mm.
 
 Raw pixels are first undistorted by each camera's model to ideal pixels. Then:

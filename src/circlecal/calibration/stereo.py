@@ -310,7 +310,11 @@ def joint_adjust(left: CameraModel, right: CameraModel, R0: np.ndarray, T0: np.n
             x[off_view:].reshape(V, 6)
 
     def evaluate(x, want_jac):
-        cl, cr, rr, T, poses = unpack(x)
+        try:
+            cl, cr, rr, T, poses = unpack(x)
+        except InputError:  # a trial step beyond a lens model's range: a bad step, not an end
+            r = np.full(m, 1e6)
+            return (r, sparse.csr_matrix((m, n))) if want_jac else r
         res, rows, cols, vals = [], [], [], []
         row = 0
         for v in range(V):
@@ -439,9 +443,12 @@ def check_pairing(left_poses, right_poses) -> Pairing:
     m = int(np.argmin(np.sum(ang / 0.5 + dT / t_floor, axis=1)))
     da, dt = ang[m], dT[m]
     others = np.arange(V) != m
-    sa = 1.4826 * float(np.median(da[others])) if others.any() else 0.0
-    st = 1.4826 * float(np.median(dt[others])) if others.any() else 0.0
-    bad = (da > max(0.5, 6 * sa)) | (dt > max(t_floor, 6 * st))
+    typical_a = float(np.median(da[others])) if others.any() else 0.0
+    typical_t = float(np.median(dt[others])) if others.any() else 0.0
+    if typical_a > 0.5 or typical_t > t_floor:
+        # the typical pair disagrees with the most central one: no majority to trust
+        return Pairing(da, dt, np.ones(V, bool))
+    bad = (da > max(0.5, 6 * 1.4826 * typical_a)) | (dt > max(t_floor, 6 * 1.4826 * typical_t))
     return Pairing(da, dt, bad)
 
 

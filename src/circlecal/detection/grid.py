@@ -87,7 +87,7 @@ class Lattice:
 
 
 def target_lattice(target: Target) -> Lattice:
-    """The lattice description of a grid target (DESIGN.md's three layouts)."""
+    """The lattice description of a grid target (docs/FORMATS.md's three layouts)."""
     s = target.spacing
     if target.layout == "symmetric":
         basis, turn = np.array([[s, 0.0], [0.0, s]]), np.pi / 2
@@ -100,7 +100,7 @@ def target_lattice(target: Target) -> Lattice:
     origin = target.centers[0]
     ab = np.linalg.solve(basis.T, (target.centers - origin).T).T
     coords = np.rint(ab).astype(int)
-    if np.abs(ab - coords).max() > 1e-6:  # cannot happen for DESIGN's layouts
+    if np.abs(ab - coords).max() > 1e-6:  # cannot happen for FORMATS.md's layouts
         raise InputError(f"the circles of {target.name!r} are not on a lattice")
     return Lattice(basis, origin, coords, turn)
 

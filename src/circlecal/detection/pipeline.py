@@ -98,7 +98,7 @@ def reestimate(det: Detection, target: Target, method: str,
 
 def detection_document(det: Detection, target: Target, image_name: str,
                        camera: CameraModel | None = None) -> dict:
-    """The ``circlecal.detection/1`` JSON document (DESIGN.md)."""
+    """The ``circlecal.detection/1`` JSON document (docs/FORMATS.md)."""
     from ..cumcm import problem_frame_mm
 
     circles = []

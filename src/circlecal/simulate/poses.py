@@ -52,7 +52,8 @@ def check_rotation(R: np.ndarray, what: str = "R") -> np.ndarray:
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3) or not np.all(np.isfinite(R)):
         raise InputError(f"{what} must be a finite 3x3 matrix")
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+    if np.abs(R).max() > 1.0 + 1e-6 or np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or \
+            np.linalg.det(R) < 0:
         raise InputError(f"{what} is not a rotation matrix (orthonormal, determinant +1)")
     return R
 
