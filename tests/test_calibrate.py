@@ -267,7 +267,7 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     cases = [
         ([*paths, str(small)], "120x100"),
         ([*paths, str(blank)], "blank.png"),
-        (paths[:1], "too few views"),
+        (paths[:1], "at least 4 views"),  # --model auto needs views to leave out
     ]
     for images, msg in cases:
         capsys.readouterr()
@@ -276,6 +276,9 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
         assert rc != 0 and len(err) == 1 and err[0].startswith("circlecal: error:")
         assert re.search(msg, err[0])
         assert not out.exists()
+    assert main(["calibrate", paths[0], "--target", spec, "-o", str(out), "--model", "brown5",
+                 "--quiet"]) == 1
+    assert "too few views" in capsys.readouterr().err
     # --skip-missing skips the blank image and says so
     assert main(["calibrate", *paths, str(blank), "--target", spec, "-o", str(out),
                  "--model", "radial2", "--skip-missing", "--quiet"]) == 0
@@ -300,3 +303,24 @@ def test_boofcv_real_photos_match_the_reference(shared_data):
     assert abs(cal.camera.fx / 702.3106 - 1) < 0.01
     assert abs(cal.camera.dist[0] - (-0.27317)) < 0.01
     assert cal.rms_px < 0.3
+
+
+@pytest.mark.slow
+def test_auto_chooses_the_lens_family_by_held_out_evidence():
+    """Views of a lens with tangential distortion: pinhole and radial2 predict left-out views
+    worse than brown5, so auto picks brown5 (or rational8 if it is as good within a standard
+    error), and the choice and its table are recorded."""
+    import circlecal
+
+    views, _ = exact_views(TRUE, n=8, noise=0.03, seed=2)
+    cal = circlecal.calibrate(views, GRID, jobs=2)
+    sel = cal.model_selection
+    assert sel is not None and sel.chosen in ("brown5", "rational8")
+    ev = {e.model: e for e in sel.candidates}
+    assert ev["pinhole"].heldout_rms_px > 10 * ev["brown5"].heldout_rms_px
+    assert ev["radial2"].heldout_rms_px > ev["brown5"].heldout_rms_px + ev["brown5"].heldout_se_px
+    assert cal.camera.model == sel.chosen and sel.chosen in sel.table()
+    assert np.abs(cal.camera.dist[:4] - TRUE.dist[:4]).max() < 0.01
+    # too few views to leave any out: refused, not guessed
+    with pytest.raises(InputError, match="at least 4 views"):
+        circlecal.calibrate(views[:3], GRID)

@@ -221,13 +221,16 @@ def test_swapped_camera_files_are_refused():
 
 def test_a_repeated_view_counts_once():
     views, _ = exact_views(TRUE, n=6, noise=0.02)
-    once = circlecal.calibrate(views, GRID, fix=("k3",))
-    twice = circlecal.calibrate([*views, views[2], views[4]], GRID, fix=("k3",))
+    once = circlecal.calibrate(views, GRID, model="brown5", fix=("k3",))
+    twice = circlecal.calibrate([*views, views[2], views[4]], GRID, model="brown5",
+                                fix=("k3",))
     assert twice.duplicates == [("v2", "v2"), ("v4", "v4")]
     assert np.allclose(twice.camera.intrinsics, once.camera.intrinsics)
     assert twice.std == once.std  # the sigma is not shrunk by a repeat
-    # one view three times is one view: brown5 cannot come from it
+    # one view three times is one view: brown5 cannot come from it, nor auto choose a model
     with pytest.raises(circlecal.InputError, match="one view"):
+        circlecal.calibrate([views[0]] * 3, GRID, model="brown5")
+    with pytest.raises(circlecal.InputError, match="1 given"):
         circlecal.calibrate([views[0]] * 3, GRID)
 
 
@@ -349,7 +352,7 @@ def test_a_truncated_image_gives_one_line_even_from_the_decoder(tmp_path, capfd)
     img = np.full((60, 80), 200, np.uint8)
     cv2.circle(img, (40, 30), 10, 20, -1)
     for ext in (".png", ".jpg"):
-        ok, buf = cv2.imencode(ext, img)
+        buf = cv2.imencode(ext, img)[1]
         path = tmp_path / f"cut{ext}"
         path.write_bytes(buf.tobytes()[: len(buf) // 2])
         rc = main(["detect", str(path), "--target", "cumcm2008"])

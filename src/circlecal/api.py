@@ -181,8 +181,9 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     jobs : worker processes for detection (default all cores)
     progress : optional ``progress(label, fraction)``
     **options : :class:`~circlecal.calibration.mono.CalibrationOptions` fields: ``model``
-        (pinhole, radial2, brown5, rational8), ``fix``, ``focal``, ``principal_point``,
-        ``centers``, ``loss``, ``outlier_sigma``, ...
+        (``auto``, the default: chosen by held-out evidence among pinhole, radial2, brown5
+        and rational8, see :mod:`circlecal.calibration.selection`; or one of them),
+        ``fix``, ``focal``, ``principal_point``, ``centers``, ``loss``, ``outlier_sigma``, ...
 
     Returns
     -------
@@ -192,13 +193,7 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     from .calibration import mono
 
     target = as_target(target)
-    if "fix" in options:
-        options["fix"] = tuple(options["fix"])
-    try:
-        opts = mono.CalibrationOptions(**options)
-    except TypeError as exc:
-        raise InputError(f"unknown calibration option: {exc}") from None
-    opts.free_names()  # refuse bad options before the slow part
+    opts, auto = _options(options)
     [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5))
     if cam.missing and not skip_missing:
         raise InputError(f"{cam.missing[0]}: no target in view (skip_missing / "
@@ -212,13 +207,52 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     duplicates = [(views[j].name, views[i].name) for j, i in dups]
     views = [v for k, v in enumerate(views) if k not in repeated]
     w, h = cam.size
-    cal = mono.calibrate(views, w, h, opts, _scaled(progress, 0.5, 0.45))
+    cal = _calibrate_views(views, w, h, opts, auto, jobs, _scaled(progress, 0.5, 0.45))[0]
     held = None
     if holdout:
         _scaled(progress, 0.95, 0.05)("leave-out refit", 0.0)
-        held = mono.holdout(views, w, h, holdout, opts, cal)
+        held = mono.holdout(views, w, h, holdout, cal.options, cal)
     return replace(cal, target=target.name, skipped=cam.missing, holdout=held,
                    duplicates=duplicates)
+
+
+def _options(options: dict):
+    """CalibrationOptions from keyword options, validated before any work; ``model="auto"``
+    (the default) is validated with the richest model and chosen later."""
+    from .calibration.mono import CalibrationOptions
+
+    options = dict(options)
+    if "fix" in options:
+        options["fix"] = tuple(options["fix"])
+    auto = options.get("model", "auto") == "auto"
+    if auto:
+        options["model"] = "rational8"
+    try:
+        opts = CalibrationOptions(**options)
+    except TypeError as exc:
+        raise InputError(f"unknown calibration option: {exc}") from None
+    opts.free_names()  # refuse bad options before the slow part
+    return opts, auto
+
+
+def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress):
+    """One camera from its views: the named model, or the one chosen by held-out evidence;
+    with the warnings of coefficients that strain."""
+    from .calibration import mono
+    from .calibration.selection import select_model, straining_warnings
+
+    selection = None
+    if auto:
+        selection = select_model(views, width, height, opts, jobs=jobs,
+                                 progress=_scaled(progress, 0.0, 0.8))
+        fix = tuple(n for n in opts.fix if n in ("fx", "fy", "cx", "cy", "skew")
+                    or n in MODELS[selection.chosen])
+        opts = replace(opts, model=selection.chosen, fix=fix)
+    cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
+    warnings = straining_warnings(cal.camera, cal.std)
+    if selection is not None:
+        selection = replace(selection, warnings=warnings)
+    return replace(cal, model_selection=selection, warnings=warnings), selection
 
 
 def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str, ...]:
@@ -231,7 +265,7 @@ def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str
 
 def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
                   right_camera=None, method: str = "joint", hold_intrinsics: bool = False,
-                  model: str = "brown5", fix: Sequence[str] = (), centers: str = "exact",
+                  model: str = "auto", fix: Sequence[str] = (), centers: str = "exact",
                   jobs: int | None = None, progress: Progress | None = None):
     """Calibrate a two-camera rig (``X_right = R X_left + T``, mm) from image pairs.
 
@@ -253,8 +287,6 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     :class:`~circlecal.calibration.stereo.StereoResult` (``.rig`` is the
     :class:`~circlecal.triangulate.Rig`; ``save`` writes RIG.json)
     """
-    from .calibration.mono import CalibrationOptions
-    from .calibration.mono import calibrate as calibrate_views
     from .calibration.stereo import calibrate_rig as adjust_rig
 
     left, right = list(left), list(right)
@@ -264,8 +296,7 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     target = as_target(target)
     given = {"left": as_camera(left_camera), "right": as_camera(right_camera)}
     fix = tuple(fix)
-    opts = CalibrationOptions(model=model, fix=fix, centers=centers)
-    opts.free_names()
+    opts, auto = _options({"model": model, "fix": fix, "centers": centers})
     cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5))
     pairs, skipped, notes = [], [], []
     for nl, nr, vl, vr in zip(cams[0].names, cams[1].names, cams[0].views, cams[1].views):
@@ -290,8 +321,12 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
             models[side] = given[side]
             continue
         _scaled(progress, 0.6, 0.2)(f"calibrating the {side} camera", 0.0)
-        models[side] = calibrate_views(found.found, *found.size, opts).camera
-        notes.append(f"{side} camera calibrated from its {len(found.found)} images")
+        cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None)
+        models[side] = cal.camera
+        notes.append(f"{side} camera calibrated from its {len(found.found)} images"
+                     + (f"; model {selection.chosen} by held-out evidence: {selection.reason}"
+                        if selection else ""))
+        notes += [f"{side} camera: {w}" for w in cal.warnings]
     if given["left"] is not None and given["right"] is not None:
         _check_sides(models["left"], models["right"], pairs)
     _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)

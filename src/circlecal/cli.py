@@ -17,7 +17,7 @@ from .errors import CirclecalError, InputError
 EXIT_USAGE = 2
 EXIT_INPUT = 1
 EXIT_INTERNAL = 70
-MODELS = ("pinhole", "radial2", "brown5", "rational8")
+MODELS = ("auto", "pinhole", "radial2", "brown5", "rational8")
 CENTER_METHODS = ("exact", "conic-center", "tangent", "homography", "pole-polar")
 
 
@@ -179,6 +179,12 @@ def cmd_calibrate(args) -> int:
     finally:
         progress.close()
     _print_calibration(cal, time.perf_counter() - t0)
+    if cal.model_selection is not None:
+        print("model chosen by held-out evidence "
+              f"({cal.model_selection.folds}-fold over views): {cal.model_selection.reason}")
+        print("  " + cal.model_selection.table().replace("\n", "\n  "))
+    for w in cal.warnings:
+        print(f"  warning: {w}")
     print(f"wrote {args.output} ({fmt})")
     return 0
 
@@ -463,7 +469,9 @@ def _parser_calibrate(sub) -> None:
                    help="CAMERA.json (circlecal.camera/1), or .yaml (OpenCV)")
     c.add_argument("--format", choices=("json", "opencv", "ros"),
                    help="output format (default: by extension); ros = camera_info YAML")
-    c.add_argument("--model", default="brown5", choices=MODELS, help="lens model")
+    c.add_argument("--model", default="auto", choices=MODELS,
+                   help="lens model; auto: the one that predicts left-out views best (k-fold "
+                        "over views, the simplest within one standard error)")
     c.add_argument("--fix", help="comma-separated parameters to hold, e.g. k3,p1,p2 "
                                  "(names: fx fy cx cy skew k1..k6)")
     c.add_argument("--free-skew", action="store_true", help="estimate the skew too")
@@ -501,8 +509,9 @@ def _parser_stereo(sub) -> None:
     s.add_argument("--format", choices=("json", "opencv"), help="output format")
     s.add_argument("--left-camera", help="left CAMERA.json (else calibrated from its images)")
     s.add_argument("--right-camera", help="right CAMERA.json (else calibrated)")
-    s.add_argument("--model", default="brown5", choices=MODELS,
-                   help="lens model when the cameras are calibrated here")
+    s.add_argument("--model", default="auto", choices=MODELS,
+                   help="lens model when the cameras are calibrated here (auto: chosen by "
+                        "held-out evidence)")
     s.add_argument("--fix", help="parameters to hold in mono calibration, e.g. k3")
     s.add_argument("--method", default="joint", choices=("joint", "composition", "essential"))
     s.add_argument("--hold-intrinsics", action="store_true",

@@ -139,6 +139,10 @@ def calibration_document(cal) -> dict:
     doc["skipped"] = list(cal.skipped)
     if cal.duplicates:
         doc["duplicates"] = [{"image": a, "same_as": b} for a, b in cal.duplicates]
+    if cal.model_selection is not None:
+        doc["model_selection"] = cal.model_selection.to_document()
+    if cal.warnings:
+        doc["warnings"] = list(cal.warnings)
     if cal.holdout is not None:
         doc["holdout"] = {"left_out": list(cal.holdout.left_out),
                           "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px}
@@ -202,7 +206,21 @@ def calibration_from_document(doc: dict):
                                                                             "")),
                        observations, options, str(doc.get("target", "")),
                        list(doc.get("skipped", [])), hold,
-                       [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])])
+                       [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])],
+                       _selection_from(doc.get("model_selection")),
+                       [str(w) for w in doc.get("warnings", [])])
+
+
+def _selection_from(d):
+    """A :class:`~circlecal.calibration.selection.ModelSelection` from its document."""
+    if d is None:
+        return None
+    from .calibration.selection import ModelEvidence, ModelSelection
+
+    return ModelSelection([ModelEvidence(**{k: (str(v) if k == "model" else float(v))
+                                            for k, v in e.items()})
+                           for e in d["candidates"]], str(d["chosen"]), str(d["reason"]),
+                          int(d["folds"]), [str(w) for w in d.get("warnings", [])])
 
 
 def save_calibration(cal, path, format: str | None = None) -> str:

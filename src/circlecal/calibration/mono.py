@@ -197,6 +197,10 @@ class Calibration:
     holdout : the leave-out comparison, when one was run
     duplicates : (image, the earlier image it repeats) for views counted once
         (:func:`duplicate_views`)
+    model_selection : the :class:`~circlecal.calibration.selection.ModelSelection` when the
+        model was chosen by held-out evidence (``model="auto"``)
+    warnings : coefficients that strain
+        (:func:`~circlecal.calibration.selection.straining_warnings`)
     """
 
     camera: CameraModel
@@ -216,6 +220,8 @@ class Calibration:
     skipped: list[str] = field(default_factory=list)
     holdout: Holdout | None = None
     duplicates: list[tuple[str, str]] = field(default_factory=list)
+    model_selection: object | None = None
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def rms_px(self) -> float:

@@ -1,0 +1,244 @@
+"""The lens model chosen by held-out evidence (``--model auto``).
+
+A richer lens model always fits the views it was fitted to at least as well, so the RMS of the
+fit cannot choose between models. Each candidate is judged instead on views it has not seen:
+
+1. **k-fold over views**: the views are split into ``folds`` groups (view k in fold k mod F);
+   each group is left out in turn, the model is fitted to the rest, and every left-out view
+   is measured with the fitted camera: its own pose is solved, its bias-free centres computed
+   under that camera, the pose refined, and the reprojection RMS taken. A model that fits
+   noise or a straining polynomial predicts left-out views worse.
+2. **Fold spread** (mrcal's projection difference): how far the fold fits' lens maps lie from
+   the full fit's, after fitting the frames' rotation (px, RMS over a pixel grid). A model the
+   data do not pin down moves between folds.
+
+The simplest model whose mean held-out error is within one standard error of the best one's
+is chosen (the one-standard-error rule). Coefficients that strain (a standard deviation
+larger than the value, or large high-order terms of opposite signs) are named in warnings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..camera import CameraModel
+from ..errors import InputError
+
+#: Candidate models, simplest first.
+CANDIDATES = ("pinhole", "radial2", "brown5", "rational8")
+#: Bias-free rounds of each fold fit (the final fit of the chosen model runs them all).
+FOLD_ROUNDS = 2
+#: Fewest views for held-out evidence: three to fit, one to leave out.
+MIN_VIEWS = 4
+
+
+@dataclass(frozen=True)
+class ModelEvidence:
+    """One candidate's evidence.
+
+    Attributes
+    ----------
+    model : the model's name
+    fit_rms_px : RMS of the fit to all views
+    heldout_rms_px : mean over left-out views of their reprojection RMS, px (NaN when a fold
+        fit failed)
+    heldout_se_px : its standard error (the spread over left-out views / sqrt(count))
+    fold_spread_px : RMS over folds and a pixel grid of the fold fits' difference from the
+        full fit (rotation fitted), px
+    """
+
+    model: str
+    fit_rms_px: float
+    heldout_rms_px: float
+    heldout_se_px: float
+    fold_spread_px: float
+
+
+@dataclass(frozen=True)
+class ModelSelection:
+    """The choice of :func:`select_model`.
+
+    Attributes
+    ----------
+    candidates : :class:`ModelEvidence` per model, simplest first
+    chosen : the model chosen
+    reason : why, in one sentence computed from the numbers
+    folds : number of folds
+    warnings : coefficients of the chosen model that strain
+    """
+
+    candidates: list[ModelEvidence]
+    chosen: str
+    reason: str
+    folds: int
+    warnings: list[str] = field(default_factory=list)
+
+    def table(self) -> str:
+        """The comparison as text, one model per line."""
+        lines = [f"{'model':<10} {'fit RMS px':>11} {'held-out px':>12} {'+- se':>8} "
+                 f"{'fold spread px':>15}"]
+        for e in self.candidates:
+            mark = "  <- chosen" if e.model == self.chosen else ""
+            lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f} {e.heldout_rms_px:12.4f} "
+                         f"{e.heldout_se_px:8.4f} {e.fold_spread_px:15.4f}{mark}")
+        return "\n".join(lines)
+
+    def to_document(self) -> dict:
+        return {"requested": "auto", "chosen": self.chosen, "reason": self.reason,
+                "folds": self.folds, "warnings": list(self.warnings),
+                "candidates": [e.__dict__.copy() for e in self.candidates]}
+
+
+def one_standard_error_choice(evidence: list[ModelEvidence]) -> tuple[str, str]:
+    """The simplest model within one standard error of the best held-out error, and why.
+
+    >>> ev = [ModelEvidence("pinhole", 1.0, 0.9, 0.02, 0.1),
+    ...       ModelEvidence("radial2", 0.1, 0.105, 0.01, 0.01),
+    ...       ModelEvidence("brown5", 0.09, 0.100, 0.01, 0.02)]
+    >>> one_standard_error_choice(ev)[0]
+    'radial2'
+    """
+    usable = [e for e in evidence if np.isfinite(e.heldout_rms_px)]
+    if not usable:
+        raise InputError("no lens model could be fitted to the folds of these views")
+    best = min(usable, key=lambda e: e.heldout_rms_px)
+    limit = best.heldout_rms_px + best.heldout_se_px
+    chosen = next(e for e in usable if e.heldout_rms_px <= limit)
+    if chosen is best:
+        reason = (f"{best.model} predicts left-out views best ({best.heldout_rms_px:.4f} px "
+                  f"+- {best.heldout_se_px:.4f})")
+    else:
+        reason = (f"{chosen.model} is the simplest model within one standard error of the best "
+                  f"held-out error ({chosen.heldout_rms_px:.4f} px against {best.model}'s "
+                  f"{best.heldout_rms_px:.4f} +- {best.heldout_se_px:.4f} px)")
+    return chosen.model, reason
+
+
+def straining_warnings(camera: CameraModel, std: dict[str, float]) -> list[str]:
+    """Coefficients that strain: a standard deviation larger than the value, or high-order
+    radial terms (k2, k3) both large (> 1) and of opposite signs, which cancel each other over
+    the image and extrapolate badly beyond the views.
+
+    >>> cam = CameraModel(640, 480, 500.0, 500.0, 320.0, 240.0,
+    ...                   dist=[-0.3, -1.4, 0, 0, 3.5])
+    >>> straining_warnings(cam, {"k1": 0.01, "k2": 0.1, "k3": 0.2})[0][:30]
+    'k2 = -1.4 and k3 = 3.5 are lar'
+    """
+    out = []
+    names = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+    values = dict(zip(names, camera.dist))
+    k2, k3 = values["k2"], values["k3"]
+    if abs(k2) > 1 and abs(k3) > 1 and np.sign(k2) != np.sign(k3):
+        out.append(f"k2 = {k2:.3g} and k3 = {k3:.3g} are large and of opposite signs: the "
+                   "polynomial strains (a rational model may fit with less)")
+    for n in names:
+        sd = std.get(n)
+        if sd is not None and values[n] != 0 and sd > abs(values[n]):
+            out.append(f"{n} = {values[n]:.3g} has a standard deviation of {sd:.3g}: the "
+                       "views do not determine it (fix it, or use a simpler model)")
+    return out
+
+
+def _heldout_rms(camera: CameraModel, view, exact: bool) -> float:
+    """Reprojection RMS (px) of a view not used in the fit: its pose from its own centres,
+    then its bias-free centres under this camera and the pose again."""
+    from ..rotations import rotation_vector
+    from .mono import _start_centers
+    from .observations import bias_free_centers
+    from .pose import solve_pose
+
+    try:
+        est = solve_pose(camera, view.object_points, _start_centers(view, "exact"))
+        if exact:
+            obs, _ = bias_free_centers(camera, rotation_vector(est.R)[None], est.t[None],
+                                       [view.edge_points], [view.edge_weights])
+            est = solve_pose(camera, view.object_points, obs[0])
+    except (InputError, np.linalg.LinAlgError):
+        return np.nan
+    return float(est.rms_px)
+
+
+def _fold_task(task):
+    """One model fitted without one fold: the left-out views' RMS, the fitted camera and the
+    fit's own RMS (None and NaN where the fit fails)."""
+    from .mono import calibrate
+
+    train, test, width, height, options = task
+    try:
+        cal = calibrate(train, width, height, options)
+    except (InputError, np.linalg.LinAlgError):
+        return [np.nan] * len(test), None, np.nan
+    exact = options.centers == "exact"
+    return [_heldout_rms(cal.camera, v, exact) for v in test], cal.camera, cal.rms_px
+
+
+def select_model(views: list, width: int, height: int, options, candidates=CANDIDATES,
+                 folds: int = 5, jobs: int | None = None, progress=None) -> ModelSelection:
+    """Choose the lens model by held-out evidence (see the module's description).
+
+    Parameters
+    ----------
+    views : the detected views (at least :data:`MIN_VIEWS`)
+    width, height : image size, px
+    options : :class:`~circlecal.calibration.mono.CalibrationOptions`; its ``model`` is
+        replaced by each candidate in turn
+    candidates : model names, simplest first
+    folds : number of folds (at most the number of views)
+    jobs : worker processes for the fold fits (default all cores)
+
+    Raises
+    ------
+    InputError with fewer than :data:`MIN_VIEWS` views: held-out evidence needs views to
+    leave out.
+    """
+    from ..parallel import parallel_map
+    from .mono import model_difference, pixel_grid
+
+    if len(views) < MIN_VIEWS:
+        raise InputError(f"--model auto needs at least {MIN_VIEWS} views to judge models on "
+                         f"views they were not fitted to ({len(views)} given); name a model")
+    F = int(min(folds, len(views)))
+    groups = [[k for k in range(len(views)) if k % F == f] for f in range(F)]
+    tasks, keys = [], []
+    for m in candidates:
+        # the evidence compares models, so each fit stops earlier than the final one: two
+        # bias-free rounds move the observations by well under the held-out differences
+        opt = replace(options, model=m, max_rounds=min(options.max_rounds, FOLD_ROUNDS),
+                      tol_px=max(options.tol_px, 1e-3),
+                      fix=tuple(n for n in options.fix if n in ("fx", "fy", "cx", "cy", "skew")
+                                or n in _model_terms(m)))
+        tasks.append(([*views], [], width, height, opt))
+        keys.append((m, None))
+        for f, g in enumerate(groups):
+            train = [v for k, v in enumerate(views) if k not in g]
+            tasks.append((train, [views[k] for k in g], width, height, opt))
+            keys.append((m, f))
+    results = parallel_map(_fold_task, tasks, jobs, progress,
+                           [f"model {m}, fold {f}" if f is not None else f"model {m}"
+                            for m, f in keys], preload=["circlecal.calibration.selection"])
+    grid = pixel_grid(width, height, 8, 6)
+    evidence = []
+    for m in candidates:
+        _, full, fit = results[keys.index((m, None))]
+        errs, spread = [], []
+        for f in range(F):
+            rms, cam, _ = results[keys.index((m, f))]
+            errs += rms
+            if cam is not None and full is not None:
+                spread.append(np.nanmean(model_difference(full, cam, grid, True) ** 2))
+        e = np.array(errs, float)
+        ok = np.isfinite(e)
+        held = float(np.mean(e)) if ok.all() else np.nan
+        se = float(np.std(e[ok], ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else np.nan
+        evidence.append(ModelEvidence(m, float(fit), held, se,
+                                      float(np.sqrt(np.mean(spread))) if spread else np.nan))
+    chosen, reason = one_standard_error_choice(evidence)
+    return ModelSelection(evidence, chosen, reason, F)
+
+
+def _model_terms(model: str) -> tuple[str, ...]:
+    from ..camera import MODELS
+
+    return MODELS[model]
