@@ -168,3 +168,11 @@ def test_worker_processes_do_not_rerun_the_callers_script(tmp_path):
                            text=True, timeout=120, cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         assert r.stdout.split() == ["start", "found", "3"]
+    # a task function of the script itself still reaches the workers (the script is guarded)
+    own = tmp_path / "own_task.py"
+    own.write_text("from circlecal.parallel import parallel_map\n"
+                   "def square(x):\n    return x * x\n"
+                   "if __name__ == '__main__':\n"
+                   "    print(parallel_map(square, [1, 2, 3], jobs=2))\n")
+    r = subprocess.run([sys.executable, str(own)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[1, 4, 9]", r.stderr

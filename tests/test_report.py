@@ -4,6 +4,7 @@ import json
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,3 +154,21 @@ def test_demo_report_in_a_real_browser(demo_dir):
     run = subprocess.run([*common, f"--screenshot={shot}", "--window-size=1200,2400", url],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0 and shot.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_camera_report_shows_the_model_choice(tmp_path):
+    """A CAMERA.json with a model selection: the report tables every candidate's evidence."""
+    from circlecal.calibration.selection import ModelEvidence, ModelSelection
+    from circlecal.io import json_dumps
+
+    doc = json.loads((Path(__file__).resolve().parents[1] / "docs" / "examples" /
+                      "camera.json").read_text())
+    sel = ModelSelection([ModelEvidence("radial2", 0.2, 0.22, 0.01, 0.4),
+                          ModelEvidence("brown5", 0.19, 0.215, 0.01, 0.38)], "radial2",
+                         "radial2 is the simplest within one standard error", 5)
+    doc["model_selection"] = sel.to_document()
+    path = tmp_path / "cam.json"
+    path.write_text(json_dumps(doc))
+    assert main(["report", str(path), "-o", str(tmp_path / "r.html")]) == 0
+    html = (tmp_path / "r.html").read_text()
+    assert "held-out RMS px" in html and "* radial2" in html and "0.215" in html

@@ -30,7 +30,9 @@ def _main_module_hidden():
     new process would otherwise import the script again (as ``__mp_main__``): one without an
     ``if __name__ == "__main__":`` guard would run again in every worker, and one read from
     standard input or a notebook cell cannot be imported at all. While the workers start,
-    ``__main__`` is a bare module, so the start-up data names no script.
+    ``__main__`` is a bare module, so the start-up data names no script. (A task function
+    defined in the script itself needs the script, and keeps it: such a script needs the
+    guard, as with any multiprocessing.)
     """
     main = sys.modules.get("__main__")
     sys.modules["__main__"] = types.ModuleType("__main__")
@@ -107,7 +109,10 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
     pool = ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=ctx,
                                initializer=_worker_init, initargs=(_warnings_are_errors(),))
     try:
-        with _main_module_hidden():
+        # a task defined in the caller's script needs that script in the workers
+        hide = _main_module_hidden() if getattr(fn, "__module__", "") != "__main__" else \
+            contextlib.nullcontext()
+        with hide:
             futures = {pool.submit(fn, x): k for k, x in enumerate(items)}
         for done, fut in enumerate(as_completed(futures), start=1):
             k = futures[fut]

@@ -60,6 +60,17 @@ def camera_section(page: Page, doc: dict) -> None:
         h = doc["holdout"]
         page.p(f"leave-out cross-check without {', '.join(h['left_out'])}: model difference "
                f"RMS {h['rms_px']:.4f} px, max {h['max_px']:.4f} px (rotation fitted).")
+    sel = doc.get("model_selection")
+    if sel:
+        page.h3("The lens model, chosen by held-out evidence")
+        page.p(f"{sel['folds']}-fold over views: {sel['reason']}.")
+        page.table(["model", "fit RMS px", "held-out RMS px", "standard error px",
+                    "fold spread px"],
+                   [[("* " if e["model"] == sel["chosen"] else "") + e["model"],
+                     e["fit_rms_px"], e["heldout_rms_px"], e["heldout_se_px"],
+                     e["fold_spread_px"]] for e in sel["candidates"]])
+    for w in doc.get("warnings", []):
+        page.p(f"warning: {w}", cls="note")
 
 
 def camera_report(doc: dict) -> str:
