@@ -324,3 +324,27 @@ def test_auto_chooses_the_lens_family_by_held_out_evidence():
     # too few views to leave any out: refused, not guessed
     with pytest.raises(InputError, match="at least 4 views"):
         circlecal.calibrate(views[:3], GRID)
+
+
+def test_a_model_the_views_do_not_determine_is_stored_and_reported():
+    """A candidate that failed in some folds: not chosen, written as null, read back, and
+    named in the table."""
+    import json
+
+    import circlecal
+    from circlecal.calibration.selection import ModelEvidence, ModelSelection
+
+    views, _ = exact_views(TRUE, n=5, noise=0.02)
+    cal = circlecal.calibrate(views, GRID, model="brown5")
+    sel = ModelSelection([ModelEvidence("brown5", 0.02, 0.03, 0.002, 0.01),
+                          ModelEvidence("rational8", np.nan, np.nan, np.nan, np.nan, 3)],
+                         "brown5", "brown5 predicts left-out views best", 5)
+    from dataclasses import replace
+
+    from circlecal.exports import calibration_document, calibration_from_document
+
+    doc = calibration_document(replace(cal, model_selection=sel))
+    assert doc["model_selection"]["candidates"][1]["heldout_rms_px"] is None
+    back = calibration_from_document(json.loads(json.dumps(doc)))
+    assert back.model_selection.candidates[1].failed_folds == 3
+    assert "not determined" in back.model_selection.table()

@@ -217,8 +217,14 @@ def _selection_from(d):
         return None
     from .calibration.selection import ModelEvidence, ModelSelection
 
-    return ModelSelection([ModelEvidence(**{k: (str(v) if k == "model" else float(v))
-                                            for k, v in e.items()})
+    def value(k, v):
+        if k == "model":
+            return str(v)
+        if k == "failed_folds":
+            return int(v)
+        return np.nan if v is None else float(v)
+
+    return ModelSelection([ModelEvidence(**{k: value(k, v) for k, v in e.items()})
                            for e in d["candidates"]], str(d["chosen"]), str(d["reason"]),
                           int(d["folds"]), [str(w) for w in d.get("warnings", [])])
 

@@ -47,6 +47,8 @@ class ModelEvidence:
     heldout_se_px : its standard error (the spread over left-out views / sqrt(count))
     fold_spread_px : RMS over folds and a pixel grid of the fold fits' difference from the
         full fit (rotation fitted), px
+    failed_folds : folds where the model could not be fitted or could not predict a
+        left-out view (a model the views do not determine): such a model is not chosen
     """
 
     model: str
@@ -54,6 +56,7 @@ class ModelEvidence:
     heldout_rms_px: float
     heldout_se_px: float
     fold_spread_px: float
+    failed_folds: int = 0
 
 
 @dataclass(frozen=True)
@@ -81,14 +84,23 @@ class ModelSelection:
                  f"{'fold spread px':>15}"]
         for e in self.candidates:
             mark = "  <- chosen" if e.model == self.chosen else ""
+            if e.failed_folds:
+                lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f}   not determined: failed in "
+                             f"{e.failed_folds} of {self.folds} folds")
+                continue
             lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f} {e.heldout_rms_px:12.4f} "
                          f"{e.heldout_se_px:8.4f} {e.fold_spread_px:15.4f}{mark}")
         return "\n".join(lines)
 
     def to_document(self) -> dict:
+        """The ``model_selection`` entry of CAMERA.json (null where a model has no number)."""
+        def finite(v):
+            return None if isinstance(v, float) and not np.isfinite(v) else v
+
         return {"requested": "auto", "chosen": self.chosen, "reason": self.reason,
                 "folds": self.folds, "warnings": list(self.warnings),
-                "candidates": [e.__dict__.copy() for e in self.candidates]}
+                "candidates": [{k: finite(v) for k, v in e.__dict__.items()}
+                               for e in self.candidates]}
 
 
 def one_standard_error_choice(evidence: list[ModelEvidence]) -> tuple[str, str]:
@@ -222,10 +234,11 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
     evidence = []
     for m in candidates:
         _, full, fit = results[keys.index((m, None))]
-        errs, spread = [], []
+        errs, spread, failed = [], [], 0
         for f in range(F):
             rms, cam, _ = results[keys.index((m, f))]
             errs += rms
+            failed += int(cam is None or not np.all(np.isfinite(rms)))
             if cam is not None and full is not None:
                 spread.append(np.nanmean(model_difference(full, cam, grid, True) ** 2))
         e = np.array(errs, float)
@@ -233,7 +246,8 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
         held = float(np.mean(e)) if ok.all() else np.nan
         se = float(np.std(e[ok], ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else np.nan
         evidence.append(ModelEvidence(m, float(fit), held, se,
-                                      float(np.sqrt(np.mean(spread))) if spread else np.nan))
+                                      float(np.sqrt(np.mean(spread))) if spread else np.nan,
+                                      failed))
     chosen, reason = one_standard_error_choice(evidence)
     return ModelSelection(evidence, chosen, reason, F)
 

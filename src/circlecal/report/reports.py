@@ -67,8 +67,9 @@ def camera_section(page: Page, doc: dict) -> None:
         page.table(["model", "fit RMS px", "held-out RMS px", "standard error px",
                     "fold spread px"],
                    [[("* " if e["model"] == sel["chosen"] else "") + e["model"],
-                     e["fit_rms_px"], e["heldout_rms_px"], e["heldout_se_px"],
-                     e["fold_spread_px"]] for e in sel["candidates"]])
+                     *[("not determined" if e.get(k) is None else e[k]) for k in
+                       ("fit_rms_px", "heldout_rms_px", "heldout_se_px", "fold_spread_px")]]
+                    for e in sel["candidates"]])
     for w in doc.get("warnings", []):
         page.p(f"warning: {w}", cls="note")
 
