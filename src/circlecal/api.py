@@ -53,18 +53,9 @@ def as_camera(camera) -> CameraModel | None:
 
 
 def _image_array(image) -> np.ndarray:
-    from .io import read_image
+    from .io import as_grey, read_image
 
-    if isinstance(image, np.ndarray):
-        if image.ndim == 3:
-            import cv2
-
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        if image.ndim != 2 or image.size == 0:
-            raise InputError("an image must be a non-empty grey (H, W) or colour (H, W, 3) "
-                             "array")
-        return image
-    return read_image(image)
+    return as_grey(np.asarray(image)) if isinstance(image, np.ndarray) else read_image(image)
 
 
 def detect(image, target, camera=None, method: str = "exact"):
@@ -141,13 +132,16 @@ def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
     from .detection.batch import detect_images
 
     target = as_target(target)
+    known = {(c, k): _as_view(img, target, k) for c, group in enumerate(cameras)
+             for k, img in enumerate(group)}
     todo = [(c, k, img) for c, group in enumerate(cameras) for k, img in enumerate(group)
-            if _as_view(img, target, k) is None]
+            if known[c, k] is None]
     found = detect_images([img for _, _, img in todo], target, jobs, progress)
-    fresh = {(c, k): (r.name, r.view, r.size) for (c, k, _), r in zip(todo, found)}
+    for (c, k, _), r in zip(todo, found):
+        known[c, k] = (r.name, r.view, r.size)
     out = []
     for c, group in enumerate(cameras):
-        items = [fresh.get((c, k)) or _as_view(img, target, k) for k, img in enumerate(group)]
+        items = [known[c, k] for k in range(len(group))]
         if not items:
             raise InputError("no images given")
         sizes = [s for _, _, s in items if s is not None]
@@ -245,9 +239,7 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress):
     if auto:
         selection = select_model(views, width, height, opts, jobs=jobs,
                                  progress=_scaled(progress, 0.0, 0.8))
-        fix = tuple(n for n in opts.fix if n in ("fx", "fy", "cx", "cy", "skew")
-                    or n in MODELS[selection.chosen])
-        opts = replace(opts, model=selection.chosen, fix=fix)
+        opts = opts.for_model(selection.chosen)
     cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
     warnings = straining_warnings(cal.camera, cal.std)
     if selection is not None:
@@ -413,10 +405,9 @@ def render(target, camera, pose, *, surroundings=None, **settings):
 
 def load_rig(path):
     """The :class:`~circlecal.triangulate.Rig` of a RIG.json (circlecal.rig/1)."""
-    from .exports import rig_from_document
-    from .io import read_json
+    from .triangulate import Rig
 
-    return rig_from_document(read_json(Path(path), "rig file"))
+    return Rig.load(path)
 
 
 def load_camera(path) -> CameraModel:

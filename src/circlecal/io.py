@@ -90,6 +90,23 @@ def read_camera(path: str | os.PathLike) -> CameraModel:
     return CameraModel.from_dict(read_json(path, "camera file"))
 
 
+def as_grey(img: np.ndarray) -> np.ndarray:
+    """A grey (H, W) image from a grey, BGR or BGRA one (OpenCV's weights; alpha dropped).
+
+    Raises
+    ------
+    InputError for an empty array or one of another shape.
+    """
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2GRAY)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim != 2 or img.size == 0:
+        raise InputError("an image must be a non-empty grey (H, W), BGR (H, W, 3) or BGRA "
+                         f"(H, W, 4) array, not of shape {tuple(img.shape)}")
+    return img
+
+
 @contextlib.contextmanager
 def _opencv_quiet():
     """OpenCV's log and the decoders' own messages silenced while decoding, then restored.
@@ -138,10 +155,10 @@ def read_image(path: str | os.PathLike, grey: bool = True) -> np.ndarray:
         raise InputError(f"image {p} cannot be decoded (unreadable, truncated or not an image)")
     if img.size > MAX_IMAGE_PIXELS:
         raise InputError(f"image {p} has {img.size} pixels; the limit is {MAX_IMAGE_PIXELS}")
-    if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = img[:, :, :3]
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if grey else img
+    if grey:
+        img = as_grey(img)
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]
     if img.dtype not in (np.uint8, np.uint16):
         img = img.astype(np.float64)
     return img
@@ -162,10 +179,15 @@ def _umask() -> int:
     return old
 
 
+def _real_path(path) -> Path:
+    """The absolute path with every symlink, ``.`` and ``..`` resolved: the file itself."""
+    return Path(os.path.abspath(path)).resolve()
+
+
 def _identity(path: Path):
     """What makes two paths one file: the resolved path, and (device, inode) when it exists
     (hard links, bind mounts)."""
-    resolved = Path(os.path.abspath(path)).resolve()
+    resolved = _real_path(path)
     try:
         st = resolved.stat()
         return resolved, (st.st_dev, st.st_ino)
@@ -233,7 +255,7 @@ def write_files(outputs: dict[str | os.PathLike, bytes | str]) -> None:
     try:
         for path, content in outputs.items():
             current = path
-            dest = Path(os.path.abspath(path)).resolve()  # through symlinks, to the real file
+            dest = _real_path(path)  # through symlinks, to the real file
             folder = dest.parent
             if not folder.is_dir():
                 raise InputError(f"output folder {folder} of {path} does not exist")

@@ -71,6 +71,11 @@ class CalibrationView:
                    [e.conic for e in det.ellipses], (int(det.width), int(det.height)))
 
 
+def model_parameters(model: str) -> tuple[str, ...]:
+    """The intrinsics a lens model has: fx, fy, cx, cy, skew and its distortion terms."""
+    return ("fx", "fy", "cx", "cy", "skew", *MODELS[model])
+
+
 @dataclass(frozen=True)
 class CalibrationOptions:
     """Settings of :func:`calibrate`.
@@ -105,6 +110,12 @@ class CalibrationOptions:
     max_rounds: int = 8
     global_search: bool = False
 
+    def for_model(self, model: str) -> CalibrationOptions:
+        """These options for another lens model, holding only the fixed parameters that model
+        has (``fix=("k3",)`` means nothing to radial2)."""
+        own = model_parameters(model)
+        return replace(self, model=model, fix=tuple(n for n in self.fix if n in own))
+
     def free_names(self) -> tuple[str, ...]:
         if self.model not in MODELS:
             raise InputError(f"unknown model {self.model!r}; expected one of "
@@ -113,7 +124,7 @@ class CalibrationOptions:
         if unknown:
             raise InputError("unknown parameter(s) to fix: " + ", ".join(unknown)
                              + "; names are " + ", ".join(INTRINSIC_NAMES))
-        own = ("fx", "fy", "cx", "cy", "skew", *MODELS[self.model])
+        own = model_parameters(self.model)
         absent = [n for n in self.fix if n not in own]
         if absent:
             raise InputError(f"model {self.model} has no " + ", ".join(absent) + " to fix (its "

@@ -217,10 +217,8 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
     for m in candidates:
         # the evidence compares models, so each fit stops earlier than the final one: two
         # bias-free rounds move the observations by well under the held-out differences
-        opt = replace(options, model=m, max_rounds=min(options.max_rounds, FOLD_ROUNDS),
-                      tol_px=max(options.tol_px, 1e-3),
-                      fix=tuple(n for n in options.fix if n in ("fx", "fy", "cx", "cy", "skew")
-                                or n in _model_terms(m)))
+        opt = replace(options.for_model(m), max_rounds=min(options.max_rounds, FOLD_ROUNDS),
+                      tol_px=max(options.tol_px, 1e-3))
         tasks.append(([*views], [], width, height, opt))
         keys.append((m, None))
         for f, g in enumerate(groups):
@@ -251,8 +249,3 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
     chosen, reason = one_standard_error_choice(evidence)
     return ModelSelection(evidence, chosen, reason, F)
 
-
-def _model_terms(model: str) -> tuple[str, ...]:
-    from ..camera import MODELS
-
-    return MODELS[model]

@@ -123,23 +123,23 @@ def _plane_radii(H: np.ndarray, centers: np.ndarray, axes: np.ndarray):
 
 def _continuation(target: Target) -> np.ndarray:
     """Where a lattice target's pattern would continue beyond its border: the target moved by
-    each nearest-neighbour step, less the positions it already has (target units)."""
+    each step to a nearest neighbour of its first circle, less the positions it already has
+    (target units). Nearest-neighbour queries by a k-d tree: a grid of many thousand circles
+    costs no all-pairs matrix."""
+    from scipy.spatial import cKDTree  # only here: scenes with circles beside a grid
+
     c = target.centers
-    d = np.linalg.norm(c[:, None] - c[None], axis=2)
-    nn = float(np.min(d[d > 0]))
-    steps = c[np.abs(d[0] - d[0][d[0] > 0].min()) < 0.25 * nn] - c[0]
-    steps = np.vstack([steps, -steps])
-    out = []
-    for v in steps:
-        moved = c + v
-        dist = np.linalg.norm(moved[:, None] - c[None], axis=2).min(axis=1)
-        out.append(moved[dist > 0.25 * nn])
-    pts = np.vstack(out)
-    keep = []
-    for p in pts:  # the same position reached by several steps counts once
-        if all(np.linalg.norm(p - q) > 0.25 * nn for q in keep):
-            keep.append(p)
-    return np.array(keep).reshape(-1, 2)
+    tree = cKDTree(c)
+    d0 = np.linalg.norm(c - c[0], axis=1)
+    nn = float(d0[d0 > 0].min())  # a lattice's first circle has nearest neighbours at nn
+    steps = c[np.abs(d0 - nn) < 0.25 * nn] - c[0]
+    moved = np.vstack([c + v for v in np.vstack([steps, -steps])])
+    new = moved[tree.query(moved, distance_upper_bound=0.25 * nn)[0] > 0.25 * nn]
+    # the same site reached by several steps counts once: keep the first of each
+    repeat = np.zeros(len(new), bool)
+    for i, j in cKDTree(new).query_pairs(0.25 * nn):
+        repeat[max(i, j)] = True
+    return new[~repeat].reshape(-1, 2)
 
 
 def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes: np.ndarray,
