@@ -10,9 +10,10 @@ from circlecal.detection.pipeline import detect_target
 from circlecal.simulate.render import RenderSettings, render
 
 
-def render_and_detect(target, camera, R, t, seed: int, name: str, pattern=(4, 11)):
+def render_and_detect(target, camera, R, t, seed: int, name: str, pattern=(4, 11), board=None):
     """Render a view (blur 0.7 px, noise 1 grey level), detect it with circlecal, and with
-    cv2.findCirclesGrid (asymmetric ``pattern``).
+    cv2.findCirclesGrid (asymmetric ``pattern``). ``board``: an optional
+    :class:`~circlecal.calibration.board.BoardShape` the board is bent to.
 
     Returns
     -------
@@ -21,7 +22,8 @@ def render_and_detect(target, camera, R, t, seed: int, name: str, pattern=(4, 11
         the centres are labelled by the nearest true centre, so only their positions are judged
     truth : (N, 2) the true centre images, in target order
     """
-    r = render(target, camera, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, seed=seed))
+    r = render(target, camera, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, seed=seed),
+               board=board)
     truth = np.array([c["center_px"] for c in r.truth])
     view = CalibrationView.from_detection(name, detect_target(r.image, target, "exact"), target)
     ok, found = cv2.findCirclesGrid(r.image, pattern, flags=cv2.CALIB_CB_ASYMMETRIC_GRID)

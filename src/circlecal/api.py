@@ -258,7 +258,8 @@ def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str
 def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
                   right_camera=None, method: str = "joint", hold_intrinsics: bool = False,
                   model: str = "auto", fix: Sequence[str] = (), centers: str = "exact",
-                  jobs: int | None = None, progress: Progress | None = None):
+                  board: str = "auto", jobs: int | None = None,
+                  progress: Progress | None = None):
     """Calibrate a two-camera rig (``X_right = R X_left + T``, mm) from image pairs.
 
     Parameters
@@ -272,6 +273,9 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
         pose), ``composition`` or ``essential``
     hold_intrinsics : hold both cameras' intrinsics (else refined jointly, and their
         uncertainty enters the rig's)
+    board : the board's shape model for the cameras calibrated here (``auto``, ``flat``,
+        ``warp``, ``free``, see :mod:`circlecal.calibration.board`); the better determined
+        of their estimates is held in the rig adjustment
     jobs, progress : as :func:`calibrate`
 
     Returns
@@ -288,7 +292,7 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     target = as_target(target)
     given = {"left": as_camera(left_camera), "right": as_camera(right_camera)}
     fix = tuple(fix)
-    opts, auto = _options({"model": model, "fix": fix, "centers": centers})
+    opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
     cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5))
     pairs, skipped, notes = [], [], []
     for nl, nr, vl, vr in zip(cams[0].names, cams[1].names, cams[0].views, cams[1].views):
@@ -303,7 +307,7 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     pairs, repeated = _distinct_pairs(pairs)
     if repeated:
         notes.append("counted once (a pair repeats an earlier one): " + ", ".join(repeated))
-    models = {}
+    models, boards = {}, {}
     for side, found in (("left", cams[0]), ("right", cams[1])):
         if given[side] is not None:
             if given[side].size != found.size:
@@ -315,16 +319,25 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
         _scaled(progress, 0.6, 0.2)(f"calibrating the {side} camera", 0.0)
         cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None)
         models[side] = cal.camera
+        if cal.board is not None:
+            boards[side] = cal.board
         notes.append(f"{side} camera calibrated from its {len(found.found)} images"
                      + (f"; model {selection.chosen} by held-out evidence: {selection.reason}"
                         if selection else ""))
         notes += [f"{side} camera: {w}" for w in cal.warnings]
     if given["left"] is not None and given["right"] is not None:
         _check_sides(models["left"], models["right"], pairs)
+    shape = None
+    if boards:
+        side = min(boards, key=lambda k: boards[k].peak_to_valley()[1])
+        shape = boards[side]
+        ptv, sd = shape.peak_to_valley()
+        notes.append(f"board shape ({shape.model}) from the {side} camera's calibration: "
+                     f"peak-to-valley {ptv:.4f} +- {sd:.4f} mm, held in the rig adjustment")
     _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
     res = adjust_rig(models["left"], models["right"], pairs, method,
                      _mono_free(models["left"], fix, hold_intrinsics),
-                     _mono_free(models["right"], fix, hold_intrinsics), centers)
+                     _mono_free(models["right"], fix, hold_intrinsics), centers, board=shape)
     if res.mispaired:
         notes.append("left out, their relative pose disagrees with the other pairs' "
                      "(mis-paired images?): " + ", ".join(res.mispaired))
@@ -357,7 +370,7 @@ def _check_sides(left: CameraModel, right: CameraModel, pairs: list) -> None:
                          "--left-camera and --right-camera on their own sides")
 
 
-def render(target, camera, pose, *, surroundings=None, **settings):
+def render(target, camera, pose, *, surroundings=None, warp=None, **settings):
     """Render a target seen by a camera at a pose, with its exact ground truth.
 
     Parameters
@@ -368,6 +381,8 @@ def render(target, camera, pose, *, surroundings=None, **settings):
         ``{"R", "t"}`` or a look-at ``{"distance" (mm), "tilt", "tilt_axis", "roll"
         (degrees), "look_at" [x, y] mm}``
     surroundings : optional :class:`~circlecal.simulate.surroundings.Surroundings`
+    warp : optional ``(warp_x, warp_y)`` mm: the board bent to the paraboloid of
+        :mod:`circlecal.calibration.board` (each at most 5 % of the pattern's half-extent)
     **settings : :class:`~circlecal.simulate.render.RenderSettings` fields (``blur`` is
         accepted for ``psf_sigma``, ``noise`` for ``read_noise``)
 
@@ -400,7 +415,25 @@ def render(target, camera, pose, *, surroundings=None, **settings):
         rs = RenderSettings(**settings)
     except TypeError as exc:
         raise InputError(f"unknown render setting: {exc}") from None
-    return render_scene(target, camera, R, t, rs, surroundings)
+    return render_scene(target, camera, R, t, rs, surroundings, _bent_board(target, warp))
+
+
+def _bent_board(target, warp):
+    """The :class:`~circlecal.calibration.board.BoardShape` of a render's ``warp``."""
+    if warp is None:
+        return None
+    from .calibration.board import BoardShape, board_basis
+
+    try:
+        w = np.asarray(warp, float).reshape(2)
+    except (TypeError, ValueError):
+        raise InputError("the warp needs two numbers WX,WY (mm)") from None
+    basis = board_basis("warp", target.ids, target.centers)
+    limit = 0.05 * min(basis.extent[1], basis.extent[3])
+    if not np.all(np.isfinite(w)) or np.abs(w).max() > limit:
+        raise InputError(f"the warp must be finite and at most {limit:.3g} mm (5 % of the "
+                         "pattern's half-extent) in each direction")
+    return BoardShape(basis, w, np.zeros((2, 2)))
 
 
 def load_rig(path):

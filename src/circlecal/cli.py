@@ -103,6 +103,7 @@ def cmd_render(args) -> int:
         raise InputError("--frame and --rim need --board-margin (where the board ends)")
     t0 = time.perf_counter()
     shot = render(target, camera, args.pose, surroundings=surroundings,
+                  warp=_floats(args.warp, 2, "--warp") if args.warp else None,
                   supersample=args.supersample, psf_sigma=args.blur, paper=args.paper,
                   ink=args.ink, gradient=_floats(args.gradient, 2, "--gradient"),
                   vignetting=args.vignetting, read_noise=args.noise,
@@ -168,7 +169,7 @@ def cmd_calibrate(args) -> int:
                if args.principal_point else None, "centers": args.centers,
                "loss": args.loss, "f_scale": args.f_scale,
                "outlier_sigma": None if args.keep_outliers else args.outlier_sigma,
-               "global_search": args.global_search}
+               "global_search": args.global_search, "board": args.board}
     _guard([args.output], [*args.images, args.target])
     progress = _progress(args)
     t0 = time.perf_counter()
@@ -216,6 +217,8 @@ def _print_calibration(cal, seconds: float) -> None:
     if cal.duplicates:
         print("  counted once (the same view as an earlier image): "
               + ", ".join(f"{a} = {b}" for a, b in cal.duplicates))
+    if cal.board is not None:
+        print(f"  board shape: {cal.board.summary()}")
     if cal.holdout is not None:
         h = cal.holdout
         print(f"  leave-{len(h.left_out)}-out ({', '.join(h.left_out)}): model difference "
@@ -234,8 +237,8 @@ def cmd_stereo(args) -> int:
         res = calibrate_rig(args.left, args.right, args.target, left_camera=args.left_camera,
                             right_camera=args.right_camera, method=args.method,
                             hold_intrinsics=args.hold_intrinsics, model=args.model,
-                            fix=_names(args.fix), centers=args.centers, jobs=args.jobs,
-                            progress=progress)
+                            fix=_names(args.fix), centers=args.centers, board=args.board,
+                            jobs=args.jobs, progress=progress)
         fmt = res.save(args.output, args.format)
     finally:
         progress.close()
@@ -437,6 +440,8 @@ def _parser_render(sub) -> None:
                    help="compress the 8-bit image at this JPEG quality (1-100) first")
     r.add_argument("--board-margin", type=float, default=None,
                    help="the board ends this many mm beyond the circles (else: endless paper)")
+    r.add_argument("--warp", help="bend the board: WX,WY mm, the paraboloid z = WX (1 - u^2) "
+                                  "+ WY (1 - v^2) over the circles (u, v in -1..1)")
     r.set_defaults(func=cmd_render)
 
 
@@ -490,10 +495,18 @@ def _parser_calibrate(sub) -> None:
                    help="also refit without K random views and report the model difference")
     c.add_argument("--global", dest="global_search", action="store_true",
                    help="initialise by differential evolution instead of the closed form")
+    _add_board(c)
     c.add_argument("--skip-missing", action="store_true",
                    help="skip images without the target instead of failing")
     _add_jobs_quiet(c)
     c.set_defaults(func=cmd_calibrate)
+
+
+def _add_board(p) -> None:
+    p.add_argument("--board", default="auto", choices=("auto", "flat", "warp", "free"),
+                   help="the board's shape, estimated with the lens: warp (a paraboloid along "
+                        "x and y), free (one height per circle) or flat; auto: warp with 6 "
+                        "views or more")
 
 
 def _parser_stereo(sub) -> None:
@@ -520,6 +533,7 @@ def _parser_stereo(sub) -> None:
                         "deviations include their uncertainty)")
     s.add_argument("--centers", default="exact", choices=("exact", "conic-center"),
                    help="circle observations, in the mono calibrations and the rig")
+    _add_board(s)
     _add_jobs_quiet(s)
     s.set_defaults(func=cmd_stereo)
 

@@ -97,7 +97,8 @@ def _options_document(options) -> dict:
             "principal_point": None if options.principal_point is None else
             list(options.principal_point), "loss": options.loss, "f_scale": options.f_scale,
             "outlier_sigma": options.outlier_sigma, "tol_px": options.tol_px,
-            "max_rounds": options.max_rounds, "global_search": options.global_search}
+            "max_rounds": options.max_rounds, "global_search": options.global_search,
+            "board": options.board}
 
 
 def calibration_document(cal) -> dict:
@@ -129,9 +130,13 @@ def calibration_document(cal) -> dict:
                       "residuals_px": cal.residuals[v].tolist()})
     doc["views"] = views
     doc["dropped"] = [{"image": i, "id": c, "residual_px": e} for i, c, e in cal.dropped]
+    board_names = [] if cal.board is None else [f"board.{n}" for n in cal.board.basis.names]
+    if cal.board is not None:
+        doc["board"] = cal.board.to_document()
     if cal.bundle.covariance is not None:
         doc["covariance"] = {
-            "parameters": list(cal.bundle.free) + pose_parameter_names(len(cal.views)),
+            "parameters": list(cal.bundle.free) + pose_parameter_names(len(cal.views))
+            + board_names,
             "matrix": np.asarray(cal.bundle.covariance).tolist()}
         grid = pixel_grid(*cal.camera.size, 16, 12)
         doc["projection_std_px"] = {"pixels": grid.tolist(), "shape": [16, 12],
@@ -158,6 +163,7 @@ def _get(doc: dict, key: str, what: str = "calibration file"):
 def calibration_from_document(doc: dict):
     """A :class:`~circlecal.calibration.mono.Calibration` from its ``circlecal.camera/1``
     document. A document without ``covariance`` (older files) loads with none."""
+    from .calibration.board import BoardShape
     from .calibration.bundle import BundleResult
     from .calibration.mono import Calibration, CalibrationOptions, Holdout
 
@@ -174,10 +180,14 @@ def calibration_from_document(doc: dict):
         names = [str(v["image"]) for v in views]
         free = tuple(str(n) for n in _get(doc, "free"))
         std = {str(k): float(x) for k, x in _get(doc, "std").items()}
-        cov = None
+        cov, board = None, None
+        nb = 0
+        if doc.get("board") is not None:
+            board = BoardShape.from_document(doc["board"])
+            nb = board.basis.size
         if "covariance" in doc:
             cov = np.array(doc["covariance"]["matrix"], float)
-            n = len(free) + 6 * len(views)
+            n = len(free) + 6 * len(views) + nb
             if cov.shape != (n, n) or not np.all(np.isfinite(cov)):
                 raise InputError(f"calibration file's covariance is not {n}x{n} finite "
                                  "numbers")
@@ -195,8 +205,11 @@ def calibration_from_document(doc: dict):
         h = doc.get("holdout")
         hold = None if h is None else Holdout(list(h["left_out"]), float(h["rms_px"]),
                                               float(h["max_px"]))
+        if board is not None and cov is not None:
+            board = BoardShape(board.basis, board.parameters, cov[n - nb:, n - nb:])
         bundle = BundleResult(camera, rvecs, tvecs, residuals, float(_get(doc, "rms_px")),
-                              float(_get(doc, "sigma_px")), free, cov, std)
+                              float(_get(doc, "sigma_px")), free, cov, std,
+                              np.zeros(0) if board is None else board.parameters)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         if isinstance(exc, InputError):
             raise
@@ -208,7 +221,7 @@ def calibration_from_document(doc: dict):
                        list(doc.get("skipped", [])), hold,
                        [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])],
                        _selection_from(doc.get("model_selection")),
-                       [str(w) for w in doc.get("warnings", [])])
+                       [str(w) for w in doc.get("warnings", [])], board)
 
 
 def _selection_from(d):

@@ -1,10 +1,12 @@
 """Bundle adjustment of one camera over many views of a planar target.
 
 Unknowns: the camera's free intrinsics (any subset of :data:`~circlecal.camera.INTRINSIC_NAMES`,
-optionally with fy tied to fx) and every view's pose ``(rvec, tvec)``. Residuals: predicted
-minus observed pixels of every circle centre. The Jacobian is analytic (from
-:func:`~circlecal.camera.project`) and sparse: a dense block for the intrinsics, and per view
-a 6-column block touching only that view's rows; ``scipy.optimize.least_squares`` solves it
+optionally with fy tied to fx), every view's pose ``(rvec, tvec)`` and, optionally, the board's
+shape (:mod:`.board`: circle heights linear in a few parameters, shared by all views).
+Residuals: predicted minus observed pixels of every circle centre. The Jacobian is analytic
+(from :func:`~circlecal.camera.project`) and sparse: a dense block for the intrinsics (and the
+board's shape), and per view a 6-column block touching only that view's rows;
+``scipy.optimize.least_squares`` solves it
 with its trust-region method and LSMR.
 
 The covariance of the free parameters is ``s^2 (J^T J)^-1`` at the optimum with the residual
@@ -14,7 +16,7 @@ independent, equal pixel noise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
@@ -22,6 +24,7 @@ from scipy.optimize import least_squares
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
+from .board import BoardBasis
 
 FX, FY = 0, 1
 
@@ -38,8 +41,10 @@ class BundleResult:
     rms_px : RMS over all residual vectors (sqrt of the mean squared length)
     sigma_px : residual standard deviation per coordinate, |r| / sqrt(m - n)
     free : tuple of the free intrinsic names (fy absent when tied to fx)
-    covariance : (n, n) of the free intrinsics then the poses (6 per view)
+    covariance : (n, n) of the free intrinsics, the poses (6 per view), then the board's
+        shape parameters
     intrinsic_std : dict name -> standard deviation (free ones; fy too when tied)
+    board_parameters : (P,) the board's shape parameters (empty for a flat board)
     """
 
     camera: CameraModel
@@ -51,13 +56,20 @@ class BundleResult:
     free: tuple[str, ...]
     covariance: np.ndarray
     intrinsic_std: dict[str, float]
+    board_parameters: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def pose_std(self) -> np.ndarray:
         """(V, 6) standard deviations of (rvec, tvec) per view (radians, mm)."""
-        n = len(self.free)
-        d = np.sqrt(np.clip(np.diag(self.covariance)[n:], 0, None))
+        n, V = len(self.free), len(self.rvecs)
+        d = np.sqrt(np.clip(np.diag(self.covariance)[n:n + 6 * V], 0, None))
         return d.reshape(-1, 6)
+
+    @property
+    def board_covariance(self) -> np.ndarray:
+        """(P, P) covariance of the board's shape parameters, mm^2."""
+        P = len(self.board_parameters)
+        return self.covariance[len(self.covariance) - P:, len(self.covariance) - P:]
 
 
 def _layout(free_names, tie_fxfy):
@@ -70,7 +82,9 @@ def _layout(free_names, tie_fxfy):
 def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
                   object_points: list[np.ndarray], image_points: list[np.ndarray],
                   free_names: tuple[str, ...], tie_fxfy: bool = False, loss: str = "linear",
-                  f_scale: float = 1.0, max_nfev: int | None = None) -> BundleResult:
+                  f_scale: float = 1.0, max_nfev: int | None = None,
+                  board: BoardBasis | None = None, board_index: list[np.ndarray] | None = None,
+                  board_start: np.ndarray | None = None) -> BundleResult:
     """Refine the free intrinsics and all poses.
 
     Parameters
@@ -82,6 +96,9 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     free_names : intrinsic names to estimate
     tie_fxfy : keep fy / fx at its starting ratio (fx = fy when they start equal)
     loss, f_scale : robust loss of ``least_squares`` (scale in px)
+    board : optional shape model of the board; its heights are added to the points' z
+    board_index : per view, each point's row in ``board.ids``
+    board_start : (P,) starting shape parameters (default 0: flat)
 
     Returns
     -------
@@ -93,9 +110,10 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     free = _layout(free_names, tie_fxfy)
     ratio = camera.fy / camera.fx
     ni = len(free)
+    nb = 0 if board is None else board.size
     counts = np.array([len(p) for p in object_points])
     m = 2 * int(counts.sum())
-    n = ni + 6 * V
+    n = ni + 6 * V + nb
     if m <= n:
         raise InputError(f"the calibration is underdetermined: {m} residuals for {n} unknowns; "
                          "add views or fix parameters")
@@ -103,6 +121,9 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     obs = [np.asarray(p, float) for p in image_points]
     obj = [np.asarray(p, float) for p in object_points]
     row0 = np.concatenate([[0], np.cumsum(2 * counts)])
+    if nb:
+        # each point's row of d(height)/d(shape parameters)
+        dz = [board.height[np.asarray(i, int)] for i in board_index]
 
     def unpack(x):
         intr = base.copy()
@@ -110,8 +131,15 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
         if tie_fxfy:
             intr[FY] = ratio * intr[FX]
         cam = CameraModel.from_vector(intr, camera.width, camera.height, camera.model)
-        poses = x[ni:].reshape(V, 6)
+        poses = x[ni:ni + 6 * V].reshape(V, 6)
         return cam, poses
+
+    def points(x, v):
+        if not nb:
+            return obj[v]
+        lifted = obj[v].copy()
+        lifted[:, 2] += dz[v] @ x[ni + 6 * V:]
+        return lifted
 
     def fun(x):
         try:
@@ -120,7 +148,7 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
             return np.full(m, 1e6)
         out = np.empty(m)
         for v in range(V):
-            pred = project(cam, obj[v], poses[v, :3], poses[v, 3:])
+            pred = project(cam, points(x, v), poses[v, :3], poses[v, 3:])
             out[row0[v]:row0[v + 1]] = (pred - obs[v]).ravel()
         return np.nan_to_num(out, nan=1e6)
 
@@ -130,26 +158,35 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     rows_p = np.concatenate([np.repeat(np.arange(row0[v], row0[v + 1]), 6) for v in range(V)])
     cols_p = np.concatenate([np.tile(ni + 6 * v + np.arange(6), 2 * counts[v])
                              for v in range(V)])
-    rows, cols = np.concatenate([rows_i, rows_p]), np.concatenate([cols_i, cols_p])
+    rows_b = np.repeat(np.arange(m), nb)
+    cols_b = np.tile(ni + 6 * V + np.arange(nb), m)
+    rows = np.concatenate([rows_i, rows_p, rows_b])
+    cols = np.concatenate([cols_i, cols_p, cols_b])
 
     def jac(x):
         try:
             cam, poses = unpack(x)
         except InputError:
             return sparse.csr_matrix((np.zeros(len(rows)), (rows, cols)), shape=(m, n))
-        Ji, Jp = [], []
+        Ji, Jp, Jb = [], [], []
         for v in range(V):
-            _, J = project(cam, obj[v], poses[v, :3], poses[v, 3:], jacobians=True)
+            _, J = project(cam, points(x, v), poses[v, :3], poses[v, 3:], jacobians=True)
             Jint = J["intrinsics"]
             blk = Jint[:, :, free].copy()
             if tie_fxfy and FX in free:
                 blk[:, :, free.index(FX)] += ratio * Jint[:, :, FY]
             Ji.append(blk.reshape(2 * len(obj[v]), ni))
             Jp.append(np.concatenate([J["rvec"], J["tvec"]], axis=2).reshape(-1, 6))
-        vals = np.concatenate([np.vstack(Ji).ravel(), np.concatenate([j.ravel() for j in Jp])])
+            if nb:  # a height moves the point along the board's z
+                Jb.append((J["point"][:, :, 2, None] * dz[v][:, None, :]).reshape(-1, nb))
+        vals = [np.vstack(Ji).ravel(), np.concatenate([j.ravel() for j in Jp])]
+        if nb:
+            vals.append(np.vstack(Jb).ravel())
+        vals = np.concatenate(vals)
         return sparse.csr_matrix((np.nan_to_num(vals), (rows, cols)), shape=(m, n))
 
-    x0 = np.concatenate([base[free], np.column_stack([rvecs, tvecs]).ravel()])
+    x0 = np.concatenate([base[free], np.column_stack([rvecs, tvecs]).ravel(),
+                         np.zeros(nb) if board_start is None else np.asarray(board_start, float)])
     sol = least_squares(fun, x0, jac=jac, method="trf", tr_solver="lsmr",
                         tr_options={"atol": 1e-12, "btol": 1e-12}, x_scale="jac", loss=loss,
                         f_scale=f_scale, xtol=1e-12, ftol=1e-12, gtol=1e-12,
@@ -173,4 +210,4 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     res = [r[row0[v]:row0[v + 1]].reshape(-1, 2) for v in range(V)]
     rms = float(np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1))))
     return BundleResult(cam, poses[:, :3].copy(), poses[:, 3:].copy(), res, rms,
-                        float(np.sqrt(sigma2)), names, cov, std)
+                        float(np.sqrt(sigma2)), names, cov, std, sol.x[ni + 6 * V:].copy())

@@ -15,6 +15,10 @@ Pipeline (:func:`calibrate`):
    repeated, until no observation moves by more than ``tol_px``.
 5. **Outliers**: centres whose residual exceeds ``outlier_sigma`` robust sigmas are dropped
    (and reported), and the adjustment repeated.
+
+The board's shape (``board``, :mod:`.board`) is estimated with everything else: its heights
+lift the target points in every adjustment, and its slopes tilt each circle's plane in the
+bias-free rounds.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from ..conics import conic_center
 from ..errors import InputError
 from ..homography import fit_homography, pose_from_homography
 from ..rotations import rotation_matrix, rotation_vector
+from .board import BoardShape, basis_for_views, circle_index, resolve_board
 from .bundle import BundleResult, bundle_adjust
 from .observations import bias_free_centers
 from .pose import refine_pose
@@ -94,6 +99,8 @@ class CalibrationOptions:
     tol_px : bias-free rounds stop when no observation moves by more than this
     max_rounds : most bias-free rounds
     global_search : initialise fx, fy, cx, cy by differential evolution instead of the closed form
+    board : the board's shape model, one of :data:`~circlecal.calibration.board.BOARD_MODELS`
+        (``auto``: a two-parameter warp with enough views, else flat)
     """
 
     model: str = "brown5"
@@ -109,6 +116,7 @@ class CalibrationOptions:
     tol_px: float = 1e-4
     max_rounds: int = 8
     global_search: bool = False
+    board: str = "auto"
 
     def for_model(self, model: str) -> CalibrationOptions:
         """These options for another lens model, holding only the fixed parameters that model
@@ -212,6 +220,8 @@ class Calibration:
         model was chosen by held-out evidence (``model="auto"``)
     warnings : coefficients that strain
         (:func:`~circlecal.calibration.selection.straining_warnings`)
+    board : the estimated :class:`~circlecal.calibration.board.BoardShape` (None: the board
+        was taken as flat)
     """
 
     camera: CameraModel
@@ -233,6 +243,7 @@ class Calibration:
     duplicates: list[tuple[str, str]] = field(default_factory=list)
     model_selection: object | None = None
     warnings: list[str] = field(default_factory=list)
+    board: BoardShape | None = None
 
     @property
     def rms_px(self) -> float:
@@ -425,6 +436,9 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     if len(views) == 1 and any(n not in ("fx", "fy", "cx", "cy", "skew") for n in free):
         raise InputError("too few views: one view cannot determine lens distortion; use "
                          "--model pinhole (with --focal if known) or add views")
+    board_model = resolve_board(opt.board, len(views))
+    basis = basis_for_views(board_model, views) if board_model != "flat" else None
+    index = None if basis is None else [circle_index(basis, v.ids) for v in views]
     report = progress or (lambda stage, frac: None)
     report("initialising", 0.0)
     active = [np.ones(len(v.ids), bool) for v in views]
@@ -435,10 +449,17 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     conics = None
     rounds = 0
 
-    def adjust(cam, rv, tv):
+    def adjust(cam, rv, tv, shape=None):
         return bundle_adjust(cam, rv, tv, [v.object_points[a] for v, a in zip(views, active)],
                              [o[a] for o, a in zip(obs, active)], free, opt.tie_fxfy,
-                             opt.loss, opt.f_scale)
+                             opt.loss, opt.f_scale, board=basis,
+                             board_index=None if basis is None else
+                             [i[a] for i, a in zip(index, active)], board_start=shape)
+
+    def normals(shape):
+        if basis is None:
+            return None
+        return [basis.normals(shape, i) for i in index]
 
     ba = adjust(camera, rvecs, tvecs)
     total = opt.max_rounds if opt.centers == "exact" else 1
@@ -461,7 +482,8 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
         if opt.centers == "exact" and rnd < total:
             new, conics = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,
                                             [v.edge_points for v in views],
-                                            [v.edge_weights for v in views], conics)
+                                            [v.edge_weights for v in views], conics,
+                                            normals(ba.board_parameters))
             move = max(float(np.abs(n - o).max()) for n, o in zip(new, obs))
             moves.append(move)
             obs = new
@@ -470,12 +492,15 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                 changed = True
         if not changed:
             break
-        ba = adjust(ba.camera, ba.rvecs, ba.tvecs)
+        ba = adjust(ba.camera, ba.rvecs, ba.tvecs, ba.board_parameters)
     report("done", 1.0)
     ids = [[i for i, keep in zip(v.ids, a) if keep] for v, a in zip(views, active)]
+    shape = None if basis is None else BoardShape(basis, ba.board_parameters.copy(),
+                                                  ba.board_covariance.copy())
     return Calibration(ba.camera, [v.name for v in views], ba.rvecs, ba.tvecs, ba.residuals,
                        ids, dropped, ba, rounds, moves, how,
-                       [o[a] for o, a in zip(obs, active)], options or CalibrationOptions())
+                       [o[a] for o, a in zip(obs, active)], options or CalibrationOptions(),
+                       board=shape)
 
 
 # ---------------------------------------------------------------------- diagnostics
@@ -546,7 +571,9 @@ def projection_uncertainty(cal: Calibration, pixels: np.ndarray,
     Ji = Jc["intrinsics"][:, :, cols]
     if tied:
         Ji[:, :, names.index("fx")] += (cam.fy / cam.fx) * Jc["intrinsics"][:, :, 1]
-    J = np.zeros((len(px), 2, ni + 6 * V))
+    # the board's shape parameters (after the poses) do not move a point fixed in the views'
+    # target frames: their columns stay zero
+    J = np.zeros((len(px), 2, len(S)))
     J[:, :, :ni] = Ji
     for v in range(V):
         R = rotation_matrix(cal.rvecs[v])

@@ -7,7 +7,10 @@ correction is exact before the lens is known. Calibration therefore alternates:
 1. with the current camera, undistort every circle's edge points to ideal pixels and fit their
    conic (warm-started from the previous one);
 2. with the current pose of the view, the plane's vanishing line is ``l = H^-T (0, 0, 1)``,
-   ``H = K [r1 r2 t]``; the centre's ideal image is the pole ``C^-1 l``;
+   ``H = K [r1 r2 t]``; the centre's ideal image is the pole ``C^-1 l``. On a board that is
+   not flat (:mod:`.board`), each circle lies in its own tangent plane, whose normal ``n``
+   (target frame) gives ``l = K^-T R n``, the image of that plane's line at infinity; over
+   a circle the board departs from its tangent plane by only curvature x r^2 / 2;
 3. distort it back: that is the observation the bundle adjustment fits next.
 
 Each round's observations are exact for the model and poses of the round, so the alternation
@@ -49,7 +52,8 @@ def plane_homography(camera: CameraModel, rvec: np.ndarray, tvec: np.ndarray) ->
 def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
                       views_edges: list[list[np.ndarray]],
                       views_weights: list[list[np.ndarray]] | None = None,
-                      previous: list[list[np.ndarray]] | None = None
+                      previous: list[list[np.ndarray]] | None = None,
+                      normals: list[np.ndarray] | None = None
                       ) -> tuple[list[np.ndarray], list[list[np.ndarray]]]:
     """The observation of every circle of every view under a camera and the views' poses.
 
@@ -60,6 +64,8 @@ def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     views_edges : per view, per circle, (K, 2) edge points in image pixels
     views_weights : the same structure of relative inverse variances, or None
     previous : the previous round's ideal conics (warm starts), same structure, or None
+    normals : per view, (N_v, 3) the board's normal under each circle (target frame), or
+        None for a flat board
 
     Returns
     -------
@@ -72,11 +78,16 @@ def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     conics = ideal_conics(camera, flat, flat_w, flat_prev)
     centers, out_conics, k = [], [], 0
     for v, view in enumerate(views_edges):
-        H = plane_homography(camera, rvecs[v], tvecs[v])
-        lv = np.linalg.inv(H).T @ np.array([0.0, 0.0, 1.0])
         cs = conics[k:k + len(view)]
         k += len(view)
-        ideal = np.array([center_from_vanishing_line(normalize_conic(C), lv) for C in cs])
+        if normals is None:
+            H = plane_homography(camera, rvecs[v], tvecs[v])
+            lines = np.tile(np.linalg.inv(H).T @ np.array([0.0, 0.0, 1.0]), (len(cs), 1))
+        else:
+            R = rotation_matrix(rvecs[v])
+            lines = np.linalg.solve(camera.K.T, R @ np.asarray(normals[v], float).T).T
+        ideal = np.array([center_from_vanishing_line(normalize_conic(C), lv)
+                          for C, lv in zip(cs, lines)])
         centers.append(distort_pixels(camera, ideal))
         out_conics.append(cs)
     return centers, out_conics

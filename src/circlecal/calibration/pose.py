@@ -64,13 +64,19 @@ def refine_pose(camera: CameraModel, object_points: np.ndarray, image_points: np
 
 def solve_pose(camera: CameraModel, object_points: np.ndarray,
                image_points: np.ndarray) -> PoseEstimate:
-    """Pose of a planar target (z = 0) from >= 4 point correspondences and a known camera."""
+    """Pose of a planar target from >= 4 point correspondences and a known camera.
+
+    The points may stand off the plane z = 0 by a little (a board's own shape, at most 5 % of
+    their extent): the homography of their x, y starts the refinement, which uses them in 3-D.
+    """
     obj = np.asarray(object_points, dtype=float).reshape(-1, 3)
     img = np.asarray(image_points, dtype=float).reshape(-1, 2)
     if len(obj) < 4 or len(obj) != len(img):
         raise InputError("a pose needs at least 4 point correspondences")
-    if np.any(np.abs(obj[:, 2]) > 1e-9):
-        raise InputError("solve_pose expects planar target points (z = 0)")
+    extent = float(np.ptp(obj[:, :2], axis=0).max())
+    if np.any(np.abs(obj[:, 2]) > 0.05 * extent + 1e-9):
+        raise InputError("solve_pose expects nearly planar target points (|z| at most 5 % "
+                         "of their extent)")
     xy, ok = undistort(camera, img)
     if not ok.all():
         raise InputError("some image points lie outside the lens model's valid domain")

@@ -468,10 +468,13 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                                                                           CalibrationView]],
                   method: str = "joint", free_left: tuple[str, ...] = (),
                   free_right: tuple[str, ...] = (), centers: str = "exact",
-                  tol_px: float = 1e-4, max_rounds: int = 8) -> StereoResult:
+                  tol_px: float = 1e-4, max_rounds: int = 8, board=None) -> StereoResult:
     """Calibrate the rig from paired views (the same target placement in both cameras).
 
-    Only circles seen in both images of a pair are used. ``composition`` and ``essential``
+    Only circles seen in both images of a pair are used. ``board`` (a
+    :class:`~circlecal.calibration.board.BoardShape`, e.g. from a camera's own calibration)
+    is the board's estimated shape: it lifts the target points and tilts each circle's plane
+    in the bias-free rounds, and is held fixed here. ``composition`` and ``essential``
     run always when they can (for comparison); ``method`` says which result is the rig.
     """
     if method not in METHODS:
@@ -479,7 +482,7 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                          + ", ".join(METHODS))
     if not pairs:
         raise InputError("no view is seen by both cameras")
-    obj, el, er, wl, wr, names = [], [], [], [], [], []
+    obj, el, er, wl, wr, names, normals = [], [], [], [], [], [], []
     cl0, cr0 = [], []
     for vl, vr in pairs:
         common = [i for i in vl.ids if i in set(vr.ids)]
@@ -487,7 +490,8 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
             continue
         il = [vl.ids.index(i) for i in common]
         ir = [vr.ids.index(i) for i in common]
-        obj.append(vl.object_points[il])
+        obj.append(vl.object_points[il] if board is None else
+                   board.lift(common, vl.object_points[il]))
         el.append([vl.edge_points[k] for k in il])
         er.append([vr.edge_points[k] for k in ir])
         wl.append([vl.edge_weights[k] for k in il])
@@ -499,6 +503,7 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
         cl0.append(sub_l)
         cr0.append(sub_r)
         names.append(vl.name)
+        normals.append(None if board is None else board.normals_of(common))
     if not obj:
         raise InputError("no view shows at least 4 common circles in both cameras")
     mode = "conic-center" if centers == "conic-center" else "exact"
@@ -507,9 +512,10 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
     obs_r = [_start_centers(v, mode) for v in cr0]
     lp = _pose_vectors(left, obj, obs_l)
     rp = _pose_vectors(right, obj, obs_r)
+    planes = None if board is None else normals
     if mode == "exact":
-        obs_l, _ = bias_free_centers(left, *lp, el, wl)
-        obs_r, _ = bias_free_centers(right, *rp, er, wr)
+        obs_l, _ = bias_free_centers(left, *lp, el, wl, normals=planes)
+        obs_r, _ = bias_free_centers(right, *rp, er, wr, normals=planes)
         lp = _pose_vectors(left, obj, obs_l)
         rp = _pose_vectors(right, obj, obs_r)
     pairing = check_pairing(lp, rp)
@@ -523,7 +529,9 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                              "others' relative pose; are the left and right images given in "
                              "the same order, and the camera files on their sides?")
         keep = np.flatnonzero(~pairing.disagree)
-        obj, el, er, wl, wr = ([x[k] for k in keep] for x in (obj, el, er, wl, wr))
+        obj, el, er, wl, wr, normals = ([x[k] for k in keep]
+                                        for x in (obj, el, er, wl, wr, normals))
+        planes = None if board is None else normals
         obs_l, obs_r = [obs_l[k] for k in keep], [obs_r[k] for k in keep]
         names = [names[k] for k in keep]
         lp = (lp[0][keep], lp[1][keep])
@@ -552,8 +560,9 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
             res_l, res_r = adj.residuals_left, adj.residuals_right
             if mode != "exact":
                 break
-            new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl)
-            new_r, _ = bias_free_centers(cr, *right_poses(R, T, rvecs, tvecs), er, wr)
+            new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl, normals=planes)
+            new_r, _ = bias_free_centers(cr, *right_poses(R, T, rvecs, tvecs), er, wr,
+                                         normals=planes)
             move = max(max(float(np.abs(a - b).max()) for a, b in zip(new_l, obs_l)),
                        max(float(np.abs(a - b).max()) for a, b in zip(new_r, obs_r)))
             obs_l, obs_r = new_l, new_r

@@ -136,6 +136,30 @@ def uncertainty_map(width: int, height: int, pixels: np.ndarray, std_px: np.ndar
     return png(fig)
 
 
+def board_shape(board: dict) -> bytes:
+    """The board's estimated shape (a ``board`` section of CAMERA.json): each circle's height
+    off the nominal plane (mm) at its place on the board, with its 1 sigma."""
+    xy = np.array([c["xy_mm"] for c in board["circles"]], float).reshape(-1, 2)
+    z = np.array([c["height_mm"] for c in board["circles"]], float)
+    sd = np.array([c["height_std_mm"] for c in board["circles"]], float)
+    fig, ax = plt.subplots(figsize=(7.5, 6.0))
+    lim = max(float(np.abs(z).max()), 1e-9)
+    sc = ax.scatter(xy[:, 0], xy[:, 1], c=z, cmap="coolwarm", vmin=-lim, vmax=lim, s=160,
+                    edgecolors="k", linewidths=0.4)
+    for (x, y), h in zip(xy, z):
+        ax.annotate(f"{1000 * h:+.0f}", (x, y), ha="center", va="center", fontsize=6)
+    fig.colorbar(sc, ax=ax, label="height off the nominal plane [mm] (labels: um)",
+                 shrink=0.8)
+    ax.set_aspect("equal")
+    ax.invert_yaxis()
+    ax.set_xlabel("board x [mm]")
+    ax.set_ylabel("board y [mm]")
+    ax.set_title(f"board shape ({board['model']}): peak-to-valley "
+                 f"{board['peak_to_valley_mm']:.4f} +- {board['peak_to_valley_std_mm']:.4f} mm; "
+                 f"typical height sigma {float(np.median(sd)):.4f} mm", fontsize=9)
+    return png(fig)
+
+
 def epipolar_errors(errors: list[np.ndarray]) -> bytes:
     """Histogram of the centres' distances to their epipolar lines."""
     fig, ax = plt.subplots(figsize=(7.5, 3.6))

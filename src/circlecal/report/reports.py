@@ -70,6 +70,19 @@ def camera_section(page: Page, doc: dict) -> None:
                      *[("not determined" if e.get(k) is None else e[k]) for k in
                        ("fit_rms_px", "heldout_rms_px", "heldout_se_px", "fold_spread_px")]]
                     for e in sel["candidates"]])
+    board = doc.get("board")
+    if board:
+        page.h3("The board's shape, estimated with the lens")
+        page.p(f"model {board['model']}: peak-to-valley {board['peak_to_valley_mm']:.4f} +- "
+               f"{board['peak_to_valley_std_mm']:.4f} mm over the circles"
+               + (f"; {board['formula']}" if board.get("formula") else "") + ".")
+        page.table(["parameter", "value mm", "standard deviation mm"],
+                   [[n, float(v), float(board["parameter_std"][n])]
+                    for n, v in board["parameters"].items()][:8])
+        page.image(plots.board_shape(board), "Each circle's estimated height off the "
+                   "nominal board plane (mm; labels in micrometres).")
+    else:
+        page.p("The board was taken as flat (--board flat, or fewer than 6 views).")
     for w in doc.get("warnings", []):
         page.p(f"warning: {w}", cls="note")
 

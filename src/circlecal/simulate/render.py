@@ -117,32 +117,54 @@ class RenderSettings:
 
 
 # ---------------------------------------------------------------------- geometry
-def normalized_to_plane(xy: np.ndarray, valid: np.ndarray, R: np.ndarray, t: np.ndarray):
-    """Intersect camera rays ``(x, y, 1)`` with the target plane z = 0.
+#: Most fixed-point steps of a ray's intersection with a board that is not flat: each step's
+#: error is the last one's times slope x tan(incidence) (below 0.3 for the bends
+#: :func:`circlecal.api.render` accepts, seen at up to 70 degrees); the steps stop once no
+#: height changes by more than 1e-9 mm.
+_SURFACE_STEPS = 60
 
-    Returns target-frame points (N, 2), mm, and validity: the ray exists and meets the plane in
-    front of the camera.
+
+def normalized_to_plane(xy: np.ndarray, valid: np.ndarray, R: np.ndarray, t: np.ndarray,
+                        surface=None):
+    """Intersect camera rays ``(x, y, 1)`` with the target plane z = 0, or with the board's
+    surface ``z = surface(x, y)`` (a callable on (K, 2) target points, mm).
+
+    Returns target-frame points (N, 2), mm (the x, y of the point on the surface), and
+    validity: the ray exists and meets the board in front of the camera.
     """
     rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
     n = R[:, 2]  # plane normal in the camera frame
     denom = rays @ n
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = (n @ t) / denom
-    valid = valid & np.isfinite(s) & (s > 0)
-    X = rays * s[:, None] - t[None, :]
-    out = (X @ R)[:, :2]  # rows of R^T (X - t)
+    height = np.zeros(len(rays))
+    # the target-frame z of the ray's point at depth s is s (ray . n) - n . t: set it to the
+    # surface's height there, and repeat from the new point
+    for _ in range(1 if surface is None else _SURFACE_STEPS):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (n @ t + height) / denom
+        ok = valid & np.isfinite(s) & (s > 0)
+        X = rays * np.where(ok, s, 0.0)[:, None] - t[None, :]
+        out = (X @ R)[:, :2]  # rows of R^T (X - t)
+        if surface is not None:
+            before = height
+            height = np.zeros(len(rays))
+            if ok.any():
+                height[ok] = surface(out[ok])
+            if not ok.any() or float(np.abs(height - before)[ok].max()) < 1e-9:
+                break
+    valid = ok
     out[~valid] = np.nan
     return out, valid
 
 
 def pixels_to_plane(camera: CameraModel, R: np.ndarray, t: np.ndarray, uv: np.ndarray,
-                    initial: np.ndarray | None = None):
+                    initial: np.ndarray | None = None, surface=None):
     """Target-plane points (mm) seen at pixels, through the lens model.
 
     Parameters
     ----------
     uv : (N, 2) pixels
     initial : optional (N, 2) starting normalised coordinates for the undistortion
+    surface : optional board height z(x, y) (see :func:`normalized_to_plane`)
 
     Returns
     -------
@@ -151,7 +173,8 @@ def pixels_to_plane(camera: CameraModel, R: np.ndarray, t: np.ndarray, uv: np.nd
         plane in front of the camera.
     """
     ray_xy, valid = undistort(camera, uv, initial=initial)
-    return normalized_to_plane(ray_xy, valid, np.asarray(R, float), np.asarray(t, float))
+    return normalized_to_plane(ray_xy, valid, np.asarray(R, float), np.asarray(t, float),
+                               surface)
 
 
 def _bilinear(coarse: np.ndarray, xs: np.ndarray, ys: np.ndarray, qx: np.ndarray,
@@ -224,7 +247,7 @@ def sample_offsets(S: int) -> np.ndarray:
 
 
 def _supersample(camera, R, t, field: _CircleField, pix: np.ndarray, S: int,
-                 corner_xy: np.ndarray) -> np.ndarray:
+                 corner_xy: np.ndarray, surface=None) -> np.ndarray:
     """Inside flags of the S x S point samples of the given pixels ((M, 2) integer x, y).
 
     Each sample's undistortion starts from the bilinear interpolation of its pixel's corner
@@ -246,7 +269,8 @@ def _supersample(camera, R, t, field: _CircleField, pix: np.ndarray, S: int,
         c10, c11 = corner_xy[y + 1, x][:, None], corner_xy[y + 1, x + 1][:, None]
         init = (1 - wy) * ((1 - wx) * c00 + wx * c01) + wy * ((1 - wx) * c10 + wx * c11)
         uv = (block.astype(float)[:, None, :] + off[None, :, :]).reshape(-1, 2)
-        xy, valid = pixels_to_plane(camera, R, t, uv, initial=init.reshape(-1, 2))
+        xy, valid = pixels_to_plane(camera, R, t, uv, initial=init.reshape(-1, 2),
+                                    surface=surface)
         hit = np.zeros(len(uv), dtype=bool)
         hit[valid] = field.inside(xy[valid])
         out[a: a + per] = hit.reshape(len(block), S * S)
@@ -293,8 +317,8 @@ def _classify(sd, P, corners, valid_c, valid_k):
     return sure_out, sure_in, anyvalid
 
 
-def _plane_and_distance(camera, R, t, field, uv, initial):
-    P, ok = pixels_to_plane(camera, R, t, uv, initial=initial)
+def _plane_and_distance(camera, R, t, field, uv, initial, surface=None):
+    P, ok = pixels_to_plane(camera, R, t, uv, initial=initial, surface=surface)
     sd = np.full(len(P), np.nan)
     sd[ok] = field.signed_distance(P[ok])
     return P, ok, sd
@@ -319,16 +343,16 @@ class Coverage:
 
 
 def render_coverage(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
-                    supersample: int = 16, adaptive: bool = True) -> np.ndarray:
+                    supersample: int = 16, adaptive: bool = True, surface=None) -> np.ndarray:
     """Fraction of each pixel covered by the target's circles, (H, W) in [0, 1].
 
     See :func:`coverage_samples` for the parameters and the method.
     """
-    return coverage_samples(target, camera, R, t, supersample, adaptive).values
+    return coverage_samples(target, camera, R, t, supersample, adaptive, surface).values
 
 
 def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
-                     supersample: int = 16, adaptive: bool = True) -> Coverage:
+                     supersample: int = 16, adaptive: bool = True, surface=None) -> Coverage:
     """Coverage of each pixel by the target's circles, with the samples of edge pixels.
 
     Parameters
@@ -337,6 +361,8 @@ def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.n
     R, t : pose, ``X_cam = R X_target + t`` (mm)
     supersample : S, samples per pixel side (S^2 samples, see :func:`sample_offsets`)
     adaptive : if False, supersample every pixel (the reference the adaptive path must equal)
+    surface : optional board height z(x, y) (mm, a callable on (K, 2) target points): a
+        board that is not flat; a circle is the part of the surface over its disc
 
     Returns
     -------
@@ -367,14 +393,14 @@ def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.n
     # it is a function of position only, so both paths compute identical corner rays
     need_block = np.ones((nby, nbx), dtype=bool)
     if adaptive:
-        bP_k, bvalid_k = normalized_to_plane(bk_xy.reshape(-1, 2), bk_ok, R, t)
+        bP_k, bvalid_k = normalized_to_plane(bk_xy.reshape(-1, 2), bk_ok, R, t, surface)
         bcx = 0.5 * (bxs[:-1] + bxs[1:])
         bcy = 0.5 * (bys[:-1] + bys[1:])
         gx, gy = np.meshgrid(bcx, bcy)
         binit = 0.25 * (bk_xy[:-1, :-1] + bk_xy[:-1, 1:] + bk_xy[1:, :-1] + bk_xy[1:, 1:])
         bP, bok, bsd = _plane_and_distance(camera, R, t, field,
                                            np.stack([gx.ravel(), gy.ravel()], 1),
-                                           binit.reshape(-1, 2))
+                                           binit.reshape(-1, 2), surface)
         b_out, b_in, _ = _classify(bsd.reshape(nby, nbx), bP.reshape(nby, nbx, 2),
                                    bP_k.reshape(nby + 1, nbx + 1, 2), bok.reshape(nby, nbx),
                                    bvalid_k.reshape(nby + 1, nbx + 1))
@@ -401,9 +427,10 @@ def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.n
     if not adaptive:
         yy, xx = np.mgrid[0:H, 0:W]
         pix = np.stack([xx.ravel(), yy.ravel()], axis=1)
-        hits = _supersample(camera, R, t, field, pix, supersample, corner_xy)
+        hits = _supersample(camera, R, t, field, pix, supersample, corner_xy, surface)
         return Coverage(hits.mean(axis=1).reshape(H, W), pix, hits, supersample)
-    cP, cvalid = normalized_to_plane(corner_xy.reshape(-1, 2), corner_ok.ravel(), R, t)
+    cP, cvalid = normalized_to_plane(corner_xy.reshape(-1, 2), corner_ok.ravel(), R, t,
+                                     surface)
     cP = cP.reshape(H + 1, W + 1, 2)
     cvalid = cvalid.reshape(H + 1, W + 1)
     # pixel centres of those blocks, and a ring of one pixel around them so that the second
@@ -416,7 +443,8 @@ def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.n
     if len(py):
         init = _bilinear(bk_xy, bxs, bys, px, py)
         Pv, okv, sdv = _plane_and_distance(camera, R, t, field,
-                                           np.stack([px, py], 1).astype(float), init)
+                                           np.stack([px, py], 1).astype(float), init,
+                                           surface)
         P[py, px], pvalid[py, px], sd[py, px] = Pv, okv, sdv
     sure_out, sure_in, anyvalid = _classify(sd, P, cP, pvalid, cvalid)
     cov[need_px & sure_in] = 1.0
@@ -425,7 +453,7 @@ def coverage_samples(target: Target, camera: CameraModel, R: np.ndarray, t: np.n
     # from the plane) stay background
     ey, ex = np.nonzero(need_px & ~(sure_out | sure_in) & anyvalid)
     edge = np.stack([ex, ey], axis=1)
-    hits = _supersample(camera, R, t, field, edge, supersample, corner_xy)
+    hits = _supersample(camera, R, t, field, edge, supersample, corner_xy, surface)
     if len(ey):
         cov[ey, ex] = hits.mean(axis=1)
     return Coverage(cov, edge, hits, supersample)
@@ -569,7 +597,7 @@ def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = Tr
 
 # ---------------------------------------------------------------------- truth
 def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
-                 boundary_samples: int = 720) -> list[dict]:
+                 boundary_samples: int = 720, board=None) -> list[dict]:
     """Ground truth of each circle's image.
 
     For each circle: ``center_px``, the exact (distorted) image of its centre;
@@ -578,13 +606,22 @@ def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarr
     perspective bias ``bias_ideal_px = ellipse centre - centre image``; without distortion the
     same values as ``ellipse_center_px`` and ``bias_px`` (``None`` with distortion, where the
     image is not an ellipse); ``visibility``: ``"full"``, ``"partial"`` or ``"none"``.
+
+    ``board`` (a :class:`~circlecal.calibration.board.BoardShape`, optional) bends the board:
+    centres and boundaries are lifted to its surface, and each record gains ``height_mm``;
+    the ideal-ellipse entries are then None (a circle on a curved board is not planar).
     """
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float).reshape(3)
     ideal = camera.without_distortion()
     Hm = camera.K @ np.column_stack([R[:, 0], R[:, 1], t])  # plane -> ideal pixels
-    centers = project(camera, target.points3d, rotation_vector(R), t)
-    centers_ideal = project(ideal, target.points3d, rotation_vector(R), t)
+    def lift(points):
+        if board is None:
+            return points
+        return np.column_stack([points[:, :2], points[:, 2] + board.height_at(points[:, :2])])
+
+    centers = project(camera, lift(target.points3d), rotation_vector(R), t)
+    centers_ideal = project(ideal, lift(target.points3d), rotation_vector(R), t)
     W, Hh = camera.size
     rlim = valid_radius(camera.dist)
     ang = np.linspace(0, 2 * np.pi, boundary_samples, endpoint=False)
@@ -592,7 +629,8 @@ def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarr
     for k, cid in enumerate(target.ids):
         cx, cy = target.centers[k]
         r = target.radii[k]
-        ring = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang), np.zeros_like(ang)], 1)
+        ring = lift(np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang),
+                              np.zeros_like(ang)], 1))
         Xc = ring @ R.T + t
         front = Xc[:, 2] > 0
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -605,8 +643,10 @@ def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarr
         rec = {"id": cid, "target_mm": [float(cx), float(cy)], "radius_mm": float(r),
                "center_px": centers[k].tolist(), "center_ideal_px": centers_ideal[k].tolist(),
                "visibility": vis}
+        if board is not None:
+            rec["height_mm"] = float(board.height_at(np.array([[cx, cy]]))[0])
         C = transform_conic(circle_conic((cx, cy), r), Hm)
-        if front.all() and is_ellipse(C):
+        if board is None and front.all() and is_ellipse(C):
             ec, axes, angle = conic_to_ellipse(C)
             bias = ec - centers_ideal[k]
             rec["ellipse_ideal"] = {"center_px": ec.tolist(), "axes_px": axes.tolist(),
@@ -675,7 +715,7 @@ class Rendering:
 
 
 def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
-           settings: RenderSettings | None = None, surroundings=None) -> Rendering:
+           settings: RenderSettings | None = None, surroundings=None, board=None) -> Rendering:
     """Render a target seen by a camera at a pose, with its ground truth.
 
     Parameters
@@ -686,6 +726,8 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
     surroundings : optional :class:`circlecal.simulate.surroundings.Surroundings` (the board's
         edge, a frame, a dark surround, a bright rim, clutter); it must leave every circle on
         plain ground, and the truth is the same with or without it
+    board : optional :class:`~circlecal.calibration.board.BoardShape`: the board bent (a
+        warp) or its circles at their own heights; the truth follows it
     """
     settings = settings or RenderSettings()
     R = np.asarray(R, dtype=float)
@@ -693,7 +735,8 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
     m = motion_margin(settings)
     padded = CameraModel(camera.width + 2 * m, camera.height + 2 * m, camera.fx, camera.fy,
                          camera.cx + m, camera.cy + m, camera.skew, camera.dist, camera.model)
-    cov = coverage_samples(target, padded, R, t, settings.supersample)
+    surface = None if board is None or board.model == "flat" else board.height_at
+    cov = coverage_samples(target, padded, R, t, settings.supersample, surface=surface)
     layer = None
     if surroundings is not None:
         from .surroundings import render_layer
@@ -704,4 +747,5 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
         layer = render_layer(surroundings, padded, R, t, ground, ink, settings.psf_sigma)
     img = form_image(cov, settings, target.dark_on_light, crop=m, background=layer)
     values = cov.values[m:m + camera.height, m:m + camera.width] if m else cov.values
-    return Rendering(img, values, circle_truth(target, camera, R, t), R, t, settings)
+    return Rendering(img, values, circle_truth(target, camera, R, t, board=board), R, t,
+                     settings)

@@ -93,12 +93,13 @@ def calibration_views(target: Target, camera: CameraModel, count: int,
 
 def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
                       per_circle: int = 90, noise_px: float = 0.0,
-                      rng: np.random.Generator | None = None) -> list[np.ndarray]:
+                      rng: np.random.Generator | None = None, board=None) -> list[np.ndarray]:
     """Points of every circle's exact image boundary (through the lens), in pixels.
 
     The analytic counterpart of detected edge points, for tests and studies that need no
     rendering: ``per_circle`` points evenly spaced around each circle on the target, projected
-    with the camera's full model, plus optional Gaussian noise (px).
+    with the camera's full model, plus optional Gaussian noise (px). ``board`` (a
+    :class:`~circlecal.calibration.board.BoardShape`) lifts the points to its surface.
     """
     from ..camera import project
     from ..rotations import rotation_vector
@@ -108,7 +109,10 @@ def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.
     rvec = rotation_vector(R)
     out = []
     for c, r in zip(target.centers, target.radii):
-        pts = project(camera, np.array([c[0], c[1], 0.0]) + r * ring, rvec, t)
+        X = np.array([c[0], c[1], 0.0]) + r * ring
+        if board is not None:
+            X[:, 2] += board.height_at(X[:, :2])
+        pts = project(camera, X, rvec, t)
         if noise_px > 0:
             pts = pts + (rng or np.random.default_rng(0)).normal(0, noise_px, pts.shape)
         out.append(pts)
