@@ -166,3 +166,63 @@ def test_bad_board_requests_are_refused():
         render(GRID, TRUE, pose, warp=(float("nan"), 0.0))
     with pytest.raises(InputError, match="two numbers"):
         render(GRID, TRUE, pose, warp=(1.0, 2.0, 3.0))
+
+
+# ---------------------------------------------------------------------- honest uncertainty
+def _views_with_view_errors(scale_px, seed=3, n=12):
+    """Exact views whose edge points carry, besides 0.03 px of white noise, an error shared
+    by every circle of a view (a smooth random field per view, ``scale_px`` big): residuals
+    correlated within views, as on real photos."""
+    rng = np.random.default_rng(seed)
+    views = []
+    for k, (R, t) in enumerate(calibration_views(GRID, TRUE, n, (400, 700), (15, 45), rng)):
+        edges = exact_edge_points(GRID, TRUE, R, t, noise_px=0.03, rng=rng)
+        a = rng.normal(0, scale_px, (2, 3))  # a field linear in the normalised position
+        moved = []
+        for e in edges:
+            q = np.column_stack([np.ones(len(e)), (e - [640, 480]) / 640])
+            moved.append(e + q @ a.T)
+        views.append(CalibrationView(f"v{k}", list(GRID.ids), GRID.points3d, moved,
+                                     [np.ones(len(e)) for e in moved],
+                                     [fit_ellipse_direct(e) for e in moved], TRUE.size))
+    return views
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale", [0.0, 0.3])
+def test_the_jackknife_sigma_predicts_leave_out_differences(scale):
+    """White noise: the jackknife and the covariance agree. Errors shared within views: the
+    covariance is too optimistic and the jackknife still predicts what leaving views out
+    does (within a factor of 2)."""
+    import circlecal
+    from circlecal.calibration.mono import holdout, pixel_grid
+
+    views = _views_with_view_errors(scale)
+    cal = circlecal.calibrate(views, GRID, model="brown5", board="flat", jobs=1)
+    assert cal.trusted_uncertainty == "jackknife" and cal.jackknife.groups == 5
+    grid = pixel_grid(*TRUE.size)
+    cov = float(np.sqrt(np.mean(cal.projection_std(grid) ** 2)))
+    jack = float(np.sqrt(np.mean(cal.jackknife.std_px ** 2)))
+    diffs = [holdout(views, *TRUE.size, 2, cal.options, cal, seed=s).rms_px for s in range(6)]
+    observed = float(np.sqrt(np.mean(np.square(diffs))))
+    predicted = np.sqrt(2 / (len(views) - 2)) * jack
+    assert 0.5 < predicted / observed < 2.0
+    if scale == 0:
+        assert 0.5 < jack / cov < 2.0
+    else:
+        assert jack / cov > 3.0
+        # both figures survive CAMERA.json, with the one to trust
+        import json
+        import tempfile
+        from pathlib import Path
+
+        from circlecal.calibration.mono import Calibration
+
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "cam.json"
+            cal.save(path)
+            doc = json.loads(path.read_text())
+            back = Calibration.load(path)
+        assert doc["uncertainty"]["trusted"] == "jackknife"
+        assert doc["uncertainty"]["jackknife"]["center_px"] == cal.jackknife.center_px
+        assert np.allclose(back.jackknife.std_px, cal.jackknife.std_px)

@@ -206,6 +206,10 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     if holdout:
         _scaled(progress, 0.95, 0.05)("leave-out refit", 0.0)
         held = mono.holdout(views, w, h, holdout, cal.options, cal)
+        grid = mono.pixel_grid(w, h)
+        held = held.expect(len(views), cal.projection_std(grid), "covariance")
+        if cal.jackknife is not None:
+            held = held.expect(len(views), cal.jackknife.std_px, "jackknife")
     return replace(cal, target=target.name, skipped=cam.missing, holdout=held,
                    duplicates=duplicates)
 
@@ -235,16 +239,25 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress):
     from .calibration import mono
     from .calibration.selection import select_model, straining_warnings
 
-    selection = None
+    selection, folds = None, None
     if auto:
         selection = select_model(views, width, height, opts, jobs=jobs,
                                  progress=_scaled(progress, 0.0, 0.8))
         opts = opts.for_model(selection.chosen)
+        folds = selection.fits[selection.chosen]
+    elif len(views) >= mono.MIN_JACKKNIFE_VIEWS:
+        # the named model's refits without each fold, for the jackknife of the projection
+        folds = select_model(views, width, height, opts, candidates=(opts.model,), jobs=jobs,
+                             progress=_scaled(progress, 0.0, 0.8)).fits[opts.model]
     cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
+    jack = None
+    if folds is not None and len(views) >= mono.MIN_JACKKNIFE_VIEWS and \
+            folds[0] is not None and all(c is not None for c in folds[1]):
+        jack = mono.jackknife_projection(folds[0], folds[1])
     warnings = straining_warnings(cal.camera, cal.std)
     if selection is not None:
         selection = replace(selection, warnings=warnings)
-    return replace(cal, model_selection=selection, warnings=warnings), selection
+    return replace(cal, model_selection=selection, warnings=warnings, jackknife=jack), selection
 
 
 def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str, ...]:

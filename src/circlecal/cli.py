@@ -208,7 +208,12 @@ def _print_calibration(cal, seconds: float) -> None:
                                             zip(cal.views, cal.view_rms())))
     unc = cal.uncertainty_summary()
     print(f"  projection 1-sigma at the centre {unc.center_px:.4f} px, worst corner "
-          f"{unc.worst_corner_px:.4f} px")
+          f"{unc.worst_corner_px:.4f} px (covariance: independent pixel noise)")
+    if cal.jackknife is not None:
+        j = cal.jackknife
+        print(f"  projection 1-sigma at the centre {j.center_px:.4f} px, worst corner "
+              f"{j.worst_corner_px:.4f} px (jackknife over {j.groups} groups of views: holds "
+              "under residuals correlated within views; trusted)")
     if cal.dropped:
         print("  outliers dropped: " + ", ".join(f"{i}:{c_}({e:.2f} px)"
                                                  for i, c_, e in cal.dropped))
@@ -222,7 +227,8 @@ def _print_calibration(cal, seconds: float) -> None:
     if cal.holdout is not None:
         h = cal.holdout
         print(f"  leave-{len(h.left_out)}-out ({', '.join(h.left_out)}): model difference "
-              f"RMS {h.rms_px:.4f} px, max {h.max_px:.4f} px")
+              f"RMS {h.rms_px:.4f} px, max {h.max_px:.4f} px; expected RMS "
+              + ", ".join(f"{v:.4f} px from the {k}" for k, v in h.expected_px.items()))
 
 
 # ---------------------------------------------------------------------- stereo

@@ -675,18 +675,26 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
         dp, dok = conics_to_ellipses(np.array([C for _, C in fitted]))
         for (k, _), p_, o in zip(fitted, dp, dok):
             direct[k] = p_ if o else None
+    # the given initial conics, converted in one batch (a round of calibration passes
+    # thousands)
+    given = [k for k in range(m) if k not in direct and
+             (initial_params is None or initial_params[k] is None)]
+    from_conic: dict[int, np.ndarray | None] = {}
+    if given:
+        Cs = np.array([np.asarray(initial[k], dtype=float) for k in given])
+        finite = np.all(np.isfinite(Cs), axis=(1, 2))
+        Cs[~finite] = np.eye(3)
+        gp, gok = conics_to_ellipses(Cs)
+        for k, p_, o, f in zip(given, gp, gok, finite):
+            from_conic[k] = p_ if (o and f and np.all(np.isfinite(p_))) else None
     for k, P in enumerate(sets):
-        try:
-            if initial_params is not None and initial_params[k] is not None:
-                p0.append(np.asarray(initial_params[k], dtype=float).copy())
-            elif k in direct:
-                if direct[k] is None:
-                    continue
-                p0.append(direct[k].copy())
-            else:
-                p0.append(_ellipse_params(normalize_conic(initial[k])))
-        except (InputError, np.linalg.LinAlgError, ValueError):
-            continue
+        if initial_params is not None and initial_params[k] is not None:
+            p0.append(np.asarray(initial_params[k], dtype=float).copy())
+        else:
+            start = direct[k] if k in direct else from_conic[k]
+            if start is None:
+                continue
+            p0.append(start.copy())
         w = np.ones(len(P)) if weights is None or weights[k] is None else \
             np.asarray(weights[k], dtype=float).reshape(-1)
         if len(w) != len(P) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:

@@ -148,9 +148,22 @@ def calibration_document(cal) -> dict:
         doc["model_selection"] = cal.model_selection.to_document()
     if cal.warnings:
         doc["warnings"] = list(cal.warnings)
+    unc = cal.uncertainty_summary() if cal.bundle.covariance is not None else None
+    doc["uncertainty"] = {"trusted": cal.trusted_uncertainty}
+    if unc is not None:
+        doc["uncertainty"]["covariance"] = {"center_px": unc.center_px,
+                                            "worst_corner_px": unc.worst_corner_px}
+    if cal.jackknife is not None:
+        j = cal.jackknife
+        doc["uncertainty"]["jackknife"] = {"center_px": j.center_px,
+                                           "worst_corner_px": j.worst_corner_px,
+                                           "groups": j.groups}
+        doc["projection_std_jackknife_px"] = {"pixels": j.pixels.tolist(), "shape": [16, 12],
+                                              "std_px": j.std_px.tolist(), "groups": j.groups}
     if cal.holdout is not None:
         doc["holdout"] = {"left_out": list(cal.holdout.left_out),
-                          "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px}
+                          "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px,
+                          "expected_rms_px": dict(cal.holdout.expected_px)}
     return doc
 
 
@@ -165,7 +178,7 @@ def calibration_from_document(doc: dict):
     document. A document without ``covariance`` (older files) loads with none."""
     from .calibration.board import BoardShape
     from .calibration.bundle import BundleResult
-    from .calibration.mono import Calibration, CalibrationOptions, Holdout
+    from .calibration.mono import Calibration, CalibrationOptions, Holdout, ProjectionJackknife
 
     if not isinstance(doc, dict) or doc.get("schema") != "circlecal.camera/1":
         raise InputError("not a circlecal.camera/1 file")
@@ -203,8 +216,15 @@ def calibration_from_document(doc: dict):
         dropped = [(str(d["image"]), str(d["id"]), float(d["residual_px"]))
                    for d in doc.get("dropped", [])]
         h = doc.get("holdout")
-        hold = None if h is None else Holdout(list(h["left_out"]), float(h["rms_px"]),
-                                              float(h["max_px"]))
+        hold = None if h is None else Holdout(
+            list(h["left_out"]), float(h["rms_px"]), float(h["max_px"]),
+            {str(k): float(v) for k, v in h.get("expected_rms_px", {}).items()})
+        jack = None
+        if doc.get("projection_std_jackknife_px") is not None:
+            jd, ju = doc["projection_std_jackknife_px"], doc["uncertainty"]["jackknife"]
+            jack = ProjectionJackknife(np.array(jd["pixels"], float).reshape(-1, 2),
+                                       np.array(jd["std_px"], float), int(jd["groups"]),
+                                       float(ju["center_px"]), float(ju["worst_corner_px"]))
         if board is not None and cov is not None:
             board = BoardShape(board.basis, board.parameters, cov[n - nb:, n - nb:])
         bundle = BundleResult(camera, rvecs, tvecs, residuals, float(_get(doc, "rms_px")),
@@ -221,7 +241,7 @@ def calibration_from_document(doc: dict):
                        list(doc.get("skipped", [])), hold,
                        [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])],
                        _selection_from(doc.get("model_selection")),
-                       [str(w) for w in doc.get("warnings", [])], board)
+                       [str(w) for w in doc.get("warnings", [])], board, jack)
 
 
 def _selection_from(d):

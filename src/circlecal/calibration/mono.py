@@ -41,6 +41,8 @@ from .pose import refine_pose
 from .zhang import initial_intrinsics
 
 CENTER_MODES = ("exact", "conic-center")
+#: The bias-free rounds stop on a predicted move only when they contract at least this fast.
+CONTRACTION = 0.1
 #: Residuals below this (px) are never called outliers, whatever the robust sigma.
 MIN_OUTLIER_PX = 0.1
 
@@ -180,6 +182,19 @@ class Holdout:
     left_out: list[str]
     rms_px: float
     max_px: float
+    expected_px: dict[str, float] = field(default_factory=dict)
+
+    def expect(self, views: int, std_px: np.ndarray, source: str) -> Holdout:
+        """This comparison with the RMS difference a projection sigma map predicts for it.
+
+        Leaving K of V exchangeable views out, the refit's variance is V / (V - K) times the
+        full fit's, and the two are nested, so their difference has variance K / (V - K)
+        times the full fit's: the expected RMS difference is sqrt(K / (V - K)) times the RMS
+        of ``std_px`` over the same 16x12 grid.
+        """
+        k = len(self.left_out)
+        rms = float(np.sqrt(np.nanmean(np.asarray(std_px, float) ** 2) * k / (views - k)))
+        return replace(self, expected_px={**self.expected_px, source: rms})
 
 
 @dataclass(frozen=True)
@@ -188,6 +203,57 @@ class UncertaintySummary:
 
     center_px: float
     worst_corner_px: float
+
+
+#: Fewest views for the jackknife of the projection (5 groups, each fit on 4 views or more).
+MIN_JACKKNIFE_VIEWS = 6
+
+
+@dataclass(frozen=True)
+class ProjectionJackknife:
+    """The projection uncertainty from refits without groups of views (a grouped jackknife).
+
+    The covariance's sigma assumes independent, equal pixel noise. Real residuals are not:
+    a board's own errors, lighting and lens effects the model lacks repeat within a view and
+    across views, and that sigma is then several times too small. Refitting without each of
+    G groups of views and measuring how far the lens map moves (rotation fitted) gives the
+    delete-a-group jackknife variance ``(G - 1) / G sum_g |d_g - mean d|^2`` per pixel,
+    which holds under any correlation within views.
+
+    Attributes
+    ----------
+    pixels : (N, 2) where it was evaluated: the 16x12 grid of :func:`pixel_grid`
+    std_px : (N,) the 1-sigma radius there, px
+    groups : G, the number of view groups
+    center_px, worst_corner_px : the same at the image centre and the worst of the 3x3
+        grid's corners and edges
+    """
+
+    pixels: np.ndarray
+    std_px: np.ndarray
+    groups: int
+    center_px: float
+    worst_corner_px: float
+
+    def summary(self) -> UncertaintySummary:
+        return UncertaintySummary(self.center_px, self.worst_corner_px)
+
+
+def jackknife_projection(full: CameraModel, group_fits: list[CameraModel]
+                         ) -> ProjectionJackknife:
+    """The grouped jackknife of the projection from the fits without each group of views
+    (:class:`ProjectionJackknife`); ``full`` is the fit to every view."""
+    if len(group_fits) < 2:
+        raise InputError("a jackknife needs refits without at least 2 groups of views")
+    w, h = full.size
+    probe = np.vstack([pixel_grid(w, h), [[(w - 1) / 2, (h - 1) / 2]], pixel_grid(w, h, 3, 3)])
+    d = np.array([model_difference(full, cam, probe, fit_rotation=True, vectors=True)
+                  for cam in group_fits])
+    G = len(group_fits)
+    var = (G - 1) / G * np.sum(np.sum((d - d.mean(axis=0)) ** 2, axis=2), axis=0)
+    sd = np.sqrt(var)
+    n = len(probe) - 10
+    return ProjectionJackknife(probe[:n], sd[:n], G, float(sd[n]), float(np.nanmax(sd[n + 1:])))
 
 
 @dataclass(frozen=True)
@@ -222,6 +288,8 @@ class Calibration:
         (:func:`~circlecal.calibration.selection.straining_warnings`)
     board : the estimated :class:`~circlecal.calibration.board.BoardShape` (None: the board
         was taken as flat)
+    jackknife : the :class:`ProjectionJackknife` when refits without groups of views were
+        run (:func:`circlecal.calibrate` with 6 views or more): the trusted uncertainty
     """
 
     camera: CameraModel
@@ -244,6 +312,13 @@ class Calibration:
     model_selection: object | None = None
     warnings: list[str] = field(default_factory=list)
     board: BoardShape | None = None
+    jackknife: ProjectionJackknife | None = None
+
+    @property
+    def trusted_uncertainty(self) -> str:
+        """Which projection sigma to trust: ``jackknife`` when it was run (it holds under
+        residuals correlated within views), else ``covariance``."""
+        return "jackknife" if self.jackknife is not None else "covariance"
 
     @property
     def rms_px(self) -> float:
@@ -463,9 +538,11 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
 
     ba = adjust(camera, rvecs, tvecs)
     total = opt.max_rounds if opt.centers == "exact" else 1
+    last = False
     for rnd in range(total + 1):
         report("bundle adjustment", min(1.0, (rnd + 1) / (total + 1)))
         changed = False
+        n_dropped = len(dropped)
         if opt.outlier_sigma is not None:
             norms = np.concatenate([np.linalg.norm(r, axis=1) for r in ba.residuals])
             # the floor keeps near-perfect data (sigma ~ 0.001 px) from losing good points
@@ -479,6 +556,7 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                         dropped.append((view.name, view.ids[k], e))
                     a[where[bad]] = False
                     changed = True
+        dropped_now = len(dropped) > n_dropped
         if opt.centers == "exact" and rnd < total:
             new, conics = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,
                                             [v.edge_points for v in views],
@@ -490,9 +568,18 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
             rounds += 1
             if move > opt.tol_px:
                 changed = True
+                # the rounds converge geometrically (each move a small fraction of the one
+                # before): when the next move, predicted from that ratio, is below the
+                # tolerance, this round's adjustment is the last and no round is run only to
+                # confirm it
+                if len(moves) >= 2 and moves[-1] < CONTRACTION * moves[-2] and \
+                        move * move / moves[-2] < opt.tol_px and not dropped_now:
+                    last = True
         if not changed:
             break
         ba = adjust(ba.camera, ba.rvecs, ba.tvecs, ba.board_parameters)
+        if last:
+            break
     report("done", 1.0)
     ids = [[i for i, keep in zip(v.ids, a) if keep] for v, a in zip(views, active)]
     shape = None if basis is None else BoardShape(basis, ba.board_parameters.copy(),
@@ -513,8 +600,9 @@ def pixel_grid(width: int, height: int, nx: int = 16, ny: int = 12,
 
 
 def model_difference(a: CameraModel, b: CameraModel, pixels: np.ndarray | None = None,
-                     fit_rotation: bool = False) -> np.ndarray:
-    """Per pixel, how far model b projects the ray that model a sees at that pixel (px).
+                     fit_rotation: bool = False, vectors: bool = False) -> np.ndarray:
+    """Per pixel, how far model b projects the ray that model a sees at that pixel (px):
+    (N,) distances, or (N, 2) difference vectors with ``vectors``.
 
     Without ``fit_rotation``: the plain difference of the two lens maps in one camera frame.
     With it: the rotation between the two camera frames that best aligns the maps is fitted
@@ -533,6 +621,10 @@ def model_difference(a: CameraModel, b: CameraModel, pixels: np.ndarray | None =
         r = least_squares(res, np.zeros(3), method="lm", xtol=1e-14, ftol=1e-14).x
         rays = rays @ rotation_matrix(r).T
     uv = project(b, rays[ok])
+    if vectors:
+        out = np.full((len(px), 2), np.nan)
+        out[ok] = uv - px[ok]
+        return out
     out = np.full(len(px), np.nan)
     out[ok] = np.linalg.norm(uv - px[ok], axis=1)
     return out

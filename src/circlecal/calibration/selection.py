@@ -70,6 +70,8 @@ class ModelSelection:
     reason : why, in one sentence computed from the numbers
     folds : number of folds
     warnings : coefficients of the chosen model that strain
+    fits : per model, (the fit to every view, [the fit without each fold]) (None where a fit
+        failed); not stored in files: the jackknife of the projection uses them
     """
 
     candidates: list[ModelEvidence]
@@ -77,6 +79,7 @@ class ModelSelection:
     reason: str
     folds: int
     warnings: list[str] = field(default_factory=list)
+    fits: dict = field(default_factory=dict, repr=False, compare=False)
 
     def table(self) -> str:
         """The comparison as text, one model per line."""
@@ -229,9 +232,10 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
                            [f"model {m}, fold {f}" if f is not None else f"model {m}"
                             for m, f in keys], preload=["circlecal.calibration.selection"])
     grid = pixel_grid(width, height, 8, 6)
-    evidence = []
+    evidence, fits = [], {}
     for m in candidates:
         _, full, fit = results[keys.index((m, None))]
+        fits[m] = (full, [results[keys.index((m, f))][1] for f in range(F)])
         errs, spread, failed = [], [], 0
         for f in range(F):
             rms, cam, _ = results[keys.index((m, f))]
@@ -247,5 +251,5 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
                                       float(np.sqrt(np.mean(spread))) if spread else np.nan,
                                       failed))
     chosen, reason = one_standard_error_choice(evidence)
-    return ModelSelection(evidence, chosen, reason, F)
+    return ModelSelection(evidence, chosen, reason, F, fits=fits)
 

@@ -56,10 +56,27 @@ def camera_section(page: Page, doc: dict) -> None:
                                          np.asarray(unc["std_px"]), tuple(unc["shape"])),
                    "Projection uncertainty (1 sigma) from the covariance of all parameters, "
                    "propagated through the poses as mrcal does.")
+    jack = doc.get("projection_std_jackknife_px")
+    if jack:
+        page.image(plots.uncertainty_map(W, H, np.asarray(jack["pixels"]),
+                                         np.asarray(jack["std_px"]), tuple(jack["shape"])),
+                   f"Projection uncertainty (1 sigma) by the jackknife over {jack['groups']} "
+                   "groups of views: how far the lens map moves when a group is left out.")
+    u = doc.get("uncertainty", {})
+    rows = [[k, float(u[k]["center_px"]), float(u[k]["worst_corner_px"])]
+            for k in ("covariance", "jackknife") if k in u]
+    if rows:
+        page.table(["projection 1 sigma from", "image centre px", "worst corner px"], rows)
+        page.p(f"Trusted: {u.get('trusted', 'covariance')}. The covariance assumes independent "
+               "pixel noise; the jackknife holds when residuals are correlated within views "
+               "(a board's own errors, unmodelled lens effects), as they are on real photos.")
     if doc.get("holdout"):
         h = doc["holdout"]
+        exp = ", ".join(f"{v:.4f} px from the {k}" for k, v in
+                        h.get("expected_rms_px", {}).items())
         page.p(f"leave-out cross-check without {', '.join(h['left_out'])}: model difference "
-               f"RMS {h['rms_px']:.4f} px, max {h['max_px']:.4f} px (rotation fitted).")
+               f"RMS {h['rms_px']:.4f} px, max {h['max_px']:.4f} px (rotation fitted)"
+               + (f"; expected RMS {exp}" if exp else "") + ".")
     sel = doc.get("model_selection")
     if sel:
         page.h3("The lens model, chosen by held-out evidence")
