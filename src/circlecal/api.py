@@ -175,8 +175,9 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     jobs : worker processes for detection (default all cores)
     progress : optional ``progress(label, fraction)``
     **options : :class:`~circlecal.calibration.mono.CalibrationOptions` fields: ``model``
-        (``auto``, the default: chosen by held-out evidence among pinhole, radial2, brown5
-        and rational8, see :mod:`circlecal.calibration.selection`; or one of them),
+        (``auto``, the default: chosen by held-out evidence among pinhole, radial2,
+        fisheye, brown5 and rational8, see :mod:`circlecal.calibration.selection`; or one of
+        them),
         ``fix``, ``focal``, ``principal_point``, ``centers``, ``loss``, ``outlier_sigma``, ...
 
     Returns

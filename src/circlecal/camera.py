@@ -19,6 +19,16 @@ The projection of a camera-frame point ``(X, Y, Z)`` is
 which is OpenCV's model with the coefficient order ``(k1, k2, p1, p2, k3, k4, k5, k6)``; with
 ``skew = 0`` it matches ``cv2.projectPoints`` exactly.
 
+The ``fisheye`` model is Kannala-Brandt's, as OpenCV's cv2.fisheye:
+
+    r      = sqrt(x^2 + y^2),  theta = atan(r)
+    theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)
+    xd, yd = (theta_d / r) (x, y)
+
+with its four coefficients held in the slots named k1, k2, k3, k4 of the same 8-vector
+(indices 0, 1, 4, 5); files and OpenCV's fisheye functions carry them as ``(k1, k2, k3, k4)``.
+Like OpenCV's, it works on normalised coordinates, so its field of view is below 180 degrees.
+
 Valid domain
 ------------
 The distortion map is invertible only where it does not fold over: where the radial factor is
@@ -53,7 +63,10 @@ MODELS = {
     "radial2": ("k1", "k2"),
     "brown5": ("k1", "k2", "p1", "p2", "k3"),
     "rational8": DIST_NAMES,
+    "fisheye": ("k1", "k2", "k3", "k4"),
 }
+#: Slots of the 8-vector that hold the fisheye model's k1..k4.
+FISHEYE_SLOTS = (0, 1, 4, 5)
 
 
 @dataclass(frozen=True)
@@ -132,6 +145,15 @@ class CameraModel:
         if not np.allclose([K[1, 0], K[2, 0], K[2, 1], K[2, 2]], [0, 0, 0, 1]):
             raise InputError("K must be upper triangular with K[2][2] = 1")
         d = np.asarray(dist, dtype=float).ravel()
+        if model == "fisheye" and d.size != 8:
+            # OpenCV's fisheye D = (k1, k2, k3, k4), into their slots of the 8-vector (an
+            # 8-vector is taken as the slots themselves)
+            if d.size not in (0, 4):
+                raise InputError(f"a fisheye camera has 4 coefficients (k1..k4), not {d.size}")
+            full = np.zeros(8)
+            if d.size:
+                full[list(FISHEYE_SLOTS)] = d
+            d = full
         return cls(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], d,
                    model or model_for_dist(d))
 
@@ -184,14 +206,19 @@ class CameraModel:
 
     @property
     def has_distortion(self) -> bool:
-        return bool(np.any(self.dist != 0))
+        """Whether pixels differ from the ideal pinhole's: any non-zero coefficient, and
+        always for ``fisheye`` (with k1..k4 = 0 it is the equidistant projection)."""
+        return self.model == "fisheye" or bool(np.any(self.dist != 0))
 
     def dist_opencv(self) -> np.ndarray:
-        """Distortion coefficients trimmed to OpenCV's shortest faithful length (5 or 8)."""
+        """Distortion coefficients as OpenCV takes them: trimmed to the shortest faithful
+        length (5 or 8), or for ``fisheye`` cv2.fisheye's ``(k1, k2, k3, k4)``."""
+        if self.model == "fisheye":
+            return self.dist[list(FISHEYE_SLOTS)].copy()
         return self.dist.copy() if np.any(self.dist[5:] != 0) else self.dist[:5].copy()
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``circlecal.camera/1`` core keys."""
+        """The ``circlecal.camera/1`` core keys (``dist`` as :meth:`dist_opencv`)."""
         return {"schema": "circlecal.camera/1", "width": int(self.width),
                 "height": int(self.height), "model": self.model,
                 "K": self.K.tolist(), "dist": self.dist_opencv().tolist()}
@@ -214,9 +241,11 @@ class CameraModel:
         return np.where(ok[:, None], uv, np.nan)
 
     def without_distortion(self) -> CameraModel:
-        """The same camera with all distortion coefficients zero (an ideal pinhole)."""
+        """The same camera with all distortion coefficients zero (an ideal pinhole; a fisheye
+        becomes the ``pinhole`` model)."""
         return CameraModel(self.width, self.height, self.fx, self.fy, self.cx, self.cy,
-                           self.skew, np.zeros(8), self.model)
+                           self.skew, np.zeros(8),
+                           "pinhole" if self.model == "fisheye" else self.model)
 
 
 def model_for_dist(dist: np.ndarray) -> str:
@@ -245,14 +274,55 @@ def _radial(r2: np.ndarray, dist: np.ndarray):
     return rad, drad, num, den
 
 
+def _fisheye(xy: np.ndarray, dist: np.ndarray, jacobians: bool, coefficient_jacobian: bool):
+    """Kannala-Brandt distortion (see the module's description) with its Jacobians."""
+    k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    r = np.sqrt(r2)
+    th = np.arctan(r)
+    t2 = th * th
+    poly = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+    small = r < 1e-8
+    rs = np.where(small, 1.0, r)
+    # theta / r -> 1 at the centre, so s = theta_d / r -> 1
+    th_over_r = np.where(small, 1.0, th / rs)
+    s = th_over_r * poly
+    out = np.stack([s * x, s * y], axis=1)
+    if not jacobians:
+        return out
+    # d s / d r / r, by the quotient rule: (theta_d' / (1 + r^2) - s) / r^2, and its limit
+    # 2 (k1 - 1/3) at the centre
+    dpoly = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    g = np.where(small, 2.0 * (k1 - 1.0 / 3.0),
+                 (dpoly / (1.0 + r2) - s) / np.where(small, 1.0, r2))
+    J = np.empty((len(x), 2, 2))
+    J[:, 0, 0] = s + g * x * x
+    J[:, 0, 1] = g * x * y
+    J[:, 1, 0] = J[:, 0, 1]
+    J[:, 1, 1] = s + g * y * y
+    if not coefficient_jacobian:
+        return out, J, None
+    Jd = np.zeros((len(x), 2, 8))
+    power = t2
+    for slot in FISHEYE_SLOTS:  # d theta_d / d k_i = theta^(2i + 1)
+        f = th_over_r * power
+        Jd[:, 0, slot] = f * x
+        Jd[:, 1, slot] = f * y
+        power = power * t2
+    return out, J, Jd
+
+
 def distort(xy: np.ndarray, dist: np.ndarray, jacobians: bool = False,
-            coefficient_jacobian: bool = True):
+            coefficient_jacobian: bool = True, model: str = "rational8"):
     """Apply the distortion to normalised coordinates.
 
     Parameters
     ----------
     xy : (N, 2) normalised (undistorted) coordinates
     dist : (8,) coefficients ``(k1, k2, p1, p2, k3, k4, k5, k6)``
+    model : ``fisheye`` for Kannala-Brandt (its k1..k4 in slots 0, 1, 4, 5); any other model
+        is the polynomial / rational one (its absent coefficients are zero)
     jacobians : bool
         Also return d xd / d xy (N, 2, 2) and d xd / d dist (N, 2, 8).
     coefficient_jacobian : bool
@@ -264,6 +334,8 @@ def distort(xy: np.ndarray, dist: np.ndarray, jacobians: bool = False,
     """
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
     dist = np.asarray(dist, dtype=float)
+    if model == "fisheye":
+        return _fisheye(xy, dist, jacobians, coefficient_jacobian)
     p1, p2 = dist[2], dist[3]
     x, y = xy[:, 0], xy[:, 1]
     r2 = x * x + y * y
@@ -296,23 +368,28 @@ def distort(xy: np.ndarray, dist: np.ndarray, jacobians: bool = False,
     return out, J, Jd
 
 
-def valid_radius(dist: np.ndarray, r_max: float = 20.0) -> float:
+def valid_radius(dist: np.ndarray, r_max: float = 20.0, model: str = "rational8") -> float:
     """Largest normalised radius out to which the radial distortion is invertible.
 
     It is the first radius where the radial factor stops being positive or ``r * rad(r)``
-    stops increasing, found by a dense scan and bisection; ``inf`` if none up to ``r_max``.
-    Tangential terms are small and are checked pointwise in :func:`undistort`. Cached per
-    coefficient set: undistortion asks for it on every call.
+    stops increasing (for ``fisheye``: where theta_d(theta) stops increasing), found by a
+    dense scan and bisection; ``inf`` if none up to ``r_max``. Tangential terms are small and
+    are checked pointwise in :func:`undistort`. Cached per coefficient set: undistortion asks
+    for it on every call.
     """
     return _valid_radius(tuple(float(v) for v in np.asarray(dist, dtype=float).ravel()),
-                         float(r_max))
+                         float(r_max), model == "fisheye")
 
 
 @functools.lru_cache(maxsize=64)
-def _valid_radius(dist_key: tuple, r_max: float) -> float:
+def _valid_radius(dist_key: tuple, r_max: float, fisheye: bool = False) -> float:
     dist = np.array(dist_key)
 
     def ok(r):
+        if fisheye:
+            t2 = np.arctan(r) ** 2
+            k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
+            return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4))) > 0
         rad, drad, _, den = _radial(r * r, dist)
         return (rad > 0) & (rad + 2.0 * r * r * drad > 0) & (den > 0)
 
@@ -363,9 +440,9 @@ def project(camera: CameraModel, points: np.ndarray, rvec=None, tvec=None,
         iz = np.where(Z > 0, 1.0 / Z, np.nan)
     xy = Xc[:, :2] * iz[:, None]
     if not jacobians:
-        xd = distort(xy, camera.dist)
+        xd = distort(xy, camera.dist, model=camera.model)
         return _to_pixels(camera, xd)
-    xd, Jdist, Jdd = distort(xy, camera.dist, jacobians=True)
+    xd, Jdist, Jdd = distort(xy, camera.dist, jacobians=True, model=camera.model)
     uv = _to_pixels(camera, xd)
     n = len(P)
     # d(x, y)/d Xc
@@ -438,14 +515,15 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
         initial = np.asarray(initial, dtype=float).reshape(-1, 2)
         good = np.all(np.isfinite(initial), axis=1)
         xy[good] = initial[good]
-    res = distort(xy, camera.dist) - xd
+    res = distort(xy, camera.dist, model=camera.model) - xd
     err = np.linalg.norm(res, axis=1) * scale
     active = np.isfinite(err) & (err > tol_px)
     for _ in range(max_iter):
         if not active.any():
             break
         idx = np.nonzero(active)[0]
-        _, J, _ = distort(xy[idx], camera.dist, jacobians=True, coefficient_jacobian=False)
+        _, J, _ = distort(xy[idx], camera.dist, jacobians=True, coefficient_jacobian=False,
+                          model=camera.model)
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         r = res[idx]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -454,7 +532,7 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
         lam = np.ones(len(idx))
         base = err[idx]
         new_xy = xy[idx] - step
-        new_res = distort(new_xy, camera.dist) - xd[idx]
+        new_res = distort(new_xy, camera.dist, model=camera.model) - xd[idx]
         new_err = np.linalg.norm(new_res, axis=1) * scale
         for _ in range(20):  # halve the steps that did not reduce the residual
             worse = ~((new_err < base) | (new_err <= tol_px)) & (lam > 1e-6)
@@ -462,7 +540,8 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
                 break
             lam[worse] *= 0.5
             new_xy[worse] = xy[idx[worse]] - lam[worse, None] * step[worse]
-            new_res[worse] = distort(new_xy[worse], camera.dist) - xd[idx[worse]]
+            new_res[worse] = distort(new_xy[worse], camera.dist, model=camera.model) - \
+                xd[idx[worse]]
             new_err[worse] = np.linalg.norm(new_res[worse], axis=1) * scale
         improved = (new_err < base) | (new_err <= tol_px)
         upd = idx[improved]
@@ -471,9 +550,9 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
         active[stalled] = False
         active[upd] = np.isfinite(err[upd]) & (err[upd] > tol_px)
     converged = np.isfinite(err) & (err <= tol_px)
-    r_ok = np.hypot(xy[:, 0], xy[:, 1]) < valid_radius(camera.dist)
+    r_ok = np.hypot(xy[:, 0], xy[:, 1]) < valid_radius(camera.dist, model=camera.model)
     _, J, _ = distort(np.nan_to_num(xy), camera.dist, jacobians=True,
-                      coefficient_jacobian=False)
+                      coefficient_jacobian=False, model=camera.model)
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
     valid = converged & r_ok & (det > 0) & (J[:, 0, 0] > 0) & (J[:, 1, 1] > 0)
     xy[~valid] = np.nan
@@ -532,7 +611,7 @@ def undistort_point_sets(camera: CameraModel | None, point_sets: list[np.ndarray
 def distort_pixels(camera: CameraModel, uv_ideal: np.ndarray) -> np.ndarray:
     """Ideal pinhole pixels to the distorted pixels of this camera."""
     xy = pixels_to_distorted(camera, uv_ideal)  # with no distortion, K^-1 is the whole inverse
-    return _to_pixels(camera, distort(xy, camera.dist))
+    return _to_pixels(camera, distort(xy, camera.dist, model=camera.model))
 
 
 #: The public name of :class:`CameraModel`.

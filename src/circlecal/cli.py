@@ -17,7 +17,7 @@ from .errors import CirclecalError, InputError
 EXIT_USAGE = 2
 EXIT_INPUT = 1
 EXIT_INTERNAL = 70
-MODELS = ("auto", "pinhole", "radial2", "brown5", "rational8")
+MODELS = ("auto", "pinhole", "radial2", "brown5", "rational8", "fisheye")
 CENTER_METHODS = ("exact", "conic-center", "tangent", "homography", "pole-polar")
 
 

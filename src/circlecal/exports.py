@@ -55,6 +55,8 @@ def opencv_yaml(camera: CameraModel, rms_px: float | None = None) -> str:
     out += f"image_width: {int(camera.width)}\nimage_height: {int(camera.height)}\n"
     out += _matrix_cv("camera_matrix", camera.K)
     out += _matrix_cv("distortion_coefficients", camera.dist_opencv()[None, :])
+    if camera.model == "fisheye":  # cv2.fisheye's D = (k1, k2, k3, k4)
+        out += "distortion_model: fisheye\n"
     if rms_px is not None:
         out += f"avg_reprojection_error: {_num(rms_px)}\n"
     return out
@@ -68,9 +70,11 @@ def _matrix_ros(name: str, M: np.ndarray) -> str:
 
 def ros_camera_info(camera: CameraModel, name: str = "camera") -> str:
     """ROS ``camera_info`` YAML (camera_calibration_parsers layout): plumb_bob for up to 5
-    coefficients, rational_polynomial for 8; identity rectification; P = [K | 0]."""
+    coefficients, rational_polynomial for 8, equidistant for fisheye (its k1..k4); identity
+    rectification; P = [K | 0]."""
     d = camera.dist_opencv()
-    model = "rational_polynomial" if len(d) == 8 else "plumb_bob"
+    model = "equidistant" if camera.model == "fisheye" else \
+        "rational_polynomial" if len(d) == 8 else "plumb_bob"
     P = np.hstack([camera.K, np.zeros((3, 1))])
     safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in name) or "camera"
     out = f"image_width: {int(camera.width)}\nimage_height: {int(camera.height)}\n"

@@ -158,12 +158,30 @@ def rectify(rig: Rig) -> Rectification:
     import cv2
 
     size = rig.left.size
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(rig.left.K, rig.left.dist_opencv(),
-                                                rig.right.K, rig.right.dist_opencv(), size,
-                                                rig.R, rig.T.reshape(3, 1), alpha=0)
-    maps = [tuple(cv2.initUndistortRectifyMap(c.K, c.dist_opencv(), Rr, P, size, cv2.CV_32FC1))
+
+    def dist(c):  # OpenCV's pinhole functions know no fisheye: the rotation ignores its lens
+        return np.zeros(5) if c.model == "fisheye" else c.dist_opencv()
+
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(rig.left.K, dist(rig.left), rig.right.K,
+                                                dist(rig.right), size, rig.R,
+                                                rig.T.reshape(3, 1), alpha=0)
+    maps = [_rectify_map(c, Rr, P, size) if c.model == "fisheye" else
+            tuple(cv2.initUndistortRectifyMap(c.K, c.dist_opencv(), Rr, P, size, cv2.CV_32FC1))
             for c, Rr, P in ((rig.left, R1, P1), (rig.right, R2, P2))]
     return Rectification(R1, R2, P1, P2, Q, maps[0], maps[1])
+
+
+def _rectify_map(camera: CameraModel, Rr: np.ndarray, P: np.ndarray, size) -> tuple:
+    """Remap tables through circlecal's own lens model: each rectified pixel's ray (through
+    the new camera matrix P and the rectifying rotation Rr) projected by ``camera``; the
+    same tables cv2.initUndistortRectifyMap builds, for any model."""
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+    rays = pix @ np.linalg.inv(P[:, :3]).T @ Rr  # rows of Rr^T K_new^-1 (u, v, 1)
+    uv = project(camera, rays)
+    uv = np.where(np.isfinite(uv), uv, -1.0).astype(np.float32)
+    return uv[:, 0].reshape(h, w), uv[:, 1].reshape(h, w)
 
 
 def triangulate_linear(Pl: np.ndarray, Pr: np.ndarray, ul: np.ndarray, ur: np.ndarray

@@ -26,8 +26,8 @@ import numpy as np
 from ..camera import CameraModel
 from ..errors import InputError
 
-#: Candidate models, simplest first.
-CANDIDATES = ("pinhole", "radial2", "brown5", "rational8")
+#: Candidate models, simplest first (by their number of coefficients: 0, 2, 4, 5, 8).
+CANDIDATES = ("pinhole", "radial2", "fisheye", "brown5", "rational8")
 #: Bias-free rounds of each fold fit (the final fit of the chosen model runs them all).
 FOLD_ROUNDS = 2
 #: Fewest views for held-out evidence: three to fit, one to leave out.

@@ -623,7 +623,7 @@ def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarr
     centers = project(camera, lift(target.points3d), rotation_vector(R), t)
     centers_ideal = project(ideal, lift(target.points3d), rotation_vector(R), t)
     W, Hh = camera.size
-    rlim = valid_radius(camera.dist)
+    rlim = valid_radius(camera.dist, model=camera.model)
     ang = np.linspace(0, 2 * np.pi, boundary_samples, endpoint=False)
     out = []
     for k, cid in enumerate(target.ids):
