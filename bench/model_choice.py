@@ -1,11 +1,14 @@
 """`--model auto` against the truth: does held-out evidence choose the lens family (issue 13)?
 
 Scenes: 12 rendered views (blur 0.7 px, noise 1 grey level, supersample 16) of a 4x11
-asymmetric grid by a 1280x960 camera (fx = fy = 1200), one scene per lens family:
+asymmetric grid by a 1280x960 camera (fx = fy = 1200 unless said), one scene per lens family:
 
 - ``mild radial``: k1 = -0.08, k2 = 0.01 (radial2);
 - ``tangential``: k1 = -0.25, k2 = 0.1, p1 = 0.001, p2 = -0.0005 (brown5);
-- ``strong barrel``: a rational lens, k1 = -0.9, k2 = 0.3, k4 = -0.55, k5 = 0.1 (rational8).
+- ``strong barrel``: a rational lens, k1 = -0.9, k2 = 0.3, k4 = -0.55, k5 = 0.1 (rational8);
+- ``fisheye``: a 150-degree Kannala-Brandt lens (fx = fy = 600, k1..k4 = 0.05, -0.02, 0.004,
+  -0.001), the views at 200-350 mm, tilts 10-50 degrees, panned up to 50 degrees so that
+  circles reach 65 degrees off the axis.
 
 For each: the model auto chooses, every candidate's held-out error, and the model error
 (RMS over a 16x12 pixel grid after fitting the frames' rotation, px) of auto's calibration
@@ -35,12 +38,17 @@ SCENES = {
     "mild radial": ("radial2", [-0.08, 0.01]),
     "tangential": ("brown5", [-0.25, 0.1, 0.001, -0.0005]),
     "strong barrel": ("rational8", [-0.9, 0.3, 0.0, 0.0, 0.0, -0.55, 0.1, 0.0]),
+    "fisheye": ("fisheye", [0.05, -0.02, 0.0, 0.0, 0.004, -0.001, 0.0, 0.0]),
 }
+#: Per scene: focal length (px), distances (mm), tilts (degrees), largest pan (degrees).
+FRAMING = {"fisheye": (600.0, (200, 350), (10, 50), 50.0)}
+NARROW = (1200.0, (380, 650), (10, 45), 12.0)
 
 
 def _camera(name: str) -> CameraModel:
     model, dist = SCENES[name]
-    return CameraModel(1280, 960, 1200, 1200, 640.5, 480.5, 0, np.array(dist, float), model)
+    f = FRAMING.get(name, NARROW)[0]
+    return CameraModel(1280, 960, f, f, 640.5, 480.5, 0, np.array(dist, float), model)
 
 
 def _view(job):
@@ -57,8 +65,9 @@ def main() -> None:
           f"{'true-model err':>15} {'ratio':>6} {'seconds':>8}   held-out px per model")
     for name in SCENES:
         cam = _camera(name)
-        poses = calibration_views(TARGET, cam, args.views, (380, 650), (10, 45),
-                                  np.random.default_rng(7))
+        _, distances, tilts, pan = FRAMING.get(name, NARROW)
+        poses = calibration_views(TARGET, cam, args.views, distances, tilts,
+                                  np.random.default_rng(7), max_pan_deg=pan)
         views = parallel_map(_view, [(name, k, R, t) for k, (R, t) in enumerate(poses)],
                              args.jobs)
         t0 = time.perf_counter()

@@ -234,9 +234,11 @@ def _options(options: dict):
     return opts, auto
 
 
-def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress):
+def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
+                     jackknife: bool = True):
     """One camera from its views: the named model, or the one chosen by held-out evidence;
-    with the warnings of coefficients that strain."""
+    with the warnings of coefficients that strain, and (``jackknife``) the jackknife of the
+    projection (from the folds of the choice, or for a named model its own fold fits)."""
     from .calibration import mono
     from .calibration.selection import select_model, straining_warnings
 
@@ -246,10 +248,16 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress):
                                  progress=_scaled(progress, 0.0, 0.8))
         opts = opts.for_model(selection.chosen)
         folds = selection.fits[selection.chosen]
-    elif len(views) >= mono.MIN_JACKKNIFE_VIEWS:
-        # the named model's refits without each fold, for the jackknife of the projection
-        folds = select_model(views, width, height, opts, candidates=(opts.model,), jobs=jobs,
-                             progress=_scaled(progress, 0.0, 0.8)).fits[opts.model]
+    elif jackknife and len(views) >= mono.MIN_JACKKNIFE_VIEWS:
+        # the named model's refits without each fold, for the jackknife of the projection;
+        # where the folds cannot be fitted (a model the fewer views do not determine), the
+        # calibration stands without it
+        try:
+            folds = select_model(views, width, height, opts, candidates=(opts.model,),
+                                 jobs=jobs, progress=_scaled(progress, 0.0, 0.8)
+                                 ).fits[opts.model]
+        except InputError:
+            folds = None
     cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
     jack = None
     if folds is not None and len(views) >= mono.MIN_JACKKNIFE_VIEWS and \
@@ -331,7 +339,9 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
             models[side] = given[side]
             continue
         _scaled(progress, 0.6, 0.2)(f"calibrating the {side} camera", 0.0)
-        cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None)
+        # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
+        cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None,
+                                          jackknife=False)
         models[side] = cal.camera
         if cal.board is not None:
             boards[side] = cal.board

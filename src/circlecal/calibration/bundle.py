@@ -72,6 +72,30 @@ class BundleResult:
         return self.covariance[len(self.covariance) - P:, len(self.covariance) - P:]
 
 
+def _covariance(JtJ: np.ndarray) -> np.ndarray:
+    """``(J^T J)^-1``, refused where the views do not determine some parameters.
+
+    The parameters' scales differ by many orders (a focal length in px, k6 on r^12, a
+    translation in mm), so ``J^T J`` is first scaled to unit diagonal (Jacobi): its
+    condition number then measures how well the data determine the parameters, not their
+    units, and the inverse keeps its precision. ``(J^T J)^-1 = D^-1 (D^-1 J^T J D^-1)^-1
+    D^-1`` with ``D = sqrt(diag(J^T J))``. A direction the views do not determine shows as
+    a singular matrix or a variance that is not positive.
+    """
+    d = np.sqrt(np.diag(JtJ))
+    if not np.all(np.isfinite(d)) or np.any(d <= 0):
+        raise InputError("the calibration is degenerate: some parameters do not affect the "
+                         "residuals; fix them or add views with other tilts")
+    try:
+        cov = np.linalg.inv(JtJ / np.outer(d, d)) / np.outer(d, d)
+    except np.linalg.LinAlgError:
+        cov = np.full(JtJ.shape, np.nan)
+    if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+        raise InputError("the calibration is degenerate: some parameters are not observable "
+                         "from these views; fix them or add views with other tilts")
+    return cov
+
+
 def _layout(free_names, tie_fxfy):
     free = [INTRINSIC_NAMES.index(n) for n in free_names]
     if tie_fxfy and FY in free:
@@ -196,13 +220,7 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     J = jac(sol.x).toarray()
     JtJ = J.T @ J
     sigma2 = float(r @ r) / (m - n)
-    try:
-        cov = np.linalg.inv(JtJ) * sigma2
-    except np.linalg.LinAlgError:
-        raise InputError("the calibration is degenerate: some parameters are not observable "
-                         "from these views; fix them or add views with other tilts") from None
-    if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
-        raise InputError("the calibration is degenerate: some parameters are not observable")
+    cov = _covariance(JtJ) * sigma2
     names = tuple(INTRINSIC_NAMES[i] for i in free)
     std = {nm: float(np.sqrt(cov[k, k])) for k, nm in enumerate(names)}
     if tie_fxfy and "fx" in std:
