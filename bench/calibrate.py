@@ -202,13 +202,15 @@ def main() -> None:
         obj.append(T.points3d.astype(np.float32))
         img.append(project(cam, T.points3d, rotation_vector(R), t).astype(np.float32))
     t0 = time.perf_counter()
-    calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",)))
+    cal = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",)))
     ours = time.perf_counter() - t0
     t0 = time.perf_counter()
     cv2.calibrateCamera(obj, img, (1280, 960), None, None, flags=cv2.CALIB_FIX_K3)
     theirs = time.perf_counter() - t0
     print(f"\nspeed, 30 views x 44 circles: circlecal exact {ours:.2f} s (with its bias-free "
-          f"rounds), cv2.calibrateCamera {theirs:.2f} s on the same points")
+          f"rounds), cv2.calibrateCamera {theirs:.2f} s on the same points ({ours / theirs:.0f}x)")
+    print("  circlecal by stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in cal.timings.items())
+          + f"; {cal.rounds} bias-free rounds, board {cal.board.model if cal.board else 'flat'}")
 
 
 if __name__ == "__main__":

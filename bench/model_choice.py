@@ -12,7 +12,8 @@ asymmetric grid by a 1280x960 camera (fx = fy = 1200 unless said), one scene per
 
 For each: the model auto chooses, every candidate's held-out error, and the model error
 (RMS over a 16x12 pixel grid after fitting the frames' rotation, px) of auto's calibration
-beside that of the calibration with the true model named.
+beside that of the calibration with the true model named (nan where the views do not
+determine the true model and its calibration is refused).
 
 Usage: python bench/model_choice.py [--views 12] [--jobs 2]
 """
@@ -28,6 +29,7 @@ from _views import render_and_detect
 from circlecal.api import _calibrate_views, _options
 from circlecal.calibration.mono import model_difference
 from circlecal.camera import CameraModel
+from circlecal.errors import InputError
 from circlecal.parallel import parallel_map
 from circlecal.simulate.scenes import calibration_views
 from circlecal.targets import target_from_dict
@@ -74,10 +76,13 @@ def main() -> None:
         opts, _ = _options({})
         auto = _calibrate_views(views, 1280, 960, opts, True, args.jobs, None)[0]
         seconds = time.perf_counter() - t0
-        named = _calibrate_views(views, 1280, 960, _options({"model": cam.model})[0], False,
-                                 None, None)[0]
         e_auto = np.sqrt(np.nanmean(model_difference(cam, auto.camera, None, True) ** 2))
-        e_true = np.sqrt(np.nanmean(model_difference(cam, named.camera, None, True) ** 2))
+        try:
+            named = _calibrate_views(views, 1280, 960, _options({"model": cam.model})[0],
+                                     False, None, None, jackknife=False)[0]
+            e_true = np.sqrt(np.nanmean(model_difference(cam, named.camera, None, True) ** 2))
+        except InputError:  # the true model is not determined by these views: refused
+            e_true = np.nan
         held = "  ".join(f"{e.model} " + (f"{e.heldout_rms_px:.4f}" if not e.failed_folds
                                           else f"n.d. ({e.failed_folds} folds failed)")
                          for e in auto.model_selection.candidates)

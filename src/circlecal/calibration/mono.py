@@ -23,6 +23,7 @@ bias-free rounds.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -193,7 +194,9 @@ class Holdout:
         of ``std_px`` over the same 16x12 grid.
         """
         k = len(self.left_out)
-        rms = float(np.sqrt(np.nanmean(np.asarray(std_px, float) ** 2) * k / (views - k)))
+        sd = np.asarray(std_px, float)
+        sd = sd[np.isfinite(sd)]
+        rms = float(np.sqrt(np.mean(sd**2) * k / (views - k))) if sd.size else float("nan")
         return replace(self, expected_px={**self.expected_px, source: rms})
 
 
@@ -253,7 +256,9 @@ def jackknife_projection(full: CameraModel, group_fits: list[CameraModel]
     var = (G - 1) / G * np.sum(np.sum((d - d.mean(axis=0)) ** 2, axis=2), axis=0)
     sd = np.sqrt(var)
     n = len(probe) - 10
-    return ProjectionJackknife(probe[:n], sd[:n], G, float(sd[n]), float(np.nanmax(sd[n + 1:])))
+    edge = sd[n + 1:][np.isfinite(sd[n + 1:])]
+    return ProjectionJackknife(probe[:n], sd[:n], G, float(sd[n]),
+                               float(edge.max()) if edge.size else float("nan"))
 
 
 @dataclass(frozen=True)
@@ -290,6 +295,8 @@ class Calibration:
         was taken as flat)
     jackknife : the :class:`ProjectionJackknife` when refits without groups of views were
         run (:func:`circlecal.calibrate` with 6 views or more): the trusted uncertainty
+    timings : seconds per stage of :func:`calibrate`: ``initialise``, ``adjustment``,
+        ``bias-free rounds``
     """
 
     camera: CameraModel
@@ -313,6 +320,7 @@ class Calibration:
     warnings: list[str] = field(default_factory=list)
     board: BoardShape | None = None
     jackknife: ProjectionJackknife | None = None
+    timings: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def trusted_uncertainty(self) -> str:
@@ -516,15 +524,25 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     index = None if basis is None else [circle_index(basis, v.ids) for v in views]
     report = progress or (lambda stage, frac: None)
     report("initialising", 0.0)
+    clock = {"initialise": 0.0, "adjustment": 0.0, "bias-free rounds": 0.0}
+    tick = time.perf_counter()
     active = [np.ones(len(v.ids), bool) for v in views]
     obs = [_start_centers(v, opt.centers) for v in views]
     camera, rvecs, tvecs, how = initialise(views, width, height, opt, obs)
+    clock["initialise"] = time.perf_counter() - tick
     dropped: list[tuple[str, str, float]] = []
     moves: list[float] = []
     conics = None
     rounds = 0
 
     def adjust(cam, rv, tv, shape=None):
+        t0 = time.perf_counter()
+        try:
+            return _adjust(cam, rv, tv, shape)
+        finally:
+            clock["adjustment"] += time.perf_counter() - t0
+
+    def _adjust(cam, rv, tv, shape):
         return bundle_adjust(cam, rv, tv, [v.object_points[a] for v, a in zip(views, active)],
                              [o[a] for o, a in zip(obs, active)], free, opt.tie_fxfy,
                              opt.loss, opt.f_scale, board=basis,
@@ -558,10 +576,12 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                     changed = True
         dropped_now = len(dropped) > n_dropped
         if opt.centers == "exact" and rnd < total:
+            t0 = time.perf_counter()
             new, conics = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,
                                             [v.edge_points for v in views],
                                             [v.edge_weights for v in views], conics,
                                             normals(ba.board_parameters))
+            clock["bias-free rounds"] += time.perf_counter() - t0
             move = max(float(np.abs(n - o).max()) for n, o in zip(new, obs))
             moves.append(move)
             obs = new
@@ -587,7 +607,7 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     return Calibration(ba.camera, [v.name for v in views], ba.rvecs, ba.tvecs, ba.residuals,
                        ids, dropped, ba, rounds, moves, how,
                        [o[a] for o, a in zip(obs, active)], options or CalibrationOptions(),
-                       board=shape)
+                       board=shape, timings=clock)
 
 
 # ---------------------------------------------------------------------- diagnostics

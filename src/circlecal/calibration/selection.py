@@ -13,8 +13,11 @@ fit cannot choose between models. Each candidate is judged instead on views it h
    data do not pin down moves between folds.
 
 The simplest model whose mean held-out error is within one standard error of the best one's
-is chosen (the one-standard-error rule). Coefficients that strain (a standard deviation
-larger than the value, or large high-order terms of opposite signs) are named in warnings.
+is chosen (the one-standard-error rule), except one whose fold fits spread more than twice as
+far as the steadiest of those models': it predicts the views as well, but the views do not
+pin its lens map down (a fisheye polynomial in theta extrapolating a rational lens).
+Coefficients that strain (a standard deviation larger than the value, or large high-order
+terms of opposite signs) are named in warnings.
 """
 
 from __future__ import annotations
@@ -28,6 +31,16 @@ from ..errors import InputError
 
 #: Candidate models, simplest first (by their number of coefficients: 0, 2, 4, 5, 8).
 CANDIDATES = ("pinhole", "radial2", "fisheye", "brown5", "rational8")
+#: A model within one standard error is passed over when its fold fits spread more than this
+#: many times the steadiest such model's.
+SPREAD_RATIO = 2.0
+
+
+def candidate_rank(model: str) -> int:
+    """Rank of a model in :data:`CANDIDATES` (simplest first; unknown names last)."""
+    return CANDIDATES.index(model) if model in CANDIDATES else len(CANDIDATES)
+
+
 #: Bias-free rounds of each fold fit (the final fit of the chosen model runs them all).
 FOLD_ROUNDS = 2
 #: Fewest views for held-out evidence: three to fit, one to leave out.
@@ -114,13 +127,28 @@ def one_standard_error_choice(evidence: list[ModelEvidence]) -> tuple[str, str]:
     ...       ModelEvidence("brown5", 0.09, 0.100, 0.01, 0.02)]
     >>> one_standard_error_choice(ev)[0]
     'radial2'
+
+    A model as good on the views but whose fold fits disagree elsewhere is passed over:
+
+    >>> ev = [ModelEvidence("fisheye", 0.1, 0.100, 0.01, 0.21),
+    ...       ModelEvidence("brown5", 0.1, 0.100, 0.01, 0.04)]
+    >>> one_standard_error_choice(ev)[0]
+    'brown5'
     """
     usable = [e for e in evidence if np.isfinite(e.heldout_rms_px)]
     if not usable:
         raise InputError("no lens model could be fitted to the folds of these views")
     best = min(usable, key=lambda e: e.heldout_rms_px)
     limit = best.heldout_rms_px + best.heldout_se_px
-    chosen = next(e for e in usable if e.heldout_rms_px <= limit)
+    within = [e for e in usable if e.heldout_rms_px <= limit]
+    # models that predict the views equally well may still disagree where the views are not:
+    # one whose fold fits spread over SPREAD_RATIO times the steadiest one's is not pinned
+    # down by these views (mrcal's projection difference), and is passed over
+    spreads = [e.fold_spread_px for e in within if np.isfinite(e.fold_spread_px)]
+    steady = min(spreads) if spreads else np.nan
+    unsteady = [e for e in within if np.isfinite(steady) and
+                not e.fold_spread_px <= SPREAD_RATIO * steady]
+    chosen = next(e for e in within if e not in unsteady)
     if chosen is best:
         reason = (f"{best.model} predicts left-out views best ({best.heldout_rms_px:.4f} px "
                   f"+- {best.heldout_se_px:.4f})")
@@ -128,6 +156,11 @@ def one_standard_error_choice(evidence: list[ModelEvidence]) -> tuple[str, str]:
         reason = (f"{chosen.model} is the simplest model within one standard error of the best "
                   f"held-out error ({chosen.heldout_rms_px:.4f} px against {best.model}'s "
                   f"{best.heldout_rms_px:.4f} +- {best.heldout_se_px:.4f} px)")
+    skipped = [e for e in unsteady if candidate_rank(e.model) < candidate_rank(chosen.model)]
+    if skipped:
+        reason += ("; passed over: " + ", ".join(
+            f"{e.model} (its fold fits spread {e.fold_spread_px:.3f} px, over "
+            f"{SPREAD_RATIO:g}x the steadiest {steady:.3f} px)" for e in skipped))
     return chosen.model, reason
 
 
