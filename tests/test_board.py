@@ -226,3 +226,15 @@ def test_the_jackknife_sigma_predicts_leave_out_differences(scale):
         assert doc["uncertainty"]["trusted"] == "jackknife"
         assert doc["uncertainty"]["jackknife"]["center_px"] == cal.jackknife.center_px
         assert np.allclose(back.jackknife.std_px, cal.jackknife.std_px)
+
+
+def test_the_report_draws_the_board_or_says_it_was_taken_flat():
+    from circlecal.report.reports import camera_report
+
+    views = _bent_views(_shape("warp", [0.5, 0.1]), n=8, noise=0.02)
+    warp = camera_report(calibrate(views, *TRUE.size, CalibrationOptions(
+        model="brown5", board="warp")).to_document())
+    flat = camera_report(calibrate(views, *TRUE.size, CalibrationOptions(
+        model="brown5", board="flat")).to_document())
+    assert "estimated with the lens" in warp and "warp_x" in warp
+    assert "taken as flat" in flat and "estimated with the lens" not in flat

@@ -93,9 +93,10 @@ def camera_section(page: Page, doc: dict) -> None:
         page.p(f"model {board['model']}: peak-to-valley {board['peak_to_valley_mm']:.4f} +- "
                f"{board['peak_to_valley_std_mm']:.4f} mm over the circles"
                + (f"; {board['formula']}" if board.get("formula") else "") + ".")
-        page.table(["parameter", "value mm", "standard deviation mm"],
-                   [[n, float(v), float(board["parameter_std"][n])]
-                    for n, v in board["parameters"].items()][:8])
+        if board["model"] == "warp":  # free heights are drawn below, circle by circle
+            page.table(["parameter", "value mm", "standard deviation mm"],
+                       [[n, float(v), float(board["parameter_std"][n])]
+                        for n, v in board["parameters"].items()])
         page.image(plots.board_shape(board), "Each circle's estimated height off the "
                    "nominal board plane (mm; labels in micrometres).")
     else:
