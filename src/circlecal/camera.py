@@ -274,6 +274,12 @@ def _radial(r2: np.ndarray, dist: np.ndarray):
     return rad, drad, num, den
 
 
+def _theta_d_slope(t2: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """d theta_d / d theta of the fisheye model at theta^2 = ``t2``."""
+    k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
+    return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+
+
 def _fisheye(xy: np.ndarray, dist: np.ndarray, jacobians: bool, coefficient_jacobian: bool):
     """Kannala-Brandt distortion (see the module's description) with its Jacobians."""
     k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
@@ -293,7 +299,7 @@ def _fisheye(xy: np.ndarray, dist: np.ndarray, jacobians: bool, coefficient_jaco
         return out
     # d s / d r / r, by the quotient rule: (theta_d' / (1 + r^2) - s) / r^2, and its limit
     # 2 (k1 - 1/3) at the centre
-    dpoly = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    dpoly = _theta_d_slope(t2, dist)
     g = np.where(small, 2.0 * (k1 - 1.0 / 3.0),
                  (dpoly / (1.0 + r2) - s) / np.where(small, 1.0, r2))
     J = np.empty((len(x), 2, 2))
@@ -388,8 +394,7 @@ def _valid_radius(dist_key: tuple, r_max: float, fisheye: bool = False) -> float
     def ok(r):
         if fisheye:
             t2 = np.arctan(r) ** 2
-            k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
-            return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4))) > 0
+            return _theta_d_slope(t2, dist) > 0
         rad, drad, _, den = _radial(r * r, dist)
         return (rad > 0) & (rad + 2.0 * r * r * drad > 0) & (den > 0)
 

@@ -98,6 +98,15 @@ class BoardBasis:
                                 np.ones(len(idx))])
 
 
+def _warp_uv(xy: np.ndarray, extent) -> tuple[np.ndarray, np.ndarray]:
+    """The warp's normalised coordinates u, v of target points (-1..1 over the circles),
+    held within +-:data:`WARP_REACH`: beyond that (where a renderer's grazing rays go, never a
+    circle) the surface is level."""
+    xm, xh, ym, yh = extent
+    return (np.clip((xy[:, 0] - xm) / xh, -WARP_REACH, WARP_REACH),
+            np.clip((xy[:, 1] - ym) / yh, -WARP_REACH, WARP_REACH))
+
+
 def board_basis(model: str, ids, xy: np.ndarray) -> BoardBasis:
     """The shape model ``model`` (``flat``, ``warp`` or ``free``) of circles at ``xy`` (mm)."""
     xy = np.asarray(xy, float).reshape(-1, 2)
@@ -112,7 +121,7 @@ def board_basis(model: str, ids, xy: np.ndarray) -> BoardBasis:
     if model == "warp":
         if np.any(half <= 0):
             raise InputError("a board warp needs circles spread along both board axes")
-        u, v = ((xy - mid) / half).T
+        u, v = _warp_uv(xy, extent)
         z = np.zeros((n, 2))
         return BoardBasis(model, ids, xy, np.column_stack([1 - u**2, 1 - v**2]),
                           np.column_stack([-2 * u / half[0], z[:, 0]]),
@@ -180,11 +189,7 @@ class BoardShape:
         if self.model == "flat" or not self.basis.size:
             return np.zeros(len(xy))
         if self.model == "warp":
-            # the paraboloid over the pattern and a margin of half its size; beyond that
-            # (where a renderer's grazing rays go, never a circle) it is held level
-            xm, xh, ym, yh = self.basis.extent
-            u = np.clip((xy[:, 0] - xm) / xh, -WARP_REACH, WARP_REACH)
-            v = np.clip((xy[:, 1] - ym) / yh, -WARP_REACH, WARP_REACH)
+            u, v = _warp_uv(xy, self.basis.extent)
             return self.parameters[0] * (1 - u**2) + self.parameters[1] * (1 - v**2)
         from scipy.spatial import cKDTree
 
@@ -205,6 +210,13 @@ class BoardShape:
                      f"{float(np.sqrt(np.mean(z**2))):.4f} mm (typical sigma "
                      f"{float(np.median(zs)):.4f} mm)")
         return text
+
+    def on_surface(self, points: np.ndarray) -> np.ndarray:
+        """Target points (N, 3) mm moved up by the surface's height under them
+        (:meth:`height_at`): a circle's boundary or centre as a renderer draws it."""
+        out = np.array(points, float).reshape(-1, 3)
+        out[:, 2] += self.height_at(out[:, :2])
+        return out
 
     def lift(self, ids, object_points: np.ndarray) -> np.ndarray:
         """Target points (N, 3) mm of the circles ``ids`` moved to their estimated heights."""
@@ -235,9 +247,9 @@ class BoardShape:
         return doc
 
     @classmethod
-    def from_document(cls, doc: dict, covariance: np.ndarray | None = None) -> BoardShape:
-        """The shape from its document; ``covariance`` (P, P) restores the correlations that
-        the document's standard deviations leave out (CAMERA.json stores it in full)."""
+    def from_document(cls, doc: dict) -> BoardShape:
+        """The shape from its document, with the covariance of its standard deviations (the
+        correlations are in CAMERA.json's full covariance, which its reader puts back)."""
         try:
             circles = doc["circles"]
             basis = board_basis(str(doc["model"]), [c["id"] for c in circles],
@@ -248,8 +260,6 @@ class BoardShape:
             raise InputError(f"calibration file's board section is malformed ({exc})") from None
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(sd))):
             raise InputError("calibration file's board section holds non-finite numbers")
-        if covariance is not None and np.shape(covariance) == (len(p), len(p)):
-            return cls(basis, p, np.asarray(covariance, float))
         return cls(basis, p, np.diag(sd**2))
 
 

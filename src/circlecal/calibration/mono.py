@@ -238,8 +238,11 @@ class ProjectionJackknife:
     center_px: float
     worst_corner_px: float
 
-    def summary(self) -> UncertaintySummary:
-        return UncertaintySummary(self.center_px, self.worst_corner_px)
+
+def summary_probe(width: int, height: int) -> np.ndarray:
+    """(10, 2) pixels a sigma is summarised at: the image centre, then the 3x3 grid of
+    :func:`pixel_grid` (corners, edges' middles and centre)."""
+    return np.vstack([[(width - 1) / 2, (height - 1) / 2], pixel_grid(width, height, 3, 3)])
 
 
 def jackknife_projection(full: CameraModel, group_fits: list[CameraModel]
@@ -248,14 +251,14 @@ def jackknife_projection(full: CameraModel, group_fits: list[CameraModel]
     (:class:`ProjectionJackknife`); ``full`` is the fit to every view."""
     if len(group_fits) < 2:
         raise InputError("a jackknife needs refits without at least 2 groups of views")
-    w, h = full.size
-    probe = np.vstack([pixel_grid(w, h), [[(w - 1) / 2, (h - 1) / 2]], pixel_grid(w, h, 3, 3)])
+    grid = pixel_grid(*full.size)
+    probe = np.vstack([grid, summary_probe(*full.size)])
     d = np.array([model_difference(full, cam, probe, fit_rotation=True, vectors=True)
                   for cam in group_fits])
     G = len(group_fits)
     var = (G - 1) / G * np.sum(np.sum((d - d.mean(axis=0)) ** 2, axis=2), axis=0)
     sd = np.sqrt(var)
-    n = len(probe) - 10
+    n = len(grid)
     edge = sd[n + 1:][np.isfinite(sd[n + 1:])]
     return ProjectionJackknife(probe[:n], sd[:n], G, float(sd[n]),
                                float(edge.max()) if edge.size else float("nan"))
@@ -348,9 +351,7 @@ class Calibration:
     def uncertainty_summary(self) -> UncertaintySummary:
         """Projection 1-sigma at the image centre and at the worst of the 3x3 grid's corners
         and edges (px)."""
-        w, h = self.camera.size
-        probe = np.vstack([[(w - 1) / 2, (h - 1) / 2], pixel_grid(w, h, 3, 3)])
-        unc = self.projection_std(probe)
+        unc = self.projection_std(summary_probe(*self.camera.size))
         return UncertaintySummary(float(unc[0]), float(np.nanmax(unc[1:])))
 
     def to_document(self) -> dict:
@@ -537,17 +538,13 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
 
     def adjust(cam, rv, tv, shape=None):
         t0 = time.perf_counter()
-        try:
-            return _adjust(cam, rv, tv, shape)
-        finally:
-            clock["adjustment"] += time.perf_counter() - t0
-
-    def _adjust(cam, rv, tv, shape):
-        return bundle_adjust(cam, rv, tv, [v.object_points[a] for v, a in zip(views, active)],
-                             [o[a] for o, a in zip(obs, active)], free, opt.tie_fxfy,
-                             opt.loss, opt.f_scale, board=basis,
-                             board_index=None if basis is None else
-                             [i[a] for i, a in zip(index, active)], board_start=shape)
+        out = bundle_adjust(cam, rv, tv, [v.object_points[a] for v, a in zip(views, active)],
+                            [o[a] for o, a in zip(obs, active)], free, opt.tie_fxfy,
+                            opt.loss, opt.f_scale, board=basis,
+                            board_index=None if basis is None else
+                            [i[a] for i, a in zip(index, active)], board_start=shape)
+        clock["adjustment"] += time.perf_counter() - t0
+        return out
 
     def normals(shape):
         if basis is None:
@@ -560,7 +557,6 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     for rnd in range(total + 1):
         report("bundle adjustment", min(1.0, (rnd + 1) / (total + 1)))
         changed = False
-        n_dropped = len(dropped)
         if opt.outlier_sigma is not None:
             norms = np.concatenate([np.linalg.norm(r, axis=1) for r in ba.residuals])
             # the floor keeps near-perfect data (sigma ~ 0.001 px) from losing good points
@@ -574,7 +570,7 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                         dropped.append((view.name, view.ids[k], e))
                     a[where[bad]] = False
                     changed = True
-        dropped_now = len(dropped) > n_dropped
+        dropped_now = changed  # so far only the outliers can have changed anything
         if opt.centers == "exact" and rnd < total:
             t0 = time.perf_counter()
             new, conics = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,

@@ -6,11 +6,12 @@ correction is exact before the lens is known. Calibration therefore alternates:
 
 1. with the current camera, undistort every circle's edge points to ideal pixels and fit their
    conic (warm-started from the previous one);
-2. with the current pose of the view, the plane's vanishing line is ``l = H^-T (0, 0, 1)``,
-   ``H = K [r1 r2 t]``; the centre's ideal image is the pole ``C^-1 l``. On a board that is
-   not flat (:mod:`.board`), each circle lies in its own tangent plane, whose normal ``n``
-   (target frame) gives ``l = K^-T R n``, the image of that plane's line at infinity; over
-   a circle the board departs from its tangent plane by only curvature x r^2 / 2;
+2. with the current pose of the view, the plane's vanishing line is ``l = K^-T R n``, the
+   image of the line at infinity of the plane with normal ``n`` (target frame; ``(0, 0, 1)``,
+   the same as ``H^-T (0, 0, 1)`` with ``H = K [r1 r2 t]``); the centre's ideal image is the
+   pole ``C^-1 l``. On a board that is not flat (:mod:`.board`), each circle lies in its own
+   tangent plane, with its own normal; over a circle the board departs from that plane by
+   only curvature x r^2 / 2;
 3. distort it back: that is the observation the bundle adjustment fits next.
 
 Each round's observations are exact for the model and poses of the round, so the alternation
@@ -41,12 +42,6 @@ def ideal_conics(camera: CameraModel, edge_sets: list[np.ndarray],
             raise InputError("a circle's undistorted edge points no longer fit an ellipse")
         out.append(f.conic)
     return out
-
-
-def plane_homography(camera: CameraModel, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    """Target plane (mm) -> ideal pixels: ``K [r1 r2 t]``."""
-    R = rotation_matrix(rvec)
-    return camera.K @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, float)])
 
 
 def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
@@ -80,12 +75,11 @@ def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     for v, view in enumerate(views_edges):
         cs = conics[k:k + len(view)]
         k += len(view)
-        if normals is None:
-            H = plane_homography(camera, rvecs[v], tvecs[v])
-            lines = np.tile(np.linalg.inv(H).T @ np.array([0.0, 0.0, 1.0]), (len(cs), 1))
-        else:
-            R = rotation_matrix(rvecs[v])
-            lines = np.linalg.solve(camera.K.T, R @ np.asarray(normals[v], float).T).T
+        # each circle's plane normal in the target frame (a flat board: +z for all); the
+        # image of its plane's line at infinity is K^-T R n
+        n = np.tile([0.0, 0.0, 1.0], (len(cs), 1)) if normals is None else \
+            np.asarray(normals[v], float)
+        lines = np.linalg.solve(camera.K.T, rotation_matrix(rvecs[v]) @ n.T).T
         ideal = np.array([center_from_vanishing_line(normalize_conic(C), lv)
                           for C, lv in zip(cs, lines)])
         centers.append(distort_pixels(camera, ideal))

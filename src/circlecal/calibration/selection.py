@@ -36,11 +36,6 @@ CANDIDATES = ("pinhole", "radial2", "fisheye", "brown5", "rational8")
 SPREAD_RATIO = 2.0
 
 
-def candidate_rank(model: str) -> int:
-    """Rank of a model in :data:`CANDIDATES` (simplest first; unknown names last)."""
-    return CANDIDATES.index(model) if model in CANDIDATES else len(CANDIDATES)
-
-
 #: Bias-free rounds of each fold fit (the final fit of the chosen model runs them all).
 FOLD_ROUNDS = 2
 #: Fewest views for held-out evidence: three to fit, one to leave out.
@@ -156,7 +151,8 @@ def one_standard_error_choice(evidence: list[ModelEvidence]) -> tuple[str, str]:
         reason = (f"{chosen.model} is the simplest model within one standard error of the best "
                   f"held-out error ({chosen.heldout_rms_px:.4f} px against {best.model}'s "
                   f"{best.heldout_rms_px:.4f} +- {best.heldout_se_px:.4f} px)")
-    skipped = [e for e in unsteady if candidate_rank(e.model) < candidate_rank(chosen.model)]
+    # the models before the chosen one within the standard error are the unsteady ones
+    skipped = within[:within.index(chosen)]
     if skipped:
         reason += ("; passed over: " + ", ".join(
             f"{e.model} (its fold fits spread {e.fold_spread_px:.3f} px, over "

@@ -503,7 +503,8 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
         cl0.append(sub_l)
         cr0.append(sub_r)
         names.append(vl.name)
-        normals.append(None if board is None else board.normals_of(common))
+        normals.append(np.tile([0.0, 0.0, 1.0], (len(common), 1)) if board is None else
+                       board.normals_of(common))
     if not obj:
         raise InputError("no view shows at least 4 common circles in both cameras")
     mode = "conic-center" if centers == "conic-center" else "exact"
@@ -512,10 +513,9 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
     obs_r = [_start_centers(v, mode) for v in cr0]
     lp = _pose_vectors(left, obj, obs_l)
     rp = _pose_vectors(right, obj, obs_r)
-    planes = None if board is None else normals
     if mode == "exact":
-        obs_l, _ = bias_free_centers(left, *lp, el, wl, normals=planes)
-        obs_r, _ = bias_free_centers(right, *rp, er, wr, normals=planes)
+        obs_l, _ = bias_free_centers(left, *lp, el, wl, normals=normals)
+        obs_r, _ = bias_free_centers(right, *rp, er, wr, normals=normals)
         lp = _pose_vectors(left, obj, obs_l)
         rp = _pose_vectors(right, obj, obs_r)
     pairing = check_pairing(lp, rp)
@@ -531,7 +531,6 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
         keep = np.flatnonzero(~pairing.disagree)
         obj, el, er, wl, wr, normals = ([x[k] for k in keep]
                                         for x in (obj, el, er, wl, wr, normals))
-        planes = None if board is None else normals
         obs_l, obs_r = [obs_l[k] for k in keep], [obs_r[k] for k in keep]
         names = [names[k] for k in keep]
         lp = (lp[0][keep], lp[1][keep])
@@ -560,9 +559,9 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
             res_l, res_r = adj.residuals_left, adj.residuals_right
             if mode != "exact":
                 break
-            new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl, normals=planes)
+            new_l, _ = bias_free_centers(cl, rvecs, tvecs, el, wl, normals=normals)
             new_r, _ = bias_free_centers(cr, *right_poses(R, T, rvecs, tvecs), er, wr,
-                                         normals=planes)
+                                         normals=normals)
             move = max(max(float(np.abs(a - b).max()) for a, b in zip(new_l, obs_l)),
                        max(float(np.abs(a - b).max()) for a, b in zip(new_r, obs_r)))
             obs_l, obs_r = new_l, new_r

@@ -616,9 +616,7 @@ def circle_truth(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarr
     ideal = camera.without_distortion()
     Hm = camera.K @ np.column_stack([R[:, 0], R[:, 1], t])  # plane -> ideal pixels
     def lift(points):
-        if board is None:
-            return points
-        return np.column_stack([points[:, :2], points[:, 2] + board.height_at(points[:, :2])])
+        return points if board is None else board.on_surface(points)
 
     centers = project(camera, lift(target.points3d), rotation_vector(R), t)
     centers_ideal = project(ideal, lift(target.points3d), rotation_vector(R), t)

@@ -110,9 +110,7 @@ def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.
     out = []
     for c, r in zip(target.centers, target.radii):
         X = np.array([c[0], c[1], 0.0]) + r * ring
-        if board is not None:
-            X[:, 2] += board.height_at(X[:, :2])
-        pts = project(camera, X, rvec, t)
+        pts = project(camera, X if board is None else board.on_surface(X), rvec, t)
         if noise_px > 0:
             pts = pts + (rng or np.random.default_rng(0)).normal(0, noise_px, pts.shape)
         out.append(pts)
