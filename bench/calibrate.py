@@ -16,9 +16,10 @@ Reported: parameter errors; the model error over a 16x12 pixel grid, plain and a
 the rotation between the camera frames (mrcal's measure); the true reprojection error (the
 true centre images against the projection of the target by the estimated model and poses);
 time. Then the z-scores of circlecal's reported standard deviations over ``--seeds`` noise
-seeds, and the speed of 30 views x 44 circles against calibrateCamera on the same points.
+seeds, and the speed of 30 views x 44 circles and 26 views x 100 circles against
+calibrateCamera on the same points, with circlecal's time by stage.
 
-Usage: python bench/calibrate.py [--seeds 20] [--jobs 2]
+Usage: python bench/calibrate.py [--seeds 20] [--jobs 2] [--speed-only]
 """
 
 from __future__ import annotations
@@ -142,7 +143,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--speed-only", action="store_true", help="only the speed comparison")
     args = ap.parse_args()
+    if args.speed_only:
+        speed()
+        return
     t_all = time.perf_counter()
     jobs = []
     for variant in VARIANTS:
@@ -190,28 +195,41 @@ def main() -> None:
               f"{np.max(np.abs(e)):.4f} px; model error RMS (plain), median over seeds "
               f"{np.median(model_rms[m]):.4f} px")
 
-    # speed: 30 views x 44 circles, analytic edge points (no rendering needed)
-    T, cam = _target(6), _camera(-0.25)
-    rng = np.random.default_rng(7)
-    views, obj, img = [], [], []
-    for k, (R, t) in enumerate(calibration_views(T, cam, 30, (380, 650), (10, 45), rng)):
-        edges = exact_edge_points(T, cam, R, t, per_circle=60, noise_px=0.02, rng=rng)
-        conics = [fit_ellipse_direct(e) for e in edges]
-        views.append(CalibrationView(f"v{k}", list(T.ids), T.points3d, edges,
-                                     [np.ones(len(e)) for e in edges], conics))
-        obj.append(T.points3d.astype(np.float32))
-        img.append(project(cam, T.points3d, rotation_vector(R), t).astype(np.float32))
-    t0 = time.perf_counter()
-    cal = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", fix=("k3",)))
-    ours = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    cv2.calibrateCamera(obj, img, (1280, 960), None, None, flags=cv2.CALIB_FIX_K3)
-    theirs = time.perf_counter() - t0
-    print(f"\nspeed, 30 views x 44 circles: circlecal exact {ours:.2f} s (with its bias-free "
-          f"rounds), cv2.calibrateCamera {theirs:.2f} s on the same points ({ours / theirs:.0f}x)")
-    print("  circlecal by stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in cal.timings.items())
-          + f"; {cal.rounds} bias-free rounds, board {cal.board.model if cal.board else 'flat'}")
+    speed()
 
+
+def speed() -> None:
+    """circlecal's calibration time (with its bias-free rounds, by stage) beside
+    calibrateCamera on the same points: 30 views x 44 circles of the 4x11 grid, and 26 views x
+    100 circles of a 10x10 grid at 1280x964 (analytic edge points, no rendering needed)."""
+    big = target_from_dict({"grid": {"rows": 10, "cols": 10, "spacing": 20, "radius": 6,
+                                     "layout": "symmetric"}})
+    big_cam = CameraModel(1280, 964, 1100, 1100, 640, 482, 0, np.array([-0.2, 0.1, 0, 0]),
+                          "brown5")
+    for T, cam, n, tilt in ((_target(6), _camera(-0.25), 30, (10, 45)),
+                            (big, big_cam, 26, (10, 40))):
+        rng = np.random.default_rng(7)
+        views, obj, img = [], [], []
+        for k, (R, t) in enumerate(calibration_views(T, cam, n, (380, 650), tilt, rng)):
+            edges = exact_edge_points(T, cam, R, t, per_circle=60, noise_px=0.02, rng=rng)
+            conics = [fit_ellipse_direct(e) for e in edges]
+            views.append(CalibrationView(f"v{k}", list(T.ids), T.points3d, edges,
+                                         [np.ones(len(e)) for e in edges], conics))
+            obj.append(T.points3d.astype(np.float32))
+            img.append(project(cam, T.points3d, rotation_vector(R), t).astype(np.float32))
+        t0 = time.perf_counter()
+        cal = calibrate(views, *cam.size, CalibrationOptions(model="brown5", fix=("k3",)))
+        ours = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cv2.calibrateCamera(obj, img, cam.size, None, None, flags=cv2.CALIB_FIX_K3)
+        theirs = time.perf_counter() - t0
+        print(f"\nspeed, {n} views x {len(T)} circles: circlecal exact {ours:.2f} s (with its "
+              f"bias-free rounds), cv2.calibrateCamera {theirs:.3f} s on the same points "
+              f"({ours / theirs:.0f}x)")
+        print("  circlecal by stage: " + ", ".join(f"{k} {v:.2f} s"
+                                                   for k, v in cal.timings.items())
+              + f"; {cal.rounds} bias-free rounds, board "
+              f"{cal.board.model if cal.board else 'flat'}")
 
 if __name__ == "__main__":
     try:
