@@ -24,15 +24,19 @@ _EXPORTS = {
     "detect": ("api", "detect"),  # one image -> identified circles and their centre images
     "detect_views": ("api", "detect_views"),  # many images of many cameras, in worker processes
     "calibrate": ("api", "calibrate"),  # images of one camera -> Calibration
-    "calibrate_rig": ("api", "calibrate_rig"),  # image pairs of two cameras -> RigCalibration
+    "calibrate_rig": ("api", "calibrate_rig"),  # images of 2..16 cameras -> RigCalibration
+    "calibrate_stereo": ("api", "calibrate_stereo"),  # image pairs of two cameras -> StereoResult
     "render": ("api", "render"),  # a target seen by a camera, with exact ground truth
     # results and models
     "Detection": ("detection.pipeline", "Detection"),  # ids, ellipses, centres of one image
     "Calibration": ("calibration.mono", "Calibration"),  # camera + covariance; save, load
     "CalibrationOptions": ("calibration.mono", "CalibrationOptions"),  # model, fix, ...
-    "RigCalibration": ("calibration.stereo", "StereoResult"),  # rig + diagnostics; save
+    "RigCalibration": ("calibration.multirig", "RigCalibration"),  # N cameras; save, triangulate
+    "StereoResult": ("calibration.stereo", "StereoResult"),  # two cameras + diagnostics; save
     "Rig": ("triangulate", "Rig"),  # two cameras and X_right = R X_left + T; triangulate, load
-    "load_rig": ("api", "load_rig"),  # the Rig of a RIG.json
+    "load_rig": ("api", "load_rig"),  # the Rig of a two-camera RIG.json
+    "MultiRig": ("triangulate", "MultiRig"),  # N cameras and extrinsics; triangulate, load
+    "load_multirig": ("api", "load_multirig"),  # the MultiRig of any RIG.json (rig/1 or rig/2)
     "Rendering": ("simulate.render", "Rendering"),  # a rendered image and its truth
     # errors
     "InputError": ("errors", "InputError"),  # bad input: a file, a parameter, a scene

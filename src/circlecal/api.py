@@ -122,12 +122,14 @@ def _as_view(item, target: Target, k: int):
 
 
 def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
-                 progress: Progress | None = None) -> list[CameraViews]:
+                 progress: Progress | None = None,
+                 names: Sequence[str] | None = None) -> list[CameraViews]:
     """Detect the target in every image of every camera, all in one pool of worker
     processes (``jobs``, default all cores; the results do not depend on it).
 
     ``cameras`` holds one sequence per camera of image paths, arrays, or already detected
-    views. One camera means one image size: another size is refused, by name.
+    views. One camera means one image size: another size is refused, naming the image and
+    (given ``names``) the camera.
     """
     from .detection.batch import detect_images
 
@@ -142,14 +144,15 @@ def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
     out = []
     for c, group in enumerate(cameras):
         items = [known[c, k] for k in range(len(group))]
+        who = f"camera {names[c]}: " if names is not None else ""
         if not items:
-            raise InputError("no images given")
+            raise InputError(f"{who}no images given")
         sizes = [s for _, _, s in items if s is not None]
         # the size most images share is the camera's: the odd one out is named
         size = max(sizes, key=sizes.count) if sizes else None
         for name, _, s in items:
             if s is not None and s != size:
-                raise InputError(f"{name} is {s[0]}x{s[1]} but the other images of this "
+                raise InputError(f"{who}{name} is {s[0]}x{s[1]} but the other images of this "
                                  f"camera are {size[0]}x{size[1]}; one camera, one image size")
         out.append(CameraViews([v for _, v, _ in items], [n for n, _, _ in items], size))
     return out
@@ -277,11 +280,24 @@ def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str
     return tuple(n for n in ("fx", "fy", "cx", "cy", *MODELS[camera.model]) if n not in fix)
 
 
-def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
-                  right_camera=None, method: str = "joint", hold_intrinsics: bool = False,
-                  model: str = "auto", fix: Sequence[str] = (), centers: str = "exact",
-                  board: str = "auto", jobs: int | None = None,
-                  progress: Progress | None = None):
+def calibrate_rig(cameras: Sequence, target=None, *args, **options):
+    """Calibrate a rig of 2 to 16 cameras: ``calibrate_rig([cam0_images, cam1_images, ...],
+    target)`` (see :func:`calibrate_cameras`, returns a
+    :class:`~circlecal.calibration.multirig.RigCalibration`), or the two-camera form
+    ``calibrate_rig(left, right, target)`` (see :func:`calibrate_stereo`, returns a
+    :class:`~circlecal.calibration.stereo.StereoResult`)."""
+    if isinstance(target, (list, tuple)):  # (left images, right images, target, ...)
+        return calibrate_stereo(cameras, target, *args, **options)
+    if args:
+        raise InputError("calibrate_rig takes the cameras' image lists and the target")
+    return calibrate_cameras(cameras, target, **options)
+
+
+def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=None,
+                     right_camera=None, method: str = "joint", hold_intrinsics: bool = False,
+                     model: str = "auto", fix: Sequence[str] = (), centers: str = "exact",
+                     board: str = "auto", jobs: int | None = None,
+                     progress: Progress | None = None):
     """Calibrate a two-camera rig (``X_right = R X_left + T``, mm) from image pairs.
 
     Parameters
@@ -315,7 +331,8 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     given = {"left": as_camera(left_camera), "right": as_camera(right_camera)}
     fix = tuple(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
-    cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5))
+    cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5),
+                        ("left", "right"))
     pairs, skipped, notes = [], [], []
     for nl, nr, vl, vr in zip(cams[0].names, cams[1].names, cams[0].views, cams[1].views):
         if vl is None or vr is None:
@@ -329,35 +346,12 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     pairs, repeated = _distinct_pairs(pairs)
     if repeated:
         notes.append("counted once (a pair repeats an earlier one): " + ", ".join(repeated))
-    models, boards = {}, {}
-    for side, found in (("left", cams[0]), ("right", cams[1])):
-        if given[side] is not None:
-            if given[side].size != found.size:
-                raise InputError(f"the {side} camera file is {given[side].width}x"
-                                 f"{given[side].height} but its images are "
-                                 f"{found.size[0]}x{found.size[1]}")
-            models[side] = given[side]
-            continue
-        _scaled(progress, 0.6, 0.2)(f"calibrating the {side} camera", 0.0)
-        # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
-        cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None,
-                                          jackknife=False)
-        models[side] = cal.camera
-        if cal.board is not None:
-            boards[side] = cal.board
-        notes.append(f"{side} camera calibrated from its {len(found.found)} images"
-                     + (f"; model {selection.chosen} by held-out evidence: {selection.reason}"
-                        if selection else ""))
-        notes += [f"{side} camera: {w}" for w in cal.warnings]
+    models, boards = _own_calibrations(["left", "right"], cams, [given["left"],
+                                       given["right"]], opts, auto, jobs, progress, notes)
+    models = dict(zip(("left", "right"), models))
     if given["left"] is not None and given["right"] is not None:
         _check_sides(models["left"], models["right"], pairs)
-    shape = None
-    if boards:
-        side = min(boards, key=lambda k: boards[k].peak_to_valley()[1])
-        shape = boards[side]
-        ptv, sd = shape.peak_to_valley()
-        notes.append(f"board shape ({shape.model}) from the {side} camera's calibration: "
-                     f"peak-to-valley {ptv:.4f} +- {sd:.4f} mm, held in the rig adjustment")
+    shape = _held_board(boards, notes)
     _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
     res = adjust_rig(models["left"], models["right"], pairs, method,
                      _mono_free(models["left"], fix, hold_intrinsics),
@@ -365,6 +359,190 @@ def calibrate_rig(left: Sequence, right: Sequence, target, *, left_camera=None,
     if res.mispaired:
         notes.append("left out, their relative pose disagrees with the other pairs' "
                      "(mis-paired images?): " + ", ".join(res.mispaired))
+    return replace(res, target=target.name, notes=notes)
+
+
+def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
+    """Each camera's model: given (its size checked against its images), or calibrated from
+    its own images. Returns the models and {name: BoardShape} of the calibrated ones."""
+    models, boards = [], {}
+    for k, (name, found, cam) in enumerate(zip(names, cams, given)):
+        if cam is not None:
+            if cam.size != found.size:
+                raise InputError(f"the {name} camera file is {cam.width}x{cam.height} but its "
+                                 f"images are {found.size[0]}x{found.size[1]}")
+            models.append(cam)
+            continue
+        _scaled(progress, 0.5 + 0.3 * k / len(names), 0.3 / len(names))(
+            f"calibrating the {name} camera", 0.0)
+        if not found.found:
+            raise InputError(f"camera {name}: no image shows the target")
+        # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
+        try:
+            cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None,
+                                              jackknife=False)
+        except InputError as exc:
+            raise InputError(f"the {name} camera's own calibration: {exc}") from None
+        models.append(cal.camera)
+        if cal.board is not None:
+            boards[name] = cal.board
+        notes.append(f"{name} camera calibrated from its {len(found.found)} images"
+                     + (f"; model {selection.chosen} by held-out evidence: {selection.reason}"
+                        if selection else ""))
+        notes += [f"{name} camera: {w}" for w in cal.warnings]
+    return models, boards
+
+
+def _held_board(boards: dict, notes: list):
+    """The best determined of the cameras' own board estimates, held in the rig adjustment."""
+    if not boards:
+        return None
+    name = min(boards, key=lambda k: boards[k].peak_to_valley()[1])
+    shape = boards[name]
+    ptv, sd = shape.peak_to_valley()
+    notes.append(f"board shape ({shape.model}) from the {name} camera's calibration: "
+                 f"peak-to-valley {ptv:.4f} +- {sd:.4f} mm, held in the rig adjustment")
+    return shape
+
+
+def camera_names(cameras: Sequence) -> list[str]:
+    """Names of cameras given as folders or globs: the folder's name where those differ,
+    else cam0, cam1, ..."""
+    out = []
+    for k, spec in enumerate(cameras):
+        if isinstance(spec, (str, os.PathLike)):
+            p = Path(spec)
+            folder = p if p.is_dir() else p.parent
+            while folder.name and any(ch in folder.name for ch in "*?["):
+                folder = folder.parent
+            out.append(folder.name or f"cam{k}")
+        else:
+            out.append(f"cam{k}")
+    return out if len(set(out)) == len(out) and all(out) else [f"cam{k}"
+                                                               for k in range(len(cameras))]
+
+
+def image_files(spec) -> list[str]:
+    """The images of one camera given as a folder (its image files, sorted by name), a glob
+    pattern, or a list of paths or arrays (as given)."""
+    from glob import glob
+
+    if not isinstance(spec, (str, os.PathLike)):
+        return list(spec)
+    p = Path(spec)
+    if p.is_dir():
+        exts = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".webp"}
+        return sorted(str(f) for f in p.iterdir() if f.suffix.lower() in exts and f.is_file())
+    found = sorted(glob(str(spec)))
+    return found if found else ([str(spec)] if p.exists() else [])
+
+
+def pair_moments(images: list[list], names: list[str]) -> tuple[list[str], list[list]]:
+    """The moments of N cameras' image lists: images of the same file name are one moment
+    (a camera may lack some); lists whose names pair nothing are paired by position, which
+    needs lists of one length. Returns the moment names and (N, M) items, None where a camera
+    has no image of a moment."""
+    def key(item):
+        return Path(item).name if isinstance(item, (str, os.PathLike)) else None
+
+    keys = [[key(i) for i in imgs] for imgs in images]
+    named = all(k is not None for ks in keys for k in ks)
+    if named:
+        for name, ks in zip(names, keys):
+            if len(set(ks)) != len(ks):
+                raise InputError(f"camera {name} has two images of one file name")
+        sets = [set(ks) for ks in keys]
+        if any(sets[i] & sets[j] for i in range(len(sets)) for j in range(i)):
+            order = []
+            for ks in keys:
+                order += [k for k in ks if k not in order]
+            table = [[dict(zip(ks, imgs)).get(m) for m in order]
+                     for ks, imgs in zip(keys, images)]
+            return order, table
+    lengths = {len(imgs) for imgs in images}
+    if len(lengths) != 1:
+        counts = ", ".join(f"{n} {len(i)}" for n, i in zip(names, images))
+        raise InputError(f"the cameras' image lists differ in length ({counts}) and no file "
+                         "names are shared to pair them")
+    M = lengths.pop()
+    return [str(k) if not named else keys[0][k] for k in range(M)], [list(i) for i in images]
+
+
+def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None = None,
+                      camera_models: Sequence | dict | None = None, model: str = "auto",
+                      fix: Sequence[str] = (), centers: str = "exact", board: str = "auto",
+                      hold_intrinsics: bool = False, jobs: int | None = None,
+                      progress: Progress | None = None):
+    """Calibrate a rig of 2 to 16 cameras from images of the target.
+
+    Parameters
+    ----------
+    cameras : per camera a folder, a glob, or a list of images (paths, arrays, detected
+        views, or None where the camera has no image of a moment); the first camera is the
+        reference. Images of the same file name across cameras are one moment; lists whose
+        names pair nothing are paired by position.
+    target : :class:`Target`, built-in name or target file
+    names : camera names (default: the folders' names, else cam0, cam1, ...)
+    camera_models : per camera (a list, or a dict by name or number) a :class:`CameraModel`
+        or CAMERA.json held as its start; cameras not given are calibrated from their own
+        images first (``model``, ``fix``, ``centers``, ``board``)
+    hold_intrinsics : hold every camera's intrinsics in the joint adjustment
+    jobs, progress : as :func:`calibrate`
+
+    Returns
+    -------
+    :class:`~circlecal.calibration.multirig.RigCalibration` (``save`` writes RIG.json,
+    circlecal.rig/2; ``.rig`` triangulates from 2..N views)
+    """
+    from .calibration.multirig import MAX_CAMERAS, camera_graph
+    from .calibration.multirig import calibrate_cameras as adjust_cameras
+
+    specs = list(cameras)
+    if not 2 <= len(specs) <= MAX_CAMERAS:
+        raise InputError(f"a rig has 2 to {MAX_CAMERAS} cameras, not {len(specs)}")
+    names = list(names) if names is not None else camera_names(specs)
+    if len(names) != len(specs) or len(set(names)) != len(names) or not all(names):
+        raise InputError("give one distinct, non-empty name per camera")
+    target = as_target(target)
+    images = [image_files(s) for s in specs]
+    for name, imgs in zip(names, images):
+        if not imgs:
+            raise InputError(f"camera {name}: no images found")
+    moments, table = pair_moments(images, names)
+    given = [None] * len(names)
+    if camera_models is not None:
+        items = camera_models.items() if isinstance(camera_models, dict) else \
+            enumerate(camera_models)
+        for key, cam in items:
+            k = names.index(key) if key in names else key
+            if not isinstance(k, int) or not 0 <= k < len(names):
+                raise InputError(f"no camera {key!r} to give a model to (cameras: "
+                                 + ", ".join(names) + ")")
+            given[k] = as_camera(cam)
+    fix = tuple(fix)
+    opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
+    # None entries (no image of a moment) are not detected
+    todo = [[img for img in row if img is not None] for row in table]
+    cams = detect_views(todo, target, jobs, _scaled(progress, 0.0, 0.5), names)
+    views = []
+    for row, cam in zip(table, cams):
+        it = iter(cam.views)
+        views.append([None if img is None else next(it) for img in row])
+    notes = []
+    for name, cam in zip(names, cams):
+        if cam.missing:
+            notes.append(f"{name}: no target in view in " + ", ".join(cam.missing))
+    # cameras the moments do not link are refused before the slow part
+    camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
+                                  for row in views]))
+    models, boards = _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes)
+    shape = _held_board(boards, notes)
+    _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
+    free = [_mono_free(m, fix, hold_intrinsics) for m in models]
+    res = adjust_cameras(models, names, views, moments, free, centers, board=shape)
+    if res.dropped:
+        notes.append("left out, their pose disagrees with the rest of the rig (mis-paired "
+                     "images?): " + ", ".join(res.dropped))
     return replace(res, target=target.name, notes=notes)
 
 
@@ -461,10 +639,18 @@ def _bent_board(target, warp):
 
 
 def load_rig(path):
-    """The :class:`~circlecal.triangulate.Rig` of a RIG.json (circlecal.rig/1)."""
+    """The :class:`~circlecal.triangulate.Rig` of a two-camera RIG.json (circlecal.rig/1)."""
     from .triangulate import Rig
 
     return Rig.load(path)
+
+
+def load_multirig(path):
+    """The :class:`~circlecal.triangulate.MultiRig` of any RIG.json: circlecal.rig/2, or
+    circlecal.rig/1 as cameras ``left`` and ``right``."""
+    from .triangulate import MultiRig
+
+    return MultiRig.load(path)
 
 
 def load_camera(path) -> CameraModel:

@@ -272,11 +272,104 @@ def _print_rig(res, seconds: float) -> None:
         print("  " + n)
 
 
+def cmd_rig(args) -> int:
+    from pathlib import Path
+
+    from .api import calibrate_rig, camera_names, image_files
+    from .exports import rig_format_for
+
+    names = list(_names(args.names)) if args.names else camera_names(args.camera)
+    fmt = rig_format_for(args.output, args.format)
+    out = Path(args.output)
+    outputs = ([out / f"{n}.cameramodel" for n in names] if fmt == "mrcal" and out.is_dir()
+               else [args.output])
+    models = {}
+    for item in args.camera_file or []:
+        key, _, path = item.partition("=")
+        if not path:
+            raise InputError(f"--camera-file takes CAMERA=FILE (a camera's name or number), "
+                             f"not {item!r}")
+        models[int(key) - 1 if key.isdigit() else key] = path
+    inputs = [f for spec in args.camera for f in image_files(spec)]
+    _guard(outputs, [*inputs, args.target, *models.values()])
+    progress = _progress(args)
+    t0 = time.perf_counter()
+    try:
+        res = calibrate_rig(args.camera, args.target, names=names, camera_models=models or None,
+                            model=args.model, fix=_names(args.fix), centers=args.centers,
+                            board=args.board, hold_intrinsics=args.hold_intrinsics,
+                            jobs=args.jobs, progress=progress)
+        fmt = res.save(args.output, args.format)
+    finally:
+        progress.close()
+    _print_multirig(res, time.perf_counter() - t0)
+    print(f"wrote {args.output} ({fmt})")
+    return 0
+
+
+def _print_multirig(res, seconds: float) -> None:
+    print(f"rig of {len(res.names)} cameras calibrated from {len(res.moments)} moments in "
+          f"{seconds:.1f} s; RMS {res.rms_px:.4f} px; {res.rounds} bias-free rounds")
+    print(f"  {'camera':<10} {'model':<9} {'size':>9} {'views':>5} {'RMS px':>7}   "
+          f"{'position mm (reference frame)':>32}   {'sd mm':>22}  sd rot deg")
+    rms, pos, sd = res.camera_rms_px(), res.positions_mm, res.position_std_mm
+    for c, (name, cam) in enumerate(zip(res.names, res.cameras)):
+        views = sum(1 for cc, _ in res.observations if cc == c)
+        print(f"  {name:<10} {cam.model:<9} {cam.width:>4}x{cam.height:<4} {views:>5} "
+              f"{rms[c]:7.4f}   ({pos[c, 0]:9.3f}, {pos[c, 1]:9.3f}, {pos[c, 2]:9.3f})   "
+              f"({sd[c, 0]:.4f}, {sd[c, 1]:.4f}, {sd[c, 2]:.4f})  {res.rotation_std_deg[c]:.5f}")
+    tree = ", ".join(f"{res.names[c]} via {res.names[int(p)]}"
+                     for c, p in enumerate(res.graph.parent) if p >= 0)
+    print("  linked: " + tree)
+    for n in res.notes:
+        print("  " + n)
+
+
 # ---------------------------------------------------------------------- locate, rectify
+def _locate_views(args) -> int:
+    """locate with a pixel per camera (``--view NAME=X,Y``), any rig file."""
+    from .api import load_multirig
+    from .io import json_dumps
+
+    rig = load_multirig(args.rig)
+    pixels = {}
+    for item in args.view:
+        name, _, xy = item.partition("=")
+        if not xy:
+            raise InputError(f"--view takes CAMERA=X,Y, not {item!r}")
+        key = int(name) - 1 if name.isdigit() and name not in rig.names else name
+        c = rig.index(key)
+        if c in pixels:
+            raise InputError(f"camera {rig.names[c]} is given twice")
+        pixels[c] = [_floats(xy, 2, f"--view {name}")]
+    res = rig.triangulate(pixels, args.sigma_px)
+    if args.json:
+        from .triangulate import view_pixels
+
+        sys.stdout.write(json_dumps(res.to_document(view_pixels(rig, pixels), args.sigma_px)))
+        return 0
+    x, sd = res.points[0], res.std[0]
+    print(f"point ({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) mm, sd ({sd[0]:.4f}, {sd[1]:.4f}, "
+          f"{sd[2]:.4f}) mm ({rig.names[0]} camera frame, sigma {args.sigma_px} px), from "
+          f"{res.views[0]} views")
+    for c in sorted(pixels):
+        flag = "  outlier, left out" if res.outlier[0] == rig.names[c] else ""
+        print(f"  {rig.names[c]:<10} residual {res.residuals_px[0, c]:.4f} px{flag}")
+    if not res.consistent[0]:
+        print(f"  the views disagree beyond the noise (chi2 {res.chi2[0]:.1f}): check the "
+              "pixels' correspondence")
+    return 0
+
+
 def cmd_locate(args) -> int:
     from .api import load_rig
     from .io import json_dumps, read_pixel_pairs
 
+    if args.view:
+        if args.csv or args.left or args.right:
+            raise InputError("give --view CAMERA=X,Y per camera, or --left/--right/--csv, "
+                             "not both")
+        return _locate_views(args)
     if args.csv and (args.left or args.right):
         raise InputError("give --left X,Y and --right X,Y, or --csv FILE, not both")
     rig = load_rig(args.rig)
@@ -549,7 +642,11 @@ def _parser_locate(sub) -> None:
                         description="Triangulate raw (distorted) pixel pairs with a calibrated "
                                     "rig (optimal: Lindstrom's niter2 correction; linear DLT "
                                     "as fallback). Points are in the left camera's frame, mm.")
-    lo.add_argument("rig", help="RIG.json (circlecal.rig/1)")
+    lo.add_argument("rig", help="RIG.json (circlecal.rig/1, or rig/2 with --view)")
+    lo.add_argument("--view", action="append", metavar="CAMERA=X,Y",
+                    help="a pixel in one camera (its name or number, from 1), repeated for 2..N "
+                         "cameras: the maximum-likelihood point, each view's residual, an "
+                         "outlier view named")
     lo.add_argument("--left", help="left pixel X,Y")
     lo.add_argument("--right", help="right pixel X,Y")
     lo.add_argument("--csv", help="CSV file of xl,yl,xr,yr rows instead")
@@ -557,6 +654,39 @@ def _parser_locate(sub) -> None:
                     help="pixel noise for the point covariance (default 0.05)")
     lo.add_argument("--json", action="store_true", help="print one JSON document")
     lo.set_defaults(func=cmd_locate)
+
+
+def _parser_rig(sub) -> None:
+    r = sub.add_parser("rig", help="calibrate a rig of 2 to 16 cameras",
+                       description="Calibrate every camera from its own images (or take its "
+                                   "CAMERA.json), link the cameras through the moments they "
+                                   "share, then adjust all intrinsics, extrinsics and board "
+                                   "poses jointly with bias-free centres. Extrinsics: "
+                                   "X_cam = R X_ref + T (mm), the first camera the reference.")
+    r.add_argument("--camera", action="append", required=True, metavar="DIR_OR_GLOB",
+                   help="one camera's images (a folder or a quoted glob), repeated per camera "
+                        "in order; images of the same file name are one moment")
+    r.add_argument("--target", required=True, help="built-in name or target file")
+    r.add_argument("-o", "--output", required=True,
+                   help="RIG.json (circlecal.rig/2), .yaml (OpenCV, or --format kalibr), or a "
+                        "folder with --format mrcal")
+    r.add_argument("--format", choices=("json", "opencv", "kalibr", "mrcal"),
+                   help="output format (default by extension)")
+    r.add_argument("--names", help="comma-separated camera names (default: the folders' names)")
+    r.add_argument("--camera-file", action="append", metavar="CAMERA=FILE",
+                   help="a camera's CAMERA.json (by name or number from 1) instead of its own "
+                        "calibration, repeated")
+    r.add_argument("--model", default="auto", choices=MODELS,
+                   help="lens model of the cameras calibrated here (auto: chosen by held-out "
+                        "evidence per camera)")
+    r.add_argument("--fix", help="parameters to hold, e.g. k3")
+    r.add_argument("--hold-intrinsics", action="store_true",
+                   help="hold every camera's intrinsics in the joint adjustment")
+    r.add_argument("--centers", default="exact", choices=("exact", "conic-center"),
+                   help="circle observations")
+    _add_board(r)
+    _add_jobs_quiet(r)
+    r.set_defaults(func=cmd_rig)
 
 
 def _parser_rectify(sub) -> None:
@@ -618,8 +748,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for add in (_parser_target, _parser_render, _parser_detect, _parser_calibrate,
-                _parser_stereo, _parser_locate, _parser_rectify, _parser_study, _parser_report,
-                _parser_demo):
+                _parser_stereo, _parser_rig, _parser_locate, _parser_rectify, _parser_study,
+                _parser_report, _parser_demo):
         add(sub)
     return p
 

@@ -366,3 +366,237 @@ def rig_opencv_yaml(rig, rms_px: float | None = None) -> str:
     if rms_px is not None:
         out += f"rms_px: {_num(rms_px)}\n"
     return out
+
+
+# ---------------------------------------------------------------------- rigs of N cameras
+RIG_FORMATS = ("json", "opencv", "kalibr", "mrcal")
+
+
+def rig2_document(res) -> dict:
+    """The ``circlecal.rig/2`` document of a
+    :class:`~circlecal.calibration.multirig.RigCalibration`: every camera (a camera document
+    with its ``name``), every camera's ``extrinsics`` (``X_cam = R X_ref + T``, mm; the
+    reference first, the identity) with their covariance, the camera graph, each
+    observation's residuals, and the covariance of the joint adjustment."""
+    from .rotations import rotation_vector
+
+    sd = np.sqrt(np.clip(np.diag(res.covariance), 0, None))
+    rms = res.camera_rms_px()
+    cams = []
+    for c, (name, cam) in enumerate(zip(res.names, res.cameras)):
+        d = cam.to_dict()
+        d.update(name=name, rms_px=float(rms[c]),
+                 views=int(sum(1 for cc, _ in res.observations if cc == c)),
+                 std={p.split(".", 1)[1]: float(v) for p, v in zip(res.parameters, sd)
+                      if p.split(".", 1)[0] == name and p.split(".", 1)[1]
+                      not in ("rx", "ry", "rz", "tx", "ty", "tz")})
+        cams.append(d)
+    ext = []
+    for c, name in enumerate(res.names):
+        ext.append({"name": name, "R": res.R[c].tolist(), "T": res.T[c].tolist(),
+                    "rvec": rotation_vector(res.R[c]).tolist(),
+                    "covariance": res.extrinsic_covariance[c].tolist(),
+                    "rotation_std_deg": float(res.rotation_std_deg[c]),
+                    "position_mm": res.positions_mm[c].tolist(),
+                    "position_std_mm": res.position_std_mm[c].tolist()})
+    g = res.graph
+    return {"schema": "circlecal.rig/2", "reference": res.names[0], "cameras": cams,
+            "extrinsics": ext, "rms_px": res.rms_px, "sigma_px": res.sigma_px,
+            "moments": list(res.moments), "bias_free_rounds": res.rounds,
+            "graph": {"links": [{"cameras": [g.names[i], g.names[j]], "shared": k}
+                                for i, j, k in g.links()],
+                      "tree": {g.names[c]: g.names[int(p)] for c, p in enumerate(g.parent)
+                               if p >= 0}},
+            "observations": [{"camera": res.names[c], "moment": res.moments[m],
+                              "points_px": np.asarray(p).tolist(),
+                              "residuals_px": np.asarray(r).tolist()}
+                             for (c, m), p, r in zip(res.observations, res.points_px,
+                                                     res.residuals)],
+            "board_poses": {"rvecs": np.asarray(res.rvecs).tolist(),
+                            "tvecs": np.asarray(res.tvecs).tolist()},
+            "covariance": {"parameters": list(res.parameters),
+                           "matrix": np.asarray(res.covariance).tolist()},
+            "dropped": list(res.dropped), "target": res.target, "notes": list(res.notes)}
+
+
+def multirig_from_document(doc: dict):
+    """A :class:`~circlecal.triangulate.MultiRig` from a ``circlecal.rig/2`` document, or
+    from a ``circlecal.rig/1`` document (cameras ``left`` and ``right``)."""
+    from .simulate.poses import check_rotation
+    from .triangulate import MultiRig
+
+    if isinstance(doc, dict) and doc.get("schema") == "circlecal.rig/1":
+        return MultiRig.from_rig(rig_from_document(doc))
+    if not isinstance(doc, dict) or doc.get("schema") != "circlecal.rig/2":
+        raise InputError("not a circlecal.rig/1 or circlecal.rig/2 file")
+    cams, ext = doc.get("cameras"), doc.get("extrinsics")
+    if not isinstance(cams, list) or not isinstance(ext, list) or len(cams) != len(ext) or \
+            not 2 <= len(cams) <= 16:
+        raise InputError("a rig/2 file needs 2 to 16 cameras and one extrinsics entry each")
+    names = [str(c.get("name", "")) if isinstance(c, dict) else "" for c in cams]
+    if "" in names or len(set(names)) != len(names):
+        raise InputError("every camera of a rig/2 file needs its own name")
+    models, Rs, Ts = [], [], []
+    for name, cam, e in zip(names, cams, ext):
+        if not isinstance(e, dict) or e.get("name", name) != name:
+            raise InputError(f"the extrinsics of camera {name} are missing or out of order")
+        models.append(CameraModel.from_dict({k: v for k, v in cam.items()
+                                             if k in ("schema", "width", "height", "model",
+                                                      "K", "dist")}))
+        try:
+            R = np.asarray(e["R"], float)
+            T = np.asarray(e["T"], float).reshape(3)
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"camera {name}'s extrinsics need R (3x3) and T (3)") from None
+        Rs.append(check_rotation(R, f"camera {name}'s R"))
+        if not np.all(np.isfinite(T)) or np.abs(T).max() > 1e7:
+            raise InputError(f"camera {name}'s T must be finite (and within 10 km)")
+        Ts.append(T)
+    if not (np.allclose(Rs[0], np.eye(3), atol=1e-12) and np.allclose(Ts[0], 0, atol=1e-12)):
+        raise InputError("the first camera of a rig/2 file is the reference: its extrinsics "
+                         "must be the identity")
+    C = [-R.T @ T for R, T in zip(Rs, Ts)]
+    for i in range(len(C)):
+        for j in range(i):
+            if np.linalg.norm(C[i] - C[j]) <= 1e-6:
+                raise InputError(f"cameras {names[j]} and {names[i]} stand at one place: not "
+                                 "a rig")
+    return MultiRig(names, models, np.array(Rs), np.array(Ts))
+
+
+def multirig_opencv_yaml(rig, rms_px: float | None = None) -> str:
+    """OpenCV FileStorage YAML of N cameras (as ``cv2.calibrateMultiview`` returns them):
+    ``nb_cameras``, and per camera k ``camera_name_k``, ``image_size_k``, ``K_k``,
+    ``dist_k`` and the extrinsics ``R_k``, ``T_k`` (``X_k = R_k X_0 + T_k``, mm)."""
+    out = f"%YAML:1.0\n---\nnb_cameras: {len(rig.names)}\n"
+    for k, (name, cam) in enumerate(zip(rig.names, rig.cameras)):
+        out += f'camera_name_{k}: "{name}"\n'
+        out += f"image_size_{k}: [ {int(cam.width)}, {int(cam.height)} ]\n"
+        if cam.model == "fisheye":
+            out += f"distortion_model_{k}: fisheye\n"
+        out += _matrix_cv(f"K_{k}", cam.K) + _matrix_cv(f"dist_{k}", cam.dist_opencv()[None, :])
+        out += _matrix_cv(f"R_{k}", rig.R[k]) + _matrix_cv(f"T_{k}", rig.T[k].reshape(3, 1))
+    if rms_px is not None:
+        out += f"rms_px: {_num(rms_px)}\n"
+    return out
+
+
+def _plain_distortion(cam: CameraModel, name: str, tool: str) -> None:
+    if cam.skew != 0:
+        raise InputError(f"camera {name} has a skew, which {tool} cannot hold")
+
+
+def kalibr_camchain(rig) -> str:
+    """Kalibr's camchain YAML: per camera ``camera_model: pinhole``, ``intrinsics``
+    [fu, fv, pu, pv], ``distortion_model`` (``radtan`` k1, k2, p1, p2; ``equidistant`` for
+    fisheye), ``distortion_coeffs``, ``resolution``, ``cam_overlaps``, ``rostopic``, and from
+    the second camera on ``T_cn_cnm1``: the 4x4 transform from camera n-1's frame to camera
+    n's, in metres (ROS units). A camera whose model Kalibr cannot hold (k3 or rational
+    terms) is refused by name."""
+    import yaml
+
+    doc = {}
+    for k, (name, cam) in enumerate(zip(rig.names, rig.cameras)):
+        _plain_distortion(cam, name, "Kalibr")
+        d = cam.dist_opencv()
+        if cam.model == "fisheye":
+            model, coeffs = "equidistant", d
+        else:
+            if np.any(cam.dist[4:] != 0):
+                raise InputError(f"camera {name}'s {cam.model} model has k3 or rational terms, "
+                                 "which Kalibr's radtan (k1, k2, p1, p2) cannot hold; "
+                                 "calibrate with --model radial2, or export to OpenCV or "
+                                 "mrcal")
+            model, coeffs = "radtan", cam.dist[:4]
+        entry = {"camera_model": "pinhole",
+                 "intrinsics": [float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)],
+                 "distortion_model": model,
+                 "distortion_coeffs": [float(v) for v in coeffs],
+                 "resolution": [int(cam.width), int(cam.height)],
+                 "cam_overlaps": [j for j in range(len(rig.names)) if j != k],
+                 "rostopic": f"/{name}/image_raw"}
+        if k > 0:
+            R = rig.R[k] @ rig.R[k - 1].T
+            T = rig.T[k] - R @ rig.T[k - 1]
+            M = np.eye(4)
+            M[:3, :3], M[:3, 3] = R, T / 1000.0
+            entry["T_cn_cnm1"] = [[float(v) for v in row] for row in M]
+        doc[f"cam{k}"] = entry
+    return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+
+
+MRCAL_MODELS = {"pinhole": ("LENSMODEL_PINHOLE", 0), "radial2": ("LENSMODEL_OPENCV4", 4),
+                "brown5": ("LENSMODEL_OPENCV5", 5), "rational8": ("LENSMODEL_OPENCV8", 8)}
+
+
+def mrcal_cameramodel(rig, camera) -> str:
+    """mrcal's ``.cameramodel`` text of one camera: ``lensmodel`` (``LENSMODEL_PINHOLE``,
+    ``OPENCV4``, ``OPENCV5``, ``OPENCV8``: OpenCV's coefficient order), ``intrinsics``
+    [fx, fy, cx, cy, distortion...], ``extrinsics`` = mrcal's ``rt_cam_ref`` (rotation
+    vector, then translation in metres) and ``imagersize``. mrcal has no Kannala-Brandt
+    model: a fisheye camera is refused."""
+    from .rotations import rotation_vector
+
+    c = rig.index(camera)
+    cam, name = rig.cameras[c], rig.names[c]
+    _plain_distortion(cam, name, "mrcal")
+    if cam.model not in MRCAL_MODELS:
+        raise InputError(f"camera {name}'s {cam.model} model has no mrcal lens model; export "
+                         "to OpenCV or Kalibr instead")
+    lens, n = MRCAL_MODELS[cam.model]
+    intr = [cam.fx, cam.fy, cam.cx, cam.cy, *cam.dist[:n]]
+    rt = [*rotation_vector(rig.R[c]), *(rig.T[c] / 1000.0)]
+    return ("# generated by circlecal; extrinsics are rt_cam_ref, metres\n"
+            "{\n"
+            f"    'lensmodel':  '{lens}',\n"
+            f"    'intrinsics': [ {', '.join(_num(v) for v in intr)} ],\n"
+            f"    'extrinsics': [ {', '.join(_num(v) for v in rt)} ],\n"
+            f"    'imagersize': [ {int(cam.width)}, {int(cam.height)} ],\n"
+            "}\n")
+
+
+def rig_format_for(path: str, explicit: str | None = None) -> str:
+    """The export format of a rig output: ``explicit``, else ``.json`` (rig/2) or
+    ``.yaml``/``.yml`` (OpenCV FileStorage)."""
+    if explicit:
+        if explicit not in RIG_FORMATS:
+            raise InputError(f"unknown rig format {explicit!r}; expected one of "
+                             + ", ".join(RIG_FORMATS))
+        return explicit
+    fmt = format_for(path)
+    if fmt not in ("json", "opencv"):
+        raise InputError(f"cannot tell the rig format of {path!r}: use .json, .yaml or "
+                         "--format")
+    return fmt
+
+
+def multirig_outputs(res, path, format: str | None = None) -> tuple[str, dict]:
+    """The files a rig export writes: (format, {path: content}). ``mrcal`` writes one
+    ``<camera>.cameramodel`` per camera into the folder ``path``."""
+    from pathlib import Path
+
+    from .io import json_dumps
+
+    fmt = rig_format_for(str(path), format)
+    rig = res.rig
+    if fmt == "json":
+        return fmt, {path: json_dumps(rig2_document(res))}
+    if fmt == "opencv":
+        return fmt, {path: multirig_opencv_yaml(rig, res.rms_px)}
+    if fmt == "kalibr":
+        return fmt, {path: kalibr_camchain(rig)}
+    return fmt, {Path(path) / f"{name}.cameramodel": mrcal_cameramodel(rig, k)
+                 for k, name in enumerate(rig.names)}
+
+
+def save_multirig(res, path, format: str | None = None) -> str:
+    """Write a rig of N cameras (see :func:`multirig_outputs`); returns the format."""
+    from pathlib import Path
+
+    from .io import write_files
+
+    fmt, files = multirig_outputs(res, path, format)
+    if fmt == "mrcal":
+        Path(path).mkdir(parents=True, exist_ok=True)
+    write_files(files)
+    return fmt

@@ -314,3 +314,291 @@ def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float 
     cov = sigma_px**2 * np.linalg.inv(np.einsum("nki,nkj->nij", J, J))
     return Located(X, np.linalg.norm(pl - left_px, axis=1), np.linalg.norm(pr - right_px, axis=1),
                    cov, method)
+
+
+# ---------------------------------------------------------------------- N cameras
+@dataclass(frozen=True)
+class MultiRig:
+    """N cameras and their extrinsics ``X_c = R_c X_ref + T_c`` (mm), the reference first
+    (identity). A two-camera :class:`Rig` is the case ``names = ["left", "right"]``.
+
+    >>> cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5)
+    >>> R = np.stack([np.eye(3)] * 3)
+    >>> T = np.array([[0.0, 0, 0], [-100.0, 0, 0], [-200.0, 0, 0]])
+    >>> rig = MultiRig(["a", "b", "c"], [cam] * 3, R, T)
+    >>> X = np.array([[10.0, -5.0, 800.0]])
+    >>> px = {n: rig.project(n, X) for n in rig.names}
+    >>> rig.triangulate(px, sigma_px=0.1).points.round(6).tolist()
+    [[10.0, -5.0, 800.0]]
+    """
+
+    names: list[str]
+    cameras: list[CameraModel]
+    R: np.ndarray
+    T: np.ndarray
+
+    def index(self, camera) -> int:
+        """The position of a camera given by name or number (0-based)."""
+        if isinstance(camera, (int, np.integer)) and not isinstance(camera, bool):
+            if 0 <= camera < len(self.names):
+                return int(camera)
+        elif camera in self.names:
+            return self.names.index(camera)
+        raise InputError(f"no camera {camera!r} in this rig (cameras: "
+                         + ", ".join(self.names) + ")")
+
+    def project(self, camera, points: np.ndarray) -> np.ndarray:
+        """(P, 2) raw pixels in one camera of (P, 3) points in the reference frame, mm."""
+        c = self.index(camera)
+        return project(self.cameras[c], np.asarray(points, float).reshape(-1, 3),
+                       rotation_vector(self.R[c]), self.T[c])
+
+    def pair(self, left, right) -> Rig:
+        """The two-camera :class:`Rig` of two of the cameras (``X_right = R X_left + T``)."""
+        i, j = self.index(left), self.index(right)
+        R = self.R[j] @ self.R[i].T
+        return Rig(self.cameras[i], self.cameras[j], R, self.T[j] - R @ self.T[i])
+
+    def triangulate(self, pixels, sigma_px: float = 0.05) -> LocatedViews:
+        """3-D points from raw pixels in 2..N cameras: see :func:`locate_views`."""
+        return locate_views(self, pixels, sigma_px)
+
+    @classmethod
+    def from_rig(cls, rig: Rig) -> MultiRig:
+        """The two cameras of a :class:`Rig`, named ``left`` and ``right``."""
+        return cls(["left", "right"], [rig.left, rig.right], np.stack([np.eye(3), rig.R]),
+                   np.stack([np.zeros(3), np.asarray(rig.T, float)]))
+
+    @classmethod
+    def load(cls, path) -> MultiRig:
+        """The rig of a RIG.json: ``circlecal.rig/2``, or ``circlecal.rig/1`` (as cameras
+        ``left`` and ``right``)."""
+        from .exports import multirig_from_document
+        from .io import read_json
+
+        return multirig_from_document(read_json(path, "rig file"))
+
+
+@dataclass(frozen=True)
+class LocatedViews:
+    """Points triangulated from 2..N cameras.
+
+    Attributes
+    ----------
+    names : the rig's camera names
+    points : (P, 3) mm, reference camera frame: the maximum-likelihood point (Gauss-Newton on
+        the raw pixels' reprojection error, started from the linear solution), from every
+        view but an outlier
+    covariance : (P, 3, 3) mm^2 for the given pixel sigma
+    residuals_px : (P, N) each view's reprojection error, px (NaN where a camera did not see
+        the point); an outlier's is its distance from the others' point
+    views : (P,) the number of views each point was triangulated from
+    chi2 : (P,) the sum of squared residuals over sigma^2 of those views (2V - 3 degrees of
+        freedom under the noise model)
+    outlier : (P,) the name of the view left out as an outlier, or None
+    consistent : (P,) the views used agree within the noise (chi2 below its 99.9 % point;
+        always True with sigma 0)
+    """
+
+    names: list[str]
+    points: np.ndarray
+    covariance: np.ndarray
+    residuals_px: np.ndarray
+    views: np.ndarray
+    chi2: np.ndarray
+    outlier: list
+    consistent: np.ndarray
+
+    @property
+    def std(self) -> np.ndarray:
+        """(P, 3) standard deviations of X, Y, Z, mm."""
+        return np.sqrt(np.einsum("nii->ni", self.covariance))
+
+    def to_document(self, pixels: np.ndarray, sigma_px: float) -> dict:
+        """The ``circlecal.points/2`` document: per point its pixels by camera, the point,
+        its covariance, each view's residual and the outlier named."""
+        pts = []
+        for k in range(len(self.points)):
+            seen = [c for c in range(len(self.names)) if np.isfinite(pixels[c, k]).all()]
+            pts.append({"pixels": {self.names[c]: pixels[c, k].tolist() for c in seen},
+                        "point_mm": self.points[k].tolist(),
+                        "std_mm": self.std[k].tolist(),
+                        "covariance_mm2": self.covariance[k].tolist(),
+                        "residuals_px": {self.names[c]: float(self.residuals_px[k, c])
+                                         for c in seen},
+                        "views": int(self.views[k]), "chi2": float(self.chi2[k]),
+                        "consistent": bool(self.consistent[k]), "outlier": self.outlier[k]})
+        return {"schema": "circlecal.points/2", "frame": f"{self.names[0]} camera, mm",
+                "sigma_px": sigma_px, "method": "maximum likelihood (Gauss-Newton)",
+                "points": pts}
+
+
+def view_pixels(rig: MultiRig, pixels) -> np.ndarray:
+    """(N, P, 2) raw pixels per camera, NaN where a camera did not see a point, from a
+    mapping of camera (name or number) to (P, 2) pixels, or an (N, P, 2) array."""
+    if isinstance(pixels, dict):
+        if not pixels:
+            raise InputError("no pixels given")
+        given = {rig.index(k): np.asarray(v, float).reshape(-1, 2) for k, v in pixels.items()}
+        P = {len(v) for v in given.values()}
+        if len(P) != 1:
+            raise InputError("every camera needs the same number of pixels (NaN where a "
+                             "camera did not see a point)")
+        out = np.full((len(rig.names), P.pop(), 2), np.nan)
+        for c, v in given.items():
+            out[c] = v
+        return out
+    out = np.asarray(pixels, float)
+    if out.ndim != 3 or out.shape[0] != len(rig.names) or out.shape[2] != 2:
+        raise InputError(f"pixels must be (N={len(rig.names)}, P, 2)")
+    return out
+
+
+def _gauss_newton(rig: MultiRig, X: np.ndarray, px: np.ndarray, seen: np.ndarray,
+                  iterations: int = 30):
+    """Minimise each point's squared reprojection error over its views (all points at once).
+
+    Returns the points, the (P, 3, 3) normal matrices J^T J and the (P, N) residual norms."""
+    rv = [rotation_vector(R) for R in rig.R]
+
+    def linearise(X):
+        cost = np.zeros(len(X))
+        H = np.zeros((len(X), 3, 3))
+        g = np.zeros((len(X), 3))
+        res = np.full(seen.shape[::-1], np.nan)
+        for c, cam in enumerate(rig.cameras):
+            k = np.flatnonzero(seen[c])
+            if not len(k):
+                continue
+            uv, J = project(cam, X[k], rv[c], rig.T[c], jacobians=True)
+            r = uv - px[c, k]
+            Jp = J["point"]
+            cost[k] += np.sum(r**2, axis=1)
+            H[k] += np.einsum("nki,nkj->nij", Jp, Jp)
+            g[k] += np.einsum("nki,nk->ni", Jp, r)
+            res[k, c] = np.linalg.norm(r, axis=1)
+        return np.nan_to_num(cost, nan=np.inf), H, g, res
+
+    cost, H, g, res = linearise(X)
+    for _ in range(iterations):
+        step = -np.linalg.solve(H + 1e-12 * np.eye(3), g[..., None])[..., 0]
+        t = np.ones(len(X))
+        trial_cost = linearise(X + step)[0]
+        for _ in range(10):  # halve the step where it does not lower the cost
+            worse = trial_cost > cost
+            if not worse.any():
+                break
+            t[worse] *= 0.5
+            trial_cost = linearise(X + t[:, None] * step)[0]
+        ok = trial_cost <= cost
+        X = np.where(ok[:, None], X + t[:, None] * step, X)
+        cost, H, g, res = linearise(X)
+        if np.all(np.abs(t[:, None] * step) < 1e-12 * (1 + np.abs(X))):
+            break
+    return X, H, res
+
+
+def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05) -> LocatedViews:
+    """3-D points from raw (distorted) pixels in 2..N cameras.
+
+    The linear (DLT) solution on the undistorted rays starts a Gauss-Newton minimisation of
+    the reprojection error in the raw pixels: the maximum-likelihood point under isotropic
+    Gaussian pixel noise of ``sigma_px``, with covariance ``sigma^2 (J^T J)^-1``. Where the
+    views disagree beyond the noise (chi-square of the residuals over its 99.9 % point, with
+    2V - 3 degrees of freedom) and three or more views remain, the view whose removal leaves
+    the others consistent is named an outlier and the point is triangulated without it.
+
+    Parameters
+    ----------
+    rig : the :class:`MultiRig`
+    pixels : camera (name or number) -> (P, 2) raw pixels, NaN where a camera did not see a
+        point; or an (N, P, 2) array
+    sigma_px : pixel noise, px
+
+    Raises
+    ------
+    InputError for a point in fewer than two views, pixels outside an image or a lens
+    model's domain, or a point behind a camera.
+    """
+    from scipy.stats import chi2 as chi2_dist
+
+    if not (np.isfinite(sigma_px) and sigma_px >= 0):
+        raise InputError("the pixel sigma must be a non-negative number")
+    px = view_pixels(rig, pixels)
+    seen = np.isfinite(px).all(axis=2)  # (N, P)
+    if np.any(np.isfinite(px).any(axis=2) & ~seen):
+        raise InputError("a pixel has one coordinate: give both, or NaN for both")
+    if np.any(np.abs(px[seen]) > 1e12):
+        raise InputError("pixel coordinates must be finite numbers of sensible size")
+    count = seen.sum(axis=0)
+    if np.any(count < 2):
+        k = int(np.argmax(count < 2))
+        raise InputError(f"point {k + 1} is seen by {count[k]} camera(s); triangulation needs "
+                         "two or more")
+    rays = np.full((*px.shape[:2], 2), np.nan)
+    for c, cam in enumerate(rig.cameras):
+        k = np.flatnonzero(seen[c])
+        far = np.abs(px[c, k] - np.array(cam.size) / 2).max(axis=1) > 10 * max(cam.size)
+        if far.any():
+            raise InputError(f"{rig.names[c]} pixel of point {k[np.argmax(far)] + 1} lies far "
+                             f"outside the {cam.width}x{cam.height} image")
+        uv, ok = undistort_pixels(cam, px[c, k])
+        if not ok.all():
+            raise InputError(f"a {rig.names[c]} pixel lies outside its lens model's domain")
+        rays[c, k] = uv
+    # the DLT over every view of each point, in ideal pixels
+    P = [cam.K @ np.hstack([rig.R[c], rig.T[c][:, None]]) for c, cam in enumerate(rig.cameras)]
+    X0 = np.empty((px.shape[1], 3))
+    for k in range(px.shape[1]):
+        A = np.vstack([np.vstack([rays[c, k, 0] * P[c][2] - P[c][0],
+                                  rays[c, k, 1] * P[c][2] - P[c][1]])
+                       for c in np.flatnonzero(seen[:, k])])
+        A /= np.linalg.norm(A, axis=1, keepdims=True)
+        h = np.linalg.svd(A)[2][-1]
+        X0[k] = h[:3] / h[3] if abs(h[3]) > 1e-15 else np.nan
+    if not np.all(np.isfinite(X0)):
+        raise InputError("a point triangulates at infinity: its rays are parallel")
+    use = seen.copy()
+    X, H, res = _gauss_newton(rig, X0, px, use)
+    outlier = [None] * len(X)
+    if sigma_px > 0:
+        chi2 = np.nansum(res**2, axis=1) / sigma_px**2
+        limit = chi2_dist.ppf(0.999, np.maximum(2 * count - 3, 1))
+        for k in np.flatnonzero((chi2 > limit) & (count >= 3)):
+            best = None
+            for c in np.flatnonzero(seen[:, k]):
+                trial = seen[:, [k]].copy()
+                trial[c] = False
+                _, _, rk = _gauss_newton(rig, X[[k]], px[:, [k]], trial)
+                rest = float(np.nansum(rk**2)) / sigma_px**2
+                if best is None or rest < best[0]:
+                    best = (rest, c)
+            if best[0] <= chi2_dist.ppf(0.999, max(2 * (count[k] - 1) - 3, 1)):
+                use[best[1], k] = False
+                outlier[k] = rig.names[best[1]]
+        if any(o is not None for o in outlier):
+            X, H, res = _gauss_newton(rig, X, px, use)
+    # each view's residual, the outliers' against the others' point
+    full = np.full(res.shape, np.nan)
+    for c in range(len(rig.cameras)):
+        k = np.flatnonzero(seen[c])
+        if len(k):
+            full[k, c] = np.linalg.norm(rig.project(c, X[k]) - px[c, k], axis=1)
+    for c in range(len(rig.cameras)):
+        k = np.flatnonzero(use[c])
+        z = (X[k] @ rig.R[c].T + rig.T[c])[:, 2]
+        if np.any(z <= 0):
+            raise InputError(f"point {k[np.argmax(z <= 0)] + 1} triangulates behind camera "
+                             f"{rig.names[c]}: the pixels do not correspond")
+    views = use.sum(axis=0)
+    used_res = np.where(use.T, full, np.nan)
+    chi2 = np.nansum(used_res**2, axis=1) / sigma_px**2 if sigma_px > 0 else \
+        np.zeros(len(X))
+    consistent = chi2 <= chi2_dist.ppf(0.999, np.maximum(2 * views - 3, 1)) \
+        if sigma_px > 0 else np.ones(len(X), bool)
+    try:
+        cov = sigma_px**2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        raise InputError("a point's position is not determined by its views (the rays "
+                         "coincide)") from None
+    return LocatedViews(list(rig.names), X, cov, full, views, chi2, outlier, consistent)

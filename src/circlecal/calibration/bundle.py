@@ -72,7 +72,7 @@ class BundleResult:
         return self.covariance[len(self.covariance) - P:, len(self.covariance) - P:]
 
 
-def _covariance(JtJ: np.ndarray) -> np.ndarray:
+def parameter_covariance(JtJ: np.ndarray) -> np.ndarray:
     """``(J^T J)^-1``, refused where the views do not determine some parameters.
 
     The parameters' scales differ by many orders (a focal length in px, k6 on r^12, a
@@ -220,7 +220,7 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     J = jac(sol.x).toarray()
     JtJ = J.T @ J
     sigma2 = float(r @ r) / (m - n)
-    cov = _covariance(JtJ) * sigma2
+    cov = parameter_covariance(JtJ) * sigma2
     names = tuple(INTRINSIC_NAMES[i] for i in free)
     std = {nm: float(np.sqrt(cov[k, k])) for k, nm in enumerate(names)}
     if tie_fxfy and "fx" in std:

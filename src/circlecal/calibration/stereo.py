@@ -21,13 +21,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import sparse
-from scipy.optimize import least_squares
 
-from ..camera import INTRINSIC_NAMES, CameraModel, project, undistort
+from ..camera import CameraModel, project, undistort
 from ..errors import InputError
 from ..linalg import normalizing_similarity, null_vector
-from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
+from ..rotations import rotation_matrix, rotation_vector
 from ..triangulate import Rig, right_poses, triangulate_linear
 from .mono import CalibrationView, _start_centers
 from .observations import bias_free_centers
@@ -275,121 +273,31 @@ class JointAdjustment:
         return self.covariance[k:k + 6, k:k + 6]
 
 
-def _free_columns(names):
-    return [INTRINSIC_NAMES.index(n) for n in names]
-
-
 def joint_adjust(left: CameraModel, right: CameraModel, R0: np.ndarray, T0: np.ndarray,
                  rvecs: np.ndarray, tvecs: np.ndarray, object_points: list[np.ndarray],
                  obs_l: list[np.ndarray], obs_r: list[np.ndarray],
                  free_left: tuple[str, ...] = (), free_right: tuple[str, ...] = ()):
-    """Least squares over (free intrinsics of both cameras, rig rvec and T, view poses).
+    """Least squares over (free intrinsics of both cameras, rig rvec and T, view poses): the
+    two-camera case of :func:`~circlecal.calibration.multirig.adjust_rig`, every view seen
+    by both cameras.
 
     Returns
     -------
     :class:`JointAdjustment`
     """
+    from .multirig import adjust_rig
+
     V = len(object_points)
-    fl, fr = _free_columns(free_left), _free_columns(free_right)
-    nl, nr = len(fl), len(fr)
-    off_rig = nl + nr
-    off_view = off_rig + 6
-    n = off_view + 6 * V
-    counts = [len(o) for o in object_points]
-    m = 4 * sum(counts)
-    if m <= n:
-        raise InputError("the rig calibration is underdetermined: add views")
-    bl, br = left.intrinsics.copy(), right.intrinsics.copy()
-
-    def unpack(x):
-        il, ir = bl.copy(), br.copy()
-        il[fl], ir[fr] = x[:nl], x[nl:off_rig]
-        cl = CameraModel.from_vector(il, left.width, left.height, left.model)
-        cr = CameraModel.from_vector(ir, right.width, right.height, right.model)
-        return cl, cr, x[off_rig:off_rig + 3], x[off_rig + 3:off_view], \
-            x[off_view:].reshape(V, 6)
-
-    def evaluate(x, want_jac):
-        try:
-            cl, cr, rr, T, poses = unpack(x)
-        except InputError:  # a trial step beyond a lens model's range: a bad step, not an end
-            r = np.full(m, 1e6)
-            return (r, sparse.csr_matrix((m, n))) if want_jac else r
-        res, rows, cols, vals = [], [], [], []
-        row = 0
-        for v in range(V):
-            P = object_points[v]
-            k = len(P)
-            c0 = off_view + 6 * v
-            # left camera: project(P; pose_v)
-            if want_jac:
-                pl, J = project(cl, P, poses[v, :3], poses[v, 3:], jacobians=True)
-            else:
-                pl = project(cl, P, poses[v, :3], poses[v, 3:])
-            res.append((pl - obs_l[v]).ravel())
-            if want_jac:
-                r_idx = row + np.arange(2 * k)
-                blocks = [(J["intrinsics"][:, :, fl], np.arange(nl)),
-                          (np.concatenate([J["rvec"], J["tvec"]], axis=2), c0 + np.arange(6))]
-                for B, c in blocks:
-                    rows.append(np.repeat(r_idx, len(c)))
-                    cols.append(np.tile(c, 2 * k))
-                    vals.append(B.reshape(2 * k, -1).ravel())
-            row += 2 * k
-            # right camera: X_l = R_v P + t_v, then project(X_l; rig)
-            Xl, dX_dr = rotate_with_jacobian(poses[v, :3], P)
-            Xl = Xl + poses[v, 3:]
-            if want_jac:
-                pr, J = project(cr, Xl, rr, T, jacobians=True)
-            else:
-                pr = project(cr, Xl, rr, T)
-            res.append((pr - obs_r[v]).ravel())
-            if want_jac:
-                r_idx = row + np.arange(2 * k)
-                Jp = J["point"]  # d uv / d X_l
-                blocks = [(J["intrinsics"][:, :, fr], nl + np.arange(nr)),
-                          (np.concatenate([J["rvec"], J["tvec"]], axis=2),
-                           off_rig + np.arange(6)),
-                          (np.concatenate([Jp @ dX_dr, Jp], axis=2), c0 + np.arange(6))]
-                for B, c in blocks:
-                    rows.append(np.repeat(r_idx, len(c)))
-                    cols.append(np.tile(c, 2 * k))
-                    vals.append(B.reshape(2 * k, -1).ravel())
-            row += 2 * k
-        r = np.nan_to_num(np.concatenate(res), nan=1e6)
-        if not want_jac:
-            return r
-        Jm = sparse.csr_matrix((np.nan_to_num(np.concatenate(vals)),
-                                (np.concatenate(rows), np.concatenate(cols))), shape=(m, n))
-        return r, Jm
-
-    x0 = np.concatenate([bl[fl], br[fr], rotation_vector(R0), T0,
-                         np.column_stack([rvecs, tvecs]).ravel()])
-    sol = least_squares(lambda x: evaluate(x, False), x0, jac=lambda x: evaluate(x, True)[1],
-                        method="trf", tr_solver="lsmr", tr_options={"atol": 1e-12, "btol": 1e-12},
-                        x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
-    r, Jm = evaluate(sol.x, True)
-    J = Jm.toarray()
-    sigma2 = float(r @ r) / (m - n)
-    try:
-        cov = np.linalg.inv(J.T @ J) * sigma2
-    except np.linalg.LinAlgError:
-        raise InputError("the rig calibration is degenerate for these views") from None
-    cl, cr, rr, T, poses = unpack(sol.x)
-    res_l, res_r, row = [], [], 0
-    for k in counts:
-        res_l.append(r[row:row + 2 * k].reshape(-1, 2))
-        row += 2 * k
-        res_r.append(r[row:row + 2 * k].reshape(-1, 2))
-        row += 2 * k
-    from ..exports import pose_parameter_names
-
-    names = ([f"left.{n}" for n in free_left] + [f"right.{n}" for n in free_right] +
-             [f"rig.{c}" for c in ("rx", "ry", "rz", "tx", "ty", "tz")] +
-             pose_parameter_names(V))
-    return JointAdjustment(cl, cr, rotation_matrix(rr), T.copy(), poses[:, :3].copy(),
-                           poses[:, 3:].copy(), res_l, res_r, cov, names,
-                           float(np.sqrt(sigma2)))
+    adj = adjust_rig([left, right], ["left", "right"], np.stack([np.eye(3), R0]),
+                     np.stack([np.zeros(3), np.asarray(T0, float)]), rvecs, tvecs,
+                     [0, 1] * V, np.repeat(np.arange(V), 2),
+                     [p for p in object_points for _ in (0, 1)],
+                     [o for pair in zip(obs_l, obs_r) for o in pair], [free_left, free_right])
+    names = [("rig." + p[6:]) if p[6:] in ("rx", "ry", "rz", "tx", "ty", "tz") and
+             p.startswith("right.") else p for p in adj.parameters]
+    return JointAdjustment(adj.cameras[0], adj.cameras[1], adj.R[1], adj.T[1], adj.rvecs,
+                           adj.tvecs, adj.residuals[0::2], adj.residuals[1::2],
+                           adj.covariance, names, adj.sigma_px)
 
 
 def _pose_vectors(camera: CameraModel, object_points, centers) -> tuple[np.ndarray, np.ndarray]:
