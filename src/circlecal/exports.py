@@ -461,7 +461,19 @@ def multirig_from_document(doc: dict):
             if np.linalg.norm(C[i] - C[j]) <= 1e-6:
                 raise InputError(f"cameras {names[j]} and {names[i]} stand at one place: not "
                                  "a rig")
-    return MultiRig(names, models, np.array(Rs), np.array(Ts))
+    # the calibration's covariance of the camera parameters, for the points' uncertainty
+    cov, params = None, ()
+    full = doc.get("covariance")
+    if isinstance(full, dict):
+        try:
+            p = [str(x) for x in full["parameters"]]
+            M = np.asarray(full["matrix"], float)
+            keep = [k for k, n in enumerate(p) if n.partition(".")[0] in names]
+            if M.shape == (len(p), len(p)) and np.all(np.isfinite(M)) and keep:
+                cov, params = M[np.ix_(keep, keep)], tuple(p[k] for k in keep)
+        except (KeyError, TypeError, ValueError):
+            raise InputError("the rig file's covariance is malformed") from None
+    return MultiRig(names, models, np.array(Rs), np.array(Ts), cov, params)
 
 
 def multirig_opencv_yaml(rig, rms_px: float | None = None) -> str:

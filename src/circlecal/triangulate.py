@@ -322,6 +322,10 @@ class MultiRig:
     """N cameras and their extrinsics ``X_c = R_c X_ref + T_c`` (mm), the reference first
     (identity). A two-camera :class:`Rig` is the case ``names = ["left", "right"]``.
 
+    ``covariance`` (optional) is the calibration's covariance of the camera parameters named
+    by ``parameters`` (``<camera>.<intrinsic>``, ``<camera>.rx..tz``): triangulated points
+    then carry the calibration's uncertainty beside the pixels'.
+
     >>> cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5)
     >>> R = np.stack([np.eye(3)] * 3)
     >>> T = np.array([[0.0, 0, 0], [-100.0, 0, 0], [-200.0, 0, 0]])
@@ -336,6 +340,8 @@ class MultiRig:
     cameras: list[CameraModel]
     R: np.ndarray
     T: np.ndarray
+    covariance: np.ndarray | None = None
+    parameters: tuple[str, ...] = ()
 
     def index(self, camera) -> int:
         """The position of a camera given by name or number (0-based)."""
@@ -359,9 +365,10 @@ class MultiRig:
         R = self.R[j] @ self.R[i].T
         return Rig(self.cameras[i], self.cameras[j], R, self.T[j] - R @ self.T[i])
 
-    def triangulate(self, pixels, sigma_px: float = 0.05) -> LocatedViews:
+    def triangulate(self, pixels, sigma_px: float = 0.05,
+                    calibration: bool = True) -> LocatedViews:
         """3-D points from raw pixels in 2..N cameras: see :func:`locate_views`."""
-        return locate_views(self, pixels, sigma_px)
+        return locate_views(self, pixels, sigma_px, calibration)
 
     @classmethod
     def from_rig(cls, rig: Rig) -> MultiRig:
@@ -498,7 +505,31 @@ def _gauss_newton(rig: MultiRig, X: np.ndarray, px: np.ndarray, seen: np.ndarray
     return X, H, res
 
 
-def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05) -> LocatedViews:
+def _calibration_jacobian(rig: MultiRig, X: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """(P, 3, K) derivative of each view's ``J_point^T r`` sum with respect to the K camera
+    parameters of ``rig.parameters``, at the points (the residuals' first-order change)."""
+    from .camera import INTRINSIC_NAMES
+
+    G = np.zeros((len(X), 3, len(rig.parameters)))
+    ext = ("rx", "ry", "rz", "tx", "ty", "tz")
+    for c, cam in enumerate(rig.cameras):
+        k = np.flatnonzero(use[c])
+        if not len(k):
+            continue
+        _, J = project(cam, X[k], rotation_vector(rig.R[c]), rig.T[c], jacobians=True)
+        Jx = np.concatenate([J["rvec"], J["tvec"]], axis=2)
+        for j, name in enumerate(rig.parameters):
+            cam_name, _, p = name.partition(".")
+            if cam_name != rig.names[c]:
+                continue
+            col = J["intrinsics"][:, :, INTRINSIC_NAMES.index(p)] if p in INTRINSIC_NAMES \
+                else Jx[:, :, ext.index(p)]
+            G[k, :, j] += np.einsum("nki,nk->ni", J["point"], col)
+    return G
+
+
+def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
+                 calibration: bool = True) -> LocatedViews:
     """3-D points from raw (distorted) pixels in 2..N cameras.
 
     The linear (DLT) solution on the undistorted rays starts a Gauss-Newton minimisation of
@@ -508,12 +539,19 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05) -> LocatedViews:
     2V - 3 degrees of freedom) and three or more views remain, the view whose removal leaves
     the others consistent is named an outlier and the point is triangulated without it.
 
+    The covariance adds, where the rig carries its calibration's covariance and
+    ``calibration`` is true, that of the cameras' parameters: with the point's normal matrix
+    ``H = J^T J`` and ``G = dg/dtheta`` the change of its gradient ``g = J^T r`` with the
+    parameters, the point moves by ``dX = -H^-1 G dtheta``, so
+    ``cov X = sigma^2 H^-1 + H^-1 G Sigma_theta G^T H^-1``.
+
     Parameters
     ----------
     rig : the :class:`MultiRig`
     pixels : camera (name or number) -> (P, 2) raw pixels, NaN where a camera did not see a
         point; or an (N, P, 2) array
     sigma_px : pixel noise, px
+    calibration : include the calibration's uncertainty (where the rig has it)
 
     Raises
     ------
@@ -597,8 +635,12 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05) -> LocatedViews:
     consistent = chi2 <= chi2_dist.ppf(0.999, np.maximum(2 * views - 3, 1)) \
         if sigma_px > 0 else np.ones(len(X), bool)
     try:
-        cov = sigma_px**2 * np.linalg.inv(H)
+        Hinv = np.linalg.inv(H)
     except np.linalg.LinAlgError:
         raise InputError("a point's position is not determined by its views (the rays "
                          "coincide)") from None
+    cov = sigma_px**2 * Hinv
+    if calibration and rig.covariance is not None and len(rig.parameters):
+        D = Hinv @ _calibration_jacobian(rig, X, use)
+        cov = cov + np.einsum("nik,kl,njl->nij", D, rig.covariance, D)
     return LocatedViews(list(rig.names), X, cov, full, views, chi2, outlier, consistent)

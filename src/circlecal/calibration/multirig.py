@@ -393,7 +393,10 @@ class RigCalibration:
         positioning."""
         from ..triangulate import MultiRig
 
-        return MultiRig(list(self.names), list(self.cameras), self.R.copy(), self.T.copy())
+        keep = [k for k, p in enumerate(self.parameters) if not p.startswith("view")]
+        return MultiRig(list(self.names), list(self.cameras), self.R.copy(), self.T.copy(),
+                        self.covariance[np.ix_(keep, keep)],
+                        tuple(self.parameters[k] for k in keep))
 
     def camera_rms_px(self) -> np.ndarray:
         """(N,) each camera's reprojection RMS, px."""
