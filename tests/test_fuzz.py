@@ -160,6 +160,38 @@ def test_rig_files_and_pixels(workdir, doc, left, right):
     contract(["locate", path, "--left", left, "--right", right], [path], [])
 
 
+def _rig2(cameras, extrinsics, extra):
+    return {"schema": "circlecal.rig/2", "cameras": cameras, "extrinsics": extrinsics, **extra}
+
+
+named_camera = st.one_of(st.just(dict(SMALL_CAMERA, name="a")),
+                         st.just(dict(SMALL_CAMERA, name="b")),
+                         camera_doc.map(lambda d: dict(d, name="c")), value)
+extrinsic = st.one_of(
+    st.just({"name": "a", "R": np.eye(3).tolist(), "T": [0.0, 0, 0]}),
+    st.fixed_dictionaries({}, optional={
+        "name": st.sampled_from(["a", "b", "c"]),
+        "R": st.one_of(st.just(np.eye(3).tolist()),
+                       st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=3,
+                                max_size=3), value),
+        "T": st.one_of(st.just([-60.0, 0, 0]), st.lists(numbers, min_size=3, max_size=3),
+                       value)}), value)
+rig2_doc = st.builds(_rig2, st.one_of(st.lists(named_camera, max_size=4), value),
+                     st.one_of(st.lists(extrinsic, max_size=4), value),
+                     st.fixed_dictionaries({}, optional={"covariance": st.one_of(
+                         st.fixed_dictionaries({"parameters": st.one_of(
+                             st.just(["b.rx"]), value), "matrix": st.one_of(
+                             st.just([[1e-6]]), value)}), value)}))
+view_option = st.tuples(st.sampled_from(["a", "b", "c", "1", "2", "9", "", "x"]), pixel).map(
+    lambda p: f"{p[0]}={p[1]}")
+
+
+@given(doc=rig2_doc, views=st.lists(view_option, min_size=1, max_size=3))
+def test_rig2_files_and_views(workdir, doc, views):
+    path = _write(workdir / "rig2_fuzz.json", doc)
+    contract(["locate", path, *[a for v in views for a in ("--view", v)]], [path], [])
+
+
 pose_doc = st.one_of(
     st.fixed_dictionaries({}, optional={"distance": value, "tilt": value, "tilt_axis": value,
                                         "roll": value, "look_at": st.one_of(

@@ -197,6 +197,8 @@ def test_an_outlier_view_is_named_and_left_out():
     assert got.residuals_px[0, 2] > 3 and got.consistent[0]
     with pytest.raises(InputError, match="seen by 1 camera"):
         rig.triangulate({"a": px["a"]})
+    with pytest.raises(InputError, match="behind camera"):  # rays that do not meet in front
+        rig.triangulate({"a": [[-5000.0, 400.0]], "b": px["b"]})
 
 
 # ---------------------------------------------------------------------- exports
@@ -359,3 +361,61 @@ def test_rig_command_bad_input(tmp_path, capsys):
     cv2.imwrite(str(bad), np.full((480, 640), 200, np.uint8))
     code, err = run(tmp_path / "cam0", tmp_path / "cam1")
     assert code != 0 and "camera cam1" in err and "640x480" in err and not out.exists()
+
+
+def test_rig_report_shows_every_camera_and_small_pairwise_epipolar_errors(ring, tmp_path):
+    from circlecal.report.reports import pairwise_epipolar, write_report
+
+    _, res = ring
+    res.save(tmp_path / "rig.json")
+    doc = json.loads((tmp_path / "rig.json").read_text())
+    ep = pairwise_epipolar(doc)
+    # neighbours share moments, opposite cameras none
+    assert set(ep) == {("cam0", "cam1"), ("cam0", "cam3"), ("cam1", "cam2"), ("cam2", "cam3")}
+    for d in ep.values():
+        assert np.sqrt(np.mean(d**2)) < 0.02
+    html = (tmp_path / "r.html")
+    write_report(tmp_path / "rig.json", html)
+    text = html.read_text()
+    assert text.count("camera cam") >= 4 and "Pairwise epipolar error" in text
+    assert text.count("<img") == 1 + 4  # the top view and each camera's residuals
+
+
+@pytest.mark.slow
+def test_the_readme_three_camera_script_matches_the_cli(tmp_path, capsys):
+    import os
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    script = re.search(r"<!-- three-cameras -->\s*```python\n(.*?)```", text, re.S).group(1)
+    scene = rig_scene("line", GRID, 6, np.random.default_rng(12))
+    for c, name in enumerate(scene.names):
+        (tmp_path / name).mkdir()
+        for m in range(6):
+            assert scene.seen[c, m] or m > 0  # the script's moment 000 is seen by all
+            if scene.seen[c, m]:
+                img = render(GRID, scene.cameras[c], *scene.camera_pose(c, m),
+                             RenderSettings(psf_sigma=0.7, read_noise=1.0, seed=m + 7 * c,
+                                            supersample=4)).image
+                (tmp_path / name / f"{m:03d}.png").write_bytes(encode_image(img, "x.png"))
+    (tmp_path / "target.yaml").write_text(yaml.safe_dump(SPEC))
+    here = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        exec(compile(script, "README.md", "exec"), {})
+        printed = capsys.readouterr().out
+        assert main(["rig", "--camera", "cam0", "--camera", "cam1", "--camera", "cam2",
+                     "--target", "target.yaml", "-o", "cli_rig.json", "--quiet"]) == 0
+        same = Path("rig.json").read_bytes() == Path("cli_rig.json").read_bytes()
+        rig = MultiRig.load("rig.json")
+        fs = cv2.FileStorage("rig.yaml", cv2.FILE_STORAGE_READ)
+        cv_read = fs.getNode("nb_cameras").real()
+    finally:
+        os.chdir(here)
+    assert same and cv_read == 3
+    true_C = _centres(scene.R, scene.T)
+    for c in range(3):
+        assert np.linalg.norm(-rig.R[c].T @ rig.T[c] - true_C[c]) < 0.5
+    numbers = np.array(re.findall(r"-?\d+\.\d+", printed), float)
+    assert numbers.size >= 3 * 44 and np.all(np.isfinite(numbers))

@@ -408,10 +408,10 @@ def rig2_document(res) -> dict:
                       "tree": {g.names[c]: g.names[int(p)] for c, p in enumerate(g.parent)
                                if p >= 0}},
             "observations": [{"camera": res.names[c], "moment": res.moments[m],
-                              "points_px": np.asarray(p).tolist(),
+                              "ids": list(ids), "points_px": np.asarray(p).tolist(),
                               "residuals_px": np.asarray(r).tolist()}
-                             for (c, m), p, r in zip(res.observations, res.points_px,
-                                                     res.residuals)],
+                             for (c, m), ids, p, r in zip(res.observations, res.ids,
+                                                          res.points_px, res.residuals)],
             "board_poses": {"rvecs": np.asarray(res.rvecs).tolist(),
                             "tvecs": np.asarray(res.tvecs).tolist()},
             "covariance": {"parameters": list(res.parameters),

@@ -625,9 +625,9 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     for c in range(len(rig.cameras)):
         k = np.flatnonzero(use[c])
         z = (X[k] @ rig.R[c].T + rig.T[c])[:, 2]
-        if np.any(z <= 0):
-            raise InputError(f"point {k[np.argmax(z <= 0)] + 1} triangulates behind camera "
-                             f"{rig.names[c]}: the pixels do not correspond")
+        if np.any(~(z > 0)):  # behind the camera, or no point at all (NaN)
+            raise InputError(f"point {k[np.argmax(~(z > 0))] + 1} triangulates behind camera "
+                             f"{rig.names[c]}, or nowhere: the pixels do not correspond")
     views = use.sum(axis=0)
     used_res = np.where(use.T, full, np.nan)
     chi2 = np.nansum(used_res**2, axis=1) / sigma_px**2 if sigma_px > 0 else \

@@ -365,6 +365,7 @@ class RigCalibration:
     sigma_px : residual standard deviation per coordinate
     target, notes : the target's name; what was done beside the adjustment
     dropped : "camera@moment" observations left out (their pose disagrees with the rig)
+    ids : per observation the circle ids, in the order of its points
     """
 
     names: list[str]
@@ -386,6 +387,7 @@ class RigCalibration:
     target: str = ""
     notes: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)
+    ids: list[list[str]] = field(default_factory=list)
 
     @property
     def rig(self):
@@ -600,7 +602,8 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
     ext_cov = np.array([adj.extrinsic_covariance(c) for c in range(N)])
     res = RigCalibration(list(names), cams, R, T, ext_cov, [moment_names[mo] for mo in used],
                          rvecs, tvecs, list(zip(obs_c, obs_m)), adj.residuals, points, graph,
-                         rounds, adj.covariance, adj.parameters, adj.sigma_px, dropped=dropped)
+                         rounds, adj.covariance, adj.parameters, adj.sigma_px, dropped=dropped,
+                         ids=[list(o.view.ids) for o in obs])
     _check_apart(res)
     return res
 

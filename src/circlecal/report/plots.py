@@ -191,3 +191,41 @@ def image(img: np.ndarray, title: str) -> bytes:
     ax.imshow(img, cmap="gray", vmin=0, vmax=255)
     _image_axes(ax, W, H, title)
     return png(fig)
+
+
+def rig_top_view(positions: np.ndarray, axes: np.ndarray, names: list[str],
+                 boards: np.ndarray, normals: np.ndarray, links: list[tuple[int, int, int]]
+                 ) -> bytes:
+    """The rig seen from above (the reference frame's x to the right, z up the page): each
+    camera's optical centre and axis, the board placements with their normals, and a line
+    per pair of cameras that share moments (its width grows with their number).
+
+    Parameters
+    ----------
+    positions, axes : (N, 3) optical centres (mm) and unit optical axes, reference frame
+    boards, normals : (M, 3) board centres (mm) and unit normals
+    links : (i, j, shared moments)
+    """
+    fig, ax = plt.subplots(figsize=(6.5, 6.0))
+    scale = 0.15 * max(float(np.ptp(np.r_[positions[:, [0, 2]], boards[:, [0, 2]]])), 1.0)
+    top = max(k for _, _, k in links) if links else 1
+    for i, j, k in links:
+        ax.plot(positions[[i, j], 0], positions[[i, j], 2], color="0.7",
+                lw=0.5 + 3.0 * k / top, zorder=1)
+    ax.scatter(boards[:, 0], boards[:, 2], s=12, color="tab:green",
+               label="board placements (origin, normal)", zorder=2)
+    ax.quiver(boards[:, 0], boards[:, 2], normals[:, 0], normals[:, 2], color="tab:green",
+              scale_units="xy", scale=1.0 / (0.5 * scale), width=0.003, zorder=2)
+    ax.scatter(positions[:, 0], positions[:, 2], s=40, color="tab:blue", label="cameras",
+               zorder=3)
+    ax.quiver(positions[:, 0], positions[:, 2], axes[:, 0], axes[:, 2], color="tab:blue",
+              scale_units="xy", scale=1.0 / scale, width=0.004, zorder=3)
+    for name, p in zip(names, positions):
+        ax.annotate(name, (p[0], p[2]), textcoords="offset points", xytext=(5, 5))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm] (reference camera frame)")
+    ax.set_ylabel("z [mm]")
+    ax.set_title("top view: cameras, optical axes, board placements; grey: shared moments")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    return png(fig)

@@ -184,6 +184,92 @@ def rig_report(doc: dict, left_img: np.ndarray | None = None,
     return page.render()
 
 
+def pairwise_epipolar(doc: dict) -> dict[tuple[str, str], np.ndarray]:
+    """For every pair of cameras of a rig/2 document, the distances (ideal px) of camera j's
+    centres to the epipolar lines of camera i's, over the circles both saw at a moment."""
+    from ..exports import multirig_from_document
+
+    rig = multirig_from_document(doc)
+    by_moment: dict = {}
+    for o in doc.get("observations", []):
+        by_moment.setdefault(o["moment"], {})[o["camera"]] = o
+    out: dict = {}
+    for i, a in enumerate(rig.names):
+        for b in rig.names[i + 1:]:
+            pair = rig.pair(a, b)
+            F = pair.F
+            d = []
+            for seen in by_moment.values():
+                if a not in seen or b not in seen:
+                    continue
+                ids = [k for k in seen[a]["ids"] if k in set(seen[b]["ids"])]
+                pa = np.array([seen[a]["points_px"][seen[a]["ids"].index(k)] for k in ids])
+                pb = np.array([seen[b]["points_px"][seen[b]["ids"].index(k)] for k in ids])
+                if not len(ids):
+                    continue
+                ua, _ = undistort_pixels(pair.left, pa)
+                ub, _ = undistort_pixels(pair.right, pb)
+                lines = np.c_[ua, np.ones(len(ua))] @ F.T
+                d.append(np.abs(np.sum(lines * np.c_[ub, np.ones(len(ub))], axis=1))
+                         / np.hypot(lines[:, 0], lines[:, 1]))
+            if d:
+                out[a, b] = np.concatenate(d)
+    return out
+
+
+def multirig_report(doc: dict) -> str:
+    """A rig/2 document's report: every camera's parameters, position and its sigma, a top
+    view of the cameras and board placements, each camera's residuals, and the pairwise
+    epipolar errors."""
+    from ..exports import multirig_from_document
+    from ..rotations import rotation_matrix
+
+    rig = multirig_from_document(doc)
+    page = Page(f"circlecal rig report: {len(rig.names)} cameras")
+    page.h2("Cameras (X_cam = R X_ref + T, the first camera the reference)")
+    page.p(f"{len(doc.get('moments', []))} moments, RMS {doc.get('rms_px', 0):.4f} px, "
+           f"{doc.get('bias_free_rounds', 0)} bias-free rounds; target {doc.get('target')}.")
+    rows = []
+    for cam, e in zip(doc["cameras"], doc["extrinsics"]):
+        rows.append([cam["name"], cam.get("model"), f"{cam['width']}x{cam['height']}",
+                     cam.get("views"), cam.get("rms_px"),
+                     ", ".join(f"{v:.3f}" for v in e.get("position_mm", [])),
+                     ", ".join(f"{v:.4f}" for v in e.get("position_std_mm", [])),
+                     e.get("rotation_std_deg")])
+    page.table(["camera", "model", "size", "views", "RMS [px]", "position [mm]",
+                "sigma position [mm]", "sigma rotation [deg]"], rows)
+    C = -np.einsum("nji,nj->ni", rig.R, rig.T)
+    axes = rig.R[:, 2, :]  # each camera's optical axis in the reference frame
+    poses = doc.get("board_poses", {})
+    rv, tv = np.asarray(poses.get("rvecs", []), float), np.asarray(poses.get("tvecs", []),
+                                                                   float)
+    if len(rv):
+        Rm = np.array([rotation_matrix(r) for r in rv])
+        normals = Rm[:, :, 2]
+        links = [(rig.names.index(lk["cameras"][0]), rig.names.index(lk["cameras"][1]),
+                  int(lk["shared"])) for lk in doc.get("graph", {}).get("links", [])]
+        page.image(plots.rig_top_view(C, axes, rig.names, tv, normals, links),
+                   "The rig from above.")
+    for cam_doc, cam in zip(doc["cameras"], rig.cameras):
+        name = cam_doc["name"]
+        page.h3(f"camera {name}")
+        page.table(["parameter", "value", "standard deviation"],
+                   _param_rows(cam, cam_doc.get("std", {})))
+        obs = [o for o in doc.get("observations", []) if o["camera"] == name]
+        pts = [np.asarray(o["points_px"], float).reshape(-1, 2) for o in obs]
+        res = [np.asarray(o["residuals_px"], float).reshape(-1, 2) for o in obs]
+        if pts:
+            page.image(plots.residual_vectors(cam.width, cam.height, pts, res),
+                       f"Residual vectors, camera {name}.")
+    ep = pairwise_epipolar(doc)
+    if ep:
+        page.h2("Pairwise epipolar error")
+        page.table(["cameras", "centres", "RMS [px]", "max [px]"],
+                   [[f"{a} - {b}", len(d), float(np.sqrt(np.mean(d**2))), float(d.max())]
+                    for (a, b), d in ep.items()])
+    return page.render()
+
+
 def write_report(input_path, output=None, left=None, right=None) -> str:
     """Write the HTML report of a CAMERA.json or RIG.json (default: beside it, .html); a rig
     report may show a rectified pair of ``left`` and ``right`` images. Returns the path."""
@@ -203,8 +289,13 @@ def write_report(input_path, output=None, left=None, right=None) -> str:
             raise InputError("give both --left and --right images, or neither")
         imgs = (read_image(left), read_image(right)) if left else (None, None)
         text = rig_report(doc, *imgs)
+    elif schema == "circlecal.rig/2":
+        if left or right:
+            raise InputError("--left/--right images belong to a two-camera rig report")
+        text = multirig_report(doc)
     else:
-        raise InputError(f"{input_path} is neither circlecal.camera/1 nor circlecal.rig/1")
+        raise InputError(f"{input_path} is neither circlecal.camera/1 nor a circlecal.rig "
+                         "file")
     output = str(output or Path(input_path).with_suffix(".html"))
     write_files({output: text})
     return output
