@@ -1,8 +1,10 @@
 """Fisheye lenses: exact centres and calibration through the Kannala-Brandt model, beside
 cv2.fisheye.calibrate on the same images (issue 13).
 
-Scenes: two 1280x960 fisheye cameras (OpenCV's fisheye model, k1..k4 = 0.05, -0.02, 0.004,
--0.001): f = 600 px (150 degrees across the diagonal) and f = 540 px (170 degrees). 14 views
+Scenes: 1280x960 fisheye cameras (OpenCV's fisheye model, k1..k4 = 0.05, -0.02, 0.004,
+-0.001) of 150, 170, 180 and 190 degrees across the diagonal (f = 800 px / theta_d(fov / 2):
+597, 539, 497 and 476 px; from 180 degrees on, the image corners see rays at or beyond 90
+degrees off the axis, behind the image plane of a pinhole). 14 views
 each of the 7x6 symmetric grid (25 mm spacing, radius 8 mm) at 200-350 mm, tilts 10-50
 degrees, panned up to 50 degrees off the axis so the circles reach far into the field; blur
 0.7 px, noise 1 grey level.
@@ -42,11 +44,19 @@ from circlecal.targets import target_from_dict
 TARGET = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
                                     "layout": "symmetric"}})
 COEFFICIENTS = [0.05, -0.02, 0.004, -0.001]
-CAMERAS = {150: 600.0, 170: 540.0}
+FIELDS = (150, 170, 180, 190)
+
+
+def focal_for(fov_deg: float) -> float:
+    """The focal length (px) that puts half the diagonal field at the image corner (800 px
+    from the centre of a 1280x960 image): f = 800 / theta_d(fov / 2)."""
+    theta = np.radians(fov_deg / 2)
+    k = np.array(COEFFICIENTS)
+    return 800.0 / (theta * (1 + k @ theta ** np.array([2, 4, 6, 8])))
 
 
 def camera(fov: int) -> CameraModel:
-    f = CAMERAS[fov]
+    f = focal_for(fov)
     return CameraModel.from_K(np.array([[f, 0, 639.5], [0, f, 479.5], [0, 0, 1]]),
                               COEFFICIENTS, 1280, 960, "fisheye")
 
@@ -90,15 +100,18 @@ def _opencv(cvs, size):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--fields", default=",".join(map(str, FIELDS)),
+                    help="diagonal fields of view, degrees (default 150,170,180,190)")
     args = ap.parse_args()
+    fields = [int(f) for f in args.fields.split(",")]
     jobs = []
-    for fov in CAMERAS:
+    for fov in fields:
         poses = calibration_views(TARGET, camera(fov), 14, (200, 350), (10, 50),
                                   np.random.default_rng(fov), max_pan_deg=50)
         jobs += [(fov, k, R, t) for k, (R, t) in enumerate(poses)]
     with ProcessPoolExecutor(args.jobs) as pool:
         done = list(pool.map(_view, jobs))
-    for fov in CAMERAS:
+    for fov in fields:
         true = camera(fov)
         rows = [d for d in done if d[0] == fov]
         exact = np.concatenate([d[2] for d in rows])

@@ -116,3 +116,58 @@ def test_exact_centres_through_a_rendered_fisheye():
     blind = circlecal.detect(shot.image, GRID, method="conic-center")
     worse = np.linalg.norm(blind.centers.centers - shot.centers_px(blind.ids), axis=1)
     assert np.sqrt(np.mean(worse**2)) > 5 * np.sqrt(np.mean(err**2))
+
+
+WIDE = CameraModel.from_K(np.array([[476.6, 0, 639.5], [0, 476.6, 479.5], [0, 0, 1]]),
+                          [0.05, -0.02, 0.004, -0.001], 1280, 960, "fisheye")  # 190 degrees
+
+
+def test_a_190_degree_lens_undistorts_inside_and_refuses_rays_behind():
+    """The image corners of a 190-degree lens see rays beyond 90 degrees: no point of the
+    plane z = 1 is theirs, so they are invalid (quietly: no warning); every ray in front
+    round-trips."""
+    import warnings
+
+    rays = _rays(2000, max_deg=89.5, seed=3)
+    px = project(WIDE, rays)
+    corners = np.array([[0.0, 0.0], [1279.0, 959.0], [0.0, 959.0], [1279.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        xy, ok = undistort(WIDE, px)
+        _, ok_corner = undistort(WIDE, corners)
+    assert ok.all() and not ok_corner.any()
+    back = np.c_[xy, np.ones(len(xy))]
+    back /= np.linalg.norm(back, axis=1, keepdims=True)
+    assert np.max(np.abs(back - rays)) < 1e-9
+
+
+@pytest.mark.slow
+def test_calibration_and_centres_through_a_rendered_190_degree_lens():
+    import warnings
+
+    import circlecal
+
+    rng = np.random.default_rng(190)
+    poses = calibration_views(GRID, WIDE, 8, (200, 320), (10, 50), rng, max_pan_deg=50)
+    views, err = [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # as the command line runs
+        for k, (R, t) in enumerate(poses):
+            shot = circlecal.render(GRID, WIDE, (R, t), blur=0.7, noise=1.0, supersample=4,
+                                    seed=k)
+            det = circlecal.detect(shot.image, GRID, camera=WIDE)
+            err.append(np.linalg.norm(det.centers.centers - shot.centers_px(det.ids), axis=1))
+            views.append(CalibrationView.from_detection(f"v{k}", circlecal.detect(
+                shot.image, GRID), GRID))
+        cal = calibrate(views, 1280, 960, CalibrationOptions(model="fisheye", board="flat"))
+    assert np.sqrt(np.mean(np.concatenate(err) ** 2)) < 0.015
+    # judged where the views put circles: beyond them every model extrapolates
+    from circlecal.calibration.mono import pixel_grid
+    from circlecal.conics import conic_center
+
+    seen = np.array([conic_center(C) for v in views for C in v.conics])
+    reach = np.max(np.hypot(*(seen - [WIDE.cx, WIDE.cy]).T))
+    grid = pixel_grid(1280, 960)
+    grid = grid[np.hypot(*(grid - [WIDE.cx, WIDE.cy]).T) <= reach]
+    d = model_difference(WIDE, cal.camera, grid, fit_rotation=True)
+    assert abs(cal.camera.fx - WIDE.fx) < 0.3 and np.sqrt(np.mean(d**2)) < 0.02

@@ -515,6 +515,8 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
     if not camera.has_distortion:
         return xd, np.all(np.isfinite(xd), axis=1)
     scale = max(camera.fx, camera.fy)  # normalised -> px, for the tolerance
+    if camera.model == "fisheye":
+        return _undistort_fisheye(camera.dist, xd, tol_px / scale, max_iter)
     xy = xd.copy()
     if initial is not None:
         initial = np.asarray(initial, dtype=float).reshape(-1, 2)
@@ -562,6 +564,36 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
     valid = converged & r_ok & (det > 0) & (J[:, 0, 0] > 0) & (J[:, 1, 1] > 0)
     xy[~valid] = np.nan
     assert xy.shape == (n, 2)
+    return xy, valid
+
+
+def _undistort_fisheye(dist: np.ndarray, xd: np.ndarray, tol: float, max_iter: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Kannala-Brandt undistortion by 1-D Newton on ``theta_d(theta) = |xd|``: the model is
+    radially symmetric, so only the angle off the axis is unknown, and the direction of
+    ``xd`` is the ray's. A pixel whose angle is 90 degrees or more (the corners of a lens of
+    180 degrees or wider) has no point on the plane z = 1: it is invalid here, as is one
+    beyond the fold where theta_d stops increasing. ``tol`` is in normalised units."""
+    k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
+    finite = np.all(np.isfinite(xd), axis=1)
+    td = np.where(finite, np.hypot(xd[:, 0], xd[:, 1]), 0.0)
+    theta = np.minimum(td, np.pi)
+    for _ in range(max_iter):
+        t2 = theta * theta
+        f = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - td
+        slope = _theta_d_slope(t2, dist)
+        step = np.where(slope > 0, f / np.where(slope > 0, slope, 1.0), 0.0)
+        theta = np.clip(theta - step, 0.0, np.pi)
+        if np.all(np.abs(step) < 1e-15 + 1e-15 * theta):
+            break
+    t2 = theta * theta
+    f = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - td
+    fold = np.arctan(valid_radius(dist, model="fisheye"))
+    valid = finite & (np.abs(f) <= tol) & (theta < min(fold, np.pi / 2 - 1e-9))
+    r = np.tan(np.where(valid, theta, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(td > 1e-15, r / np.where(td > 1e-15, td, 1.0), 1.0)
+    xy = np.where(valid[:, None], xd * ratio[:, None], np.nan)
     return xy, valid
 
 
