@@ -3,8 +3,8 @@ the same images in the same run (issue 14).
 
 Scenes (:func:`circlecal.simulate.rigs.rig_scene`), each with 20 board placements for the
 calibration and 3 more held out for triangulation, a 4x11 asymmetric grid (20 mm spacing,
-radius 6 mm), Brown-Conrady lenses (k1, k2, p1, p2), blur 0.7 px, noise 1 grey level
-(supersample 8):
+radius 6 mm; ``--spacing`` for a larger board), Brown-Conrady lenses (k1, k2, p1, p2), blur
+0.7 px, noise 1 grey level (supersample 8):
 
 - ``line``: 3 cameras 100 mm apart, toed in to a point 650 mm ahead;
 - ``ring``: 4 cameras 90 degrees apart on a circle of 650 mm around the board; each
@@ -58,8 +58,8 @@ MOMENTS, HELD_OUT = 20, 3
 
 
 def _render(job):
-    c, m, cam, R, t, seed = job
-    img = render(GRID, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, seed=seed,
+    c, m, cam, R, t, seed, target = job
+    img = render(target, cam, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, seed=seed,
                                                  supersample=8)).image
     return c, m, img
 
@@ -162,7 +162,7 @@ def _centres(view, k):
 def run_scene(kind, seed, jobs):
     scene = rig_scene(kind, GRID, MOMENTS + HELD_OUT, np.random.default_rng(100 + seed))
     N = len(scene.names)
-    work = [(c, m, scene.cameras[c], *scene.camera_pose(c, m), 1000 * seed + 50 * c + m)
+    work = [(c, m, scene.cameras[c], *scene.camera_pose(c, m), 1000 * seed + 50 * c + m, GRID)
             for c in range(N) for m in range(MOMENTS + HELD_OUT) if scene.seen[c, m]]
     with ProcessPoolExecutor(jobs) as pool:
         images = {(c, m): img for c, m, img in pool.map(_render, work, chunksize=2)}
@@ -207,7 +207,12 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--jobs", type=int, default=os.cpu_count())
     ap.add_argument("--scenes", default="line,ring,mixed")
+    ap.add_argument("--spacing", type=float, default=20.0,
+                    help="the grid's spacing, mm (radius 0.3 of it; default 20)")
     args = ap.parse_args()
+    global GRID
+    GRID = target_from_dict({"grid": {"rows": 11, "cols": 4, "spacing": args.spacing,
+                                      "radius": 0.3 * args.spacing, "layout": "asymmetric"}})
     rows = {}
     for kind in args.scenes.split(","):
         for seed in range(args.seeds):
@@ -237,7 +242,8 @@ def main() -> None:
               f"({med['tri_views']:.0f} / 2) | {med['tri_z']:.2f} | {med['t_cal']:.1f} / "
               f"{med['t_cv']:.2f} | {1000 * med['t_detect']:.0f} / "
               f"{1000 * med['t_cv_detect']:.0f} |")
-    print(f"\nmedians over {args.seeds} seeds; --jobs {args.jobs}")
+    print(f"\nmedians over {args.seeds} seeds; --jobs {args.jobs}; grid spacing "
+          f"{args.spacing:g} mm")
 
 
 if __name__ == "__main__":
