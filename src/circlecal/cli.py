@@ -641,7 +641,11 @@ def _parser_locate(sub) -> None:
     lo = sub.add_parser("locate", help="3-D points from a pixel in each camera",
                         description="Triangulate raw (distorted) pixel pairs with a calibrated "
                                     "rig (optimal: Lindstrom's niter2 correction; linear DLT "
-                                    "as fallback). Points are in the left camera's frame, mm.")
+                                    "as fallback). Points are in the left camera's frame, mm. "
+                                    "With --view CAMERA=X,Y per camera (any rig file): the "
+                                    "maximum-likelihood point from 2..N views, in the "
+                                    "reference camera's frame, with the calibration's "
+                                    "uncertainty in its sigma.")
     lo.add_argument("rig", help="RIG.json (circlecal.rig/1, or rig/2 with --view)")
     lo.add_argument("--view", action="append", metavar="CAMERA=X,Y",
                     help="a pixel in one camera (its name or number, from 1), repeated for 2..N "

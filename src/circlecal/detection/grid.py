@@ -160,11 +160,15 @@ def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
     if len(near) >= 4:
         P = np.array([p for p, _ in near], float)
         X = np.array([xy for _, xy in near])
-        M = np.column_stack([P, np.ones(len(P))])
-        if np.linalg.matrix_rank(M) == 3:
-            # weight the nearest most: the grid's bending is a second-order effect
+        d = P - P.mean(axis=0)
+        # an affine map needs lattice points not all on one line (integer coordinates: the
+        # scatter's determinant is then at least of order one)
+        if np.linalg.det(d.T @ d) > 1e-6:
+            # weight the nearest most: the grid's bending is a second-order effect; the
+            # weighted normal equations of the 3-parameter fit per image axis
             w = 1.0 / (1.0 + np.abs(P - q).sum(axis=1))
-            coef, *_ = np.linalg.lstsq(M * w[:, None], X * w[:, None], rcond=None)
+            M = np.column_stack([P, np.ones(len(P))]) * w[:, None]
+            coef = np.linalg.solve(M.T @ M, M.T @ (X * w[:, None]))
             return np.array([q[0], q[1], 1.0]) @ coef
     e1, e2, origin = seed_affine
     return origin + q[0] * e1 + q[1] * e2
@@ -210,12 +214,13 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     index = {(0, 0): seed}
     used = {seed}
     tried: dict[tuple[int, int], int] = {}
+    offsets = [(int(a), int(b)) for a, b in lattice.neighbours]
     frontier = True
     while frontier:
         frontier = False
         for p in list(index):
-            for off in lattice.neighbours:
-                q = (p[0] + int(off[0]), p[1] + int(off[1]))
+            for off in offsets:
+                q = (p[0] + off[0], p[1] + off[1])
                 if q in index:
                     continue
                 support = sum((q[0] + da, q[1] + db) in index
