@@ -22,8 +22,9 @@ Protocol, the same lens family for both tools (k1, k2, p1, p2; k3 held):
   in metres: in millimetres its normalisation trips a collinearity check.
 
 Reported per scene, medians over ``--seeds``: the worst camera's rotation error (degrees)
-and position error (optical centre, mm) against the truth; the RMS of the z-scores of
-circlecal's reported sigmas (rotation vector and T components); triangulation of the held-out
+and position error (optical centre, mm) against the truth; the z-scores of circlecal's
+reported covariance (RMS over cameras and seeds of sqrt(e^T C^-1 e / 3), for the rotation
+error as a small rotation and for the optical centre); triangulation of the held-out
 placements' circle centres (bias-free, with the calibrated cameras) from every camera that
 sees them against the first two, 3-D RMS and the z-scores of the reported point covariance;
 and times: circlecal's calibration (detection excluded) beside calibrateCamera +
@@ -185,18 +186,23 @@ def run_scene(kind, seed, jobs):
                         model="brown5", fix=("k3",), jobs=jobs)
     t_cal = time.perf_counter() - t0
     rot, pos = _errors(res.R, res.T, scene)
-    z = []
+    z_rot, z_pos = [], []
+    true_C = -np.einsum("nji,nj->ni", scene.R, scene.T)
     for c in range(1, N):
-        sd = np.sqrt(np.diag(res.extrinsic_covariance[c]))
-        dr = rotation_vector(res.R[c] @ scene.R[c].T)  # small: the rvec error to first order
-        z += list(dr / sd[:3]) + list((res.T[c] - scene.T[c]) / sd[3:])
+        # the rotation error as a small rotation, against its covariance; the optical
+        # centre's error against the position covariance (Mahalanobis, per degree of freedom)
+        w = rotation_vector(scene.R[c] @ res.R[c].T)
+        z_rot.append(float(w @ np.linalg.solve(res.rotation_covariance[c], w)) / 3)
+        d = res.positions_mm[c] - true_C[c]
+        z_pos.append(float(d @ np.linalg.solve(res.position_covariance[c], d)) / 3)
     tri = _triangulation(res, scene, views)
     Rcv, Tcv, t_cv, t_cv_detect, n_cv = _opencv(scene, images, truth)
     rot_cv, pos_cv = _errors(Rcv, Tcv, scene)
     n_seen = int(scene.seen[:, :MOMENTS].sum())
     n_ours = sum(v is not None for row in views for v in row[:MOMENTS])
     return dict(kind=kind, seed=seed, rot=rot.max(), pos=pos.max(), rot_cv=rot_cv.max(),
-                pos_cv=pos_cv.max(), z=np.array(z), tri_all=tri[0], tri_two=tri[1],
+                pos_cv=pos_cv.max(), z_rot=np.array(z_rot), z_pos=np.array(z_pos),
+                tri_all=tri[0], tri_two=tri[1],
                 tri_z=tri[2], tri_views=tri[3], t_cal=t_cal, t_cv=t_cv,
                 t_detect=t_detect / max(n_ours, 1), t_cv_detect=t_cv_detect / max(n_seen, 1),
                 found=n_ours, found_cv=n_cv, seen=n_seen)
@@ -225,20 +231,22 @@ def main() -> None:
     print()
     print("| scene | cameras seen (circlecal / findCirclesGrid / truth) | worst rotation err "
           "deg: circlecal / OpenCV (ratio) | worst position err mm: circlecal / OpenCV "
-          "(ratio) | z RMS | 3-D RMS mm: all views / two (views) | point z RMS | calibration "
-          "s: circlecal / OpenCV | detection ms per image: circlecal / findCirclesGrid |")
+          "(ratio) | z RMS rotation / position | 3-D RMS mm: all views / two (views) | "
+          "point z RMS | calibration s: circlecal / OpenCV | detection ms per image: "
+          "circlecal / findCirclesGrid |")
     print("|---|---|---|---|---|---|---|---|---|")
     for kind, rs in rows.items():
         med = {k: float(np.median([r[k] for r in rs])) for k in
                ("rot", "rot_cv", "pos", "pos_cv", "tri_all", "tri_two", "tri_z", "t_cal",
                 "t_cv", "t_detect", "t_cv_detect", "tri_views")}
-        z = np.concatenate([r["z"] for r in rs])
+        z_rot = np.sqrt(np.mean(np.concatenate([r["z_rot"] for r in rs])))
+        z_pos = np.sqrt(np.mean(np.concatenate([r["z_pos"] for r in rs])))
         found = (sum(r["found"] for r in rs), sum(r["found_cv"] for r in rs),
                  sum(r["seen"] for r in rs))
         print(f"| {kind} | {found[0]} / {found[1]} / {found[2]} | {med['rot']:.5f} / "
               f"{med['rot_cv']:.5f} ({med['rot_cv'] / med['rot']:.0f}x) | {med['pos']:.4f} / "
               f"{med['pos_cv']:.4f} ({med['pos_cv'] / med['pos']:.0f}x) | "
-              f"{np.sqrt(np.mean(z ** 2)):.2f} | {med['tri_all']:.4f} / {med['tri_two']:.4f} "
+              f"{z_rot:.2f} / {z_pos:.2f} | {med['tri_all']:.4f} / {med['tri_two']:.4f} "
               f"({med['tri_views']:.0f} / 2) | {med['tri_z']:.2f} | {med['t_cal']:.1f} / "
               f"{med['t_cv']:.2f} | {1000 * med['t_detect']:.0f} / "
               f"{1000 * med['t_cv_detect']:.0f} |")

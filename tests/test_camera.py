@@ -191,3 +191,16 @@ def test_rotation_jacobian_matches_finite_differences(angle):
     for n in range(len(p)):
         num = _numeric_jacobian(lambda v, n=n: rotation_matrix(v) @ p[n], r, 1e-7)
         np.testing.assert_allclose(J[n], num, atol=1e-8)
+
+
+def test_valid_radius_of_a_vanishing_rational_denominator_is_quiet():
+    """1 + k4 r^2 vanishes at r = 1, a point of the scan: the model is not invertible from
+    there, and finding that raises no warning (the command line runs warnings as errors)."""
+    import warnings
+
+    from circlecal.camera import valid_radius
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = valid_radius(np.array([0, 0, 0, 0, 0, -1.0, 0, 0]), r_max=20.0)
+    assert abs(r - 1.0) < 1e-9

@@ -395,8 +395,10 @@ def _valid_radius(dist_key: tuple, r_max: float, fisheye: bool = False) -> float
         if fisheye:
             t2 = np.arctan(r) ** 2
             return _theta_d_slope(t2, dist) > 0
-        rad, drad, _, den = _radial(r * r, dist)
-        return (rad > 0) & (rad + 2.0 * r * r * drad > 0) & (den > 0)
+        # a rational model's denominator may vanish on the scan: not invertible there
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            rad, drad, _, den = _radial(r * r, dist)
+            return (den > 0) & (rad > 0) & (rad + 2.0 * r * r * drad > 0)
 
     r = np.linspace(0.0, r_max, 200001)
     good = ok(r)

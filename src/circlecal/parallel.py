@@ -102,6 +102,12 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
 
     # forkserver: workers start from a clean process, never from a copy of one whose threads
     # (OpenCV's, BLAS's) may hold locks
+    # one BLAS thread per worker: the workers already fill the cores, and BLAS threads that
+    # wait by spinning (OpenBLAS's) would take the cores from the other workers. Set before
+    # the fork server starts, so every worker imports numpy with it; a user's own setting
+    # stands.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(list(preload))
     results: list = [None] * n

@@ -72,6 +72,21 @@ class BundleResult:
         return self.covariance[len(self.covariance) - P:, len(self.covariance) - P:]
 
 
+# problems with at most this many unknowns take dense exact trust-region steps: for the sizes
+# of a calibration (tens to hundreds of unknowns) a dense SVD step costs less than LSMR's
+# hundreds of sparse products, and is exact; larger problems keep LSMR's sparse steps
+DENSE_UNKNOWNS = 1000
+
+
+def trust_region_solver(jac, n: int) -> tuple:
+    """``(jac, options)`` for ``least_squares(method="trf")`` with ``n`` unknowns: the
+    sparse Jacobian made dense with the exact solver up to :data:`DENSE_UNKNOWNS`, else
+    LSMR on the sparse matrix."""
+    if n <= DENSE_UNKNOWNS:
+        return (lambda x: jac(x).toarray()), {"tr_solver": "exact"}
+    return jac, {"tr_solver": "lsmr", "tr_options": {"atol": 1e-12, "btol": 1e-12}}
+
+
 def parameter_covariance(JtJ: np.ndarray) -> np.ndarray:
     """``(J^T J)^-1``, refused where the views do not determine some parameters.
 
@@ -211,10 +226,10 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
 
     x0 = np.concatenate([base[free], np.column_stack([rvecs, tvecs]).ravel(),
                          np.zeros(nb) if board_start is None else np.asarray(board_start, float)])
-    sol = least_squares(fun, x0, jac=jac, method="trf", tr_solver="lsmr",
-                        tr_options={"atol": 1e-12, "btol": 1e-12}, x_scale="jac", loss=loss,
+    step_jac, solver = trust_region_solver(jac, n)
+    sol = least_squares(fun, x0, jac=step_jac, method="trf", x_scale="jac", loss=loss,
                         f_scale=f_scale, xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                        max_nfev=max_nfev or 200)
+                        max_nfev=max_nfev or 200, **solver)
     cam, poses = unpack(sol.x)
     r = fun(sol.x)
     J = jac(sol.x).toarray()

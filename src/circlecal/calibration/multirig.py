@@ -37,7 +37,7 @@ from scipy.optimize import least_squares
 from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
 from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
-from .bundle import parameter_covariance
+from .bundle import parameter_covariance, trust_region_solver
 from .mono import CalibrationView, _start_centers
 from .observations import bias_free_centers
 from .pose import solve_pose
@@ -45,9 +45,6 @@ from .stereo import average_rotations, check_pairing
 
 MAX_CAMERAS = 16
 MIN_COMMON = 4  # circles a view needs to give a pose
-# problems with at most this many unknowns are solved with dense exact trust-region steps:
-# faster than LSMR's iterations there, and as exact
-DENSE_UNKNOWNS = 1000
 POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
 
@@ -317,11 +314,7 @@ def adjust_rig(cameras: list[CameraModel], names: list[str], R: np.ndarray, T: n
     x0 = np.concatenate([*(base[c][cols[c]] for c in range(N)),
                          *(np.r_[rotation_vector(R[c]), T[c]] for c in range(1, N)),
                          np.column_stack([rvecs, tvecs]).ravel()])
-    if n <= DENSE_UNKNOWNS:
-        jac, solver = (lambda x: evaluate(x, True)[1].toarray()), {"tr_solver": "exact"}
-    else:
-        jac = lambda x: evaluate(x, True)[1]  # noqa: E731
-        solver = {"tr_solver": "lsmr", "tr_options": {"atol": 1e-12, "btol": 1e-12}}
+    jac, solver = trust_region_solver(lambda x: evaluate(x, True)[1], n)
     sol = least_squares(lambda x: evaluate(x, False), x0, jac=jac, method="trf",
                         x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
                         max_nfev=max_nfev, **solver)
@@ -415,10 +408,22 @@ class RigCalibration:
         return float(np.sqrt(np.mean(np.sum(np.vstack(self.residuals) ** 2, axis=1))))
 
     @property
+    def rotation_covariance(self) -> np.ndarray:
+        """(N, 3, 3) covariance of each camera's rotation error as a small rotation ``w``
+        with ``R_true = exp([w]) R`` (radians^2): the rotation vector's covariance through
+        SO(3)'s left Jacobian, which matters for cameras turned far from the reference (the
+        rotation vector of a half turn is not its perturbation)."""
+        out = np.zeros((len(self.names), 3, 3))
+        for c in range(1, len(self.names)):
+            J = rotation_jacobian(rotation_vector(self.R[c]))
+            out[c] = J @ self.extrinsic_covariance[c, :3, :3] @ J.T
+        return out
+
+    @property
     def rotation_std_deg(self) -> np.ndarray:
-        """(N,) RMS angular standard deviation of each camera's rotation (sqrt of the trace),
-        degrees."""
-        return np.degrees(np.sqrt(np.einsum("nii->n", self.extrinsic_covariance[:, :3, :3])))
+        """(N,) RMS angular standard deviation of each camera's rotation (sqrt of the trace
+        of :attr:`rotation_covariance`), degrees."""
+        return np.degrees(np.sqrt(np.einsum("nii->n", self.rotation_covariance)))
 
     @property
     def positions_mm(self) -> np.ndarray:
@@ -457,6 +462,23 @@ class RigCalibration:
         from ..exports import save_multirig
 
         return save_multirig(self, path, format)
+
+
+def rotation_jacobian(rvec: np.ndarray, step: float = 1e-7) -> np.ndarray:
+    """(3, 3) derivative of the small rotation ``w`` with ``R(rvec + d) = exp([w]) R(rvec)``
+    with respect to ``d`` (SO(3)'s left Jacobian), by central differences.
+
+    >>> np.allclose(rotation_jacobian(np.zeros(3)), np.eye(3))
+    True
+    """
+    R = rotation_matrix(rvec)
+    J = np.zeros((3, 3))
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = step
+        J[:, k] = (rotation_vector(rotation_matrix(rvec + d) @ R.T)
+                   - rotation_vector(rotation_matrix(rvec - d) @ R.T)) / (2 * step)
+    return J
 
 
 def position_jacobian(rvec: np.ndarray, T: np.ndarray, step: float = 1e-7) -> np.ndarray:
