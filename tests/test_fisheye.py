@@ -86,7 +86,8 @@ def test_rectification_maps_match_opencvs_fisheye_maps():
 
 def test_calibration_through_a_150_degree_fisheye():
     """Exact edge points of circles out to ~65 degrees off the axis: the fisheye model
-    recovers the lens; the polynomial models cannot follow it."""
+    recovers the lens over the whole image. The rational model, with twice the coefficients,
+    fits the circles as well but does not extrapolate beyond them."""
     rng = np.random.default_rng(1)
     views = []
     poses = calibration_views(GRID, FISH, 12, (200, 350), (10, 50), rng, max_pan_deg=50)
@@ -100,7 +101,8 @@ def test_calibration_through_a_150_degree_fisheye():
     assert abs(fish.camera.fx - FISH.fx) < 0.05 and fish.rms_px < 0.01
     assert np.sqrt(np.nanmean(d**2)) < 0.02
     rational = calibrate(views, 1280, 960, CalibrationOptions(model="rational8", board="flat"))
-    assert rational.rms_px > 2 * fish.rms_px
+    d_rational = model_difference(FISH, rational.camera, fit_rotation=True)
+    assert np.sqrt(np.nanmean(d_rational**2)) > 10 * np.sqrt(np.nanmean(d**2))
 
 
 @pytest.mark.slow
