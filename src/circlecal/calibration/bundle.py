@@ -72,17 +72,18 @@ class BundleResult:
         return self.covariance[len(self.covariance) - P:, len(self.covariance) - P:]
 
 
-# problems with at most this many unknowns take dense exact trust-region steps: for the sizes
-# of a calibration (tens to hundreds of unknowns) a dense SVD step costs less than LSMR's
-# hundreds of sparse products, and is exact; larger problems keep LSMR's sparse steps
-DENSE_UNKNOWNS = 1000
+# problems whose Jacobian has at most this many entries take dense exact trust-region steps:
+# there one SVD per step costs less than LSMR's hundreds of sparse products (measured: a
+# 10-view fold fit of model selection, 3x faster), and is exact; larger ones (a 30-view
+# calibration, a rig) keep LSMR's sparse steps, whose cost grows with the non-zeros only
+DENSE_ENTRIES = 300_000
 
 
-def trust_region_solver(jac, n: int) -> tuple:
-    """``(jac, options)`` for ``least_squares(method="trf")`` with ``n`` unknowns: the
-    sparse Jacobian made dense with the exact solver up to :data:`DENSE_UNKNOWNS`, else
-    LSMR on the sparse matrix."""
-    if n <= DENSE_UNKNOWNS:
+def trust_region_solver(jac, m: int, n: int) -> tuple:
+    """``(jac, options)`` for ``least_squares(method="trf")`` with ``m`` residuals and ``n``
+    unknowns: the sparse Jacobian made dense with the exact solver up to
+    :data:`DENSE_ENTRIES` entries, else LSMR on the sparse matrix."""
+    if m * n <= DENSE_ENTRIES:
         return (lambda x: jac(x).toarray()), {"tr_solver": "exact"}
     return jac, {"tr_solver": "lsmr", "tr_options": {"atol": 1e-12, "btol": 1e-12}}
 
@@ -226,7 +227,7 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
 
     x0 = np.concatenate([base[free], np.column_stack([rvecs, tvecs]).ravel(),
                          np.zeros(nb) if board_start is None else np.asarray(board_start, float)])
-    step_jac, solver = trust_region_solver(jac, n)
+    step_jac, solver = trust_region_solver(jac, m, n)
     sol = least_squares(fun, x0, jac=step_jac, method="trf", x_scale="jac", loss=loss,
                         f_scale=f_scale, xtol=1e-12, ftol=1e-12, gtol=1e-12,
                         max_nfev=max_nfev or 200, **solver)

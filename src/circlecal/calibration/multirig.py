@@ -314,7 +314,7 @@ def adjust_rig(cameras: list[CameraModel], names: list[str], R: np.ndarray, T: n
     x0 = np.concatenate([*(base[c][cols[c]] for c in range(N)),
                          *(np.r_[rotation_vector(R[c]), T[c]] for c in range(1, N)),
                          np.column_stack([rvecs, tvecs]).ravel()])
-    jac, solver = trust_region_solver(lambda x: evaluate(x, True)[1], n)
+    jac, solver = trust_region_solver(lambda x: evaluate(x, True)[1], m, n)
     sol = least_squares(lambda x: evaluate(x, False), x0, jac=jac, method="trf",
                         x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
                         max_nfev=max_nfev, **solver)
