@@ -73,10 +73,12 @@ class BundleResult:
 
 
 # problems whose Jacobian has at most this many entries take dense exact trust-region steps:
-# there one SVD per step costs less than LSMR's hundreds of sparse products (measured: a
-# 10-view fold fit of model selection, 3x faster), and is exact; larger ones (a 30-view
-# calibration, a rig) keep LSMR's sparse steps, whose cost grows with the non-zeros only
-DENSE_ENTRIES = 300_000
+# there one SVD per step costs about what LSMR's hundreds of sparse products do, or less
+# (measured on one BLAS thread: a 10-view fold fit of model selection 3x faster, a 4-camera
+# rig of 20 boards 2.5x, a 30-view calibration 1.1x slower), and is exact; larger ones (a
+# board of free per-circle heights) keep LSMR's sparse steps, whose cost grows with the
+# non-zeros only
+DENSE_ENTRIES = 2_000_000
 
 
 def trust_region_solver(jac, m: int, n: int) -> tuple:
