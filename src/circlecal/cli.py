@@ -779,14 +779,20 @@ def _glue_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _process_environment() -> None:
+    """Settings for this process and its workers, made before numpy and cv2 load (a user's
+    own settings stand)."""
     # OpenCV logs decoder warnings to stderr; the command line reports every failure itself
-    # as one line, so its log is off for the process (and its workers) before cv2 loads
+    # as one line, so its log is off for the process (and its workers)
     os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
     # the numerical core's matrices are small: BLAS threads would only spin against the
-    # worker processes (set before numpy loads; a user's own setting stands)
+    # worker processes
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+
+
+def main(argv: list[str] | None = None) -> int:
+    _process_environment()
     argv = _glue_negative_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     debug = "--debug" in argv
