@@ -274,6 +274,13 @@ def _radial(r2: np.ndarray, dist: np.ndarray):
     return rad, drad, num, den
 
 
+def _theta_d(theta: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """The fisheye model's distorted angle ``theta (1 + k1 theta^2 + ... + k4 theta^8)``."""
+    k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
+    t2 = theta * theta
+    return theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+
+
 def _theta_d_slope(t2: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """d theta_d / d theta of the fisheye model at theta^2 = ``t2``."""
     k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
@@ -576,20 +583,17 @@ def _undistort_fisheye(dist: np.ndarray, xd: np.ndarray, tol: float, max_iter: i
     ``xd`` is the ray's. A pixel whose angle is 90 degrees or more (the corners of a lens of
     180 degrees or wider) has no point on the plane z = 1: it is invalid here, as is one
     beyond the fold where theta_d stops increasing. ``tol`` is in normalised units."""
-    k1, k2, k3, k4 = dist[list(FISHEYE_SLOTS)]
     finite = np.all(np.isfinite(xd), axis=1)
     td = np.where(finite, np.hypot(xd[:, 0], xd[:, 1]), 0.0)
     theta = np.minimum(td, np.pi)
     for _ in range(max_iter):
-        t2 = theta * theta
-        f = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - td
-        slope = _theta_d_slope(t2, dist)
+        f = _theta_d(theta, dist) - td
+        slope = _theta_d_slope(theta * theta, dist)
         step = np.where(slope > 0, f / np.where(slope > 0, slope, 1.0), 0.0)
         theta = np.clip(theta - step, 0.0, np.pi)
         if np.all(np.abs(step) < 1e-15 + 1e-15 * theta):
             break
-    t2 = theta * theta
-    f = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - td
+    f = _theta_d(theta, dist) - td
     fold = np.arctan(valid_radius(dist, model="fisheye"))
     valid = finite & (np.abs(f) <= tol) & (theta < min(fold, np.pi / 2 - 1e-9))
     r = np.tan(np.where(valid, theta, 0.0))

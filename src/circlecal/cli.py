@@ -78,6 +78,19 @@ def _progress(args):
     return Progress(getattr(args, "quiet", False))
 
 
+def _calibrate_and_save(args, work) -> tuple:
+    """Run ``work(progress)`` under the progress bar and save its result to ``args.output``
+    (``args.format``); returns (result, format written, seconds)."""
+    progress = _progress(args)
+    t0 = time.perf_counter()
+    try:
+        res = work(progress)
+        fmt = res.save(args.output, args.format)
+    finally:
+        progress.close()
+    return res, fmt, time.perf_counter() - t0
+
+
 # ---------------------------------------------------------------------- target, render
 def cmd_target(args) -> int:
     from .api import as_target
@@ -171,15 +184,10 @@ def cmd_calibrate(args) -> int:
                "outlier_sigma": None if args.keep_outliers else args.outlier_sigma,
                "global_search": args.global_search, "board": args.board}
     _guard([args.output], [*args.images, args.target])
-    progress = _progress(args)
-    t0 = time.perf_counter()
-    try:
-        cal = calibrate(args.images, args.target, skip_missing=args.skip_missing,
-                        holdout=args.holdout, jobs=args.jobs, progress=progress, **options)
-        fmt = cal.save(args.output, args.format)
-    finally:
-        progress.close()
-    _print_calibration(cal, time.perf_counter() - t0)
+    cal, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate(
+        args.images, args.target, skip_missing=args.skip_missing, holdout=args.holdout,
+        jobs=args.jobs, progress=progress, **options))
+    _print_calibration(cal, seconds)
     if cal.model_selection is not None:
         print("model chosen by held-out evidence "
               f"({cal.model_selection.folds}-fold over views): {cal.model_selection.reason}")
@@ -237,18 +245,12 @@ def cmd_stereo(args) -> int:
 
     _guard([args.output], [*args.left, *args.right, args.target, args.left_camera,
                            args.right_camera])
-    progress = _progress(args)
-    t0 = time.perf_counter()
-    try:
-        res = calibrate_rig(args.left, args.right, args.target, left_camera=args.left_camera,
-                            right_camera=args.right_camera, method=args.method,
-                            hold_intrinsics=args.hold_intrinsics, model=args.model,
-                            fix=_names(args.fix), centers=args.centers, board=args.board,
-                            jobs=args.jobs, progress=progress)
-        fmt = res.save(args.output, args.format)
-    finally:
-        progress.close()
-    _print_rig(res, time.perf_counter() - t0)
+    res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
+        args.left, args.right, args.target, left_camera=args.left_camera,
+        right_camera=args.right_camera, method=args.method,
+        hold_intrinsics=args.hold_intrinsics, model=args.model, fix=_names(args.fix),
+        centers=args.centers, board=args.board, jobs=args.jobs, progress=progress))
+    _print_rig(res, seconds)
     print(f"wrote {args.output} ({fmt})")
     return 0
 
@@ -292,17 +294,11 @@ def cmd_rig(args) -> int:
         models[int(key) - 1 if key.isdigit() else key] = path
     inputs = [f for spec in args.camera for f in image_files(spec)]
     _guard(outputs, [*inputs, args.target, *models.values()])
-    progress = _progress(args)
-    t0 = time.perf_counter()
-    try:
-        res = calibrate_rig(args.camera, args.target, names=names, camera_models=models or None,
-                            model=args.model, fix=_names(args.fix), centers=args.centers,
-                            board=args.board, hold_intrinsics=args.hold_intrinsics,
-                            jobs=args.jobs, progress=progress)
-        fmt = res.save(args.output, args.format)
-    finally:
-        progress.close()
-    _print_multirig(res, time.perf_counter() - t0)
+    res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
+        args.camera, args.target, names=names, camera_models=models or None,
+        model=args.model, fix=_names(args.fix), centers=args.centers, board=args.board,
+        hold_intrinsics=args.hold_intrinsics, jobs=args.jobs, progress=progress))
+    _print_multirig(res, seconds)
     print(f"wrote {args.output} ({fmt})")
     return 0
 

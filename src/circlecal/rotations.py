@@ -170,3 +170,17 @@ def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a rotation matrix, in degrees."""
     return float(np.degrees(np.linalg.norm(rotation_vector(R))))
+
+
+def chordal_mean(Rs, weights=None) -> np.ndarray:
+    """The rotation nearest (Frobenius) to the (weighted) sum of rotations: the SVD
+    projection of the sum onto SO(3).
+
+    >>> R = rotation_matrix(np.array([0.0, 0.0, 0.3]))
+    >>> bool(np.allclose(chordal_mean([R, R], [1.0, 2.0]), R))
+    True
+    """
+    Rs = np.asarray(Rs, float)
+    w = np.ones(len(Rs)) if weights is None else np.asarray(weights, float)
+    U, _, Vt = np.linalg.svd(np.einsum("k,kij->ij", w, Rs))
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt

@@ -14,7 +14,7 @@ The steps, each a function of its own:
    path's weakest link shares as many moments as any path can. Cameras the tree cannot reach
    are refused by name.
 2. :func:`initial_extrinsics`: each link's relative pose from the two cameras' poses of their
-   shared moments (the geodesic rotation mean of :func:`~.stereo.average_rotations`),
+   shared moments (:func:`~.stereo.relative_pose_composition`: the geodesic rotation mean),
    composed along the tree, then averaged over every link where several paths exist (a few
    Gauss-Seidel sweeps of the weighted chordal mean: camera c's rotation is the mean of
    ``R_ic R_i`` over its neighbours i, weighted by their shared moments).
@@ -36,12 +36,12 @@ from scipy.optimize import least_squares
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
-from ..rotations import rotate_with_jacobian, rotation_matrix, rotation_vector
+from ..rotations import chordal_mean, rotate_with_jacobian, rotation_matrix, rotation_vector
 from .bundle import parameter_covariance, trust_region_solver
 from .mono import CalibrationView, _start_centers
 from .observations import bias_free_centers
 from .pose import solve_pose
-from .stereo import average_rotations, check_pairing
+from .stereo import check_pairing, relative_pose_composition
 
 MAX_CAMERAS = 16
 MIN_COMMON = 4  # circles a view needs to give a pose
@@ -123,19 +123,6 @@ def camera_graph(names: list[str], seen: np.ndarray) -> CameraGraph:
 
 
 # ---------------------------------------------------------------------- starting values
-def _relative(R_i, t_i, R_j, t_j):
-    """Camera j's pose relative to camera i from their poses of one board placement:
-    ``X_j = R X_i + T``."""
-    R = R_j @ R_i.T
-    return R, t_j - R @ t_i
-
-
-def _chordal_mean(Rs: list[np.ndarray], weights) -> np.ndarray:
-    """The rotation nearest (Frobenius) to the weighted sum of rotations."""
-    U, _, Vt = np.linalg.svd(np.einsum("k,kij->ij", np.asarray(weights, float), np.asarray(Rs)))
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
 def initial_extrinsics(graph: CameraGraph, poses: dict, sweeps: int = 10
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Every camera's extrinsics ``X_c = R_c X_ref + T_c`` from per-camera board poses.
@@ -154,10 +141,8 @@ def initial_extrinsics(graph: CameraGraph, poses: dict, sweeps: int = 10
     link = {}
     for i, j, _ in graph.links():
         common = sorted(m for (c, m) in poses if c == i and (j, m) in poses)
-        rel = [_relative(*poses[i, m], *poses[j, m]) for m in common]
-        R = average_rotations([r for r, _ in rel])
-        T = np.mean([t_j - R @ t_i for t_i, t_j in
-                     ((poses[i, m][1], poses[j, m][1]) for m in common)], axis=0)
+        R, T = relative_pose_composition([poses[i, m] for m in common],
+                                         [poses[j, m] for m in common])
         link[i, j] = (R, T, len(common))
         link[j, i] = (R.T, -R.T @ T, len(common))
     R = np.tile(np.eye(3), (N, 1, 1))
@@ -175,7 +160,7 @@ def initial_extrinsics(graph: CameraGraph, poses: dict, sweeps: int = 10
             est_R = [link[i, c][0] @ R[i] for i in nbrs]
             est_T = [link[i, c][0] @ T[i] + link[i, c][1] for i in nbrs]
             w = np.array([link[i, c][2] for i in nbrs], float)
-            R[c] = _chordal_mean(est_R, w)
+            R[c] = chordal_mean(est_R, w)
             T[c] = np.average(est_T, axis=0, weights=w)
     return R, T
 
@@ -188,7 +173,7 @@ def initial_moment_poses(R: np.ndarray, T: np.ndarray, poses: dict, moments: int
     for m in range(moments):
         cams = [c for (c, k) in poses if k == m]
         Rs = [R[c].T @ poses[c, m][0] for c in cams]
-        rvecs[m] = rotation_vector(_chordal_mean(Rs, np.ones(len(Rs))))
+        rvecs[m] = rotation_vector(chordal_mean(Rs))
         tvecs[m] = np.mean([R[c].T @ (poses[c, m][1] - T[c]) for c in cams], axis=0)
     return rvecs, tvecs
 

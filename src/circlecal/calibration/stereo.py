@@ -25,7 +25,7 @@ import numpy as np
 from ..camera import CameraModel, project, undistort
 from ..errors import InputError
 from ..linalg import normalizing_similarity, null_vector
-from ..rotations import rotation_matrix, rotation_vector
+from ..rotations import chordal_mean, rotation_matrix, rotation_vector
 from ..triangulate import Rig, right_poses, triangulate_linear
 from .mono import CalibrationView, _start_centers
 from .observations import bias_free_centers
@@ -37,9 +37,7 @@ METHODS = ("joint", "composition", "essential")
 # ---------------------------------------------------------------------- rotation averaging
 def average_rotations(Rs: list[np.ndarray], iterations: int = 10) -> np.ndarray:
     """Geodesic (Karcher) mean of rotations, started from the chordal mean."""
-    M = np.sum(Rs, axis=0)
-    U, _, Vt = np.linalg.svd(M)
-    R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    R = chordal_mean(Rs)
     for _ in range(iterations):
         w = np.mean([rotation_vector(R.T @ Ri) for Ri in Rs], axis=0)
         R = R @ rotation_matrix(w)

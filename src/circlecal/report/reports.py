@@ -111,22 +111,24 @@ def camera_report(doc: dict) -> str:
     return page.render()
 
 
+def epipolar_distance(rig, left_px: np.ndarray, right_px: np.ndarray) -> np.ndarray:
+    """The right centres' distances (ideal px) to the epipolar lines of their left centres,
+    for a two-camera :class:`~circlecal.triangulate.Rig`."""
+    ul, _ = undistort_pixels(rig.left, np.asarray(left_px, float))
+    ur, _ = undistort_pixels(rig.right, np.asarray(right_px, float))
+    lines = np.c_[ul, np.ones(len(ul))] @ rig.F.T
+    return np.abs(np.sum(lines * np.c_[ur, np.ones(len(ur))], axis=1)) / \
+        np.hypot(lines[:, 0], lines[:, 1])
+
+
 def epipolar_distances(doc: dict) -> list[np.ndarray]:
     """Per view, the right centres' distances (ideal px) to the epipolar lines of the left."""
     from ..exports import rig_from_document
 
     rig = rig_from_document(doc)
-    F = rig.F
-    out = []
-    for pl, pr in zip(doc.get("points_px", {}).get("left", []),
-                      doc.get("points_px", {}).get("right", [])):
-        ul, _ = undistort_pixels(rig.left, np.asarray(pl, float))
-        ur, _ = undistort_pixels(rig.right, np.asarray(pr, float))
-        lines = np.c_[ul, np.ones(len(ul))] @ F.T
-        d = np.abs(np.sum(lines * np.c_[ur, np.ones(len(ur))], axis=1)) / \
-            np.hypot(lines[:, 0], lines[:, 1])
-        out.append(d)
-    return out
+    return [epipolar_distance(rig, pl, pr)
+            for pl, pr in zip(doc.get("points_px", {}).get("left", []),
+                              doc.get("points_px", {}).get("right", []))]
 
 
 def rig_report(doc: dict, left_img: np.ndarray | None = None,
@@ -197,7 +199,6 @@ def pairwise_epipolar(doc: dict) -> dict[tuple[str, str], np.ndarray]:
     for i, a in enumerate(rig.names):
         for b in rig.names[i + 1:]:
             pair = rig.pair(a, b)
-            F = pair.F
             d = []
             for seen in by_moment.values():
                 if a not in seen or b not in seen:
@@ -205,13 +206,8 @@ def pairwise_epipolar(doc: dict) -> dict[tuple[str, str], np.ndarray]:
                 ids = [k for k in seen[a]["ids"] if k in set(seen[b]["ids"])]
                 pa = np.array([seen[a]["points_px"][seen[a]["ids"].index(k)] for k in ids])
                 pb = np.array([seen[b]["points_px"][seen[b]["ids"].index(k)] for k in ids])
-                if not len(ids):
-                    continue
-                ua, _ = undistort_pixels(pair.left, pa)
-                ub, _ = undistort_pixels(pair.right, pb)
-                lines = np.c_[ua, np.ones(len(ua))] @ F.T
-                d.append(np.abs(np.sum(lines * np.c_[ub, np.ones(len(ub))], axis=1))
-                         / np.hypot(lines[:, 0], lines[:, 1]))
+                if len(ids):
+                    d.append(epipolar_distance(pair, pa, pb))
             if d:
                 out[a, b] = np.concatenate(d)
     return out
