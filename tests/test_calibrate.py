@@ -317,13 +317,43 @@ def test_auto_chooses_the_lens_family_by_held_out_evidence():
     sel = cal.model_selection
     assert sel is not None and sel.chosen in ("brown5", "rational8")
     ev = {e.model: e for e in sel.candidates}
-    assert ev["pinhole"].heldout_rms_px > 10 * ev["brown5"].heldout_rms_px
-    assert ev["radial2"].heldout_rms_px > ev["brown5"].heldout_rms_px + ev["brown5"].heldout_se_px
+    # pinhole fits all views over PRUNE_RATIO times worse: not judged on folds, and named
+    assert not ev["pinhole"].judged and np.isnan(ev["pinhole"].heldout_rms_px)
+    assert ev["pinhole"].fit_rms_px > 10 * ev["brown5"].fit_rms_px
+    assert "pinhole" in sel.reason and "not judged on folds" in sel.table()
+    assert ev["brown5"].judged and ev["rational8"].judged
+    # radial2's fit is judged or pruned; either way it predicts worse than brown5
+    if ev["radial2"].judged:
+        assert ev["radial2"].heldout_rms_px > ev["brown5"].heldout_rms_px + \
+            ev["brown5"].heldout_se_px
+    else:
+        assert ev["radial2"].fit_rms_px > 2 * ev["brown5"].fit_rms_px
     assert cal.camera.model == sel.chosen and sel.chosen in sel.table()
     assert np.abs(cal.camera.dist[:4] - TRUE.dist[:4]).max() < 0.01
     # too few views to leave any out: refused, not guessed
     with pytest.raises(InputError, match="at least 4 views"):
         circlecal.calibrate(views[:3], GRID)
+
+
+@pytest.mark.slow
+def test_pruning_checks_its_premise(monkeypatch):
+    """Pruned by the fit alone, a model whose fit is near the judged models' held-out error is
+    judged on its folds after all: with every model but the best-fitting one pruned, the
+    choice is the one made without pruning, and a model far off stays pruned."""
+    from circlecal.calibration import selection
+    from circlecal.calibration.mono import CalibrationOptions
+
+    views, _ = exact_views(TRUE, n=8, noise=0.03, seed=2)
+    opts = CalibrationOptions()
+    full = selection.select_model(views, TRUE.width, TRUE.height, opts, jobs=2)
+    monkeypatch.setattr(selection, "PRUNE_RATIO", 1.0)
+    tight = selection.select_model(views, TRUE.width, TRUE.height, opts, jobs=2)
+    assert tight.chosen == full.chosen
+    ev = {e.model: e for e in tight.candidates}
+    assert ev["brown5"].judged and ev["rational8"].judged and not ev["pinhole"].judged
+    for a, b in zip(full.candidates, tight.candidates):
+        if a.judged and b.judged:  # the same folds give the same evidence
+            assert a.heldout_rms_px == pytest.approx(b.heldout_rms_px, rel=1e-9, nan_ok=True)
 
 
 def test_a_model_the_views_do_not_determine_is_stored_and_reported():
@@ -348,3 +378,10 @@ def test_a_model_the_views_do_not_determine_is_stored_and_reported():
     back = calibration_from_document(json.loads(json.dumps(doc)))
     assert back.model_selection.candidates[1].failed_folds == 3
     assert "not determined" in back.model_selection.table()
+    # a model not judged on folds is stored as such and read back
+    sel = replace(sel, candidates=[*sel.candidates, ModelEvidence("pinhole", 0.9, np.nan,
+                                                                  np.nan, np.nan, judged=False)])
+    back = calibration_from_document(json.loads(json.dumps(
+        calibration_document(replace(cal, model_selection=sel)))))
+    assert not back.model_selection.candidates[2].judged
+    assert "not judged on folds" in back.model_selection.table()

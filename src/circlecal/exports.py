@@ -259,6 +259,8 @@ def _selection_from(d):
             return str(v)
         if k == "failed_folds":
             return int(v)
+        if k == "judged":
+            return bool(v)
         return np.nan if v is None else float(v)
 
     return ModelSelection([ModelEvidence(**{k: value(k, v) for k, v in e.items()})

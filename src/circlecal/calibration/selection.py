@@ -18,6 +18,13 @@ far as the steadiest of those models': it predicts the views as well, but the vi
 pin its lens map down (a fisheye polynomial in theta extrapolating a rational lens).
 Coefficients that strain (a standard deviation larger than the value, or large high-order
 terms of opposite signs) are named in warnings.
+
+Every candidate is first fitted to all views. A fit to the views it is judged on is at least
+as good as a prediction of them, so a candidate whose fit RMS is over :data:`PRUNE_RATIO`
+times the best candidate's fit cannot come within a standard error of the best held-out error:
+its folds are not fitted (half the work where a lens is strongly distorted). The premise is
+checked after the choice: a pruned model whose fit comes within :data:`PRUNE_CHECK` times the
+chosen limit is judged on its folds after all, and the choice made again.
 """
 
 from __future__ import annotations
@@ -36,6 +43,12 @@ CANDIDATES = ("pinhole", "radial2", "fisheye", "brown5", "rational8")
 SPREAD_RATIO = 2.0
 
 
+#: A candidate whose fit RMS to all views exceeds this many times the best candidate's is
+#: not judged on folds (see the module's description).
+PRUNE_RATIO = 2.0
+#: ... unless its fit RMS comes within this many times the one-standard-error limit of the
+#: judged candidates' held-out errors: then its folds are fitted after all.
+PRUNE_CHECK = 1.5
 #: Bias-free rounds of each fold fit (the final fit of the chosen model runs them all).
 FOLD_ROUNDS = 2
 #: Fewest views for held-out evidence: three to fit, one to leave out.
@@ -57,6 +70,8 @@ class ModelEvidence:
         full fit (rotation fitted), px
     failed_folds : folds where the model could not be fitted or could not predict a
         left-out view (a model the views do not determine): such a model is not chosen
+    judged : False for a candidate not judged on folds because its fit to all views is over
+        :data:`PRUNE_RATIO` times worse than the best fit (its held-out numbers are NaN)
     """
 
     model: str
@@ -65,6 +80,7 @@ class ModelEvidence:
     heldout_se_px: float
     fold_spread_px: float
     failed_folds: int = 0
+    judged: bool = True
 
 
 @dataclass(frozen=True)
@@ -95,6 +111,10 @@ class ModelSelection:
                  f"{'fold spread px':>15}"]
         for e in self.candidates:
             mark = "  <- chosen" if e.model == self.chosen else ""
+            if not e.judged:
+                lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f}   not judged on folds: its "
+                             f"fit is over {PRUNE_RATIO:g}x the best fit")
+                continue
             if e.failed_folds:
                 lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f}   not determined: failed in "
                              f"{e.failed_folds} of {self.folds} folds")
@@ -238,36 +258,77 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
     leave out.
     """
     from ..parallel import parallel_map
-    from .mono import model_difference, pixel_grid
 
     if len(views) < MIN_VIEWS:
         raise InputError(f"--model auto needs at least {MIN_VIEWS} views to judge models on "
                          f"views they were not fitted to ({len(views)} given); name a model")
     F = int(min(folds, len(views)))
     groups = [[k for k in range(len(views)) if k % F == f] for f in range(F)]
-    tasks, keys = [], []
-    for m in candidates:
+
+    def options_for(m):
         # the evidence compares models, so each fit stops earlier than the final one: two
         # bias-free rounds move the observations by well under the held-out differences
-        opt = replace(options.for_model(m), max_rounds=min(options.max_rounds, FOLD_ROUNDS),
-                      tol_px=max(options.tol_px, 1e-3))
-        tasks.append(([*views], [], width, height, opt))
-        keys.append((m, None))
-        for f, g in enumerate(groups):
-            train = [v for k, v in enumerate(views) if k not in g]
-            tasks.append((train, [views[k] for k in g], width, height, opt))
-            keys.append((m, f))
-    results = parallel_map(_fold_task, tasks, jobs, progress,
-                           [f"model {m}, fold {f}" if f is not None else f"model {m}"
-                            for m, f in keys], preload=["circlecal.calibration.selection"])
+        return replace(options.for_model(m), max_rounds=min(options.max_rounds, FOLD_ROUNDS),
+                       tol_px=max(options.tol_px, 1e-3))
+
+    def run(keys, start, share):
+        report = None if progress is None else \
+            (lambda label, fraction: progress(label, start + share * fraction))
+        tasks = [([*views], [], width, height, options_for(m)) if f is None else
+                 ([v for k, v in enumerate(views) if k not in groups[f]],
+                  [views[k] for k in groups[f]], width, height, options_for(m))
+                 for m, f in keys]
+        return dict(zip(keys, parallel_map(
+            _fold_task, tasks, jobs, report,
+            [f"model {m}, fold {f}" if f is not None else f"model {m}" for m, f in keys],
+            preload=["circlecal.calibration.selection"])))
+
+    def folds_of(models):
+        return [(m, f) for m in models for f in range(F)]
+
+    # every candidate's fit to all views first; the folds of those that can compete
+    results = run([(m, None) for m in candidates], 0.0, 0.2)
+    fit_rms = {m: results[m, None][2] for m in candidates}
+    best_fit = min((r for r in fit_rms.values() if np.isfinite(r)), default=np.nan)
+    pruned = [m for m in candidates if np.isfinite(best_fit) and fit_rms[m] > PRUNE_RATIO *
+              best_fit]
+    results.update(run(folds_of([m for m in candidates if m not in pruned]), 0.2, 0.8))
+    evidence, fits = _evidence(candidates, results, pruned, F, width, height)
+    # the premise of pruning: a pruned model's held-out error would be at least its fit RMS,
+    # so above the limit of the one-standard-error rule; where it is not clearly, judge it
+    judged = [e for e in evidence if e.judged and np.isfinite(e.heldout_rms_px)]
+    if pruned and judged:
+        best = min(judged, key=lambda e: e.heldout_rms_px)
+        limit = best.heldout_rms_px + best.heldout_se_px
+        doubt = [m for m in pruned if fit_rms[m] <= PRUNE_CHECK * limit]
+        if doubt:
+            results.update(run(folds_of(doubt), 0.2, 0.8))
+            pruned = [m for m in pruned if m not in doubt]
+            evidence, fits = _evidence(candidates, results, pruned, F, width, height)
+    chosen, reason = one_standard_error_choice(evidence)
+    if pruned:
+        reason += (f"; not judged on folds, their fits to all views over {PRUNE_RATIO:g}x the "
+                   "best fit: " + ", ".join(f"{m} ({fit_rms[m]:.4f} px)" for m in pruned))
+    return ModelSelection(evidence, chosen, reason, F, fits=fits)
+
+
+def _evidence(candidates, results, pruned, F, width, height):
+    """Each candidate's :class:`ModelEvidence` from the fit results keyed (model, fold)
+    (fold None: the fit to all views), and the fits per model."""
+    from .mono import model_difference, pixel_grid
+
     grid = pixel_grid(width, height, 8, 6)
     evidence, fits = [], {}
     for m in candidates:
-        _, full, fit = results[keys.index((m, None))]
-        fits[m] = (full, [results[keys.index((m, f))][1] for f in range(F)])
+        _, full, fit = results[m, None]
+        if m in pruned:
+            evidence.append(ModelEvidence(m, float(fit), np.nan, np.nan, np.nan, judged=False))
+            fits[m] = (full, [None] * F)
+            continue
+        fits[m] = (full, [results[m, f][1] for f in range(F)])
         errs, spread, failed = [], [], 0
         for f in range(F):
-            rms, cam, _ = results[keys.index((m, f))]
+            rms, cam, _ = results[m, f]
             errs += rms
             failed += int(cam is None or not np.all(np.isfinite(rms)))
             if cam is not None and full is not None:
@@ -279,6 +340,5 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
         evidence.append(ModelEvidence(m, float(fit), held, se,
                                       float(np.sqrt(np.mean(spread))) if spread else np.nan,
                                       failed))
-    chosen, reason = one_standard_error_choice(evidence)
-    return ModelSelection(evidence, chosen, reason, F, fits=fits)
+    return evidence, fits
 
