@@ -243,12 +243,22 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
     with the warnings of coefficients that strain, and (``jackknife``) the jackknife of the
     projection (from the folds of the choice, or for a named model its own fold fits)."""
     from .calibration import mono
-    from .calibration.selection import select_model, straining_warnings
+
+    opts, selection, folds = _chosen_model(views, width, height, opts, auto, jobs,
+                                           _scaled(progress, 0.0, 0.8), jackknife)
+    cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
+    return _with_evidence(cal, len(views), selection, folds)
+
+
+def _chosen_model(views, width, height, opts, auto: bool, jobs, progress, jackknife: bool):
+    """The options of the model to fit (chosen by held-out evidence when ``auto``), the
+    selection (or None) and the fold fits for the jackknife (or None)."""
+    from .calibration import mono
+    from .calibration.selection import select_model
 
     selection, folds = None, None
     if auto:
-        selection = select_model(views, width, height, opts, jobs=jobs,
-                                 progress=_scaled(progress, 0.0, 0.8))
+        selection = select_model(views, width, height, opts, jobs=jobs, progress=progress)
         opts = opts.for_model(selection.chosen)
         folds = selection.fits[selection.chosen]
     elif jackknife and len(views) >= mono.MIN_JACKKNIFE_VIEWS:
@@ -257,19 +267,37 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
         # calibration stands without it
         try:
             folds = select_model(views, width, height, opts, candidates=(opts.model,),
-                                 jobs=jobs, progress=_scaled(progress, 0.0, 0.8)
-                                 ).fits[opts.model]
+                                 jobs=jobs, progress=progress).fits[opts.model]
         except InputError:
             folds = None
-    cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
+    return opts, selection, folds
+
+
+def _with_evidence(cal, n_views: int, selection, folds):
+    """A calibration from ``n_views`` views with its model selection, the warnings of its
+    straining coefficients and the jackknife of the fold fits (where there are enough)."""
+    from .calibration import mono
+    from .calibration.selection import straining_warnings
+
     jack = None
-    if folds is not None and len(views) >= mono.MIN_JACKKNIFE_VIEWS and \
+    if folds is not None and n_views >= mono.MIN_JACKKNIFE_VIEWS and \
             folds[0] is not None and all(c is not None for c in folds[1]):
         jack = mono.jackknife_projection(folds[0], folds[1])
     warnings = straining_warnings(cal.camera, cal.std)
     if selection is not None:
         selection = replace(selection, warnings=warnings)
     return replace(cal, model_selection=selection, warnings=warnings, jackknife=jack), selection
+
+
+def _mono_task(task):
+    """One camera's calibration in a worker: (views, width, height, options) -> Calibration,
+    or the InputError that refused it."""
+    from .calibration import mono
+
+    try:
+        return mono.calibrate(*task)
+    except InputError as exc:
+        return exc
 
 
 def _mono_free(camera: CameraModel, fix: Sequence[str], hold: bool) -> tuple[str, ...]:
@@ -364,25 +392,45 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
 
 def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
     """Each camera's model: given (its size checked against its images), or calibrated from
-    its own images. Returns the models and {name: BoardShape} of the calibrated ones."""
-    models, boards = [], {}
+    its own images. Returns the models and {name: BoardShape} of the calibrated ones.
+
+    The models are chosen camera by camera (each choice's fold fits fill the cores), then
+    the cameras' own calibrations run side by side in worker processes."""
+    from .parallel import parallel_map
+
+    chosen = {}
     for k, (name, found, cam) in enumerate(zip(names, cams, given)):
         if cam is not None:
             if cam.size != found.size:
                 raise InputError(f"the {name} camera file is {cam.width}x{cam.height} but its "
                                  f"images are {found.size[0]}x{found.size[1]}")
-            models.append(cam)
             continue
         _scaled(progress, 0.5 + 0.3 * k / len(names), 0.3 / len(names))(
+            f"choosing the {name} camera's model" if auto else
             f"calibrating the {name} camera", 0.0)
         if not found.found:
             raise InputError(f"camera {name}: no image shows the target")
         # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
         try:
-            cal, selection = _calibrate_views(found.found, *found.size, opts, auto, jobs, None,
-                                              jackknife=False)
+            chosen[k] = _chosen_model(found.found, *found.size, opts, auto, jobs, None,
+                                      jackknife=False)
         except InputError as exc:
             raise InputError(f"the {name} camera's own calibration: {exc}") from None
+    order = list(chosen)
+    cals = parallel_map(_mono_task, [(cams[k].found, *cams[k].size, chosen[k][0])
+                                     for k in order], jobs,
+                        preload=["circlecal.calibration.mono"])
+    done = {}
+    for k, cal in zip(order, cals):
+        if isinstance(cal, InputError):
+            raise InputError(f"the {names[k]} camera's own calibration: {cal}") from None
+        done[k] = _with_evidence(cal, len(cams[k].found), chosen[k][1], chosen[k][2])
+    models, boards = [], {}
+    for k, (name, found, cam) in enumerate(zip(names, cams, given)):
+        if cam is not None:
+            models.append(cam)
+            continue
+        cal, selection = done[k]
         models.append(cal.camera)
         if cal.board is not None:
             boards[name] = cal.board

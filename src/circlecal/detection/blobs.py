@@ -43,13 +43,18 @@ class Blob:
     area: float
 
 
+#: Neighbour differences sampled by :func:`noise_sigma`.
+_NOISE_SAMPLES = 65_536
+
+
 def noise_sigma(img: np.ndarray) -> float:
     """Robust noise estimate: MAD of the difference of neighbouring pixels / sqrt(2).
 
-    About a quarter of a million differences are enough for a robust scale: every fourth row
-    of a megapixel image, every 48th of a 12 MP one.
+    About 65 000 differences are enough for a robust scale (the MAD's relative standard error
+    is then about 0.5 %): rows evenly spaced over the image, every 19th of a megapixel image.
     """
-    step = max(4, int(img.size // 1_000_000) * 4)
+    H, W = img.shape
+    step = max(1, int(np.ceil(H * (W - 1) / _NOISE_SAMPLES)))
     d = np.diff(img[::step].astype(np.float64), axis=1).ravel()
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 

@@ -312,10 +312,13 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     coef = np.where(constant[:, None], np.c_[mean, np.zeros((n, columns - 1))], coef)
 
     def paper_at(px: _Pixels) -> np.ndarray:
-        if constant.all():  # the usual case: no surface to evaluate
-            return coef[px.blob, 0]
-        qq = (px.xy - center[px.blob]) / scale[px.blob, None]
-        return np.einsum("ij,ij->i", _design(qq, quadric[px.blob], columns), coef[px.blob])
+        level = coef[px.blob, 0]  # the usual case: a constant, no surface to evaluate
+        sloped = ~constant[px.blob]
+        if sloped.any():
+            sb = px.blob[sloped]
+            qq = (px.xy[sloped] - center[sb]) / scale[sb, None]
+            level[sloped] = np.einsum("ij,ij->i", _design(qq, quadric[sb], columns), coef[sb])
+        return level
 
     ink_px = _Pixels(np.vstack([band.xy[deep_in], interior.xy]),
                      np.concatenate([band.vals[deep_in], interior.vals]),

@@ -17,6 +17,8 @@ from ..errors import InputError
 from .blobs import BlobConfig, find_blobs
 from .edges import crossing_points, edge_points_many
 
+#: A band this much narrower (px) than the measured edge width asks for still holds it.
+BAND_SLACK_PX = 0.25
 #: Above this fit RMS (px) of the blurred-edge model, mid-level crossings are tried too.
 POOR_FIT_RMS = 0.12
 
@@ -28,6 +30,7 @@ class EllipseConfig:
     blobs: BlobConfig = field(default_factory=BlobConfig)
     iterations: int = 3
     settled_px: float = 0.3  # an ellipse whose fit moved less than this is final (see below)
+    settled_axes_px: float = 0.75  # ... or whose centre did and axes moved less than this
     outlier_sigma: float = 4.0
     max_fit_rms: float = 0.45  # px; a worse fit is not an ellipse (aliased edges: ~0.3)
     relative_fit_rms: float = 8.0  # nor one above this many times the image's median fit RMS
@@ -132,10 +135,19 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             if f is None:
                 continue
             c, ax, ang = f.ellipse()
-            moved = np.linalg.norm(c - ell[k][0]) + np.abs(ax - ell[k][1]).max()
+            shifted = np.linalg.norm(c - ell[k][0])
+            grown = np.abs(ax - ell[k][1]).max()
+            used, matched = band[k], max(3.0, 3.0 * e.width + 1.5)
             ell[k] = (c, ax, ang)
-            band[k] = max(3.0, 3.0 * e.width + 1.5)
-            if moved < cfg.settled_px or it == cfg.iterations - 1:
+            band[k] = matched
+            # final when the ellipse barely moved, or when it only grew or shrank a little
+            # (the blob stage's axes are off by up to half a pixel) inside a band that was
+            # as wide as the measured edge needs: the edge points then hold (see above),
+            # and the far-out pixels that set the paper level lay beyond 3 w - grown
+            settled = shifted + grown < cfg.settled_px or (
+                shifted < cfg.settled_px and grown < cfg.settled_axes_px and
+                used >= matched - BAND_SLACK_PX)
+            if settled or it == cfg.iterations - 1:
                 done_edges[k] = (e, f.params)
             else:
                 still.append(k)
