@@ -156,3 +156,32 @@ def test_ellipses_from_6_to_300_px_radius(radius_mm, distance):
     assert len(found) == 1
     truth = np.array(r.truth[0]["ellipse_ideal"]["center_px"])
     assert np.linalg.norm(found[0].center - truth) < 0.01
+
+
+@pytest.mark.parametrize("blur", [0.6, 1.4])
+def test_one_edge_pass_where_the_band_held_the_edge(blur, monkeypatch):
+    """An ellipse that only grew from the blob stage's (inner) outline, inside a band as wide
+    as its edge needs, is final after one edge pass, and its centre is the one a second pass
+    gives (the truth decides both); a blurrier edge, which needs a wider band, gets its
+    second pass."""
+    import circlecal.detection.ellipses as ellipses_module
+    from circlecal.detection.ellipses import EllipseConfig
+
+    r, truth = _scene(487, 30, 10, blur=blur)
+    passes = []
+    real = ellipses_module.edge_points_many
+    monkeypatch.setattr(ellipses_module, "edge_points_many",
+                        lambda img, ells, bands=None, bins=None:
+                        passes.append(len(ells)) or real(img, ells, bands, bins))
+    one = detect_target(r.image, CUMCM)
+    single = list(passes)
+    passes.clear()
+    two = detect_target(r.image, CUMCM, config=EllipseConfig(settled_axes_px=0.0))
+    true = np.array([truth[i] for i in one.ids])
+    assert one.ids == two.ids == list("ABCDE")
+    if blur < 1.0:  # w about 0.75 px: the default 4 px band holds 3 w + 1.5
+        assert single == [5] and passes[0] == 5 and len(passes) >= 2
+    else:  # w about 1.5 px: the band must widen, a second pass runs
+        assert len(single) >= 2
+    assert np.abs(one.centers.centers - two.centers.centers).max() < 0.003
+    assert np.abs(one.centers.centers - true).max() < 0.02
