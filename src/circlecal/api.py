@@ -394,28 +394,28 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
     """Each camera's model: given (its size checked against its images), or calibrated from
     its own images. Returns the models and {name: BoardShape} of the calibrated ones.
 
-    The models are chosen camera by camera (each choice's fold fits fill the cores), then
-    the cameras' own calibrations run side by side in worker processes."""
+    The lens models of all cameras are chosen together (their fold fits share the worker
+    processes), then the cameras' own calibrations run side by side."""
+    from .calibration.selection import select_models
     from .parallel import parallel_map
 
-    chosen = {}
-    for k, (name, found, cam) in enumerate(zip(names, cams, given)):
-        if cam is not None:
-            if cam.size != found.size:
-                raise InputError(f"the {name} camera file is {cam.width}x{cam.height} but its "
-                                 f"images are {found.size[0]}x{found.size[1]}")
-            continue
-        _scaled(progress, 0.5 + 0.3 * k / len(names), 0.3 / len(names))(
-            f"choosing the {name} camera's model" if auto else
-            f"calibrating the {name} camera", 0.0)
-        if not found.found:
+    for name, found, cam in zip(names, cams, given):
+        if cam is not None and cam.size != found.size:
+            raise InputError(f"the {name} camera file is {cam.width}x{cam.height} but its "
+                             f"images are {found.size[0]}x{found.size[1]}")
+        if cam is None and not found.found:
             raise InputError(f"camera {name}: no image shows the target")
+    todo = [k for k, cam in enumerate(given) if cam is None]
+    chosen = {k: (opts, None, None) for k in todo}
+    if auto and todo:
+        _scaled(progress, 0.5, 0.3)("choosing the cameras' lens models", 0.0)
         # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
-        try:
-            chosen[k] = _chosen_model(found.found, *found.size, opts, auto, jobs, None,
-                                      jackknife=False)
-        except InputError as exc:
-            raise InputError(f"the {name} camera's own calibration: {exc}") from None
+        selections = select_models([(cams[k].found, *cams[k].size) for k in todo], opts,
+                                   jobs=jobs, progress=_scaled(progress, 0.5, 0.3),
+                                   labels=[f"the {names[k]} camera's own calibration"
+                                           for k in todo])
+        for k, sel in zip(todo, selections):
+            chosen[k] = (opts.for_model(sel.chosen), sel, None)
     order = list(chosen)
     cals = parallel_map(_mono_task, [(cams[k].found, *cams[k].size, chosen[k][0])
                                      for k in order], jobs,

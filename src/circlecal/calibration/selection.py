@@ -257,13 +257,28 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
     InputError with fewer than :data:`MIN_VIEWS` views: held-out evidence needs views to
     leave out.
     """
+    return select_models([(views, width, height)], options, candidates, folds, jobs,
+                         progress)[0]
+
+
+def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: int = 5,
+                  jobs: int | None = None, progress=None,
+                  labels: list[str] | None = None) -> list[ModelSelection]:
+    """:func:`select_model` for several cameras at once, each ``(views, width, height)``:
+    every stage's fits of all cameras share the worker processes (a rig's cameras keep the
+    cores full to the end of each stage). ``labels`` prefix each camera's errors."""
     from ..parallel import parallel_map
 
-    if len(views) < MIN_VIEWS:
-        raise InputError(f"--model auto needs at least {MIN_VIEWS} views to judge models on "
-                         f"views they were not fitted to ({len(views)} given); name a model")
-    F = int(min(folds, len(views)))
-    groups = [[k for k in range(len(views)) if k % F == f] for f in range(F)]
+    def refuse(c, message):
+        raise InputError(message if labels is None else f"{labels[c]}: {message}")
+
+    for c, (views, _, _) in enumerate(cameras):
+        if len(views) < MIN_VIEWS:
+            refuse(c, f"--model auto needs at least {MIN_VIEWS} views to judge models on views "
+                      f"they were not fitted to ({len(views)} given); name a model")
+    F = [int(min(folds, len(views))) for views, _, _ in cameras]
+    groups = [[[k for k in range(len(views)) if k % f_ == f] for f in range(f_)]
+              for (views, _, _), f_ in zip(cameras, F)]
 
     def options_for(m):
         # the evidence compares models, so each fit stops earlier than the final one: two
@@ -271,64 +286,85 @@ def select_model(views: list, width: int, height: int, options, candidates=CANDI
         return replace(options.for_model(m), max_rounds=min(options.max_rounds, FOLD_ROUNDS),
                        tol_px=max(options.tol_px, 1e-3))
 
+    def task(c, m, f):
+        views, width, height = cameras[c]
+        if f is None:
+            return [*views], [], width, height, options_for(m)
+        out = groups[c][f]
+        return ([v for k, v in enumerate(views) if k not in out], [views[k] for k in out],
+                width, height, options_for(m))
+
     def run(keys, start, share):
         report = None if progress is None else \
             (lambda label, fraction: progress(label, start + share * fraction))
-        tasks = [([*views], [], width, height, options_for(m)) if f is None else
-                 ([v for k, v in enumerate(views) if k not in groups[f]],
-                  [views[k] for k in groups[f]], width, height, options_for(m))
-                 for m, f in keys]
-        return dict(zip(keys, parallel_map(
-            _fold_task, tasks, jobs, report,
-            [f"model {m}, fold {f}" if f is not None else f"model {m}" for m, f in keys],
-            preload=["circlecal.calibration.selection"])))
+        labels = [(f"camera {c}, " if len(cameras) > 1 else "") +
+                  (f"model {m}, fold {f}" if f is not None else f"model {m}")
+                  for c, m, f in keys]
+        return dict(zip(keys, parallel_map(_fold_task, [task(*k) for k in keys], jobs, report,
+                                           labels,
+                                           preload=["circlecal.calibration.selection"])))
 
-    def folds_of(models):
-        return [(m, f) for m in models for f in range(F)]
+    def folds_of(c, models):
+        return [(c, m, f) for m in models for f in range(F[c])]
 
     # every candidate's fit to all views first; the folds of those that can compete
-    results = run([(m, None) for m in candidates], 0.0, 0.2)
-    fit_rms = {m: results[m, None][2] for m in candidates}
-    best_fit = min((r for r in fit_rms.values() if np.isfinite(r)), default=np.nan)
-    pruned = [m for m in candidates if np.isfinite(best_fit) and fit_rms[m] > PRUNE_RATIO *
-              best_fit]
-    results.update(run(folds_of([m for m in candidates if m not in pruned]), 0.2, 0.8))
-    evidence, fits = _evidence(candidates, results, pruned, F, width, height)
+    results = run([(c, m, None) for c in range(len(cameras)) for m in candidates], 0.0, 0.2)
+    fit_rms = [{m: results[c, m, None][2] for m in candidates} for c in range(len(cameras))]
+    pruned = []
+    for c in range(len(cameras)):
+        best_fit = min((r for r in fit_rms[c].values() if np.isfinite(r)), default=np.nan)
+        pruned.append([m for m in candidates if np.isfinite(best_fit) and
+                       fit_rms[c][m] > PRUNE_RATIO * best_fit])
+    results.update(run([k for c in range(len(cameras)) for k in
+                        folds_of(c, [m for m in candidates if m not in pruned[c]])], 0.2, 0.8))
     # the premise of pruning: a pruned model's held-out error would be at least its fit RMS,
     # so above the limit of the one-standard-error rule; where it is not clearly, judge it
-    judged = [e for e in evidence if e.judged and np.isfinite(e.heldout_rms_px)]
-    if pruned and judged:
-        best = min(judged, key=lambda e: e.heldout_rms_px)
-        limit = best.heldout_rms_px + best.heldout_se_px
-        doubt = [m for m in pruned if fit_rms[m] <= PRUNE_CHECK * limit]
-        if doubt:
-            results.update(run(folds_of(doubt), 0.2, 0.8))
-            pruned = [m for m in pruned if m not in doubt]
-            evidence, fits = _evidence(candidates, results, pruned, F, width, height)
-    chosen, reason = one_standard_error_choice(evidence)
-    if pruned:
-        reason += (f"; not judged on folds, their fits to all views over {PRUNE_RATIO:g}x the "
-                   "best fit: " + ", ".join(f"{m} ({fit_rms[m]:.4f} px)" for m in pruned))
-    return ModelSelection(evidence, chosen, reason, F, fits=fits)
+    doubt = []
+    for c in range(len(cameras)):
+        evidence, _ = _evidence(candidates, results, c, pruned[c], F[c], *cameras[c][1:])
+        judged = [e for e in evidence if e.judged and np.isfinite(e.heldout_rms_px)]
+        if pruned[c] and judged:
+            best = min(judged, key=lambda e: e.heldout_rms_px)
+            limit = best.heldout_rms_px + best.heldout_se_px
+            doubt.append([m for m in pruned[c] if fit_rms[c][m] <= PRUNE_CHECK * limit])
+        else:
+            doubt.append([])
+    if any(doubt):
+        results.update(run([k for c in range(len(cameras)) for k in folds_of(c, doubt[c])],
+                           0.2, 0.8))
+    out = []
+    for c in range(len(cameras)):
+        kept = [m for m in pruned[c] if m not in doubt[c]]
+        evidence, fits = _evidence(candidates, results, c, kept, F[c], *cameras[c][1:])
+        try:
+            chosen, reason = one_standard_error_choice(evidence)
+        except InputError as exc:
+            refuse(c, str(exc))
+        if kept:
+            reason += (f"; not judged on folds, their fits to all views over {PRUNE_RATIO:g}x "
+                       "the best fit: " + ", ".join(f"{m} ({fit_rms[c][m]:.4f} px)"
+                                                   for m in kept))
+        out.append(ModelSelection(evidence, chosen, reason, F[c], fits=fits))
+    return out
 
 
-def _evidence(candidates, results, pruned, F, width, height):
-    """Each candidate's :class:`ModelEvidence` from the fit results keyed (model, fold)
-    (fold None: the fit to all views), and the fits per model."""
+def _evidence(candidates, results, camera, pruned, F, width, height):
+    """One camera's :class:`ModelEvidence` per candidate from the fit results keyed
+    (camera, model, fold) (fold None: the fit to all views), and the fits per model."""
     from .mono import model_difference, pixel_grid
 
     grid = pixel_grid(width, height, 8, 6)
     evidence, fits = [], {}
     for m in candidates:
-        _, full, fit = results[m, None]
+        _, full, fit = results[camera, m, None]
         if m in pruned:
             evidence.append(ModelEvidence(m, float(fit), np.nan, np.nan, np.nan, judged=False))
             fits[m] = (full, [None] * F)
             continue
-        fits[m] = (full, [results[m, f][1] for f in range(F)])
+        fits[m] = (full, [results[camera, m, f][1] for f in range(F)])
         errs, spread, failed = [], [], 0
         for f in range(F):
-            rms, cam, _ = results[m, f]
+            rms, cam, _ = results[camera, m, f]
             errs += rms
             failed += int(cam is None or not np.all(np.isfinite(rms)))
             if cam is not None and full is not None:
