@@ -185,3 +185,32 @@ def test_one_edge_pass_where_the_band_held_the_edge(blur, monkeypatch):
         assert len(single) >= 2
     assert np.abs(one.centers.centers - two.centers.centers).max() < 0.003
     assert np.abs(one.centers.centers - true).max() < 0.02
+
+
+@pytest.mark.parametrize("tilt, axis", [(17.2, 326.0), (40.0, 80.0)])
+def test_circles_whose_bands_overlap_their_neighbours(tilt, axis):
+    """A far view of a tight grid: circles of 3.7 px radius about 4 px apart, blur 1 px, so
+    each circle's band reaches into its neighbours' blur. Pixels within a neighbour's blur
+    are left out of the edge model: every circle is found, at the truth."""
+    grid = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
+                                      "layout": "symmetric"}})
+    cam = CameraModel(800, 600, 900, 900, 399.5, 299.5, 0, np.zeros(4))
+    distance = 900 * 8 * np.cos(np.radians(tilt)) / 3.7
+    R, t = look_at_pose(distance, tilt, axis, 171.0,
+                        look_at=tuple(grid.centers.mean(axis=0)))
+    r = render(grid, cam, R, t, RenderSettings(psf_sigma=1.0, read_noise=1.0, supersample=8,
+                                               seed=8))
+    gaps = [np.linalg.norm(np.subtract(p["center_px"], q["center_px"]))
+            - p["ellipse_ideal"]["axes_px"][0] - q["ellipse_ideal"]["axes_px"][0]
+            for p, q in zip(r.truth[:-1], r.truth[1:]) if p["id"][:2] == q["id"][:2]]
+    assert min(gaps) < 5.0  # closer than two bands (2 x 4 px) minus the edge's own width
+    det = detect_target(r.image, grid)
+    assert len(det.ids) == len(grid)
+    # a symmetric grid's ids are settled up to its half turn: each centre against the
+    # nearest true one, every true one matched once
+    truth = np.array([c["center_px"] for c in r.truth])
+    dist = np.linalg.norm(det.centers.centers[:, None] - truth[None], axis=2)
+    nearest = dist.argmin(axis=1)
+    assert len(set(nearest.tolist())) == len(grid)
+    err = dist[np.arange(len(nearest)), nearest]
+    assert np.sqrt(np.mean(err**2)) < 0.02

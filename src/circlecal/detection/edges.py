@@ -230,6 +230,53 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     return dist <= reach[blob]
 
 
+def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands: np.ndarray,
+                    width: np.ndarray) -> np.ndarray:
+    """Band pixels within the blur of another blob's edge.
+
+    Circles closer than about two bands apart (small, far or oblique views of a tight grid)
+    reach into each other's bands: a pixel beside the neighbour holds some of its ink, so its
+    level is neither this blob's paper nor its edge. A pixel whose orthogonal distance to
+    another blob's ellipse is below that blob's blur reach, 2.5 w + 0.5 px (its ink
+    contributes under 0.6 % there), is dropped. Only pairs of blobs whose grown ellipses can
+    meet are examined, and only pixels inside the neighbour's grown ellipse are measured, so
+    targets with wider gaps pay one comparison per pair.
+
+    Returns a boolean mask over the pixels: True = drop.
+    """
+    n = len(params)
+    drop = np.zeros(len(xy), bool)
+    if n < 2:
+        return drop
+    reach = 2.5 * width + 0.5
+    center, a = params[:, :2], params[:, 2]
+    gap = np.linalg.norm(center[:, None] - center[None], axis=2)
+    near = gap < (a + bands)[:, None] + (a + reach)[None, :]
+    np.fill_diagonal(near, False)
+    if not near.any():
+        return drop
+    first, other = np.nonzero(near)  # blob first's pixels against blob other's edge
+    # each pixel once per neighbour of its blob: pixels sorted by blob, pairs by first
+    order = np.argsort(blob, kind="stable")
+    counts = np.bincount(blob, minlength=n)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    length = counts[first]
+    pair = np.repeat(np.arange(len(first)), length)
+    local = np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)
+    pix = order[starts[first][pair] + local]
+    j = other[pair]
+    q = params[j]
+    rho_out, _ = _annulus_radii(xy[pix, 0] - q[:, 0], xy[pix, 1] - q[:, 1], q[:, 4],
+                                q[:, 2] + reach[j], q[:, 3] + reach[j], q[:, 2], q[:, 3])
+    inside = rho_out <= 1.0
+    if not inside.any():
+        return drop
+    pix, j = pix[inside], j[inside]
+    d_other = ellipse_foot_points(params, xy[pix], owner=j)[2]
+    drop[pix[d_other < reach[j]]] = True
+    return drop
+
+
 def _design(q: np.ndarray, quadric: np.ndarray, columns: int = 6) -> np.ndarray:
     """Columns 1, x, y (and x^2, x y, y^2) of the paper surface; the quadric ones zero unless
     the pixel's blob has a quadric surface. ``columns`` 3 leaves them out altogether (no blob
@@ -372,6 +419,7 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     keep = (d <= bands_a[blob]) & (d >= -band_in[blob])
     width_prev = np.maximum(0.5, (bands_a - 1.5) / 3.0)  # the band is 3 w + 1.5 px
     keep[keep] = ~_near_foreign(band.take(keep), d[keep], interior, width_prev, n)
+    keep[keep] = ~_near_neighbour(band.xy[keep], blob[keep], params, bands_a, width_prev)
     ok = np.bincount(blob[keep], minlength=n) >= 20
     keep &= ok[blob]
     band, t, d, normal_local = band.take(keep), t[keep], d[keep], normal_local[keep]
