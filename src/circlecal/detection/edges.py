@@ -230,6 +230,10 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     return dist <= reach[blob]
 
 
+#: Rows of blobs compared with all others at once when pairing neighbours.
+_PAIR_BLOCK = 256
+
+
 def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands: np.ndarray,
                     width: np.ndarray) -> np.ndarray:
     """Band pixels within the blur of another blob's edge.
@@ -250,12 +254,20 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
         return drop
     reach = 2.5 * width + 0.5
     center, a = params[:, :2], params[:, 2]
-    gap = np.linalg.norm(center[:, None] - center[None], axis=2)
-    near = gap < (a + bands)[:, None] + (a + reach)[None, :]
-    np.fill_diagonal(near, False)
-    if not near.any():
+    # pairs by blocks of rows: a cluttered image may hold thousands of blobs
+    firsts, others = [], []
+    for lo in range(0, n, _PAIR_BLOCK):
+        hi = min(lo + _PAIR_BLOCK, n)
+        gap = np.linalg.norm(center[lo:hi, None] - center[None], axis=2)
+        near = gap < (a + bands)[lo:hi, None] + (a + reach)[None, :]
+        near[np.arange(hi - lo), np.arange(lo, hi)] = False
+        f, o = np.nonzero(near)
+        firsts.append(f + lo)
+        others.append(o)
+    first, other = np.concatenate(firsts), np.concatenate(others)
+    if len(first) == 0:
         return drop
-    first, other = np.nonzero(near)  # blob first's pixels against blob other's edge
+    # blob first's pixels against blob other's edge
     # each pixel once per neighbour of its blob: pixels sorted by blob, pairs by first
     order = np.argsort(blob, kind="stable")
     counts = np.bincount(blob, minlength=n)
