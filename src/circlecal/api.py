@@ -406,7 +406,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
         if cam is None and not found.found:
             raise InputError(f"camera {name}: no image shows the target")
     todo = [k for k, cam in enumerate(given) if cam is None]
-    chosen = {k: (opts, None, None) for k in todo}
+    chosen = {k: (opts, None) for k in todo}  # the options to fit, and the selection
     if auto and todo:
         _scaled(progress, 0.5, 0.3)("choosing the cameras' lens models", 0.0)
         # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
@@ -415,7 +415,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
                                    labels=[f"the {names[k]} camera's own calibration"
                                            for k in todo])
         for k, sel in zip(todo, selections):
-            chosen[k] = (opts.for_model(sel.chosen), sel, None)
+            chosen[k] = (opts.for_model(sel.chosen), sel)
     order = list(chosen)
     cals = parallel_map(_mono_task, [(cams[k].found, *cams[k].size, chosen[k][0])
                                      for k in order], jobs,
@@ -424,7 +424,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
     for k, cal in zip(order, cals):
         if isinstance(cal, InputError):
             raise InputError(f"the {names[k]} camera's own calibration: {cal}") from None
-        done[k] = _with_evidence(cal, len(cams[k].found), chosen[k][1], chosen[k][2])
+        done[k] = _with_evidence(cal, len(cams[k].found), chosen[k][1], None)
     models, boards = [], {}
     for k, (name, found, cam) in enumerate(zip(names, cams, given)):
         if cam is not None:

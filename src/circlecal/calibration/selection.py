@@ -297,11 +297,11 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     def run(keys, start, share):
         report = None if progress is None else \
             (lambda label, fraction: progress(label, start + share * fraction))
-        labels = [(f"camera {c}, " if len(cameras) > 1 else "") +
-                  (f"model {m}, fold {f}" if f is not None else f"model {m}")
-                  for c, m, f in keys]
+        steps = [(f"camera {c}, " if len(cameras) > 1 else "") +
+                 (f"model {m}, fold {f}" if f is not None else f"model {m}")
+                 for c, m, f in keys]
         return dict(zip(keys, parallel_map(_fold_task, [task(*k) for k in keys], jobs, report,
-                                           labels,
+                                           steps,
                                            preload=["circlecal.calibration.selection"])))
 
     def folds_of(c, models):
@@ -319,9 +319,10 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
                         folds_of(c, [m for m in candidates if m not in pruned[c]])], 0.2, 0.8))
     # the premise of pruning: a pruned model's held-out error would be at least its fit RMS,
     # so above the limit of the one-standard-error rule; where it is not clearly, judge it
+    found = [_evidence(candidates, results, c, pruned[c], F[c], *cameras[c][1:])
+             for c in range(len(cameras))]
     doubt = []
-    for c in range(len(cameras)):
-        evidence, _ = _evidence(candidates, results, c, pruned[c], F[c], *cameras[c][1:])
+    for c, (evidence, _) in enumerate(found):
         judged = [e for e in evidence if e.judged and np.isfinite(e.heldout_rms_px)]
         if pruned[c] and judged:
             best = min(judged, key=lambda e: e.heldout_rms_px)
@@ -335,7 +336,9 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     out = []
     for c in range(len(cameras)):
         kept = [m for m in pruned[c] if m not in doubt[c]]
-        evidence, fits = _evidence(candidates, results, c, kept, F[c], *cameras[c][1:])
+        # the evidence again only where doubted models were judged after all
+        evidence, fits = _evidence(candidates, results, c, kept, F[c], *cameras[c][1:]) \
+            if doubt[c] else found[c]
         try:
             chosen, reason = one_standard_error_choice(evidence)
         except InputError as exc:

@@ -116,12 +116,20 @@ def _row_spans(dy, a, b, angle):
     return (-beta * dy - root) / alpha, (-beta * dy + root) / alpha
 
 
+def _ragged(length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Runs of ``length[i]`` items, concatenated: each item's run ``i`` and its place
+    ``0 .. length[i] - 1`` within it.
+
+    >>> [v.tolist() for v in _ragged(np.array([2, 0, 3]))]
+    [[0, 0, 2, 2, 2], [0, 1, 0, 1, 2]]
+    """
+    seg = np.repeat(np.arange(len(length)), length)
+    return seg, np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)
+
+
 def _spans_to_pixels(row_y, x_start, x_end, owner):
     """Pixel coordinates of integer spans [x_start, x_end] on rows, with each span's owner."""
-    length = np.maximum(x_end - x_start + 1, 0)
-    total = int(length.sum())
-    seg = np.repeat(np.arange(len(length)), length)
-    local = np.arange(total) - np.repeat(np.cumsum(length) - length, length)
+    seg, local = _ragged(np.maximum(x_end - x_start + 1, 0))
     return x_start[seg] + local, row_y[seg], owner[seg]
 
 
@@ -137,7 +145,6 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     Returns the band pixels, the interior pixels and ``band_in`` per ellipse.
     """
     H, W = img.shape
-    n = len(params)
     cx, cy, a, b, ang = params.T
     band_in = np.minimum(bands, 0.6 * b)
     ag, bg = a + bands, b + bands
@@ -149,8 +156,8 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     y1 = np.minimum(np.ceil(cy + hy), H - 1).astype(int)
     usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
     rows = np.where(usable, y1 - y0 + 1, 0)
-    owner = np.repeat(np.arange(n), rows)
-    ry = y0[owner] + np.arange(int(rows.sum())) - np.repeat(np.cumsum(rows) - rows, rows)
+    owner, row = _ragged(rows)
+    ry = y0[owner] + row
     dy = ry - cy[owner]
     ol, orr = _row_spans(dy, ag[owner], bg[owner], ang[owner])
     il, ir = _row_spans(dy, (a - band_in)[owner], (b - band_in)[owner], ang[owner])
@@ -180,8 +187,7 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     start = np.maximum(in_lo, x0[owner])[take]  # the interior's part inside the image
     first = start + (-start) % s_row[take]  # lattice columns: multiples of s
     count = np.maximum((np.minimum(in_hi, x1[owner])[take] - first) // s_row[take] + 1, 0)
-    seg = np.repeat(np.arange(len(count)), count)
-    local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    seg, local = _ragged(count)
     ix = first[seg] + local * s_row[take][seg]
     iy = ry[take][seg]
     ib = owner[take][seg]
@@ -267,14 +273,12 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     first, other = np.concatenate(firsts), np.concatenate(others)
     if len(first) == 0:
         return drop
-    # blob first's pixels against blob other's edge
-    # each pixel once per neighbour of its blob: pixels sorted by blob, pairs by first
+    # blob first's pixels against blob other's edge, each pixel once per neighbour of its
+    # blob: pixels sorted by blob, pairs by first
     order = np.argsort(blob, kind="stable")
     counts = np.bincount(blob, minlength=n)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    length = counts[first]
-    pair = np.repeat(np.arange(len(first)), length)
-    local = np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)
+    pair, local = _ragged(counts[first])
     pix = order[starts[first][pair] + local]
     j = other[pair]
     q = params[j]
