@@ -224,3 +224,54 @@ def test_quick_fits_reject_outliers():
     assert fit.inliers.sum() == 72 and not fit.inliers[::10].any()
     c, ax, _ = fit.ellipse()
     assert np.allclose(c, [10, 4], atol=1e-9) and np.allclose(ax, [6, 3], atol=1e-9)
+
+
+def _noisy_ellipses(seed: int, count: int = 40):
+    """Edge-like point sets: ellipses of 5-25 px, 0.03 px noise along the normal, two gross
+    outliers each, and per-point weights."""
+    rng = np.random.default_rng(seed)
+    sets, weights, truth = [], [], []
+    for _ in range(count):
+        a = rng.uniform(5, 25)
+        b, ang = a * rng.uniform(0.3, 1.0), rng.uniform(-1.5, 1.5)
+        t = np.sort(rng.uniform(0, 2 * np.pi, int(np.pi * 2 * a)))
+        c, s = np.cos(ang), np.sin(ang)
+        x, y = a * np.cos(t), b * np.sin(t)
+        nrm = np.c_[c * b * np.cos(t) - s * a * np.sin(t), s * b * np.cos(t) + c * a * np.sin(t)]
+        nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+        center = rng.uniform(50, 500, 2)
+        P = center + np.c_[c * x - s * y, s * x + c * y] + nrm * rng.normal(0, 0.03, (len(t), 1))
+        P[:2] += nrm[:2] * 1.5
+        sets.append(P)
+        weights.append(rng.uniform(0.5, 1.5, len(t)))
+        truth.append(center)
+    return sets, weights, np.array(truth)
+
+
+def test_sampson_fits_equal_the_orthogonal_distance_fits():
+    # the same estimator to first order in the noise: centres within 1e-3 px of the
+    # Levenberg-Marquardt orthogonal-distance fit, both rejecting the gross outliers
+    from circlecal.conics import fit_ellipses_geometric
+    from circlecal.sampson import fit_ellipses_sampson
+
+    sets, weights, truth = _noisy_ellipses(3)
+    kw = dict(loss="soft_l1", f_scale=0.1, outlier_sigma=4.0)
+    geo = fit_ellipses_geometric(sets, weights=weights, **kw)
+    sam = fit_ellipses_sampson(sets, weights, **kw)
+    for g, s, c in zip(geo, sam, truth):
+        assert np.abs(g.params[:4] - s.params[:4]).max() < 1e-3
+        assert not s.inliers[:2].any() and s.inliers[2:].mean() > 0.9
+        assert (s.inliers != g.inliers).sum() <= 1
+        assert np.linalg.norm(s.params[:2] - c) < 0.03
+        assert abs(s.rms - g.rms) < 1e-3 * g.rms + 1e-5
+
+
+def test_sampson_fit_refuses_what_is_no_ellipse():
+    from circlecal.sampson import fit_ellipses_sampson
+
+    line = np.c_[np.arange(20.0), 2 * np.arange(20.0) + 1]
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    good = np.c_[5 * np.cos(t), 3 * np.sin(t)]
+    fits = fit_ellipses_sampson([line, good, np.zeros((3, 2)), good + np.nan])
+    assert fits[0] is None and fits[2] is None and fits[3] is None
+    assert np.allclose(fits[1].params[:4], [0, 0, 5, 3], atol=1e-9)

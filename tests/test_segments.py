@@ -30,3 +30,19 @@ def test_segment_sum_of_rows():
     seg = np.array([2, 0, 2, 2])
     rows = np.arange(8.0).reshape(4, 2)
     assert segment_sum(rows, seg, 3).tolist() == [[2.0, 3.0], [0.0, 0.0], [10.0, 13.0]]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.sampled_from([1, 2, 300, 70000]))
+def test_counting_median_of_grey_levels_is_numpys_median(seed, segments, levels):
+    # grey levels of an 8-bit (or 16-bit) image and their deviations from a median: the
+    # counting path (large sets of half-unit values) must give np.median exactly; the widest
+    # range falls back to the sort
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2000, 6000))
+    v = rng.integers(0, levels, n) + 0.5 * rng.integers(0, 2, n)
+    seg = rng.integers(0, segments + 1, n)  # segment `segments` + 1 is left empty
+    med = segment_median(v, seg, segments + 2)
+    for k in range(segments + 2):
+        part = v[seg == k]
+        assert np.isnan(med[k]) if len(part) == 0 else med[k] == np.median(part)

@@ -363,11 +363,36 @@ def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] 
     return out
 
 
+def sampson_distances(conics: np.ndarray, points: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """Sampson distances F(x) / |grad F(x)| of points to their conics (positive outside a
+    conic negative inside): the orthogonal distance to first order, off by about d^2 kappa / 2
+    (kappa the curvature), with no foot point to find.
+
+    Parameters
+    ----------
+    conics : (M, 3, 3); points : (N, 2) pixels; owner : (N,) each point's conic
+
+    Two points 0.1 px outside and inside an ellipse (a = 2, b = 1), on its axes:
+
+    >>> C = ellipse_to_conic((0, 0), (2.0, 1.0), 0.0)
+    >>> sampson_distances(C[None], np.array([[2.1, 0.0], [0.0, -0.9]]), np.array([0, 0])
+    ...                   ).round(4).tolist()
+    [0.0976, -0.1056]
+    """
+    C = conics[owner]
+    x, y = points[:, 0], points[:, 1]
+    gx = C[:, 0, 0] * x + C[:, 0, 1] * y + C[:, 0, 2]
+    gy = C[:, 0, 1] * x + C[:, 1, 1] * y + C[:, 1, 2]
+    F = gx * x + gy * y + C[:, 0, 2] * x + C[:, 1, 2] * y + C[:, 2, 2]
+    return F / (2.0 * np.maximum(np.hypot(gx, gy), 1e-300))
+
+
 def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None,
                        outlier_sigma: float = 4.0, rounds: int = 3) -> list[EllipseFit | None]:
     """Non-iterative robust ellipse fits of many point sets: weighted direct fits alternating
-    with outlier rejection on the orthogonal residuals of all points (beyond ``outlier_sigma``
-    robust spreads), ``rounds`` fits in all, batched.
+    with outlier rejection on the Sampson distances of all points (beyond ``outlier_sigma``
+    robust spreads), ``rounds`` fits in all, batched. The residuals and RMS reported are Sampson
+    distances too (:func:`sampson_distances`).
 
     The direct fit's bias (a fraction of the noise, in curvature more than in position) does
     not matter where a fit only places the next band of edge pixels; the final estimate is
@@ -399,7 +424,7 @@ def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] |
             return out
         on = alive[seg]
         r = np.full(len(X), np.nan)
-        r[on] = ellipse_foot_points(params, X[on], owner=seg[on])[2]
+        r[on] = sampson_distances(C, X[on], seg[on])
         if rnd < rounds - 1:
             keep = inl & on
             spread = 1.4826 * segment_mad(r[keep], seg[keep], m)
@@ -423,6 +448,10 @@ def _ellipse_params(C: np.ndarray) -> np.ndarray:
 
 def _params_conic(p: np.ndarray) -> np.ndarray:
     return normalize_conic(ellipse_to_conic(p[:2], p[2:4], p[4]))
+
+
+#: Newton steps of the foot-point iteration stop below this (rad).
+_FOOT_STEP_TOL = 1e-5
 
 
 def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, iters: int = 30):
@@ -473,10 +502,11 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
         else:
             ct[idx], st[idx] = cti, sti
         # convergence is quadratic (the error after a step is of order dt^2): a step below
-        # 1e-9 rad leaves ~1e-18, so no further step is taken to confirm it
-        if big < 1e-9:
+        # 1e-5 rad leaves ~1e-10 rad, so no further step is taken. The distance is stationary
+        # in t at the foot point, so it is then off by ~R 1e-20 px, the normal by 1e-10 rad.
+        if big < _FOOT_STEP_TOL:
             break
-        go = np.abs(dt) >= 1e-9
+        go = np.abs(dt) >= _FOOT_STEP_TOL
         if go.sum() < 0.25 * len(go):
             sel = np.flatnonzero(go)
             idx = sel if idx is None else idx[sel]
@@ -520,6 +550,34 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     nx, ny = nx / nn, ny / nn
     sd = nx * (px - a * ct) + ny * (py - b * st)
     return np.arctan2(st, ct), np.stack([px, py], axis=1), sd, np.stack([nx, ny], axis=1)
+
+
+def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarray):
+    """Signed orthogonal distances and foot-point normals of points near many ellipses: the
+    part of :func:`ellipse_foot_points` a caller needs for every point, with the foot points'
+    angles as (cos t, sin t), so that ``arctan2`` is paid only where the angle is wanted.
+
+    Parameters
+    ----------
+    params : (M, 5) ``(xc, yc, a, b, angle)`` per ellipse; points : (N, 2); owner : (N,) int
+
+    Returns
+    -------
+    signed_distance : (N,) positive outside
+    normal : (N, 2) outward unit normals at the foot points (ellipse frame)
+    cos_t, sin_t : (N,) the foot points' eccentric angles
+
+    >>> d, n, c, s = ellipse_foot_frames(np.array([[0, 0, 2.0, 1.0, 0]]),
+    ...                                  np.array([[3.0, 0], [0, -0.5]]), np.array([0, 0]))
+    >>> d.round(12).tolist(), np.arctan2(s, c).round(12).tolist()
+    ([1.0, -0.5], [0.0, -1.570796326795])
+    """
+    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, None, owner)
+    nx, ny = b * ct, a * st
+    inv = 1.0 / np.sqrt(nx * nx + ny * ny)
+    nx, ny = nx * inv, ny * inv
+    sd = nx * (px - a * ct) + ny * (py - b * st)
+    return sd, np.stack([nx, ny], axis=1), ct, st
 
 
 def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -30,6 +30,16 @@ def segment_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.nd
     out = np.full(count, np.nan)
     if len(values) == 0:
         return out
+    if len(values) >= _COUNTING_MIN:
+        counted = _counting_median(values, segment, count)
+        if counted is not None:
+            return counted
+    return _sorting_median(values, segment, count)
+
+
+def _sorting_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
+    """:func:`segment_median` of any values, by one sort."""
+    out = np.full(count, np.nan)
     # one float sort on segment + a rank-preserving map of the value into [0, 0.5): cheaper
     # than a lexsort; NaN values sort last within their segment, as np.sort does
     finite = np.isfinite(values)
@@ -44,6 +54,46 @@ def segment_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.nd
     lo = start[ok] + (n[ok] - 1) // 2
     hi = start[ok] + n[ok] // 2
     out[ok] = 0.5 * (v[lo] + v[hi])
+    return out
+
+
+#: Sets of at least this many values try the counting median first.
+_COUNTING_MIN = 2000
+#: ... when their segments times their distinct levels stay within this many histogram cells.
+_COUNTING_CELLS = 1 << 22
+
+
+def _counting_median(values: np.ndarray, segment: np.ndarray, count: int):
+    """:func:`segment_median` by counting, for values on a grid of half units (grey levels of
+    8-bit images, and their deviations from a median of them) in a narrow range: one
+    histogram per segment instead of a sort, the same result. None when the values are not
+    such, or the histograms would be too large.
+
+    >>> v = np.arange(5000) % 7 + 0.5 * (np.arange(5000) % 2)
+    >>> seg = np.arange(5000) % 3
+    >>> bool(np.array_equal(_counting_median(v, seg, 4), _sorting_median(v, seg, 4),
+    ...                     equal_nan=True))
+    True
+    """
+    halves = values * 2.0
+    lo, hi = halves.min(), halves.max()
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return None
+    span = int(hi - lo) + 1
+    if span * count > _COUNTING_CELLS or not np.array_equal(halves, np.rint(halves)):
+        return None
+    level = (halves - lo).astype(np.intp)
+    hist = np.bincount(segment * span + level, minlength=count * span).reshape(count, span)
+    cum = np.cumsum(hist, axis=1)
+    n = cum[:, -1]
+    out = np.full(count, np.nan)
+    ok = n > 0
+    c = cum[ok]
+    # the (n - 1) // 2-th and n // 2-th smallest values (from 0): the first levels whose
+    # cumulative count exceeds those ranks
+    below = np.argmax(c > ((n[ok] - 1) // 2)[:, None], axis=1)
+    above = np.argmax(c > (n[ok] // 2)[:, None], axis=1)
+    out[ok] = 0.5 * ((below + lo) + (above + lo)) / 2.0
     return out
 
 

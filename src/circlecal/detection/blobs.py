@@ -83,7 +83,8 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     local = cv2.boxFilter(f, -1, (win, win), borderType=cv2.BORDER_REFLECT)
     k = max(4, int(np.sqrt(f.size / 62_500)))  # the grey range needs no full resolution
     sub = f[::k, ::k]
-    spread = float(np.percentile(sub, 99) - np.percentile(sub, 1))
+    p1, p99 = np.percentile(sub, [1, 99])
+    spread = float(p99 - p1)
     margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
     mask = cv2.compare(f, cv2.subtract(local, float(margin)), cv2.CMP_LT)  # 255 where ink
     blobs, large = _blobs_of_mask(f, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)

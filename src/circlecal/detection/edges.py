@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..conics import ellipse_foot_points
+from ..conics import ellipse_foot_frames, ellipse_foot_points
 from ..segments import segment_median, segment_sum
 
 
@@ -174,10 +174,11 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     in_hi = np.where(hole, in_hi, hi).astype(int)
     left_end = np.minimum(hi, in_lo - 1)
     right_start = np.maximum(np.maximum(lo, in_hi + 1), left_end + 1)
-    span_y = np.concatenate([ry, ry])
-    span_owner = np.concatenate([owner, owner])
-    xs, ys, blob = _spans_to_pixels(span_y, np.concatenate([lo, right_start]),
-                                    np.concatenate([left_end, hi]), span_owner)
+    # each row's left and right spans in turn, so that the pixels come sorted by blob (the
+    # per-blob sums are then contiguous reductions)
+    span_y, span_owner = np.repeat(ry, 2), np.repeat(owner, 2)
+    xs, ys, blob = _spans_to_pixels(span_y, np.stack([lo, right_start], axis=1).ravel(),
+                                    np.stack([left_end, hi], axis=1).ravel(), span_owner)
     band = _Pixels(np.stack([xs, ys], axis=1).astype(float), img[ys, xs].astype(float), blob)
     # the interior on a lattice of stride s: every s-th row, every s-th column
     area = np.pi * np.maximum(a - band_in, 0) * np.maximum(b - band_in, 0)
@@ -310,8 +311,10 @@ def _segment_lstsq(A: np.ndarray, v: np.ndarray, blob: np.ndarray, use: np.ndarr
     beyond a blob's ``ncols`` are held at 0."""
     Au, vu, bu = A[use], v[use], blob[use]
     k = A.shape[1]
-    N = segment_sum((Au[:, :, None] * Au[:, None, :]).reshape(len(Au), -1), bu, n)
-    N = N.reshape(n, k, k)
+    iu, ju = np.triu_indices(k)  # the distinct products of the symmetric normal matrix
+    N = np.zeros((n, k, k))
+    N[:, iu, ju] = segment_sum(Au[:, iu] * Au[:, ju], bu, n)
+    N[:, ju, iu] = N[:, iu, ju]
     g = segment_sum(Au * vu[:, None], bu, n)
     unused = np.arange(k)[None, :] >= ncols[:, None]
     N[unused[:, :, None] | unused[:, None, :]] = 0.0
@@ -387,13 +390,26 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
                      np.concatenate([band.vals[deep_in], interior.vals]),
                      np.concatenate([blob[deep_in], interior.blob]))
     base = paper_at(ink_px)
+    # kappa = median(ink / paper) per blob; where the paper is a constant (most blobs) that is
+    # median(ink) / constant, a median of grey levels (see segment_median's counting path)
+    flat = constant[ink_px.blob]
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = segment_median(ink_px.vals / base, ink_px.blob, n)
+        kappa = segment_median(ink_px.vals[flat], ink_px.blob[flat], n) / coef[:, 0]
+        if not flat.all():
+            ratio = segment_median(ink_px.vals[~flat] / base[~flat], ink_px.blob[~flat], n)
+            kappa = np.where(constant, kappa, ratio)
     zero_base = np.bincount(ink_px.blob, base == 0, n) > 0
     ok &= (np.bincount(ink_px.blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
     hi_out = paper_at(band)
     lo_in = kappa[blob] * hi_out
-    contrast = segment_median(np.abs(hi_out - lo_in), blob, n)
+    # |hi - lo| = |1 - kappa| |hi|: the median of |hi| is the constant itself where the paper
+    # is flat, and needs a median only where it is sloped
+    level = np.abs(coef[:, 0])
+    sloped = ~constant[blob]
+    if sloped.any():
+        med = segment_median(np.abs(hi_out[sloped]), blob[sloped], n)
+        level = np.where(constant, level, med)
+    contrast = np.abs(1.0 - kappa) * level
     ok &= np.isfinite(contrast) & (contrast > 0)
     return lo_in, hi_out, contrast, ok
 
@@ -429,27 +445,30 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     band, interior, band_in = _box_pixels(img, params, bands_a)
     if len(band.blob) == 0:
         return out
-    # orthogonal distances of every band pixel to its own blob's ellipse, in one call
-    t, _, d, normal_local = ellipse_foot_points(params, band.xy, owner=band.blob)
+    # orthogonal distances of every band pixel to its own blob's ellipse, in one call; the
+    # foot points' angles and normals are kept as they are and read only at the transition
+    # pixels, which are the only ones that need them
+    d_all, normal_all, foot_cos, foot_sin = ellipse_foot_frames(params, band.xy, band.blob)
     blob = band.blob
-    keep = (d <= bands_a[blob]) & (d >= -band_in[blob])
+    keep = (d_all <= bands_a[blob]) & (d_all >= -band_in[blob])
+    where = np.flatnonzero(keep)  # each kept pixel's place in the band arrays
+    band, d = band.take(keep), d_all[keep]
     width_prev = np.maximum(0.5, (bands_a - 1.5) / 3.0)  # the band is 3 w + 1.5 px
-    keep[keep] = ~_near_foreign(band.take(keep), d[keep], interior, width_prev, n)
-    keep[keep] = ~_near_neighbour(band.xy[keep], blob[keep], params, bands_a, width_prev)
-    ok = np.bincount(blob[keep], minlength=n) >= 20
-    keep &= ok[blob]
-    band, t, d, normal_local = band.take(keep), t[keep], d[keep], normal_local[keep]
+    drop = _near_foreign(band, d, interior, width_prev, n)
+    drop[~drop] = _near_neighbour(band.xy[~drop], band.blob[~drop], params, bands_a,
+                                  width_prev)
+    ok = np.bincount(band.blob[~drop], minlength=n) >= 20
+    keep = ~drop & ok[band.blob]
+    where, band, d = where[keep], band.take(keep), d[keep]
     lo_in, hi_out, contrasts, ok_lv = _levels(band, d, interior, params, bands_a, band_in, n)
     ok &= ok_lv
-    sel = ok_lv[band.blob]
-    band, t, d, normal_local = band.take(sel), t[sel], d[sel], normal_local[sel]
-    lo_in, hi_out = lo_in[sel], hi_out[sel]
-    blob, pix = band.blob, band.xy
     with np.errstate(divide="ignore", invalid="ignore"):
         u = (band.vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
-    trans = (u > 0.04) & (u < 0.96) & np.isfinite(u)
-    u, d, t, pix, blob = u[trans], d[trans], t[trans], pix[trans], blob[trans]
-    normal_local = normal_local[trans]
+    trans = (u > 0.04) & (u < 0.96) & np.isfinite(u) & ok_lv[band.blob]
+    u, d, pix, blob = u[trans], d[trans], band.xy[trans], band.blob[trans]
+    where = where[trans]
+    t = np.arctan2(foot_sin[where], foot_cos[where])
+    normal_local = normal_all[where]
     z = inverse_normal_cdf(u)
     info = np.exp(-z * z)  # phi(z)^2 up to a constant
     ab = params[:, 2] + params[:, 3]

@@ -1,7 +1,8 @@
 """Ellipses from blobs: sub-pixel edges, robust conic fits, rejection of non-ellipses.
 
-Each blob's ellipse is refined a few times: edge points around the current ellipse, an
-orthogonal-distance fit with a robust loss and outlier rejection, then a band matched to the
+Each blob's ellipse is refined a few times: edge points around the current ellipse, a
+Sampson-distance fit (the orthogonal-distance estimator to first order, see
+:mod:`circlecal.sampson`) with a robust loss and outlier rejection, then a band matched to the
 measured edge width (3 w + 1.5 px each side), so blur and small or flat ellipses are handled.
 """
 
@@ -12,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..conics import fit_ellipses_geometric, fit_ellipses_quick
 from ..errors import InputError
+from ..sampson import fit_ellipses_sampson
 from .blobs import BlobConfig, find_blobs
 from .edges import crossing_points, edge_points_many
 
@@ -64,33 +65,25 @@ class DetectedEllipse:
     contrast: float
 
 
-def _fit_all(edge_sets, cfg: EllipseConfig, final: bool, starts=None) -> list:
-    """Robust fits of many edge-point sets in one batch (None where one fails).
-
-    Intermediate fits only place the next band of pixels: they are the non-iterative robust
-    direct fits. The final fit is the robust orthogonal-distance fit, from ``starts``
-    (optional initial (xc, yc, a, b, angle), e.g. the last round's fits).
-    """
+def _fit_all(edge_sets, cfg: EllipseConfig) -> list:
+    """Robust Sampson-distance fits of many edge-point sets in one batch (None where one
+    fails). Each starts from the direct fit of its points: FNS needs a start near the
+    solution, and the ellipse the points were sampled around can be a pixel off (a small
+    blob's threshold outline), from where it may end on a hyperbola."""
     use = [k for k, e in enumerate(edge_sets)
            if e is not None and len(e.points) >= cfg.min_edge_points]
     out = [None] * len(edge_sets)
     if not use:
         return out
     try:
-        if not final:
-            fits = fit_ellipses_quick([edge_sets[k].points for k in use],
-                                      [edge_sets[k].weights for k in use], cfg.outlier_sigma)
-        else:
-            fits = fit_ellipses_geometric([edge_sets[k].points for k in use],
-                                          weights=[edge_sets[k].weights for k in use],
-                                          loss="soft_l1", f_scale=0.1,
-                                          outlier_sigma=cfg.outlier_sigma, step_tol=1e-6,
-                                          initial_params=None if starts is None else
-                                          [starts[k] for k in use])
+        fits = fit_ellipses_sampson([edge_sets[k].points for k in use],
+                                    [edge_sets[k].weights for k in use], loss="soft_l1",
+                                    f_scale=0.1,
+                                    outlier_sigma=cfg.outlier_sigma)
     except (InputError, np.linalg.LinAlgError, ValueError):
         return out
     for k, f in zip(use, fits):
-        # the fit is parametrised by (centre, a, b, angle): positive finite axes are an ellipse
+        # positive finite axes are an ellipse
         if f is not None and np.all(np.isfinite(f.params)) and min(f.params[2:4]) > 0:
             out[k] = f
     return out
@@ -100,8 +93,9 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                     config: EllipseConfig | None = None) -> list[DetectedEllipse | None]:
     """Refine many ellipses from initial guesses (centre, semi-axes, angle), all at once.
 
-    Each round extracts edge points around every pending ellipse and fits them in one batch;
-    where the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels),
+    Each round extracts edge points around every pending ellipse and fits them in one batch
+    (the robust Sampson-distance fit, :func:`circlecal.sampson.fit_ellipses_sampson`); where
+    the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels),
     mid-level crossings are tried as well and the better fit is kept. An ellipse whose fit
     moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
     through its normal and its angular bin. An ellipse off by delta px turns the normals by
@@ -116,17 +110,17 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     ell = [(np.asarray(c, float), np.asarray(a, float), float(t)) for c, a, t in initial]
     band = [4.0] * n
     result: list[DetectedEllipse | None] = [None] * n
-    done_edges: dict[int, object] = {}
+    done: dict[int, tuple] = {}
     pending = list(range(n))
     for it in range(cfg.iterations):
         if not pending:
             break
         edges = edge_points_many(img, [ell[k] for k in pending], [band[k] for k in pending])
-        fits = _fit_all(edges, cfg, final=False)
+        fits = _fit_all(edges, cfg)
         poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
         if poor:
             cross = [crossing_points(img, *ell[pending[i]]) for i in poor]
-            cfits = _fit_all(cross, cfg, final=False)
+            cfits = _fit_all(cross, cfg)
             for i, e, f in zip(poor, cross, cfits):
                 if f is not None and (fits[i] is None or f.rms < fits[i].rms):
                     edges[i], fits[i] = e, f
@@ -148,17 +142,13 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                 shifted < cfg.settled_px and grown < cfg.settled_axes_px and
                 used >= matched - BAND_SLACK_PX)
             if settled or it == cfg.iterations - 1:
-                done_edges[k] = (e, f.params)
+                done[k] = (e, f)
             else:
                 still.append(k)
         pending = still
-    keys = list(done_edges)
-    finals = _fit_all([done_edges[k][0] for k in keys], cfg, final=True,
-                      starts=[done_edges[k][1] for k in keys])
-    for k, f in zip(keys, finals):
-        if f is None or f.rms > cfg.max_fit_rms:
+    for k, (e, f) in done.items():
+        if f.rms > cfg.max_fit_rms:
             continue
-        e = done_edges[k][0]
         c, ax, ang = f.ellipse()
         w = e.weights[f.inliers]
         result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),

@@ -154,22 +154,67 @@ def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
 
 
 def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
-    """Image position of lattice point q from the assigned points near it (local affine)."""
-    near = [((q[0] + da, q[1] + db), assigned[(q[0] + da, q[1] + db)])
-            for da in range(-2, 3) for db in range(-2, 3) if (q[0] + da, q[1] + db) in assigned]
-    if len(near) >= 4:
-        P = np.array([p for p, _ in near], float)
-        X = np.array([xy for _, xy in near])
-        d = P - P.mean(axis=0)
+    """Image position of lattice point q from the assigned points near it (local affine).
+
+    The affine map is fitted by weighted least squares to the assigned points of q's 5x5
+    window, nearest weighted most (w = 1 / (1 + L1 distance), squared in the normal equations):
+    the grid's bending is a second-order effect. Its 3x3 normal equations are summed and solved
+    in plain floats: there are at most 24 points, where numpy's per-call cost would dominate.
+    """
+    qa, qb = q
+    sums = [0.0] * 12  # n, sa, sb, saa, sab, sbb (unweighted), then W, Wa, Wb, Waa, Wab, Wbb
+    rhs = [0.0] * 6  # W x, Wa x, Wb x, W y, Wa y, Wb y
+    for da in range(-2, 3):
+        for db in range(-2, 3):
+            xy = assigned.get((qa + da, qb + db))
+            if xy is None:
+                continue
+            a, b = qa + da, qb + db
+            w = 1.0 / (1.0 + abs(da) + abs(db))
+            w *= w
+            sums[0] += 1
+            sums[1] += a
+            sums[2] += b
+            sums[3] += a * a
+            sums[4] += a * b
+            sums[5] += b * b
+            sums[6] += w
+            sums[7] += w * a
+            sums[8] += w * b
+            sums[9] += w * a * a
+            sums[10] += w * a * b
+            sums[11] += w * b * b
+            x, y = xy
+            rhs[0] += w * x
+            rhs[1] += w * a * x
+            rhs[2] += w * b * x
+            rhs[3] += w * y
+            rhs[4] += w * a * y
+            rhs[5] += w * b * y
+    n = sums[0]
+    if n >= 4:
         # an affine map needs lattice points not all on one line (integer coordinates: the
         # scatter's determinant is then at least of order one)
-        if np.linalg.det(d.T @ d) > 1e-6:
-            # weight the nearest most: the grid's bending is a second-order effect; the
-            # weighted normal equations of the 3-parameter fit per image axis
-            w = 1.0 / (1.0 + np.abs(P - q).sum(axis=1))
-            M = np.column_stack([P, np.ones(len(P))]) * w[:, None]
-            coef = np.linalg.solve(M.T @ M, M.T @ (X * w[:, None]))
-            return np.array([q[0], q[1], 1.0]) @ coef
+        caa = sums[3] - sums[1] ** 2 / n
+        cab = sums[4] - sums[1] * sums[2] / n
+        cbb = sums[5] - sums[2] ** 2 / n
+        if caa * cbb - cab * cab > 1e-6:
+            # the prediction is (qa, qb, 1) N^-1 r per image axis: with N symmetric, solve
+            # N v = (qa, qb, 1) once by the adjugate and take v . r for x and for y
+            n00, n01, n02, n11, n12, n22 = sums[9], sums[10], sums[7], sums[11], sums[8], \
+                sums[6]
+            c00 = n11 * n22 - n12 * n12
+            c01 = n02 * n12 - n01 * n22
+            c02 = n01 * n12 - n02 * n11
+            c11 = n00 * n22 - n02 * n02
+            c12 = n01 * n02 - n00 * n12
+            c22 = n00 * n11 - n01 * n01
+            det = n00 * c00 + n01 * c01 + n02 * c02
+            v0 = (c00 * qa + c01 * qb + c02) / det
+            v1 = (c01 * qa + c11 * qb + c12) / det
+            v2 = (c02 * qa + c12 * qb + c22) / det
+            return np.array([v0 * rhs[1] + v1 * rhs[2] + v2 * rhs[0],
+                             v0 * rhs[4] + v1 * rhs[5] + v2 * rhs[3]])
     e1, e2, origin = seed_affine
     return origin + q[0] * e1 + q[1] * e2
 
@@ -210,11 +255,24 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     seed_affine = (basis[0], basis[1], centers[seed])
     size = np.sqrt(axes[:, 0] * axes[:, 1])
     shape = ellipse_shapes(axes, angles)
-    assigned = {(0, 0): centers[seed]}
-    index = {(0, 0): seed}
-    used = {seed}
+    assigned: dict[tuple[int, int], tuple[float, float]] = {}
+    index: dict[tuple[int, int], int] = {}
+    used: set[int] = set()
     tried: dict[tuple[int, int], int] = {}
     offsets = [(int(a), int(b)) for a, b in lattice.neighbours]
+    window = [(da, db) for da in range(-2, 3) for db in range(-2, 3)]
+    # support[q]: the assigned points in q's 5x5 window, kept up to date as points are assigned
+    support_of: dict[tuple[int, int], int] = {}
+
+    def assign(q, j):
+        assigned[q] = (float(centers[j][0]), float(centers[j][1]))
+        index[q] = int(j)
+        used.add(int(j))
+        for da, db in window:
+            w = (q[0] + da, q[1] + db)
+            support_of[w] = support_of.get(w, 0) + 1
+
+    assign((0, 0), seed)
     frontier = True
     while frontier:
         frontier = False
@@ -223,8 +281,7 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 q = (p[0] + off[0], p[1] + off[1])
                 if q in index:
                     continue
-                support = sum((q[0] + da, q[1] + db) in index
-                              for da in range(-2, 3) for db in range(-2, 3))
+                support = support_of.get(q, 0)
                 if tried.get(q, -1) >= support:
                     continue  # nothing new to predict it from
                 tried[q] = support
@@ -242,9 +299,7 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                     continue
                 if np.linalg.norm(shape[j] - shape[ref]) > MAX_SHAPE_CHANGE:
                     continue  # not the neighbour's shape: clutter, or a corrupted fit
-                assigned[q] = centers[j]
-                index[q] = int(j)
-                used.add(int(j))
+                assign(q, j)
                 frontier = True
     return index
 
