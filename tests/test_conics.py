@@ -214,13 +214,13 @@ def test_vectorised_conic_parameters_equal_the_single_ones():
         assert np.isclose(np.cos(2 * p[4]), np.cos(2 * ang)) or ax[0] == ax[1]
 
 
-def test_quick_fits_reject_outliers():
-    from circlecal.conics import fit_ellipses_quick
+def test_sampson_fits_reject_outliers():
+    from circlecal.sampson import fit_ellipses_sampson
 
     t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
     P = np.c_[10 + 6 * np.cos(t), 4 + 3 * np.sin(t)]
     P[::10] = (P[::10] - [10, 4]) * 1.5 + [10, 4]  # 8 gross outliers, 1.5-3 px outside
-    fit = fit_ellipses_quick([P])[0]
+    fit = fit_ellipses_sampson([P])[0]
     assert fit.inliers.sum() == 72 and not fit.inliers[::10].any()
     c, ax, _ = fit.ellipse()
     assert np.allclose(c, [10, 4], atol=1e-9) and np.allclose(ax, [6, 3], atol=1e-9)

@@ -363,84 +363,6 @@ def fit_ellipses_direct(point_sets: list[np.ndarray], weights: list[np.ndarray] 
     return out
 
 
-def sampson_distances(conics: np.ndarray, points: np.ndarray, owner: np.ndarray) -> np.ndarray:
-    """Sampson distances F(x) / |grad F(x)| of points to their conics (positive outside a
-    conic negative inside): the orthogonal distance to first order, off by about d^2 kappa / 2
-    (kappa the curvature), with no foot point to find.
-
-    Parameters
-    ----------
-    conics : (M, 3, 3); points : (N, 2) pixels; owner : (N,) each point's conic
-
-    Two points 0.1 px outside and inside an ellipse (a = 2, b = 1), on its axes:
-
-    >>> C = ellipse_to_conic((0, 0), (2.0, 1.0), 0.0)
-    >>> sampson_distances(C[None], np.array([[2.1, 0.0], [0.0, -0.9]]), np.array([0, 0])
-    ...                   ).round(4).tolist()
-    [0.0976, -0.1056]
-    """
-    C = conics[owner]
-    x, y = points[:, 0], points[:, 1]
-    gx = C[:, 0, 0] * x + C[:, 0, 1] * y + C[:, 0, 2]
-    gy = C[:, 0, 1] * x + C[:, 1, 1] * y + C[:, 1, 2]
-    F = gx * x + gy * y + C[:, 0, 2] * x + C[:, 1, 2] * y + C[:, 2, 2]
-    return F / (2.0 * np.maximum(np.hypot(gx, gy), 1e-300))
-
-
-def fit_ellipses_quick(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None,
-                       outlier_sigma: float = 4.0, rounds: int = 3) -> list[EllipseFit | None]:
-    """Non-iterative robust ellipse fits of many point sets: weighted direct fits alternating
-    with outlier rejection on the Sampson distances of all points (beyond ``outlier_sigma``
-    robust spreads), ``rounds`` fits in all, batched. The residuals and RMS reported are Sampson
-    distances too (:func:`sampson_distances`).
-
-    The direct fit's bias (a fraction of the noise, in curvature more than in position) does
-    not matter where a fit only places the next band of edge pixels; the final estimate is
-    :func:`fit_ellipses_geometric`. Returns :class:`EllipseFit` per set, or None.
-    """
-    sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
-    m = len(sets)
-    out: list[EllipseFit | None] = [None] * m
-    if m == 0:
-        return out
-    sizes = np.array([len(P) for P in sets])
-    seg = np.repeat(np.arange(m), sizes)
-    X = np.vstack(sets)
-    w = np.ones(len(X)) if weights is None else np.concatenate(
-        [np.ones(len(P)) if weights[k] is None else np.asarray(weights[k], float).reshape(-1)
-         for k, P in enumerate(sets)])
-    finite = np.isfinite(X).all(axis=1)
-    alive = np.bincount(seg, ~finite, m) == 0
-    inl = finite.copy()
-    params = np.full((m, 5), np.nan)
-    C = np.zeros((m, 3, 3))
-    r = np.zeros(len(X))
-    for rnd in range(rounds):
-        use = inl & alive[seg]
-        C, valid = _direct_fits(X[use], seg[use], m, w[use])
-        params, real = conics_to_ellipses(C)
-        alive &= valid & real
-        if not alive.any():
-            return out
-        on = alive[seg]
-        r = np.full(len(X), np.nan)
-        r[on] = sampson_distances(C, X[on], seg[on])
-        if rnd < rounds - 1:
-            keep = inl & on
-            spread = 1.4826 * segment_mad(r[keep], seg[keep], m)
-            with np.errstate(invalid="ignore"):
-                inl = on & (np.abs(r) <= outlier_sigma *
-                            np.maximum(np.nan_to_num(spread), 1e-12)[seg])
-            alive &= np.bincount(seg, inl, m) >= 5
-    starts = np.concatenate([[0], np.cumsum(sizes)])
-    for k in np.flatnonzero(alive):
-        sl = slice(starts[k], starts[k + 1])
-        rj, ij = r[sl], inl[sl]
-        out[k] = EllipseFit(C[k], float(np.sqrt(np.mean(rj[ij] ** 2))), ij.copy(), rj,
-                            params[k])
-    return out
-
-
 def _ellipse_params(C: np.ndarray) -> np.ndarray:
     c, axes, ang = conic_to_ellipse(C)
     return np.array([c[0], c[1], axes[0], axes[1], ang])
@@ -515,6 +437,15 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
     return ct / norm, st / norm, px, py, a, b, c, s
 
 
+def _foot_normals(ct, st, px, py, a, b):
+    """Outward unit normals (ellipse frame) at the foot points (a cos t, b sin t) of the
+    points (px, py), and the points' signed distances along them (positive outside)."""
+    nx, ny = b * ct, a * st
+    inv = 1.0 / np.sqrt(nx * nx + ny * ny)
+    nx, ny = nx * inv, ny * inv
+    return nx, ny, nx * (px - a * ct) + ny * (py - b * st)
+
+
 def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
                         t0: np.ndarray | None = None, owner: np.ndarray | None = None):
     """Orthogonal projections of points onto an ellipse.
@@ -545,10 +476,7 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     """
     start = None if t0 is None else (np.cos(t0), np.sin(t0))
     ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, start, owner, iters)
-    nx, ny = b * ct, a * st
-    nn = np.hypot(nx, ny)
-    nx, ny = nx / nn, ny / nn
-    sd = nx * (px - a * ct) + ny * (py - b * st)
+    nx, ny, sd = _foot_normals(ct, st, px, py, a, b)
     return np.arctan2(st, ct), np.stack([px, py], axis=1), sd, np.stack([nx, ny], axis=1)
 
 
@@ -573,10 +501,7 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     ([1.0, -0.5], [0.0, -1.570796326795])
     """
     ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, None, owner)
-    nx, ny = b * ct, a * st
-    inv = 1.0 / np.sqrt(nx * nx + ny * ny)
-    nx, ny = nx * inv, ny * inv
-    sd = nx * (px - a * ct) + ny * (py - b * st)
+    nx, ny, sd = _foot_normals(ct, st, px, py, a, b)
     return sd, np.stack([nx, ny], axis=1), ct, st
 
 
@@ -679,10 +604,7 @@ def _foot_residual_jacobian(params: np.ndarray, points: np.ndarray, start=None, 
     Returns the distances, the (N, 5) Jacobian and the foot points' (cos t, sin t).
     """
     ct, st, px, py, a, b, c, s = _foot_point_frames(params, points, start, owner)
-    nx, ny = b * ct, a * st
-    nn = np.hypot(nx, ny)
-    nx, ny = nx / nn, ny / nn
-    d = nx * (px - a * ct) + ny * (py - b * st)
+    nx, ny, d = _foot_normals(ct, st, px, py, a, b)
     J = np.empty((len(d), 5))
     J[:, 0] = -nx * c + ny * s
     J[:, 1] = -nx * s - ny * c

@@ -12,8 +12,8 @@ with no foot point to find. Its stationary points solve ``(M - L) theta = 0`` wi
 where ``V_i = xi_x xi_x^T + xi_y xi_y^T`` (the derivatives of xi), so that ``g_i = |grad F_i|^2``.
 Chojnacki et al.'s fundamental numerical scheme (FNS) takes theta as the eigenvector of
 ``M - L`` whose eigenvalue is nearest 0, and repeats with the new theta. Every set's 6x6 matrices
-are sums of fixed monomial products, so an iteration of all sets is a few weighted segment sums
-and one batched ``eigh``.
+are weighted sums of monomial products, so an iteration of all sets is two batched matrix
+products on padded (set, point) arrays and one batched 6x6 solve (a step of inverse iteration).
 
 References: W. Chojnacki, M. J. Brooks, A. van den Hengel, D. Gawley, "On the fitting of surfaces
 to data with covariances", IEEE TPAMI 22 (2000); K. Kanatani, Y. Sugaya, K. Kanazawa, "Ellipse

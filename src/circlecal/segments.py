@@ -93,7 +93,7 @@ def _counting_median(values: np.ndarray, segment: np.ndarray, count: int):
     # cumulative count exceeds those ranks
     below = np.argmax(c > ((n[ok] - 1) // 2)[:, None], axis=1)
     above = np.argmax(c > (n[ok] // 2)[:, None], axis=1)
-    out[ok] = 0.5 * ((below + lo) + (above + lo)) / 2.0
+    out[ok] = (below + above + 2.0 * lo) / 4.0  # the mean of the two, in half units
     return out
 
 
