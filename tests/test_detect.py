@@ -214,3 +214,54 @@ def test_circles_whose_bands_overlap_their_neighbours(tilt, axis):
     assert len(set(nearest.tolist())) == len(grid)
     err = dist[np.arange(len(nearest)), nearest]
     assert np.sqrt(np.mean(err**2)) < 0.02
+
+
+def test_edge_points_do_not_depend_on_the_blocks(monkeypatch):
+    """Edge points are extracted for blocks of blobs at a time (to keep the temporaries in
+    cache); a blob's points depend only on its pixels and its neighbours' ellipses, so the
+    same tight grid (bands reaching into the neighbours) gives the same points in blocks of
+    about one blob as in a single block."""
+    from circlecal.detection import edges
+
+    grid = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
+                                      "layout": "symmetric"}})
+    cam = CameraModel(800, 600, 900, 900, 399.5, 299.5, 0, np.zeros(4))
+    R, t = look_at_pose(900 * 8 * np.cos(np.radians(40.0)) / 3.7, 40.0, 80.0, 171.0,
+                        look_at=tuple(grid.centers.mean(axis=0)))
+    img = render(grid, cam, R, t, RenderSettings(psf_sigma=1.0, read_noise=1.0,
+                                                 supersample=4, seed=8)).image
+    from circlecal.detection.blobs import find_blobs
+
+    seeds = [(b.center, b.axes, b.angle) for b in find_blobs(img)]
+    assert len(seeds) == len(grid)
+    assert len(edges._pixel_blocks(np.array([[*c, *a, t] for c, a, t in seeds]),
+                                   np.full(len(seeds), 4.0))) == 1
+    whole = edges.edge_points_many(img, seeds)
+    monkeypatch.setattr(edges, "_BLOCK_PIXELS", 50)
+    assert len(edges._pixel_blocks(np.array([[*c, *a, t] for c, a, t in seeds]),
+                                   np.full(len(seeds), 4.0))) == len(seeds)
+    single = edges.edge_points_many(img, seeds)
+    for e1, e2 in zip(whole, single):
+        assert (e1 is None) == (e2 is None)
+        if e1 is not None:
+            assert e1.points.shape == e2.points.shape
+            assert np.abs(e1.points - e2.points).max() < 1e-9
+            assert abs(e1.width - e2.width) < 1e-12
+
+
+@pytest.mark.parametrize("dark", [True, False])
+def test_eight_bit_ink_mask_is_the_float_comparison(dark):
+    """8-bit images are thresholded in integers (img < ceil(t), or img > floor(t)); the mask
+    must be the float comparison f < local - margin of the signed image, pixel for pixel."""
+    from circlecal.detection.blobs import _ink_mask
+
+    rng = np.random.default_rng(11)
+    img = cv2.GaussianBlur((rng.random((200, 260)) * 255).astype(np.uint8), (0, 0), 2.5)
+    f = img.astype(np.float32) if dark else -img.astype(np.float32)
+    local = cv2.boxFilter(f, -1, (31, 31), borderType=cv2.BORDER_REFLECT)
+    for margin in (0.37, 1.9, 4.61, 12.3):
+        want = f < local - np.float32(margin)
+        got = _ink_mask(img, local, margin, dark) > 0
+        assert 0 < want.sum() < want.size
+        assert np.array_equal(got, want)
+        assert np.array_equal(_ink_mask(img.astype(np.uint16), local, margin, dark) > 0, want)

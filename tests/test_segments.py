@@ -46,3 +46,21 @@ def test_counting_median_of_grey_levels_is_numpys_median(seed, segments, levels)
     for k in range(segments + 2):
         part = v[seg == k]
         assert np.isnan(med[k]) if len(part) == 0 else med[k] == np.median(part)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6), st.integers(1, 5))
+def test_segment_gram_is_each_segments_normal_equations(seed, count, k):
+    # sorted segments (one product per segment) and any order (summed column products) give
+    # each segment's A^T A and A^T v
+    from circlecal.segments import segment_gram
+
+    rng = np.random.default_rng(seed)
+    seg = rng.integers(0, count, 50)
+    A, v = rng.normal(size=(50, k)), rng.normal(size=50)
+    for s in (np.sort(seg), seg):
+        G, g = segment_gram(A, s, count, v)
+        for j in range(count):
+            rows = A[s == j]
+            assert np.allclose(G[j], rows.T @ rows, atol=1e-12)
+            assert np.allclose(g[j], v[s == j] @ rows, atol=1e-12)

@@ -37,13 +37,13 @@ import numpy as np
 
 from .camera import CameraModel, distort_pixels, undistort_point_sets
 from .conics import (
-    center_from_vanishing_line,
     circle_conic,
     common_tangents,
     conic_center,
+    dehomogenize,
     fit_ellipse_direct,
     fit_ellipse_geometric,
-    normalize_conic,
+    normalize_conics,
     vanishing_line,
 )
 from .errors import InputError
@@ -172,11 +172,16 @@ def pole_polar_centers(conics: list[np.ndarray], centers_mm: np.ndarray,
     """
     if len(conics) < 4:
         raise InputError("pole-polar centres need at least 4 circles for the vanishing line")
-    c = np.array([conic_center(C) for C in conics])
+    # every pole in one batched solve: the conic centres (of the line at infinity), then
+    # those of the vanishing line (conic_center and center_from_vanishing_line, batched)
+    Cs = np.asarray(conics, dtype=float)
+    Cs = 0.5 * (Cs + np.transpose(Cs, (0, 2, 1)))  # symmetrize, batched
+    c = np.linalg.solve(Cs[:, :2, :2], -Cs[:, :2, 2:3])[..., 0]
     H = fit_homography(centers_mm, c)
     for _ in range(max_iter):
         lv = vanishing_line(H)
-        new = np.array([center_from_vanishing_line(C, lv) for C in conics])
+        new = dehomogenize(np.linalg.solve(Cs, np.broadcast_to(lv, (len(Cs), 3))[..., None])
+                           [..., 0])
         moved = np.abs(new - c).max()
         c = new
         H = fit_homography(centers_mm, c)
@@ -250,7 +255,7 @@ def estimate_centers(ids: list[str], edge_sets: list[np.ndarray], target: Target
     ideal = camera is not None and camera.has_distortion
     if conics is None or ideal:
         conics = _fit_conics(edges, weights)
-    conics = [normalize_conic(C) for C in conics]
+    conics = list(normalize_conics(np.array(conics))) if len(conics) else []
     H = None
     if method == "conic-center":
         c = np.array([conic_center(C) for C in conics])

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .segments import segment_mad, segment_sum
+from .segments import segment_gram, segment_mad, segment_sum
 
 
 # ---------------------------------------------------------------------- basics
@@ -42,6 +42,19 @@ def normalize_conic(C: np.ndarray) -> np.ndarray:
     if C[0, 0] + C[1, 1] < 0:
         C = -C
     return C
+
+
+def normalize_conics(C: np.ndarray) -> np.ndarray:
+    """:func:`normalize_conic` of a stack of conics (N, 3, 3), in one pass.
+
+    >>> C = np.array([[[2.0, 0, 0], [0, 2, 0], [0, 0, -2]], [[-1.0, 0, 0], [0, -4, 0], [0, 0, 1]]])
+    >>> bool(np.allclose(normalize_conics(C), [normalize_conic(c) for c in C]))
+    True
+    """
+    C = np.asarray(C, dtype=float)
+    C = 0.5 * (C + np.transpose(C, (0, 2, 1)))
+    C = C / np.linalg.norm(C, axis=(1, 2))[:, None, None]
+    return np.where((C[:, 0, 0] + C[:, 1, 1] < 0)[:, None, None], -C, C)
 
 
 def is_ellipse(C: np.ndarray) -> bool:
@@ -274,6 +287,32 @@ def fit_ellipse_direct(points: np.ndarray) -> np.ndarray:
     return C
 
 
+def _direct_from_scatter(S: np.ndarray, has: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Halir and Flusser's direct ellipse fits from the 6x6 scatter matrices ``S`` (m, 6, 6)
+    of the monomials (x^2, x y, y^2, x, y, 1), in whatever frame they were summed.
+
+    Returns the conic vectors (m, 6) in that frame and which are ellipses (``has``: the sets
+    with enough points to try)."""
+    m = len(S)
+    S1, S2, S3 = S[:, :3, :3], S[:, :3, 3:], S[:, 3:, 3:]
+    # a singular S3 (collinear points) would stop the whole batch: such sets are left out
+    good = has & (np.abs(np.linalg.det(S3)) > 1e-12 * np.einsum("kii->k", S3) ** 3)
+    Tm = np.zeros_like(S3)
+    if good.any():
+        Tm[good] = -np.linalg.solve(S3[good], np.transpose(S2[good], (0, 2, 1)))
+    M = S1 + S2 @ Tm
+    M = np.stack([M[:, 2] / 2.0, -M[:, 1], M[:, 0] / 2.0], axis=1)  # C1^-1 M
+    M[~good] = np.eye(3)
+    w, V = np.linalg.eig(M)
+    V, w = np.real(V), np.real(w)
+    cond = 4 * V[:, 0, :] * V[:, 2, :] - V[:, 1, :] ** 2  # per eigenvector (column)
+    score = np.where(cond > 0, np.abs(w), np.inf)
+    pick = np.argmin(score, axis=1)
+    valid = good & np.isfinite(score[np.arange(m), pick])
+    a1 = V[np.arange(m), :, pick]
+    return np.concatenate([a1, np.einsum("kij,kj->ki", Tm, a1)], axis=1), valid
+
+
 def _direct_fits(X: np.ndarray, seg: np.ndarray, m: int, weights: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Direct fits of many point sets given concatenated, each point with its set's index.
@@ -298,29 +337,8 @@ def _direct_fits(X: np.ndarray, seg: np.ndarray, m: int, weights: np.ndarray | N
     D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
     if weights is not None:
         D = D * np.sqrt(weights)[:, None]
-    # the 6x6 scatter matrix of every set (its 21 distinct products summed per set), split
-    # into Halir and Flusser's blocks
-    iu, ju = np.triu_indices(6)
-    S = np.zeros((m, 6, 6))
-    S[:, iu, ju] = segment_sum(D[:, iu] * D[:, ju], seg, m)
-    S[:, ju, iu] = S[:, iu, ju]
-    S1, S2, S3 = S[:, :3, :3], S[:, :3, 3:], S[:, 3:, 3:]
-    # a singular S3 (collinear points) would stop the whole batch: such sets are left out
-    good = has & (np.abs(np.linalg.det(S3)) > 1e-12 * np.einsum("kii->k", S3) ** 3)
-    Tm = np.zeros_like(S3)
-    if good.any():
-        Tm[good] = -np.linalg.solve(S3[good], np.transpose(S2[good], (0, 2, 1)))
-    M = S1 + S2 @ Tm
-    M = np.stack([M[:, 2] / 2.0, -M[:, 1], M[:, 0] / 2.0], axis=1)  # C1^-1 M
-    M[~good] = np.eye(3)
-    w, V = np.linalg.eig(M)
-    V, w = np.real(V), np.real(w)
-    cond = 4 * V[:, 0, :] * V[:, 2, :] - V[:, 1, :] ** 2  # per eigenvector (column)
-    score = np.where(cond > 0, np.abs(w), np.inf)
-    pick = np.argmin(score, axis=1)
-    valid = good & np.isfinite(score[np.arange(m), pick])
-    a1 = V[np.arange(m), :, pick]
-    a = np.concatenate([a1, np.einsum("kij,kj->ki", Tm, a1)], axis=1)
+    # the 6x6 scatter matrix of every set
+    a, valid = _direct_from_scatter(segment_gram(D, seg, m)[0], has)
     Cn = np.stack([a[:, 0], a[:, 1] / 2, a[:, 3] / 2, a[:, 1] / 2, a[:, 2], a[:, 4] / 2,
                    a[:, 3] / 2, a[:, 4] / 2, a[:, 5]], axis=1).reshape(m, 3, 3)
     # back from the normalised frame: C = T^T Cn T with T = [[s, 0, -s cx], [0, s, -s cy]]
@@ -384,19 +402,22 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
     xc, yc, a, b, ang = P.T
     c, s = np.cos(ang), np.sin(ang)  # once per ellipse when an owner index is given
     if owner is not None:
-        xc, yc, a, b, c, s = (v[owner] for v in (xc, yc, a, b, c, s))
+        xc, yc, a, b, c, s = (v.take(owner) for v in (xc, yc, a, b, c, s))
     X = np.asarray(points, dtype=float)
     dx, dy = X[:, 0] - xc, X[:, 1] - yc
     px = c * dx + s * dy
     py = -s * dx + c * dy
     a, b = np.broadcast_to(a, px.shape), np.broadcast_to(b, px.shape)
     if start is None:
-        # the eccentric angle, atan2(a py, b px), as its cosine and sine
+        # the eccentric angle, atan2(a py, b px), as its cosine and sine (angle 0 for a point
+        # at the centre)
         u, v = b * px, a * py
-        r = np.hypot(u, v)
-        zero = r == 0
-        ct = np.where(zero, 1.0, u / np.where(zero, 1.0, r))
-        st = np.where(zero, 0.0, v / np.where(zero, 1.0, r))
+        r = np.sqrt(u * u + v * v)
+        if r.size and not r.min() > 0:
+            zero = ~(r > 0)
+            u[zero], v[zero], r[zero] = 1.0, 0.0, 1.0
+        inv = 1.0 / r
+        ct, st = u * inv, v * inv
     else:
         ct, st = (np.asarray(v, dtype=float).reshape(-1) for v in start)
     e = a * a - b * b
@@ -433,8 +454,8 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
             sel = np.flatnonzero(go)
             idx = sel if idx is None else idx[sel]
             cti, sti, ei, ai, bi = cti[sel], sti[sel], ei[sel], ai[sel], bi[sel]
-    norm = np.hypot(ct, st)  # the rotations keep |(cos, sin)| = 1 to rounding; restore it
-    return ct / norm, st / norm, px, py, a, b, c, s
+    inv = 1.0 / np.sqrt(ct * ct + st * st)  # rotations keep |(cos, sin)| = 1 to rounding
+    return ct * inv, st * inv, px, py, a, b, c, s
 
 
 def _foot_normals(ct, st, px, py, a, b):

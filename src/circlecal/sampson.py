@@ -12,8 +12,10 @@ with no foot point to find. Its stationary points solve ``(M - L) theta = 0`` wi
 where ``V_i = xi_x xi_x^T + xi_y xi_y^T`` (the derivatives of xi), so that ``g_i = |grad F_i|^2``.
 Chojnacki et al.'s fundamental numerical scheme (FNS) takes theta as the eigenvector of
 ``M - L`` whose eigenvalue is nearest 0, and repeats with the new theta. Every set's 6x6 matrices
-are weighted sums of monomial products, so an iteration of all sets is two batched matrix
-products on padded (set, point) arrays and one batched 6x6 solve (a step of inverse iteration).
+are weighted sums of monomials of degree <= 4 (15 of them for M, the 6 of xi for L), so an
+iteration of all sets is two batched weighted sums over padded (set, point) arrays, two
+constant linear maps to the 6x6 entries, and one batched 6x6 solve (a step of inverse
+iteration).
 
 References: W. Chojnacki, M. J. Brooks, A. van den Hengel, D. Gawley, "On the fitting of surfaces
 to data with covariances", IEEE TPAMI 22 (2000); K. Kanatani, Y. Sugaya, K. Kanazawa, "Ellipse
@@ -26,7 +28,7 @@ import numpy as np
 
 from .conics import (
     EllipseFit,
-    _direct_fits,
+    _direct_from_scatter,
     _loss_weights,
     conics_to_ellipses,
     ellipse_foot_points,
@@ -59,6 +61,31 @@ def _v_matrices(s: np.ndarray) -> np.ndarray:
     L[:, 2, 4] = L[:, 4, 2] = 2 * sy
     L[:, 3, 3] = L[:, 4, 4] = s0
     return L
+
+
+#: Exponents (i, j) of x^i y^j in xi = (x^2, x y, y^2, x, y, 1), and the 15 monomials of
+#: degree <= 4: every entry of M = sum c_i xi_i xi_i^T is a weighted sum of one of them, so
+#: an iteration sums 15 columns per set (and maps them to M's 36 entries by a constant
+#: matrix) instead of forming 36 products per point.
+_XI_EXPONENTS = ((2, 0), (1, 1), (0, 2), (1, 0), (0, 1), (0, 0))
+_MOMENT_EXPONENTS = tuple((i, d - i) for d in range(4, -1, -1) for i in range(d, -1, -1))
+
+
+def _moments(q: np.ndarray) -> np.ndarray:
+    """x^i y^j of points (..., 2) for the 15 exponents of ``_MOMENT_EXPONENTS``: (..., 15)."""
+    x, y = q[..., 0], q[..., 1]
+    px = [np.ones_like(x), x, x * x, x * x * x, x * x * x * x]
+    py = [np.ones_like(y), y, y * y, y * y * y, y * y * y * y]
+    return np.stack([px[i] * py[j] for i, j in _MOMENT_EXPONENTS], axis=-1)
+
+
+def _moment_to_m() -> np.ndarray:
+    """(15, 36): M's entries (row-major) from the moments' weighted sums."""
+    T = np.zeros((15, 36))
+    for a, (ia, ja) in enumerate(_XI_EXPONENTS):
+        for b, (ib, jb) in enumerate(_XI_EXPONENTS):
+            T[_MOMENT_EXPONENTS.index((ia + ib, ja + jb)), 6 * a + b] = 1.0
+    return T
 
 
 def _theta_from_params(params: np.ndarray, center: np.ndarray, scale: np.ndarray
@@ -94,6 +121,11 @@ def _conics_in_pixels(theta: np.ndarray, center: np.ndarray, scale: np.ndarray) 
     return np.where((Cp[:, 0, 0] + Cp[:, 1, 1] < 0)[:, None, None], -Cp, Cp)
 
 
+_MOMENTS_TO_M = _moment_to_m()
+#: (6, 36): L's entries from the weighted sums of xi (the map of :func:`_v_matrices`, linear)
+_SUMS_TO_V = _v_matrices(np.eye(6)).reshape(6, 36)
+
+
 def _sampson_px(theta: np.ndarray, xi: np.ndarray, scale: np.ndarray):
     """F, |grad F|^2 and the Sampson distances (px) of padded point sets, xi (m, K, 6)."""
     F = (xi @ theta[:, :, None])[..., 0]
@@ -105,19 +137,20 @@ def _sampson_px(theta: np.ndarray, xi: np.ndarray, scale: np.ndarray):
     return F, g, F / np.sqrt(g) / scale[:, None]
 
 
-def _fns(theta, xi, prior, scale, loss, f_scale, max_iter, tol):
-    """FNS iterations with robust (IRLS) weights on padded point sets (xi (m, K, 6), padding
-    with prior 0), all sets together until every one has settled.
+def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
+    """FNS iterations with robust (IRLS) weights on padded point sets (xi (m, K, 6) and their
+    moments (m, K, 15), padding with prior 0), all sets together until every one has settled.
 
     Returns theta and the Sampson distances in pixels, (m, K)."""
-    xiT = np.transpose(xi, (0, 2, 1))
     sq = np.sqrt(prior)
     diag = np.arange(6)
+    m = len(xi)
     for _ in range(max_iter):
         F, g, r_px = _sampson_px(theta, xi, scale)
         w = prior * _loss_weights(sq * r_px, loss, f_scale)
-        X = (xiT * (w / g)[:, None, :]) @ xi  # M
-        X -= _v_matrices(((w * F * F / (g * g))[:, None, :] @ xi)[:, 0, :])  # - L
+        M = ((w / g)[:, None, :] @ moments)[:, 0, :] @ _MOMENTS_TO_M
+        L = ((w * F * F / (g * g))[:, None, :] @ xi)[:, 0, :] @ _SUMS_TO_V
+        X = (M - L).reshape(m, 6, 6)
         # one step of inverse iteration on M - L converges to the eigenvector whose eigenvalue
         # is nearest 0, FNS's choice, and a batched 6x6 solve is cheaper than a batched eigh;
         # both iterations share the fixed point (M - L) theta = 0
@@ -148,7 +181,7 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
                          initial_params: list[np.ndarray] | None = None,
                          loss: str = "soft_l1", f_scale: float = 0.1,
                          outlier_sigma: float | None = 4.0, max_rounds: int = 3,
-                         max_iter: int = 30, tol: float = 1e-8) -> list[EllipseFit | None]:
+                         max_iter: int = 30, tol: float = 1e-7) -> list[EllipseFit | None]:
     """Robust Sampson-distance ellipse fits of many point sets (see the module docstring).
 
     The same estimator as :func:`circlecal.conics.fit_ellipses_geometric` to first order in the
@@ -166,7 +199,9 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
     outlier_sigma : points beyond this many robust spreads (1.4826 MAD) of the standardised
         residuals are dropped and the fit repeated, up to ``max_rounds`` fits; None: one fit
     tol : the iteration stops when no set's unit conic vector (in its normalised frame, where
-        the points' RMS radius is sqrt(2)) moves by more than this, about 1e-7 px
+        the points' RMS radius is sqrt(2)) moves by more than this, about 1e-6 px. FNS
+        converges linearly, about 20-fold per step on edge points (steps of 6e-5, 3e-6,
+        2e-7, 9e-9 on rendered ones), so what the last step leaves is of order 1e-8 px
 
     Returns
     -------
@@ -182,11 +217,18 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
     """
     sets = [np.asarray(P, dtype=float).reshape(-1, 2) for P in point_sets]
     out: list[EllipseFit | None] = [None] * len(sets)
-    use = [k for k, P in enumerate(sets) if len(P) >= 6 and np.all(np.isfinite(P))]
+    if not sets:
+        return out
+    # the usable sets: at least 6 points, all finite (one test over all points)
+    lengths = np.array([len(P) for P in sets])
+    finite = np.isfinite(np.vstack(sets)).all(axis=1)
+    clean = np.bincount(np.repeat(np.arange(len(sets)), lengths), ~finite,
+                        len(sets)) == 0
+    use = np.flatnonzero(clean & (lengths >= 6)).tolist()
     if not use:
         return out
     m = len(use)
-    sizes = np.array([len(sets[k]) for k in use])
+    sizes = lengths[use]
     first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     seg = np.repeat(np.arange(m), sizes)
     X = np.vstack([sets[k] for k in use])
@@ -195,46 +237,67 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
     prior = prior / (np.bincount(seg, prior, m) / sizes)[seg]
     # each set in its own well-conditioned frame: centroid 0, RMS radius sqrt(2)
     center = segment_sum(X, seg, m) / sizes[:, None]
-    rms = np.sqrt(np.bincount(seg, np.sum((X - center[seg]) ** 2, axis=1), m) / sizes)
+    off = X - center.take(seg, axis=0)
+    rms = np.sqrt(np.bincount(seg, np.sum(off * off, axis=1), m) / sizes)
     scale = np.sqrt(2.0) / np.maximum(rms, 1e-300)
-    q = (X - center[seg]) * scale[seg, None]
-    starts = [None if initial_params is None else initial_params[k] for k in use]
-    if any(s is None for s in starts):
-        direct, _ = conics_to_ellipses(_direct_fits(X, seg, m, prior)[0])
-        starts = [direct[j] if s is None else s for j, s in enumerate(starts)]
-    p0 = np.array(starts, dtype=float)
-    alive = np.all(np.isfinite(p0), axis=1) & (np.min(p0[:, 2:4], axis=1) > 0)
-    p0[~alive] = [0.0, 0.0, 1.0, 1.0, 0.0]
-    theta = _theta_from_params(p0, center, scale)
+    q = off * scale.take(seg)[:, None]
     # the iterations run on padded (set, point) arrays, a group of similar sizes at a time, so
-    # that each set's 6x6 sums are batched matrix products
+    # that each set's 6x6 sums are batched weighted sums
     groups = []
     for sel in _size_groups(sizes):
         K = int(sizes[sel].max())
         rows, cols = np.nonzero(np.arange(K)[None, :] < sizes[sel, None])
         where = first[sel][rows] + cols  # the point in each filled slot
-        qp = np.zeros((len(sel), K, 2))
-        qp[rows, cols] = q[where]
-        groups.append((sel, rows, cols, where, _monomials(qp)))
+        slots = rows * K + cols  # the filled slots, flat
+        qp = np.zeros((len(sel) * K, 2))
+        qp[slots] = q.take(where, axis=0)
+        qp = qp.reshape(len(sel), K, 2)
+        groups.append((sel, rows, cols, where, _monomials(qp), _moments(qp)))
+    starts = [None if initial_params is None else initial_params[k] for k in use]
+    given = np.array([s is not None for s in starts])
+    theta = np.zeros((m, 6))
+    alive = np.ones(m, bool)
+    if not given.all():
+        # the direct fit in the sets' own frames, from the same weighted moments that M sums
+        # (:func:`circlecal.conics._direct_fits` on these points, without a second pass)
+        S = np.zeros((m, 36))
+        for sel, rows, cols, where, _, mom in groups:
+            K = mom.shape[1]
+            wp = np.zeros(len(sel) * K)
+            wp[rows * K + cols] = prior.take(where)
+            S[sel] = (wp.reshape(-1, K)[:, None, :] @ mom)[:, 0, :] @ _MOMENTS_TO_M
+        a, ok = _direct_from_scatter(S.reshape(m, 6, 6), sizes >= 5)
+        theta[~given] = a[~given] / np.linalg.norm(a[~given], axis=1, keepdims=True)
+        alive[~given] = ok[~given] & np.all(np.isfinite(theta[~given]), axis=1)
+    if given.any():
+        p0 = np.array([s for s in starts if s is not None], dtype=float)
+        fine = np.all(np.isfinite(p0), axis=1) & (np.min(p0[:, 2:4], axis=1) > 0)
+        p0[~fine] = [0.0, 0.0, 1.0, 1.0, 0.0]
+        theta[given] = _theta_from_params(p0, center[given], scale[given])
+        alive[given] = fine
+    theta[~alive] = _theta_from_params(np.array([[0.0, 0.0, 1.0, 1.0, 0.0]]),
+                                       np.zeros((1, 2)), np.ones(1))[0]
     inl = np.ones(len(X), bool)
     r_px = np.zeros(len(X))
     todo = np.ones(m, bool)  # the sets whose inliers changed: only they are fitted again
     rounds = 1 if outlier_sigma is None else max_rounds
     for rnd in range(rounds):
-        for sel, rows, cols, where, xi in groups:
+        for sel, rows, cols, where, xi, mom in groups:
             again = todo[sel]
             if not again.any():
                 continue
             if not again.all():  # the sets of this group to fit again, and their slots
                 slot = again[rows]
-                sel, xi = sel[again], xi[again]
+                sel, xi, mom = sel[again], xi[again], mom[again]
                 rows = np.cumsum(again)[rows[slot]] - 1
                 cols, where = cols[slot], where[slot]
-            wp = np.zeros(xi.shape[:2])
-            wp[rows, cols] = (prior * inl)[where]
-            theta[sel], r_g = _fns(theta[sel], xi, wp, scale[sel], loss, f_scale, max_iter,
-                                   tol)
-            r_px[where] = r_g[rows, cols]
+            K = xi.shape[1]
+            slots = rows * K + cols
+            wp = np.zeros(xi.shape[0] * K)
+            wp[slots] = (prior * inl).take(where)
+            theta[sel], r_g = _fns(theta[sel], xi, mom, wp.reshape(-1, K), scale[sel], loss,
+                                   f_scale, max_iter, tol)
+            r_px[where] = r_g.reshape(-1).take(slots)
         if outlier_sigma is None or rnd == rounds - 1:
             break
         r = np.sqrt(prior) * r_px
@@ -250,13 +313,16 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
     alive &= real & np.all(np.isfinite(C), axis=(1, 2))
     if not alive.any():
         return out
-    on = alive[seg]
+    on = np.flatnonzero(alive.take(seg))
     r_orth = np.full(len(X), np.nan)
-    r_orth[on] = ellipse_foot_points(params, X[on], owner=seg[on])[2]
+    r_orth[on] = ellipse_foot_points(params, X.take(on, axis=0), owner=seg.take(on))[2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms_in = np.sqrt(np.bincount(seg, np.where(inl, r_orth, 0.0) ** 2, m) /
+                         np.bincount(seg, inl, m))
     for j, k in enumerate(use):
         if not alive[j]:
             continue
-        sl = slice(first[j], first[j] + sizes[j])
-        ri, ii = r_orth[sl], inl[sl].copy()
-        out[k] = EllipseFit(C[j], float(np.sqrt(np.mean(ri[ii] ** 2))), ii, ri, params[j])
+        lo, hi = first[j], first[j] + sizes[j]
+        out[k] = EllipseFit(C[j], float(rms_in[j]), inl[lo:hi].copy(), r_orth[lo:hi],
+                            params[j])
     return out

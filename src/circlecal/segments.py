@@ -103,6 +103,45 @@ def segment_mad(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarr
     return segment_median(np.abs(values - med[segment]), segment, count)
 
 
+def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
+                 v: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per segment, the Gram matrix ``A_s^T A_s`` of the rows of ``A`` (N, k) in it, and
+    ``A_s^T v_s`` when ``v`` (N,) is given: the normal equations of many small least-squares
+    problems. Zero for an empty segment.
+
+    Each segment's rows are one matrix product when the segments come sorted (sets
+    concatenated in order): cheaper than forming the k (k + 1) / 2 column products of every
+    row, whose (N, k^2) temporaries dominate otherwise.
+
+    >>> A = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    >>> G, g = segment_gram(A, np.array([0, 0, 2]), 3, np.array([1.0, 1.0, 2.0]))
+    >>> G[0].tolist(), G[1].tolist(), g.tolist()
+    ([[10.0, 14.0], [14.0, 20.0]], [[0.0, 0.0], [0.0, 0.0]], [[4.0, 6.0], [0.0, 0.0], [10.0, 12.0]])
+    """
+    A = np.asarray(A, dtype=float)
+    segment = np.asarray(segment)
+    k = A.shape[1]
+    G = np.zeros((count, k, k))
+    g = None if v is None else np.zeros((count, k))
+    if len(segment) == 0:
+        return G, g
+    if np.all(segment[1:] >= segment[:-1]):
+        bounds = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1], True])
+        for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+            rows = A[lo:hi]
+            s = segment[lo]
+            G[s] = rows.T @ rows
+            if v is not None:
+                g[s] = v[lo:hi] @ rows
+        return G, g
+    iu, ju = np.triu_indices(k)
+    G[:, iu, ju] = segment_sum(A[:, iu] * A[:, ju], segment, count)
+    G[:, ju, iu] = G[:, iu, ju]
+    if v is not None:
+        g = segment_sum(A * np.asarray(v, dtype=float)[:, None], segment, count)
+    return G, g
+
+
 def segment_sum(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
     """Sum of the rows of ``values`` (N,) or (N, K) within each segment: (count,) or
     (count, K), zero for an empty segment.

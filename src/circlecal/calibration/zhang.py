@@ -121,4 +121,11 @@ def initial_intrinsics(homographies: list[np.ndarray], width: int, height: int,
         except InputError:
             pass
     K = intrinsics_known_center(homographies, cx0, cy0, square=True)
+    # views near fronto-parallel leave b11 at the level of rounding, of either sign: a
+    # positive one gives a focal length of 1e16 px, no camera (CameraModel's range)
+    side = float(max(width, height))
+    if not 1e-3 * side <= K[0, 0] <= 1e3 * side:
+        raise InputError("the closed-form focal length is not physical "
+                         f"({K[0, 0]:.3g} px for a {side:.0f} px image); the views may be "
+                         "too close to fronto-parallel")
     return K, "closed form, principal point fixed, fx = fy"

@@ -74,25 +74,64 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     shapes and shapes outside the radius range are left out.
     """
     cfg = config or BlobConfig()
-    f = img.astype(np.float32)
-    if not dark:
-        f = -f
-    H, W = f.shape
+    grey = _SignedImage(img, dark)
+    H, W = img.shape
     win = cfg.window or max(15, (min(H, W) // 8) | 1)
     win |= 1
-    local = cv2.boxFilter(f, -1, (win, win), borderType=cv2.BORDER_REFLECT)
-    k = max(4, int(np.sqrt(f.size / 62_500)))  # the grey range needs no full resolution
-    sub = f[::k, ::k]
-    p1, p99 = np.percentile(sub, [1, 99])
+    # the local mean of the signed image (ink low) straight from the input's type: OpenCV sums
+    # integer images exactly, and no float copy of the whole image is made
+    local = cv2.boxFilter(grey.source, cv2.CV_32F, (win, win), borderType=cv2.BORDER_REFLECT)
+    if not dark:
+        local = -local
+    k = max(4, int(np.sqrt(img.size / 62_500)))  # the grey range needs no full resolution
+    p1, p99 = np.percentile(grey.source[::k, ::k], [1, 99])
     spread = float(p99 - p1)
-    margin = max(4.0 * noise_sigma(f), 0.04 * spread, 1e-6)
-    mask = cv2.compare(f, cv2.subtract(local, float(margin)), cv2.CMP_LT)  # 255 where ink
-    blobs, large = _blobs_of_mask(f, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)
+    margin = max(4.0 * noise_sigma(grey.source), 0.04 * spread, 1e-6)
+    mask = _ink_mask(grey.source, local, margin, dark)
+    blobs, large = _blobs_of_mask(grey, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)
     if large is not None:
-        local, mask = _without_large_regions(f, local, large, margin, win)
-        blobs, _ = _blobs_of_mask(f, mask, local, margin, cfg, None)
+        local, mask = _without_large_regions(grey.full(), local, large, margin, win)
+        blobs, _ = _blobs_of_mask(grey, mask, local, margin, cfg, None)
     blobs.sort(key=lambda b: -b.area)
     return blobs
+
+
+def _ink_mask(img: np.ndarray, local: np.ndarray, margin: float, dark: bool) -> np.ndarray:
+    """255 where the signed level f is below its local mean by the margin, f < local - margin.
+
+    For 8-bit images the comparison is made in integers: img < t holds for an integer img
+    exactly when img < ceil(t), and (light on dark, f = -img) img > t when img > floor(t);
+    OpenCV's saturating conversion of t -+ 0.5 rounds to those (half-way ties aside, where
+    t is an integer to float32 precision), without a float copy of the image.
+    """
+    if img.dtype == np.uint8:
+        if dark:
+            return cv2.compare(img, cv2.subtract(local, margin - 0.5, dtype=cv2.CV_8U),
+                               cv2.CMP_LT)
+        return cv2.compare(img, cv2.subtract(-local, -(margin - 0.5), dtype=cv2.CV_8U),
+                           cv2.CMP_GT)
+    below = cv2.subtract(local, img, dtype=cv2.CV_32F) if dark else \
+        cv2.add(local, img, dtype=cv2.CV_32F)
+    return cv2.compare(below, float(margin), cv2.CMP_GT)
+
+
+class _SignedImage:
+    """The grey image as float32 with ink low (negated for light-on-dark targets), made only
+    where it is needed: a patch, or the whole image on the rare path that needs it."""
+
+    def __init__(self, img: np.ndarray, dark: bool):
+        # OpenCV's filters and arithmetic take these types as they are; others as float32
+        ok = img.dtype in (np.uint8, np.uint16, np.float32)
+        self.source = img if ok else img.astype(np.float32)
+        self.dark = dark
+        self.shape = img.shape
+
+    def patch(self, y: int, x: int, h: int, w: int) -> np.ndarray:
+        p = self.source[y:y + h, x:x + w].astype(np.float32)
+        return p if self.dark else -p
+
+    def full(self) -> np.ndarray:
+        return self.patch(0, 0, *self.shape)
 
 
 def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | None):
@@ -213,7 +252,7 @@ def _split(f, contour, local, margin, cfg: BlobConfig, W: int, H: int) -> list[B
         return []
     own = np.zeros((h, w), np.uint8)
     cv2.drawContours(own, [contour], -1, 1, thickness=-1, offset=(-x, -y))
-    patch = f[y:y + h, x:x + w]
+    patch = f.patch(y, x, h, w)
     ink = float(np.percentile(patch[own > 0], 5))
     ref = local[y:y + h, x:x + w]
     out: list[Blob] = []

@@ -19,7 +19,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..conics import ellipse_foot_frames, ellipse_foot_points
-from ..segments import segment_median, segment_sum
+from ..segments import segment_gram, segment_median
 
 
 @dataclass(frozen=True)
@@ -42,10 +42,15 @@ class EdgePoints:
 
 #: chi-square 99% points for 2 and 5 extra degrees of freedom (plane, quadric)
 _CHI2_99 = {2: 9.21, 5: 15.09}
-#: Inverse normal CDF on the transition range of u, tabulated once from the standard library's
-#: exact ``NormalDist.inv_cdf`` and interpolated linearly: the error is below 1e-7 (w x 1e-7
-#: px on an edge point), and detection does not pay scipy.special's import (0.17 s) per call.
+#: Inverse normal CDF on the transition range of u, tabulated once and interpolated linearly:
+#: the error is below 3e-8 (w x 3e-8 px on an edge point), and detection does not pay
+#: scipy.special's import (0.17 s) per call.
 _U_MIN, _U_MAX, _U_STEPS = 0.03, 0.97, 40001
+#: The table's nodes come from this many exact values of the standard library's
+#: ``NormalDist.inv_cdf`` (pure Python: all 40001 would cost 30 ms per process) by cubic
+#: Hermite interpolation with the exact slopes dz/du = 1 / phi(z), whose error (of order
+#: h^4 max |d^4 z / du^4| / 384) is 3e-10 here, far below the linear table's 3e-8.
+_U_EXACT = 2001
 
 
 @lru_cache(maxsize=1)
@@ -53,7 +58,15 @@ def _inverse_normal_table() -> np.ndarray:
     from statistics import NormalDist
 
     inv = NormalDist().inv_cdf
-    return np.array([inv(float(x)) for x in np.linspace(_U_MIN, _U_MAX, _U_STEPS)])
+    z = np.array([inv(float(x)) for x in np.linspace(_U_MIN, _U_MAX, _U_EXACT)])
+    h = (_U_MAX - _U_MIN) / (_U_EXACT - 1)
+    slope = h * np.sqrt(2.0 * np.pi) * np.exp(0.5 * z * z)  # dz/du per coarse step
+    x = np.linspace(0.0, _U_EXACT - 1, _U_STEPS)
+    i = np.minimum(x.astype(np.intp), _U_EXACT - 2)
+    f = x - i
+    f2, f3 = f * f, f * f * f
+    return ((2 * f3 - 3 * f2 + 1) * z[i] + (f3 - 2 * f2 + f) * slope[i] +
+            (3 * f2 - 2 * f3) * z[i + 1] + (f3 - f2) * slope[i + 1])
 
 
 def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
@@ -70,8 +83,11 @@ def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
     return values[i] * (1.0 - f) + values[i + 1] * f
 
 
-#: Interior pixels sampled per blob for its ink level (big blobs are subsampled).
-_INTERIOR_SAMPLES = 4000
+#: Interior pixels sampled per blob for its ink level (big blobs are subsampled). With the
+#: band's own deep-inside pixels that is over 1000 grey levels per blob, so the ink level's
+#: median has a standard error below 0.04 noise sigmas; an error of it is common to the whole
+#: edge, which then grows or shrinks without moving its centre.
+_INTERIOR_SAMPLES = 1000
 
 
 @dataclass(frozen=True)
@@ -83,7 +99,9 @@ class _Pixels:
     blob: np.ndarray  # (N,) int
 
     def take(self, mask: np.ndarray) -> _Pixels:
-        return _Pixels(self.xy[mask], self.vals[mask], self.blob[mask])
+        # by index: numpy's boolean and fancy indexing of (N, 2) rows is several times slower
+        sel = np.flatnonzero(mask)
+        return _Pixels(self.xy.take(sel, axis=0), self.vals.take(sel), self.blob.take(sel))
 
 
 def _annulus_radii(dx, dy, angle, a_out, b_out, a_in, b_in):
@@ -130,7 +148,23 @@ def _ragged(length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _spans_to_pixels(row_y, x_start, x_end, owner):
     """Pixel coordinates of integer spans [x_start, x_end] on rows, with each span's owner."""
     seg, local = _ragged(np.maximum(x_end - x_start + 1, 0))
-    return x_start[seg] + local, row_y[seg], owner[seg]
+    return x_start.take(seg) + local, row_y.take(seg), owner.take(seg)
+
+
+def _coordinates(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(N, 2) float pixel coordinates from integer columns and rows."""
+    xy = np.empty((len(xs), 2))
+    xy[:, 0], xy[:, 1] = xs, ys
+    return xy
+
+
+def _grey_levels(img: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Float grey levels of pixels (columns xs, rows ys), by flat index: numpy's 2-D fancy
+    indexing is several times slower (a view that is not contiguous, e.g. a crop, is read
+    in place rather than copied whole)."""
+    if not img.flags.c_contiguous:
+        return img[ys, xs].astype(float)
+    return img.reshape(-1).take(ys * img.shape[1] + xs).astype(float)
 
 
 def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
@@ -157,18 +191,18 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
     rows = np.where(usable, y1 - y0 + 1, 0)
     owner, row = _ragged(rows)
-    ry = y0[owner] + row
-    dy = ry - cy[owner]
-    ol, orr = _row_spans(dy, ag[owner], bg[owner], ang[owner])
-    il, ir = _row_spans(dy, (a - band_in)[owner], (b - band_in)[owner], ang[owner])
+    ry = y0.take(owner) + row
+    dy = ry - cy.take(owner)
+    ol, orr = _row_spans(dy, ag.take(owner), bg.take(owner), ang.take(owner))
+    il, ir = _row_spans(dy, (a - band_in).take(owner), (b - band_in).take(owner), ang.take(owner))
     with np.errstate(invalid="ignore"):
-        lo = np.maximum(np.ceil(cx[owner] + ol), x0[owner])
-        hi = np.minimum(np.floor(cx[owner] + orr), x1[owner])
+        lo = np.maximum(np.ceil(cx.take(owner) + ol), x0.take(owner))
+        hi = np.minimum(np.floor(cx.take(owner) + orr), x1.take(owner))
         lo = np.where(np.isnan(lo), 1, lo).astype(int)
         hi = np.where(np.isnan(hi), 0, hi).astype(int)
         # pixels strictly inside the shrunk ellipse are the interior (rho_in < 1)
-        in_lo = np.floor(cx[owner] + il) + 1
-        in_hi = np.ceil(cx[owner] + ir) - 1
+        in_lo = np.floor(cx.take(owner) + il) + 1
+        in_hi = np.ceil(cx.take(owner) + ir) - 1
     hole = np.isfinite(in_lo) & (in_lo <= in_hi)
     in_lo = np.where(hole, in_lo, hi + 1).astype(int)
     in_hi = np.where(hole, in_hi, hi).astype(int)
@@ -179,20 +213,20 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     span_y, span_owner = np.repeat(ry, 2), np.repeat(owner, 2)
     xs, ys, blob = _spans_to_pixels(span_y, np.stack([lo, right_start], axis=1).ravel(),
                                     np.stack([left_end, hi], axis=1).ravel(), span_owner)
-    band = _Pixels(np.stack([xs, ys], axis=1).astype(float), img[ys, xs].astype(float), blob)
+    band = _Pixels(_coordinates(xs, ys), _grey_levels(img, xs, ys), blob)
     # the interior on a lattice of stride s: every s-th row, every s-th column
     area = np.pi * np.maximum(a - band_in, 0) * np.maximum(b - band_in, 0)
     stride = np.maximum(np.ceil(np.sqrt(area / _INTERIOR_SAMPLES)), 1).astype(int)
-    s_row = stride[owner]
-    take = hole & ((ry - y0[owner]) % s_row == 0)
-    start = np.maximum(in_lo, x0[owner])[take]  # the interior's part inside the image
+    s_row = stride.take(owner)
+    take = hole & ((ry - y0.take(owner)) % s_row == 0)
+    start = np.maximum(in_lo, x0.take(owner))[take]  # the interior's part inside the image
     first = start + (-start) % s_row[take]  # lattice columns: multiples of s
-    count = np.maximum((np.minimum(in_hi, x1[owner])[take] - first) // s_row[take] + 1, 0)
+    count = np.maximum((np.minimum(in_hi, x1.take(owner))[take] - first) // s_row[take] + 1, 0)
     seg, local = _ragged(count)
-    ix = first[seg] + local * s_row[take][seg]
+    ix = first.take(seg) + local * s_row[take][seg]
     iy = ry[take][seg]
     ib = owner[take][seg]
-    interior = _Pixels(np.stack([ix, iy], axis=1).astype(float), img[iy, ix].astype(float), ib)
+    interior = _Pixels(_coordinates(ix, iy), _grey_levels(img, ix, iy), ib)
     return band, interior, band_in
 
 
@@ -212,7 +246,7 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     """
     blob = band.blob
     clear = 2.5 * width + 0.5
-    out_, in_ = d > clear[blob], d < -clear[blob]
+    out_, in_ = d > clear.take(blob), d < -clear.take(blob)
     paper = segment_median(band.vals[out_], blob[out_], n)
     ink_v = np.concatenate([band.vals[in_], interior.vals])
     ink_b = np.concatenate([blob[in_], interior.blob])
@@ -221,8 +255,9 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     thr = np.maximum(5.0 * noise, 0.1 * np.abs(paper - ink))
     enough = (np.bincount(blob[out_], minlength=n) >= 8) & (np.bincount(ink_b, minlength=n) >= 3)
     with np.errstate(invalid="ignore"):
-        bad = enough[blob] & ((out_ & (np.abs(band.vals - paper[blob]) > thr[blob])) |
-                              (in_ & (np.abs(band.vals - ink[blob]) > thr[blob])))
+        limit = thr.take(blob)
+        bad = enough.take(blob) & ((out_ & (np.abs(band.vals - paper.take(blob)) > limit)) |
+                                   (in_ & (np.abs(band.vals - ink.take(blob)) > limit)))
     drop = np.zeros(len(d), bool)
     if not bad.any():
         return drop
@@ -234,15 +269,20 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     tree = cKDTree(band.xy[bad] + offset[bad])
     reach = np.ceil(1.5 * width + 1.0)
     dist, _ = tree.query(band.xy + offset, distance_upper_bound=float(reach.max()) + 0.5)
-    return dist <= reach[blob]
+    return dist <= reach.take(blob)
 
 
 #: Rows of blobs compared with all others at once when pairing neighbours.
 _PAIR_BLOCK = 256
 
 
+def _previous_width(bands: np.ndarray) -> np.ndarray:
+    """The edge width (px) a band was matched to: bands are 3 w + 1.5 px (0.5 px at least)."""
+    return np.maximum(0.5, (bands - 1.5) / 3.0)
+
+
 def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands: np.ndarray,
-                    width: np.ndarray) -> np.ndarray:
+                    members: np.ndarray) -> np.ndarray:
     """Band pixels within the blur of another blob's edge.
 
     Circles closer than about two bands apart (small, far or oblique views of a tight grid)
@@ -253,34 +293,39 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     meet are examined, and only pixels inside the neighbour's grown ellipse are measured, so
     targets with wider gaps pay one comparison per pair.
 
+    Parameters
+    ----------
+    xy, blob : the pixels and their blobs (rows of ``params``), sorted by blob
+    params, bands : every blob of the image (its neighbours included)
+    members : the blobs the pixels belong to
+
     Returns a boolean mask over the pixels: True = drop.
     """
     n = len(params)
     drop = np.zeros(len(xy), bool)
     if n < 2:
         return drop
-    reach = 2.5 * width + 0.5
+    reach = 2.5 * _previous_width(bands) + 0.5
     center, a = params[:, :2], params[:, 2]
     # pairs by blocks of rows: a cluttered image may hold thousands of blobs
     firsts, others = [], []
-    for lo in range(0, n, _PAIR_BLOCK):
-        hi = min(lo + _PAIR_BLOCK, n)
-        gap = np.linalg.norm(center[lo:hi, None] - center[None], axis=2)
-        near = gap < (a + bands)[lo:hi, None] + (a + reach)[None, :]
-        near[np.arange(hi - lo), np.arange(lo, hi)] = False
+    for lo in range(0, len(members), _PAIR_BLOCK):
+        rows = members[lo:lo + _PAIR_BLOCK]
+        gap = np.linalg.norm(center[rows, None] - center[None], axis=2)
+        near = gap < (a + bands)[rows, None] + (a + reach)[None, :]
+        near[np.arange(len(rows)), rows] = False
         f, o = np.nonzero(near)
-        firsts.append(f + lo)
+        firsts.append(rows[f])
         others.append(o)
     first, other = np.concatenate(firsts), np.concatenate(others)
     if len(first) == 0:
         return drop
     # blob first's pixels against blob other's edge, each pixel once per neighbour of its
     # blob: pixels sorted by blob, pairs by first
-    order = np.argsort(blob, kind="stable")
     counts = np.bincount(blob, minlength=n)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     pair, local = _ragged(counts[first])
-    pix = order[starts[first][pair] + local]
+    pix = starts[first][pair] + local
     j = other[pair]
     q = params[j]
     rho_out, _ = _annulus_radii(xy[pix, 0] - q[:, 0], xy[pix, 1] - q[:, 1], q[:, 4],
@@ -309,13 +354,9 @@ def _segment_lstsq(A: np.ndarray, v: np.ndarray, blob: np.ndarray, use: np.ndarr
                    ncols: np.ndarray, n: int) -> np.ndarray:
     """Least squares per blob over the pixels in ``use`` (normal equations, batched); columns
     beyond a blob's ``ncols`` are held at 0."""
-    Au, vu, bu = A[use], v[use], blob[use]
+    sel = np.flatnonzero(use)
     k = A.shape[1]
-    iu, ju = np.triu_indices(k)  # the distinct products of the symmetric normal matrix
-    N = np.zeros((n, k, k))
-    N[:, iu, ju] = segment_sum(Au[:, iu] * Au[:, ju], bu, n)
-    N[:, ju, iu] = N[:, iu, ju]
-    g = segment_sum(Au * vu[:, None], bu, n)
+    N, g = segment_gram(A.take(sel, axis=0), blob.take(sel), n, v.take(sel))
     unused = np.arange(k)[None, :] >= ncols[:, None]
     N[unused[:, :, None] | unused[:, None, :]] = 0.0
     diag = np.einsum("bii->bi", N)
@@ -346,13 +387,13 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     scale = a + bands
     quadric = a > 40
     ncols = np.where(quadric, 6, 3)
-    far_out = d >= (bands - 1.5)[blob]
-    deep_in = d <= (-band_in + np.minimum(1.5, 0.5 * band_in))[blob]
+    far_out = d >= (bands - 1.5).take(blob)
+    deep_in = d <= (-band_in + np.minimum(1.5, 0.5 * band_in)).take(blob)
     # the paper surface is fitted to the far-out pixels only
     fo = band.take(far_out)
     columns = 6 if quadric.any() else 3
-    q = (fo.xy - center[fo.blob]) / scale[fo.blob, None]
-    A = _design(q, quadric[fo.blob], columns)
+    q = (fo.xy - center.take(fo.blob, axis=0)) / scale.take(fo.blob)[:, None]
+    A = _design(q, quadric.take(fo.blob), columns)
     v, fb = fo.vals, fo.blob
     ok = np.bincount(fb, minlength=n) >= 3 * ncols
     vmax = np.zeros(n)
@@ -363,12 +404,12 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     coef = np.zeros((n, columns))
     for _ in range(2):
         coef = _segment_lstsq(A, v, fb, keep, ncols, n)
-        res = v - np.einsum("ij,ij->i", A, coef[fb])
+        res = v - np.einsum("ij,ij->i", A, coef.take(fb, axis=0))
         spread = np.maximum(1.4826 * segment_median(np.abs(res[keep]), fb[keep], n), floor)
         with np.errstate(invalid="ignore"):
-            keep = np.abs(res) <= 3.0 * spread[fb]
+            keep = np.abs(res) <= 3.0 * spread.take(fb)
         ok &= np.bincount(fb[keep], minlength=n) >= 3 * ncols
-    res = v - np.einsum("ij,ij->i", A, coef[fb])
+    res = v - np.einsum("ij,ij->i", A, coef.take(fb, axis=0))
     m = np.maximum(np.bincount(fb[keep], minlength=n), 1)
     rss_full = np.bincount(fb[keep], res[keep] ** 2, n)
     mean = np.bincount(fb[keep], v[keep], n) / m
@@ -379,20 +420,22 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
 
     def paper_at(px: _Pixels) -> np.ndarray:
         level = coef[px.blob, 0]  # the usual case: a constant, no surface to evaluate
-        sloped = ~constant[px.blob]
+        sloped = ~constant.take(px.blob)
         if sloped.any():
             sb = px.blob[sloped]
-            qq = (px.xy[sloped] - center[sb]) / scale[sb, None]
-            level[sloped] = np.einsum("ij,ij->i", _design(qq, quadric[sb], columns), coef[sb])
+            qq = (px.xy[sloped] - center.take(sb, axis=0)) / scale.take(sb)[:, None]
+            level[sloped] = np.einsum("ij,ij->i", _design(qq, quadric.take(sb), columns),
+                                      coef.take(sb, axis=0))
         return level
 
-    ink_px = _Pixels(np.vstack([band.xy[deep_in], interior.xy]),
-                     np.concatenate([band.vals[deep_in], interior.vals]),
-                     np.concatenate([blob[deep_in], interior.blob]))
+    inner = band.take(deep_in)
+    ink_px = _Pixels(np.vstack([inner.xy, interior.xy]),
+                     np.concatenate([inner.vals, interior.vals]),
+                     np.concatenate([inner.blob, interior.blob]))
     base = paper_at(ink_px)
     # kappa = median(ink / paper) per blob; where the paper is a constant (most blobs) that is
     # median(ink) / constant, a median of grey levels (see segment_median's counting path)
-    flat = constant[ink_px.blob]
+    flat = constant.take(ink_px.blob)
     with np.errstate(divide="ignore", invalid="ignore"):
         kappa = segment_median(ink_px.vals[flat], ink_px.blob[flat], n) / coef[:, 0]
         if not flat.all():
@@ -401,11 +444,11 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     zero_base = np.bincount(ink_px.blob, base == 0, n) > 0
     ok &= (np.bincount(ink_px.blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
     hi_out = paper_at(band)
-    lo_in = kappa[blob] * hi_out
+    lo_in = kappa.take(blob) * hi_out
     # |hi - lo| = |1 - kappa| |hi|: the median of |hi| is the constant itself where the paper
     # is flat, and needs a median only where it is sloped
     level = np.abs(coef[:, 0])
-    sloped = ~constant[blob]
+    sloped = ~constant.take(blob)
     if sloped.any():
         med = segment_median(np.abs(hi_out[sloped]), blob[sloped], n)
         level = np.where(constant, level, med)
@@ -414,13 +457,33 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     return lo_in, hi_out, contrast, ok
 
 
+#: Band and interior pixels of one block of blobs (about): the per-pixel temporaries of a
+#: block stay in the processor's cache, where whole-image arrays of 10^5-10^6 pixels do not
+#: (the same work ran 1.2-1.5x slower in one block at 1.2-12 MP, bench/detect_speed.py).
+_BLOCK_PIXELS = 40000
+
+
+def _pixel_blocks(params: np.ndarray, bands: np.ndarray) -> list[np.ndarray]:
+    """Consecutive runs of blobs whose estimated band and interior pixels sum to about
+    ``_BLOCK_PIXELS`` (a blob larger than that is a block of its own)."""
+    a, b = params[:, 2], params[:, 3]
+    band_in = np.minimum(bands, 0.6 * b)
+    ring = np.pi * ((a + bands) * (b + bands) - (a - band_in) * (b - band_in))
+    inner = np.minimum(np.pi * (a - band_in) * (b - band_in), _INTERIOR_SAMPLES)
+    block = np.floor(np.cumsum(ring + inner) / _BLOCK_PIXELS).astype(int)
+    cut = np.flatnonzero(np.diff(block)) + 1
+    return np.split(np.arange(len(params)), cut)
+
+
 def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] | None = None,
                      bins: int | None = None) -> list[EdgePoints | None]:
     """Sub-pixel edge points around many initial ellipses, all in one pass.
 
     Every stage (pixel boxes, foreign pixels, level surfaces, orthogonal distances, the edge
     model's inversion, the closed-form width, the binned averages) runs once over the pixels
-    of all blobs, each pixel carrying its blob's index.
+    of a block of blobs (:func:`_pixel_blocks`), each pixel carrying its blob's index; each
+    blob's result depends only on its own pixels and its neighbours' ellipses, not on the
+    blocks.
 
     Parameters
     ----------
@@ -442,6 +505,19 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     bands_a = np.full(n, 4.0) if bands is None else np.asarray(bands, float)
     params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
                       dtype=float)
+    for members in _pixel_blocks(params, bands_a):
+        for k, e in zip(members, _edge_points_block(img, params, bands_a, members, bins)):
+            out[k] = e
+    return out
+
+
+def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.ndarray,
+                       members: np.ndarray, bins: int | None) -> list[EdgePoints | None]:
+    """:func:`edge_points_many` for the blobs ``members`` (indices into ``all_params``, whose
+    other rows are the neighbours)."""
+    n = len(members)
+    out: list[EdgePoints | None] = [None] * n
+    params, bands_a = all_params[members], all_bands[members]
     band, interior, band_in = _box_pixels(img, params, bands_a)
     if len(band.blob) == 0:
         return out
@@ -450,47 +526,48 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     # pixels, which are the only ones that need them
     d_all, normal_all, foot_cos, foot_sin = ellipse_foot_frames(params, band.xy, band.blob)
     blob = band.blob
-    keep = (d_all <= bands_a[blob]) & (d_all >= -band_in[blob])
+    keep = (d_all <= bands_a.take(blob)) & (d_all >= -band_in.take(blob))
     where = np.flatnonzero(keep)  # each kept pixel's place in the band arrays
     band, d = band.take(keep), d_all[keep]
-    width_prev = np.maximum(0.5, (bands_a - 1.5) / 3.0)  # the band is 3 w + 1.5 px
-    drop = _near_foreign(band, d, interior, width_prev, n)
-    drop[~drop] = _near_neighbour(band.xy[~drop], band.blob[~drop], params, bands_a,
-                                  width_prev)
+    drop = _near_foreign(band, d, interior, _previous_width(bands_a), n)
+    drop[~drop] = _near_neighbour(band.xy[~drop], members[band.blob[~drop]], all_params,
+                                  all_bands, members)
     ok = np.bincount(band.blob[~drop], minlength=n) >= 20
-    keep = ~drop & ok[band.blob]
+    keep = ~drop & ok.take(band.blob)
     where, band, d = where[keep], band.take(keep), d[keep]
     lo_in, hi_out, contrasts, ok_lv = _levels(band, d, interior, params, bands_a, band_in, n)
     ok &= ok_lv
     with np.errstate(divide="ignore", invalid="ignore"):
         u = (band.vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
-    trans = (u > 0.04) & (u < 0.96) & np.isfinite(u) & ok_lv[band.blob]
-    u, d, pix, blob = u[trans], d[trans], band.xy[trans], band.blob[trans]
-    where = where[trans]
-    t = np.arctan2(foot_sin[where], foot_cos[where])
-    normal_local = normal_all[where]
+    trans = (u > 0.04) & (u < 0.96) & np.isfinite(u) & ok_lv.take(band.blob)
+    sel = np.flatnonzero(trans)
+    u, d, pix, blob = u.take(sel), d.take(sel), band.xy.take(sel, axis=0), band.blob.take(sel)
+    where = where.take(sel)
+    t = np.arctan2(foot_sin.take(where), foot_cos.take(where))
+    normal_local = normal_all.take(where, axis=0)
     z = inverse_normal_cdf(u)
     info = np.exp(-z * z)  # phi(z)^2 up to a constant
     ab = params[:, 2] + params[:, 3]
     nb = np.full(n, bins) if bins else np.clip(np.round(np.pi * ab), 16, 1440).astype(int)
     offset = np.concatenate([[0], np.cumsum(nb)])
-    local_bin = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb[blob]).astype(int) % nb[blob]
-    gbin = offset[blob] + local_bin
+    nb_px = nb.take(blob)
+    local_bin = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb_px).astype(int) % nb_px
+    gbin = offset.take(blob) + local_bin
     total = int(offset[-1])
     # The within-bin weighted variance of d0 = d + w z is a quadratic in w,
     # S_dd + 2 w S_dz + w^2 S_zz (within-bin covariances), so the width that makes the
     # estimates agree best is -S_dz / S_zz in closed form, per blob.
     sw = np.bincount(gbin, info, total)
     inv = 1.0 / np.where(sw > 0, sw, 1)
-    dc = d - (np.bincount(gbin, info * d, total) * inv)[gbin]
-    zc = z - (np.bincount(gbin, info * z, total) * inv)[gbin]
+    dc = d - (np.bincount(gbin, info * d, total) * inv).take(gbin)
+    zc = z - (np.bincount(gbin, info * z, total) * inv).take(gbin)
     s_zz = np.bincount(blob, info * zc * zc, n)
     s_dz = np.bincount(blob, info * dc * zc, n)
     with np.errstate(divide="ignore", invalid="ignore"):
         w = np.where(s_zz > 0, np.clip(-s_dz / s_zz, 0.3, 3.0), 1.0)
-    d0 = d + w[blob] * z
+    d0 = d + w.take(blob) * z
     # each estimate as a point: the pixel moved along its normal onto the edge
-    ang = params[blob, 4]
+    ang = params[:, 4].take(blob)
     ca, sa = np.cos(ang), np.sin(ang)
     n_img = np.stack([ca * normal_local[:, 0] - sa * normal_local[:, 1],
                       sa * normal_local[:, 0] + ca * normal_local[:, 1]], axis=1)

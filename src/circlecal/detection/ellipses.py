@@ -8,6 +8,7 @@ measured edge width (3 w + 1.5 px each side), so blur and small or flat ellipses
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -129,8 +130,9 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             if f is None:
                 continue
             c, ax, ang = f.ellipse()
-            shifted = np.linalg.norm(c - ell[k][0])
-            grown = np.abs(ax - ell[k][1]).max()
+            (c0x, c0y), (a0, b0) = ell[k][0], ell[k][1]
+            shifted = math.hypot(c[0] - c0x, c[1] - c0y)
+            grown = max(abs(ax[0] - a0), abs(ax[1] - b0))
             used, matched = band[k], max(3.0, 3.0 * e.width + 1.5)
             ell[k] = (c, ax, ang)
             band[k] = matched
@@ -142,14 +144,13 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                 shifted < cfg.settled_px and grown < cfg.settled_axes_px and
                 used >= matched - BAND_SLACK_PX)
             if settled or it == cfg.iterations - 1:
-                done[k] = (e, f)
+                done[k] = (e, f, (c, ax, ang))
             else:
                 still.append(k)
         pending = still
-    for k, (e, f) in done.items():
+    for k, (e, f, (c, ax, ang)) in done.items():
         if f.rms > cfg.max_fit_rms:
             continue
-        c, ax, ang = f.ellipse()
         w = e.weights[f.inliers]
         result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),
                                     f.rms, e.width, e.contrast)
@@ -184,9 +185,8 @@ def detect_ellipses(img: np.ndarray, dark: bool = True, config: EllipseConfig | 
     for e in refined:
         if e is None:
             continue
-        pts = e.edge_points
-        if pts[:, 0].min() < m or pts[:, 1].min() < m or pts[:, 0].max() > W - 1 - m or \
-                pts[:, 1].max() > H - 1 - m:
+        (x0, y0), (x1, y1) = e.edge_points.min(axis=0), e.edge_points.max(axis=0)
+        if x0 < m or y0 < m or x1 > W - 1 - m or y1 > H - 1 - m:
             continue
         out.append(e)
     # a fit far worse than the image's typical one is not a clean edge (a neighbour inside

@@ -27,6 +27,7 @@ image's y-down frame (seen from the front, target +y points up when +x points ri
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,12 +118,16 @@ class _Nearest:
 
     def __init__(self, points: np.ndarray):
         self.points = np.asarray(points, float)
+        self._x, self._y = self.points[:, 0].copy(), self.points[:, 1].copy()
 
     def query(self, xy, k: int = 1):
-        d = np.linalg.norm(self.points - np.asarray(xy, float), axis=1)
         if k == 1:
-            j = int(np.argmin(d))
-            return float(d[j]), j
+            # squared distances: one pass per axis, no norm call (this runs per grid step)
+            dx, dy = self._x - float(xy[0]), self._y - float(xy[1])
+            d2 = dx * dx + dy * dy
+            j = int(np.argmin(d2))
+            return math.sqrt(d2[j]), j
+        d = np.linalg.norm(self.points - np.asarray(xy, float), axis=1)
         order = np.argsort(d, kind="stable")[:k]
         return d[order], order
 
@@ -153,8 +158,14 @@ def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
     return d[first], d[second]
 
 
-def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
-    """Image position of lattice point q from the assigned points near it (local affine).
+#: The 5x5 window of :func:`_predict`: offsets and weights w = 1 / (1 + L1 distance), squared.
+_WINDOW = tuple((da, db, (1.0 / (1.0 + abs(da) + abs(db))) * (1.0 / (1.0 + abs(da) + abs(db))))
+                for da in range(-2, 3) for db in range(-2, 3))
+
+
+def _predict(q, assigned: dict, seed_affine) -> tuple[float, float]:
+    """Image position (x, y) of lattice point q from the assigned points near it (local
+    affine).
 
     The affine map is fitted by weighted least squares to the assigned points of q's 5x5
     window, nearest weighted most (w = 1 / (1 + L1 distance), squared in the normal equations):
@@ -162,47 +173,46 @@ def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
     in plain floats: there are at most 24 points, where numpy's per-call cost would dominate.
     """
     qa, qb = q
-    sums = [0.0] * 12  # n, sa, sb, saa, sab, sbb (unweighted), then W, Wa, Wb, Waa, Wab, Wbb
-    rhs = [0.0] * 6  # W x, Wa x, Wb x, W y, Wa y, Wb y
-    for da in range(-2, 3):
-        for db in range(-2, 3):
-            xy = assigned.get((qa + da, qb + db))
-            if xy is None:
-                continue
-            a, b = qa + da, qb + db
-            w = 1.0 / (1.0 + abs(da) + abs(db))
-            w *= w
-            sums[0] += 1
-            sums[1] += a
-            sums[2] += b
-            sums[3] += a * a
-            sums[4] += a * b
-            sums[5] += b * b
-            sums[6] += w
-            sums[7] += w * a
-            sums[8] += w * b
-            sums[9] += w * a * a
-            sums[10] += w * a * b
-            sums[11] += w * b * b
-            x, y = xy
-            rhs[0] += w * x
-            rhs[1] += w * a * x
-            rhs[2] += w * b * x
-            rhs[3] += w * y
-            rhs[4] += w * a * y
-            rhs[5] += w * b * y
-    n = sums[0]
+    # plain local floats: n, sa, sb, saa, sab, sbb (unweighted), then W, Wa, Wb, Waa, Wab, Wbb
+    # and the right-hand sides W x, Wa x, Wb x, W y, Wa y, Wb y
+    n = sa = sb = saa = sab = sbb = 0.0
+    sw = swa = swb = swaa = swab = swbb = 0.0
+    rx = rax = rbx = ry = ray = rby = 0.0
+    for da, db, w in _WINDOW:
+        a, b = qa + da, qb + db
+        xy = assigned.get((a, b))
+        if xy is None:
+            continue
+        n += 1
+        sa += a
+        sb += b
+        saa += a * a
+        sab += a * b
+        sbb += b * b
+        wa, wb = w * a, w * b
+        sw += w
+        swa += wa
+        swb += wb
+        swaa += wa * a
+        swab += wa * b
+        swbb += wb * b
+        x, y = xy
+        rx += w * x
+        rax += wa * x
+        rbx += wb * x
+        ry += w * y
+        ray += wa * y
+        rby += wb * y
     if n >= 4:
         # an affine map needs lattice points not all on one line (integer coordinates: the
         # scatter's determinant is then at least of order one)
-        caa = sums[3] - sums[1] ** 2 / n
-        cab = sums[4] - sums[1] * sums[2] / n
-        cbb = sums[5] - sums[2] ** 2 / n
+        caa = saa - sa * sa / n
+        cab = sab - sa * sb / n
+        cbb = sbb - sb * sb / n
         if caa * cbb - cab * cab > 1e-6:
             # the prediction is (qa, qb, 1) N^-1 r per image axis: with N symmetric, solve
             # N v = (qa, qb, 1) once by the adjugate and take v . r for x and for y
-            n00, n01, n02, n11, n12, n22 = sums[9], sums[10], sums[7], sums[11], sums[8], \
-                sums[6]
+            n00, n01, n02, n11, n12, n22 = swaa, swab, swa, swbb, swb, sw
             c00 = n11 * n22 - n12 * n12
             c01 = n02 * n12 - n01 * n22
             c02 = n01 * n12 - n02 * n11
@@ -213,10 +223,10 @@ def _predict(q, assigned: dict, seed_affine) -> np.ndarray:
             v0 = (c00 * qa + c01 * qb + c02) / det
             v1 = (c01 * qa + c11 * qb + c12) / det
             v2 = (c02 * qa + c12 * qb + c22) / det
-            return np.array([v0 * rhs[1] + v1 * rhs[2] + v2 * rhs[0],
-                             v0 * rhs[4] + v1 * rhs[5] + v2 * rhs[3]])
+            return (v0 * rax + v1 * rbx + v2 * rx, v0 * ray + v1 * rby + v2 * ry)
     e1, e2, origin = seed_affine
-    return origin + q[0] * e1 + q[1] * e2
+    return (float(origin[0] + q[0] * e1[0] + q[1] * e2[0]),
+            float(origin[1] + q[0] * e1[1] + q[1] * e2[1]))
 
 
 def ellipse_shapes(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -253,8 +263,9 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     if basis is None:
         return {(0, 0): seed}
     seed_affine = (basis[0], basis[1], centers[seed])
-    size = np.sqrt(axes[:, 0] * axes[:, 1])
-    shape = ellipse_shapes(axes, angles)
+    size = np.sqrt(axes[:, 0] * axes[:, 1]).tolist()
+    # each shape's four entries as floats: their Frobenius distance is math.dist
+    shape = ellipse_shapes(axes, angles).reshape(-1, 4).tolist()
     assigned: dict[tuple[int, int], tuple[float, float]] = {}
     index: dict[tuple[int, int], int] = {}
     used: set[int] = set()
@@ -286,18 +297,19 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                     continue  # nothing new to predict it from
                 tried[q] = support
                 xy = _predict(q, assigned, seed_affine)
-                if not np.all(np.isfinite(xy)):
+                if not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
                     continue
                 # local spacing: distance to the nearest assigned lattice neighbour's prediction
                 ref = index[p]
-                step = np.linalg.norm(xy - centers[ref]) / max(np.hypot(*off), 1.0)
+                rx, ry = assigned[p]
+                step = math.hypot(xy[0] - rx, xy[1] - ry) / max(math.hypot(*off), 1.0)
                 dist, j = tree.query(xy)
                 if j in used or dist > MATCH_TOLERANCE * step:
                     continue
                 ratio = size[j] / size[ref]
                 if not 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO:
                     continue
-                if np.linalg.norm(shape[j] - shape[ref]) > MAX_SHAPE_CHANGE:
+                if math.dist(shape[j], shape[ref]) > MAX_SHAPE_CHANGE:
                     continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assign(q, j)
                 frontier = True
