@@ -71,12 +71,15 @@ _XI_EXPONENTS = ((2, 0), (1, 1), (0, 2), (1, 0), (0, 1), (0, 0))
 _MOMENT_EXPONENTS = tuple((i, d - i) for d in range(4, -1, -1) for i in range(d, -1, -1))
 
 
-def _moments(q: np.ndarray) -> np.ndarray:
-    """x^i y^j of points (..., 2) for the 15 exponents of ``_MOMENT_EXPONENTS``: (..., 15)."""
-    x, y = q[..., 0], q[..., 1]
-    px = [np.ones_like(x), x, x * x, x * x * x, x * x * x * x]
-    py = [np.ones_like(y), y, y * y, y * y * y, y * y * y * y]
-    return np.stack([px[i] * py[j] for i, j in _MOMENT_EXPONENTS], axis=-1)
+def _moments(xi: np.ndarray) -> np.ndarray:
+    """x^i y^j for the 15 exponents of ``_MOMENT_EXPONENTS``, (..., 15), from the points'
+    monomials xi (..., 6): the degrees 3 and 4 as products of xi's own entries."""
+    xx, xy, yy, x, y = (xi[..., i] for i in range(5))
+    by_exponent = {(4, 0): xx * xx, (3, 1): xx * xy, (2, 2): xx * yy, (1, 3): xy * yy,
+                   (0, 4): yy * yy, (3, 0): xx * x, (2, 1): xx * y, (1, 2): yy * x,
+                   (0, 3): yy * y}
+    by_exponent.update(zip(_XI_EXPONENTS, (xi[..., i] for i in range(6))))
+    return np.stack([by_exponent[e] for e in _MOMENT_EXPONENTS], axis=-1)
 
 
 def _moment_to_m() -> np.ndarray:
@@ -172,9 +175,20 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
 
 
 def _size_groups(sizes: np.ndarray) -> list[np.ndarray]:
-    """Sets grouped so that padding each group to its largest set at most doubles it."""
-    key = np.ceil(np.log2(np.maximum(sizes, 1))).astype(int)
-    return [np.flatnonzero(key == k) for k in np.unique(key)]
+    """Sets grouped so that padding each group to its largest set at most doubles it: runs of
+    the sizes in order, each up to twice its smallest (a target's circles are of similar
+    size, so they are usually one group, and every FNS iteration is paid once).
+
+    >>> [g.tolist() for g in _size_groups(np.array([70, 300, 60, 100, 130]))]
+    [[2, 0, 3], [4], [1]]
+    """
+    order = np.argsort(sizes, kind="stable")
+    groups, start = [], 0
+    for i in range(1, len(order) + 1):
+        if i == len(order) or sizes[order[i]] > 2 * sizes[order[start]]:
+            groups.append(order[start:i])
+            start = i
+    return groups
 
 
 def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray] | None = None,
@@ -252,7 +266,8 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         qp = np.zeros((len(sel) * K, 2))
         qp[slots] = q.take(where, axis=0)
         qp = qp.reshape(len(sel), K, 2)
-        groups.append((sel, rows, cols, where, _monomials(qp), _moments(qp)))
+        xi = _monomials(qp)
+        groups.append((sel, rows, cols, where, xi, _moments(xi)))
     starts = [None if initial_params is None else initial_params[k] for k in use]
     given = np.array([s is not None for s in starts])
     theta = np.zeros((m, 6))

@@ -405,21 +405,26 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     for _ in range(2):
         coef = _segment_lstsq(A, v, fb, keep, ncols, n)
         res = v - np.einsum("ij,ij->i", A, coef.take(fb, axis=0))
-        spread = np.maximum(1.4826 * segment_median(np.abs(res[keep]), fb[keep], n), floor)
+        kept = np.flatnonzero(keep)
+        kb = fb.take(kept)
+        spread = np.maximum(1.4826 * segment_median(np.abs(res.take(kept)), kb, n), floor)
         with np.errstate(invalid="ignore"):
             keep = np.abs(res) <= 3.0 * spread.take(fb)
         ok &= np.bincount(fb[keep], minlength=n) >= 3 * ncols
     res = v - np.einsum("ij,ij->i", A, coef.take(fb, axis=0))
-    m = np.maximum(np.bincount(fb[keep], minlength=n), 1)
-    rss_full = np.bincount(fb[keep], res[keep] ** 2, n)
-    mean = np.bincount(fb[keep], v[keep], n) / m
-    rss_const = np.bincount(fb[keep], (v[keep] - mean[fb[keep]]) ** 2, n)
+    kept = np.flatnonzero(keep)
+    kb, kv = fb.take(kept), v.take(kept)
+    m = np.maximum(np.bincount(kb, minlength=n), 1)
+    rss_full = np.bincount(kb, res.take(kept) ** 2, n)
+    mean = np.bincount(kb, kv, n) / m
+    rss_const = np.bincount(kb, (kv - mean.take(kb)) ** 2, n)
     chi2 = np.where(quadric, _CHI2_99[5], _CHI2_99[2])
     constant = rss_const - rss_full < chi2 * spread**2
     coef = np.where(constant[:, None], np.c_[mean, np.zeros((n, columns - 1))], coef)
+    offset_level = np.ascontiguousarray(coef[:, 0])
 
     def paper_at(px: _Pixels) -> np.ndarray:
-        level = coef[px.blob, 0]  # the usual case: a constant, no surface to evaluate
+        level = offset_level.take(px.blob)  # the usual case: a constant, nothing to evaluate
         sloped = ~constant.take(px.blob)
         if sloped.any():
             sb = px.blob[sloped]
@@ -428,26 +433,30 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
                                       coef.take(sb, axis=0))
         return level
 
+    # the ink pixels: the band's deep-inside ones and the interior samples; their positions
+    # are needed only where the paper is sloped (a constant needs no surface evaluated)
     inner = band.take(deep_in)
-    ink_px = _Pixels(np.vstack([inner.xy, interior.xy]),
-                     np.concatenate([inner.vals, interior.vals]),
-                     np.concatenate([inner.blob, interior.blob]))
-    base = paper_at(ink_px)
+    ink_vals = np.concatenate([inner.vals, interior.vals])
+    ink_blob = np.concatenate([inner.blob, interior.blob])
     # kappa = median(ink / paper) per blob; where the paper is a constant (most blobs) that is
     # median(ink) / constant, a median of grey levels (see segment_median's counting path)
-    flat = constant.take(ink_px.blob)
+    flat = constant.take(ink_blob)
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = segment_median(ink_px.vals[flat], ink_px.blob[flat], n) / coef[:, 0]
+        kappa = segment_median(ink_vals[flat], ink_blob[flat], n) / offset_level
+        zero_base = constant & (offset_level == 0)
         if not flat.all():
-            ratio = segment_median(ink_px.vals[~flat] / base[~flat], ink_px.blob[~flat], n)
+            sloped = ~flat
+            ink_xy = np.vstack([inner.xy, interior.xy])
+            base = paper_at(_Pixels(ink_xy[sloped], ink_vals[sloped], ink_blob[sloped]))
+            ratio = segment_median(ink_vals[sloped] / base, ink_blob[sloped], n)
             kappa = np.where(constant, kappa, ratio)
-    zero_base = np.bincount(ink_px.blob, base == 0, n) > 0
-    ok &= (np.bincount(ink_px.blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
+            zero_base |= np.bincount(ink_blob[sloped], base == 0, n) > 0
+    ok &= (np.bincount(ink_blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
     hi_out = paper_at(band)
     lo_in = kappa.take(blob) * hi_out
     # |hi - lo| = |1 - kappa| |hi|: the median of |hi| is the constant itself where the paper
     # is flat, and needs a median only where it is sloped
-    level = np.abs(coef[:, 0])
+    level = np.abs(offset_level)
     sloped = ~constant.take(blob)
     if sloped.any():
         med = segment_median(np.abs(hi_out[sloped]), blob[sloped], n)
@@ -575,11 +584,14 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     ex = np.bincount(gbin, info * edge[:, 0], total)
     ey = np.bincount(gbin, info * edge[:, 1], total)
     counts = np.bincount(blob, minlength=n)
-    for k in np.flatnonzero(ok & (counts >= 12)):
-        sl = slice(offset[k], offset[k + 1])
-        good = sw[sl] > 0
-        pts = np.stack([ex[sl][good] / sw[sl][good], ey[sl][good] / sw[sl][good]], axis=1)
-        out[k] = EdgePoints(pts, sw[sl][good], float(w[k]), float(contrasts[k]))
+    # the filled bins of all blobs at once; each blob's are a run of them (bins are by blob)
+    filled = np.flatnonzero(sw > 0)
+    weight = sw.take(filled)
+    pts = np.stack([ex.take(filled) / weight, ey.take(filled) / weight], axis=1)
+    run = np.searchsorted(filled, offset)
+    for k in np.flatnonzero(ok & (counts >= 12)).tolist():
+        lo, hi = run[k], run[k + 1]
+        out[k] = EdgePoints(pts[lo:hi], weight[lo:hi], float(w[k]), float(contrasts[k]))
     return out
 
 

@@ -83,10 +83,14 @@ def _fit_all(edge_sets, cfg: EllipseConfig) -> list:
                                     outlier_sigma=cfg.outlier_sigma)
     except (InputError, np.linalg.LinAlgError, ValueError):
         return out
-    for k, f in zip(use, fits):
-        # positive finite axes are an ellipse
-        if f is not None and np.all(np.isfinite(f.params)) and min(f.params[2:4]) > 0:
-            out[k] = f
+    fitted = [(k, f) for k, f in zip(use, fits) if f is not None]
+    if fitted:
+        # positive finite axes are an ellipse (one test of all the fits' parameters)
+        p = np.array([f.params for _, f in fitted])
+        good = np.all(np.isfinite(p), axis=1) & (np.minimum(p[:, 2], p[:, 3]) > 0)
+        for (k, f), g in zip(fitted, good.tolist()):
+            if g:
+                out[k] = f
     return out
 
 
@@ -178,17 +182,18 @@ def detect_ellipses(img: np.ndarray, dark: bool = True, config: EllipseConfig | 
     if timings is not None:
         timings["blobs"] = t1 - t0
         timings["ellipses"] = time.perf_counter() - t1
-    out = []
     # the blob stage already refused blobs within `border` px of the edge; here an ellipse is
     # refused only if its sub-pixel edge reaches the outermost pixel, whose blur tail is cut
+    # (every ellipse's extent from one pass over all their edge points)
     m = 1.0
-    for e in refined:
-        if e is None:
-            continue
-        (x0, y0), (x1, y1) = e.edge_points.min(axis=0), e.edge_points.max(axis=0)
-        if x0 < m or y0 < m or x1 > W - 1 - m or y1 > H - 1 - m:
-            continue
-        out.append(e)
+    found = [e for e in refined if e is not None]
+    out = []
+    if found:
+        points = np.concatenate([e.edge_points for e in found])
+        starts = np.cumsum([0] + [len(e.edge_points) for e in found[:-1]])
+        lo, hi = np.minimum.reduceat(points, starts), np.maximum.reduceat(points, starts)
+        inside = (lo.min(axis=1) >= m) & (hi[:, 0] <= W - 1 - m) & (hi[:, 1] <= H - 1 - m)
+        out = [e for e, ok in zip(found, inside.tolist()) if ok]
     # a fit far worse than the image's typical one is not a clean edge (a neighbour inside
     # the band, a corrupted blob): such a centre would be off by a large fraction of a pixel
     if len(out) >= 3:

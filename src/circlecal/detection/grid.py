@@ -163,13 +163,14 @@ _WINDOW = tuple((da, db, (1.0 / (1.0 + abs(da) + abs(db))) * (1.0 / (1.0 + abs(d
                 for da in range(-2, 3) for db in range(-2, 3))
 
 
-def _predict(q, assigned: dict, seed_affine) -> tuple[float, float]:
+def _predict(q, members: list, seed_affine) -> tuple[float, float]:
     """Image position (x, y) of lattice point q from the assigned points near it (local
     affine).
 
     The affine map is fitted by weighted least squares to the assigned points of q's 5x5
-    window, nearest weighted most (w = 1 / (1 + L1 distance), squared in the normal equations):
-    the grid's bending is a second-order effect. Its 3x3 normal equations are summed and solved
+    window, ``members`` as (a, b, w, x, y): lattice coordinates, weight, image position, the
+    nearest weighted most (w = 1 / (1 + L1 distance), squared in the normal equations): the
+    grid's bending is a second-order effect. Its 3x3 normal equations are summed and solved
     in plain floats: there are at most 24 points, where numpy's per-call cost would dominate.
     """
     qa, qb = q
@@ -178,11 +179,7 @@ def _predict(q, assigned: dict, seed_affine) -> tuple[float, float]:
     n = sa = sb = saa = sab = sbb = 0.0
     sw = swa = swb = swaa = swab = swbb = 0.0
     rx = rax = rbx = ry = ray = rby = 0.0
-    for da, db, w in _WINDOW:
-        a, b = qa + da, qb + db
-        xy = assigned.get((a, b))
-        if xy is None:
-            continue
+    for a, b, w, x, y in members:
         n += 1
         sa += a
         sb += b
@@ -196,7 +193,6 @@ def _predict(q, assigned: dict, seed_affine) -> tuple[float, float]:
         swaa += wa * a
         swab += wa * b
         swbb += wb * b
-        x, y = xy
         rx += w * x
         rax += wa * x
         rbx += wb * x
@@ -271,17 +267,18 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     used: set[int] = set()
     tried: dict[tuple[int, int], int] = {}
     offsets = [(int(a), int(b)) for a, b in lattice.neighbours]
-    window = [(da, db) for da in range(-2, 3) for db in range(-2, 3)]
-    # support[q]: the assigned points in q's 5x5 window, kept up to date as points are assigned
-    support_of: dict[tuple[int, int], int] = {}
+    # members_of[q]: the assigned points in q's 5x5 window, (a, b, weight, x, y), kept up to
+    # date as points are assigned; their number is q's support
+    members_of: dict[tuple[int, int], list] = {}
 
     def assign(q, j):
-        assigned[q] = (float(centers[j][0]), float(centers[j][1]))
+        x, y = float(centers[j][0]), float(centers[j][1])
+        assigned[q] = (x, y)
         index[q] = int(j)
         used.add(int(j))
-        for da, db in window:
-            w = (q[0] + da, q[1] + db)
-            support_of[w] = support_of.get(w, 0) + 1
+        a, b = q
+        for da, db, w in _WINDOW:
+            members_of.setdefault((a + da, b + db), []).append((a, b, w, x, y))
 
     assign((0, 0), seed)
     frontier = True
@@ -292,11 +289,12 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 q = (p[0] + off[0], p[1] + off[1])
                 if q in index:
                     continue
-                support = support_of.get(q, 0)
+                members = members_of.get(q, ())
+                support = len(members)
                 if tried.get(q, -1) >= support:
                     continue  # nothing new to predict it from
                 tried[q] = support
-                xy = _predict(q, assigned, seed_affine)
+                xy = _predict(q, members, seed_affine)
                 if not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
                     continue
                 # local spacing: distance to the nearest assigned lattice neighbour's prediction
