@@ -468,8 +468,10 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
 
 #: Band and interior pixels of one block of blobs (about): the per-pixel temporaries of a
 #: block stay in the processor's cache, where whole-image arrays of 10^5-10^6 pixels do not
-#: (the same work ran 1.2-1.5x slower in one block at 1.2-12 MP, bench/detect_speed.py).
-_BLOCK_PIXELS = 40000
+#: (the same work ran 1.2-1.5x slower in one block at 1.2-12 MP, bench/detect_speed.py),
+#: while each block pays about 1 ms of numpy calls; 40 000 and 60 000 were within 2 % of
+#: each other from 0.3 to 12 MP, the larger 2-4 % faster at 1.2 MP.
+_BLOCK_PIXELS = 60000
 
 
 def _pixel_blocks(params: np.ndarray, bands: np.ndarray) -> list[np.ndarray]:
