@@ -234,12 +234,12 @@ def test_edge_points_do_not_depend_on_the_blocks(monkeypatch):
 
     seeds = [(b.center, b.axes, b.angle) for b in find_blobs(img)]
     assert len(seeds) == len(grid)
-    assert len(edges._pixel_blocks(np.array([[*c, *a, t] for c, a, t in seeds]),
-                                   np.full(len(seeds), 4.0))) == 1
+    params = np.array([[*c, *a, t] for c, a, t in seeds])
+    bands = np.full(len(seeds), 4.0)
+    assert len(edges._pixel_blocks(params, bands)) == 1
     whole = edges.edge_points_many(img, seeds)
     monkeypatch.setattr(edges, "_BLOCK_PIXELS", 50)
-    assert len(edges._pixel_blocks(np.array([[*c, *a, t] for c, a, t in seeds]),
-                                   np.full(len(seeds), 4.0))) == len(seeds)
+    assert len(edges._pixel_blocks(params, bands)) == len(seeds)
     single = edges.edge_points_many(img, seeds)
     for e1, e2 in zip(whole, single):
         assert (e1 is None) == (e2 is None)
@@ -258,10 +258,11 @@ def test_eight_bit_ink_mask_is_the_float_comparison(dark):
     rng = np.random.default_rng(11)
     img = cv2.GaussianBlur((rng.random((200, 260)) * 255).astype(np.uint8), (0, 0), 2.5)
     f = img.astype(np.float32) if dark else -img.astype(np.float32)
-    local = cv2.boxFilter(f, -1, (31, 31), borderType=cv2.BORDER_REFLECT)
+    mean = cv2.boxFilter(img.astype(np.float32), -1, (31, 31), borderType=cv2.BORDER_REFLECT)
+    local = mean if dark else -mean  # the signed image's local mean
     for margin in (0.37, 1.9, 4.61, 12.3):
         want = f < local - np.float32(margin)
-        got = _ink_mask(img, local, margin, dark) > 0
+        got = _ink_mask(img, mean, margin, dark) > 0
         assert 0 < want.sum() < want.size
         assert np.array_equal(got, want)
-        assert np.array_equal(_ink_mask(img.astype(np.uint16), local, margin, dark) > 0, want)
+        assert np.array_equal(_ink_mask(img.astype(np.uint16), mean, margin, dark) > 0, want)

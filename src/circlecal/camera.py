@@ -69,6 +69,13 @@ MODELS = {
 FISHEYE_SLOTS = (0, 1, 4, 5)
 
 
+def focal_range(width: int, height: int) -> tuple[float, float]:
+    """The physical focal lengths (px) of a camera of this image size: a thousandth of the
+    image's larger side to a thousand of them."""
+    side = float(max(width, height))
+    return 1e-3 * side, 1e3 * side
+
+
 @dataclass(frozen=True)
 class CameraModel:
     """A pinhole camera with Brown-Conrady / rational distortion.
@@ -118,9 +125,10 @@ class CameraModel:
         # physical ranges: a focal length of a thousandth of the image to a thousand images,
         # the principal point within ten image sizes, distortion coefficients of real lenses
         side = float(max(self.width, self.height))
-        if not (1e-3 * side <= self.fx <= 1e3 * side and 1e-3 * side <= self.fy <= 1e3 * side):
+        f_lo, f_hi = focal_range(self.width, self.height)
+        if not (f_lo <= self.fx <= f_hi and f_lo <= self.fy <= f_hi):
             raise InputError(f"camera focal lengths must be positive and within "
-                             f"{1e-3 * side:g}-{1e3 * side:g} px for a {side:.0f} px image, not "
+                             f"{f_lo:g}-{f_hi:g} px for a {side:.0f} px image, not "
                              f"fx={self.fx:g}, fy={self.fy:g}")
         if max(abs(self.cx), abs(self.cy), abs(self.skew)) > 10 * side:
             raise InputError("camera principal point and skew must lie within ten image sizes")

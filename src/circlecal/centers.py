@@ -173,9 +173,9 @@ def pole_polar_centers(conics: list[np.ndarray], centers_mm: np.ndarray,
     if len(conics) < 4:
         raise InputError("pole-polar centres need at least 4 circles for the vanishing line")
     # every pole in one batched solve: the conic centres (of the line at infinity), then
-    # those of the vanishing line (conic_center and center_from_vanishing_line, batched)
-    Cs = np.asarray(conics, dtype=float)
-    Cs = 0.5 * (Cs + np.transpose(Cs, (0, 2, 1)))  # symmetrize, batched
+    # those of the vanishing line (conic_center and center_from_vanishing_line, batched; a
+    # pole does not depend on the conic's scale)
+    Cs = normalize_conics(conics)
     c = np.linalg.solve(Cs[:, :2, :2], -Cs[:, :2, 2:3])[..., 0]
     H = fit_homography(centers_mm, c)
     for _ in range(max_iter):

@@ -136,10 +136,7 @@ def conics_to_ellipses(Cs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     params : (K, 5) ``(xc, yc, a, b, angle)`` (NaN rows where a conic is not a real ellipse)
     ok : (K,) bool, which conics are real ellipses
     """
-    C = np.asarray(Cs, dtype=float)
-    C = 0.5 * (C + np.transpose(C, (0, 2, 1)))
-    C = C / np.linalg.norm(C, axis=(1, 2))[:, None, None]
-    C = np.where((C[:, 0, 0] + C[:, 1, 1] < 0)[:, None, None], -C, C)
+    C = normalize_conics(Cs)
     A = C[:, :2, :2]
     detA = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
     ok = detA > 0
@@ -287,6 +284,36 @@ def fit_ellipse_direct(points: np.ndarray) -> np.ndarray:
     return C
 
 
+def _monomials(q: np.ndarray) -> np.ndarray:
+    """xi = (x^2, x y, y^2, x, y, 1) of points (..., 2): (..., 6)."""
+    x, y = q[..., 0], q[..., 1]
+    return np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
+
+
+def _set_frames(X: np.ndarray, seg: np.ndarray, m: int):
+    """Each point set's well-conditioned frame, centroid 0 and RMS radius sqrt(2): its centre
+    (m, 2), scale (m,) and the points in it, q = (x - centre) scale (N, 2)."""
+    count = np.maximum(np.bincount(seg, minlength=m), 1)
+    center = segment_sum(X, seg, m) / count[:, None]
+    off = X - center.take(seg, axis=0)
+    rms = np.sqrt(np.bincount(seg, np.sum(off * off, axis=1), m) / count)
+    scale = np.sqrt(2.0) / np.maximum(rms, 1e-300)
+    return center, scale, off * scale.take(seg)[:, None]
+
+
+def _pixel_conics(a: np.ndarray, center: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(m, 3, 3) pixel conics (not normalised) of conic vectors a (m, 6), coefficients of
+    (x^2, x y, y^2, x, y, 1) in the frames q = (x - center) scale of :func:`_set_frames`:
+    C = T^T Cq T with T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]]."""
+    A, B, C, D, E, F = a.T
+    Cq = np.stack([A, B / 2, D / 2, B / 2, C, E / 2, D / 2, E / 2, F], axis=1).reshape(-1, 3, 3)
+    T = np.zeros_like(Cq)
+    T[:, 0, 0] = T[:, 1, 1] = scale
+    T[:, :2, 2] = -scale[:, None] * center
+    T[:, 2, 2] = 1.0
+    return np.einsum("kji,kjl,klm->kim", T, Cq, T)
+
+
 def _direct_from_scatter(S: np.ndarray, has: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Halir and Flusser's direct ellipse fits from the 6x6 scatter matrices ``S`` (m, 6, 6)
     of the monomials (x^2, x y, y^2, x, y, 1), in whatever frame they were summed.
@@ -326,32 +353,17 @@ def _direct_fits(X: np.ndarray, seg: np.ndarray, m: int, weights: np.ndarray | N
     conics : (m, 3, 3) normalised conics (identity where a fit fails)
     valid : (m,) bool
     """
-    count = np.bincount(seg, minlength=m).astype(float)
-    has = count >= 5
-    c = segment_sum(X, seg, m) / np.maximum(count, 1)[:, None]
-    rms = np.sqrt(np.bincount(seg, np.sum((X - c[seg]) ** 2, axis=1), m) /
-                  np.maximum(count, 1))
-    scale = np.sqrt(2.0) / np.maximum(rms, 1e-300)
-    q = (X - c[seg]) * scale[seg, None]
-    x, y = q[:, 0], q[:, 1]
-    D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+    has = np.bincount(seg, minlength=m) >= 5
+    c, scale, q = _set_frames(X, seg, m)
+    D = _monomials(q)
     if weights is not None:
         D = D * np.sqrt(weights)[:, None]
     # the 6x6 scatter matrix of every set
     a, valid = _direct_from_scatter(segment_gram(D, seg, m)[0], has)
-    Cn = np.stack([a[:, 0], a[:, 1] / 2, a[:, 3] / 2, a[:, 1] / 2, a[:, 2], a[:, 4] / 2,
-                   a[:, 3] / 2, a[:, 4] / 2, a[:, 5]], axis=1).reshape(m, 3, 3)
-    # back from the normalised frame: C = T^T Cn T with T = [[s, 0, -s cx], [0, s, -s cy]]
-    T = np.zeros((m, 3, 3))
-    T[:, 0, 0] = T[:, 1, 1] = scale
-    T[:, :2, 2] = -scale[:, None] * c
-    T[:, 2, 2] = 1.0
-    C = np.einsum("kji,kjl,klm->kim", T, Cn, T)
-    C = 0.5 * (C + np.transpose(C, (0, 2, 1)))
+    C = _pixel_conics(a, c, scale)
     norm = np.linalg.norm(C, axis=(1, 2))
     valid &= np.isfinite(norm) & (norm > 0)
-    C = C / np.where(valid, norm, 1.0)[:, None, None]
-    C = np.where((C[:, 0, 0] + C[:, 1, 1] < 0)[:, None, None], -C, C)
+    C[valid] = normalize_conics(C[valid])
     C[~valid] = np.eye(3)
     return C, valid
 

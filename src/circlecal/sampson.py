@@ -30,16 +30,14 @@ from .conics import (
     EllipseFit,
     _direct_from_scatter,
     _loss_weights,
+    _monomials,
+    _pixel_conics,
+    _set_frames,
     conics_to_ellipses,
     ellipse_foot_points,
+    normalize_conics,
 )
-from .segments import segment_mad, segment_sum
-
-
-def _monomials(q: np.ndarray) -> np.ndarray:
-    """xi = (x^2, x y, y^2, x, y, 1) of points (..., 2): (..., 6)."""
-    x, y = q[..., 0], q[..., 1]
-    return np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
+from .segments import segment_mad
 
 
 def _v_matrices(s: np.ndarray) -> np.ndarray:
@@ -111,19 +109,6 @@ def _theta_from_params(params: np.ndarray, center: np.ndarray, scale: np.ndarray
     return theta / np.linalg.norm(theta, axis=1, keepdims=True)
 
 
-def _conics_in_pixels(theta: np.ndarray, center: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """(m, 3, 3) pixel conics, Frobenius-normalised, negative inside."""
-    A, B, C, D, E, F = theta.T
-    Cq = np.stack([A, B / 2, D / 2, B / 2, C, E / 2, D / 2, E / 2, F], axis=1).reshape(-1, 3, 3)
-    T = np.zeros_like(Cq)
-    T[:, 0, 0] = T[:, 1, 1] = scale
-    T[:, :2, 2] = -scale[:, None] * center
-    T[:, 2, 2] = 1.0
-    Cp = np.einsum("kji,kjl,klm->kim", T, Cq, T)
-    Cp = Cp / np.linalg.norm(Cp, axis=(1, 2))[:, None, None]
-    return np.where((Cp[:, 0, 0] + Cp[:, 1, 1] < 0)[:, None, None], -Cp, Cp)
-
-
 _MOMENTS_TO_M = _moment_to_m()
 #: (6, 36): L's entries from the weighted sums of xi (the map of :func:`_v_matrices`, linear)
 _SUMS_TO_V = _v_matrices(np.eye(6)).reshape(6, 36)
@@ -172,6 +157,14 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
         if step < tol:
             break
     return theta, _sampson_px(theta, xi, scale)[2]
+
+
+def _padded(values: np.ndarray, sets: int, K: int, rows, cols, where) -> np.ndarray:
+    """(sets, K) array of per-point values in their padded slots (row, col), zero in the
+    padding; ``where`` is each filled slot's point."""
+    out = np.zeros(sets * K)
+    out[rows * K + cols] = values.take(where)
+    return out.reshape(sets, K)
 
 
 def _size_groups(sizes: np.ndarray) -> list[np.ndarray]:
@@ -250,11 +243,7 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
                             else np.asarray(weights[k], float).reshape(-1) for k in use])
     prior = prior / (np.bincount(seg, prior, m) / sizes)[seg]
     # each set in its own well-conditioned frame: centroid 0, RMS radius sqrt(2)
-    center = segment_sum(X, seg, m) / sizes[:, None]
-    off = X - center.take(seg, axis=0)
-    rms = np.sqrt(np.bincount(seg, np.sum(off * off, axis=1), m) / sizes)
-    scale = np.sqrt(2.0) / np.maximum(rms, 1e-300)
-    q = off * scale.take(seg)[:, None]
+    center, scale, q = _set_frames(X, seg, m)
     # the iterations run on padded (set, point) arrays, a group of similar sizes at a time, so
     # that each set's 6x6 sums are batched weighted sums
     groups = []
@@ -262,9 +251,8 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         K = int(sizes[sel].max())
         rows, cols = np.nonzero(np.arange(K)[None, :] < sizes[sel, None])
         where = first[sel][rows] + cols  # the point in each filled slot
-        slots = rows * K + cols  # the filled slots, flat
         qp = np.zeros((len(sel) * K, 2))
-        qp[slots] = q.take(where, axis=0)
+        qp[rows * K + cols] = q.take(where, axis=0)
         qp = qp.reshape(len(sel), K, 2)
         xi = _monomials(qp)
         groups.append((sel, rows, cols, where, xi, _moments(xi)))
@@ -277,10 +265,8 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         # (:func:`circlecal.conics._direct_fits` on these points, without a second pass)
         S = np.zeros((m, 36))
         for sel, rows, cols, where, _, mom in groups:
-            K = mom.shape[1]
-            wp = np.zeros(len(sel) * K)
-            wp[rows * K + cols] = prior.take(where)
-            S[sel] = (wp.reshape(-1, K)[:, None, :] @ mom)[:, 0, :] @ _MOMENTS_TO_M
+            wp = _padded(prior, len(sel), mom.shape[1], rows, cols, where)
+            S[sel] = (wp[:, None, :] @ mom)[:, 0, :] @ _MOMENTS_TO_M
         a, ok = _direct_from_scatter(S.reshape(m, 6, 6), sizes >= 5)
         theta[~given] = a[~given] / np.linalg.norm(a[~given], axis=1, keepdims=True)
         alive[~given] = ok[~given] & np.all(np.isfinite(theta[~given]), axis=1)
@@ -307,12 +293,10 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
                 rows = np.cumsum(again)[rows[slot]] - 1
                 cols, where = cols[slot], where[slot]
             K = xi.shape[1]
-            slots = rows * K + cols
-            wp = np.zeros(xi.shape[0] * K)
-            wp[slots] = (prior * inl).take(where)
-            theta[sel], r_g = _fns(theta[sel], xi, mom, wp.reshape(-1, K), scale[sel], loss,
-                                   f_scale, max_iter, tol)
-            r_px[where] = r_g.reshape(-1).take(slots)
+            wp = _padded(prior * inl, len(xi), K, rows, cols, where)
+            theta[sel], r_g = _fns(theta[sel], xi, mom, wp, scale[sel], loss, f_scale,
+                                   max_iter, tol)
+            r_px[where] = r_g.reshape(-1).take(rows * K + cols)
         if outlier_sigma is None or rnd == rounds - 1:
             break
         r = np.sqrt(prior) * r_px
@@ -323,7 +307,7 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         if not todo.any():
             break
         inl = np.where(todo[seg], new_inl, inl)
-    C = _conics_in_pixels(theta, center, scale)
+    C = normalize_conics(_pixel_conics(theta, center, scale))
     params, real = conics_to_ellipses(C)
     alive &= real & np.all(np.isfinite(C), axis=(1, 2))
     if not alive.any():

@@ -103,6 +103,18 @@ def segment_mad(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarr
     return segment_median(np.abs(values - med[segment]), segment, count)
 
 
+def _sorted_runs(segment: np.ndarray) -> np.ndarray | None:
+    """Where each run of equal segments begins, and the end, when the (non-empty) segments
+    come sorted (the usual case: sets concatenated in order); None otherwise.
+
+    >>> _sorted_runs(np.array([0, 0, 2, 3, 3])).tolist(), _sorted_runs(np.array([1, 0]))
+    ([0, 2, 3, 5], None)
+    """
+    if not np.all(segment[1:] >= segment[:-1]):
+        return None
+    return np.flatnonzero(np.r_[True, segment[1:] != segment[:-1], True])
+
+
 def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
                  v: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Per segment, the Gram matrix ``A_s^T A_s`` of the rows of ``A`` (N, k) in it, and
@@ -125,8 +137,8 @@ def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
     g = None if v is None else np.zeros((count, k))
     if len(segment) == 0:
         return G, g
-    if np.all(segment[1:] >= segment[:-1]):
-        bounds = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1], True])
+    bounds = _sorted_runs(segment)
+    if bounds is not None:
         for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
             rows = A[lo:hi]
             s = segment[lo]
@@ -159,10 +171,10 @@ def segment_sum(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarr
     out = np.zeros((count, K))
     if len(segment) == 0:
         return out
-    if np.all(segment[1:] >= segment[:-1]):
-        # sorted segments (the usual case: sets concatenated in order): one contiguous
-        # reduction per non-empty segment, without an index per value
-        first = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+    bounds = _sorted_runs(segment)
+    if bounds is not None:
+        # one contiguous reduction per non-empty segment, without an index per value
+        first = bounds[:-1]
         out[segment[first]] = np.add.reduceat(values, first, axis=0)
         return out
     index = (segment[:, None] * K + np.arange(K)[None, :]).ravel()

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..camera import focal_range
 from ..errors import InputError
 from ..linalg import null_vector
 
@@ -123,9 +124,9 @@ def initial_intrinsics(homographies: list[np.ndarray], width: int, height: int,
     K = intrinsics_known_center(homographies, cx0, cy0, square=True)
     # views near fronto-parallel leave b11 at the level of rounding, of either sign: a
     # positive one gives a focal length of 1e16 px, no camera (CameraModel's range)
-    side = float(max(width, height))
-    if not 1e-3 * side <= K[0, 0] <= 1e3 * side:
+    f_lo, f_hi = focal_range(width, height)
+    if not f_lo <= K[0, 0] <= f_hi:
         raise InputError("the closed-form focal length is not physical "
-                         f"({K[0, 0]:.3g} px for a {side:.0f} px image); the views may be "
-                         "too close to fronto-parallel")
+                         f"({K[0, 0]:.3g} px for a {max(width, height):.0f} px image); the "
+                         "views may be too close to fronto-parallel")
     return K, "closed form, principal point fixed, fx = fy"

@@ -78,16 +78,15 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     H, W = img.shape
     win = cfg.window or max(15, (min(H, W) // 8) | 1)
     win |= 1
-    # the local mean of the signed image (ink low) straight from the input's type: OpenCV sums
-    # integer images exactly, and no float copy of the whole image is made
-    local = cv2.boxFilter(grey.source, cv2.CV_32F, (win, win), borderType=cv2.BORDER_REFLECT)
-    if not dark:
-        local = -local
+    # the local mean straight from the input's type: OpenCV sums integer images exactly, and
+    # no float copy of the whole image is made; ``local`` is that of the signed image
+    mean = cv2.boxFilter(grey.source, cv2.CV_32F, (win, win), borderType=cv2.BORDER_REFLECT)
     k = max(4, int(np.sqrt(img.size / 62_500)))  # the grey range needs no full resolution
     p1, p99 = np.percentile(grey.source[::k, ::k], [1, 99])
     spread = float(p99 - p1)
     margin = max(4.0 * noise_sigma(grey.source), 0.04 * spread, 1e-6)
-    mask = _ink_mask(grey.source, local, margin, dark)
+    mask = _ink_mask(grey.source, mean, margin, dark)
+    local = mean if dark else -mean
     blobs, large = _blobs_of_mask(grey, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)
     if large is not None:
         local, mask = _without_large_regions(grey.full(), local, large, margin, win)
@@ -96,23 +95,23 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     return blobs
 
 
-def _ink_mask(img: np.ndarray, local: np.ndarray, margin: float, dark: bool) -> np.ndarray:
-    """255 where the signed level f is below its local mean by the margin, f < local - margin.
+def _ink_mask(img: np.ndarray, mean: np.ndarray, margin: float, dark: bool) -> np.ndarray:
+    """255 where the grey level is beyond its local ``mean`` by the margin towards the ink:
+    img < mean - margin for dark ink, img > mean + margin for light.
 
-    For 8-bit images the comparison is made in integers: img < t holds for an integer img
-    exactly when img < ceil(t), and (light on dark, f = -img) img > t when img > floor(t);
-    OpenCV's saturating conversion of t -+ 0.5 rounds to those (half-way ties aside, where
-    t is an integer to float32 precision), without a float copy of the image.
+    For 8-bit images the comparison is made in integers: an integer img is below t exactly
+    when it is below ceil(t), and above t when above floor(t); OpenCV's saturating conversion
+    of t + 0.5 and t - 0.5 rounds to those (half-way ties aside, where t is an integer to
+    float32 precision), without a float copy of the image.
     """
     if img.dtype == np.uint8:
         if dark:
-            return cv2.compare(img, cv2.subtract(local, margin - 0.5, dtype=cv2.CV_8U),
+            return cv2.compare(img, cv2.subtract(mean, margin - 0.5, dtype=cv2.CV_8U),
                                cv2.CMP_LT)
-        return cv2.compare(img, cv2.subtract(-local, -(margin - 0.5), dtype=cv2.CV_8U),
-                           cv2.CMP_GT)
-    below = cv2.subtract(local, img, dtype=cv2.CV_32F) if dark else \
-        cv2.add(local, img, dtype=cv2.CV_32F)
-    return cv2.compare(below, float(margin), cv2.CMP_GT)
+        return cv2.compare(img, cv2.add(mean, margin - 0.5, dtype=cv2.CV_8U), cv2.CMP_GT)
+    beyond = cv2.subtract(mean, img, dtype=cv2.CV_32F) if dark else \
+        cv2.subtract(img, mean, dtype=cv2.CV_32F)
+    return cv2.compare(beyond, float(margin), cv2.CMP_GT)
 
 
 class _SignedImage:

@@ -167,6 +167,12 @@ def _grey_levels(img: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     return img.reshape(-1).take(ys * img.shape[1] + xs).astype(float)
 
 
+def _inner_band(bands: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """How far (px) a band reaches inside each ellipse: its band, but no deeper than 0.6 of
+    the minor semi-axis ``b``."""
+    return np.minimum(bands, 0.6 * b)
+
+
 def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     """The pixels of each ellipse's band, and a subsample of its deep interior.
 
@@ -180,7 +186,7 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     """
     H, W = img.shape
     cx, cy, a, b, ang = params.T
-    band_in = np.minimum(bands, 0.6 * b)
+    band_in = _inner_band(bands, b)
     ag, bg = a + bands, b + bands
     hx = np.sqrt((ag * np.cos(ang)) ** 2 + (bg * np.sin(ang)) ** 2)
     hy = np.sqrt((ag * np.sin(ang)) ** 2 + (bg * np.cos(ang)) ** 2)
@@ -478,7 +484,7 @@ def _pixel_blocks(params: np.ndarray, bands: np.ndarray) -> list[np.ndarray]:
     """Consecutive runs of blobs whose estimated band and interior pixels sum to about
     ``_BLOCK_PIXELS`` (a blob larger than that is a block of its own)."""
     a, b = params[:, 2], params[:, 3]
-    band_in = np.minimum(bands, 0.6 * b)
+    band_in = _inner_band(bands, b)
     ring = np.pi * ((a + bands) * (b + bands) - (a - band_in) * (b - band_in))
     inner = np.minimum(np.pi * (a - band_in) * (b - band_in), _INTERIOR_SAMPLES)
     block = np.floor(np.cumsum(ring + inner) / _BLOCK_PIXELS).astype(int)
