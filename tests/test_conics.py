@@ -275,3 +275,45 @@ def test_sampson_fit_refuses_what_is_no_ellipse():
     fits = fit_ellipses_sampson([line, good, np.zeros((3, 2)), good + np.nan])
     assert fits[0] is None and fits[2] is None and fits[3] is None
     assert np.allclose(fits[1].params[:4], [0, 0, 5, 3], atol=1e-9)
+
+
+def _foot_by_bisection(a, b, px, py):
+    """The nearest point's eccentric angle on x = a cos t, y = b sin t, by a dense scan of the
+    squared distance and bisection of its derivative: an independent reference."""
+    t = np.linspace(-np.pi, np.pi, 20001)
+    i = int(np.argmin((a * np.cos(t) - px) ** 2 + (b * np.sin(t) - py) ** 2))
+    lo, hi = t[max(i - 1, 0)], t[min(i + 1, len(t) - 1)]
+
+    def slope(t):  # d/dt of half the squared distance
+        return (a * a - b * b) * np.sin(t) * np.cos(t) - a * px * np.sin(t) + b * py * np.cos(t)
+
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if np.sign(slope(mid)) == np.sign(slope(lo)) else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_foot_points_match_an_independent_reference():
+    # eccentric and round ellipses, points from deep inside to well outside (edge bands)
+    rng = np.random.default_rng(7)
+    for a, b in [(12.0, 11.0), (20.0, 6.0), (8.0, 0.9), (30.0, 30.0)]:
+        angle = float(rng.uniform(-np.pi, np.pi))
+        params = np.array([3.0, -2.0, a, b, angle])
+        t = rng.uniform(-np.pi, np.pi, 200)
+        # up to 6 px outside; inside no deeper than 0.6 of the local radius of curvature and of
+        # the minor semi-axis (as the edge bands), where the nearest point is this one
+        bend = (a * a * np.sin(t) ** 2 + b * b * np.cos(t) ** 2) ** 1.5 / (a * b)
+        off = np.where(rng.random(200) < 0.5, -0.6 * np.minimum(bend, b), 6.0)
+        off = off * rng.uniform(0.0, 1.0, 200)
+        on = np.c_[a * np.cos(t), b * np.sin(t)]
+        normal = np.c_[b * np.cos(t), a * np.sin(t)]
+        local = on + off[:, None] * normal / np.linalg.norm(normal, axis=1, keepdims=True)
+        c, s = np.cos(angle), np.sin(angle)
+        pts = np.c_[3.0 + c * local[:, 0] - s * local[:, 1],
+                    -2.0 + s * local[:, 0] + c * local[:, 1]]
+        d, _, ct, st = cn.ellipse_foot_frames(params[None], pts, np.zeros(200, int))
+        ref = np.array([_foot_by_bisection(a, b, x, y) for x, y in local])
+        dist = np.hypot(a * np.cos(ref) - local[:, 0], b * np.sin(ref) - local[:, 1])
+        gap = np.abs(np.angle(np.exp(1j * (np.arctan2(st, ct) - ref))))
+        assert np.abs(np.abs(d) - dist).max() < 1e-9
+        assert gap.max() < 1e-8

@@ -26,6 +26,28 @@ def test_segment_median_is_numpys_median(pairs):
         assert np.isclose(sums[k], part.sum(), rtol=1e-12, atol=1e-6)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 40), min_size=1, max_size=8), st.integers(0, 2**32 - 1))
+def test_median_of_segments_in_order_is_numpys_median(sizes, seed):
+    # sets concatenated in order take the row-sort path (or the key sort when padding to the
+    # longest would more than double them): np.median exactly; with NaN values (sorted last
+    # and counted) the same as the key sort of the same values shuffled
+    rng = np.random.default_rng(seed)
+    seg = np.repeat(np.arange(len(sizes)), sizes)
+    v = np.round(rng.normal(size=len(seg)), int(rng.integers(0, 3)))
+    med = segment_median(v, seg, len(sizes) + 1)
+    assert np.isnan(med[-1])
+    for k, n in enumerate(sizes):
+        if n == 0:
+            assert np.isnan(med[k])
+        else:
+            assert med[k] == np.median(v[seg == k])
+    v[rng.random(len(v)) < 0.1] = np.nan
+    perm = rng.permutation(len(v))
+    assert np.array_equal(segment_median(v, seg, len(sizes)),
+                          segment_median(v[perm], seg[perm], len(sizes)), equal_nan=True)
+
+
 def test_segment_sum_of_rows():
     seg = np.array([2, 0, 2, 2])
     rows = np.arange(8.0).reshape(4, 2)

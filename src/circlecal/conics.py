@@ -402,7 +402,10 @@ def _params_conic(p: np.ndarray) -> np.ndarray:
     return normalize_conic(ellipse_to_conic(p[:2], p[2:4], p[4]))
 
 
-#: Newton steps of the foot-point iteration stop below this (rad).
+#: Halley steps of the foot-point iteration stop below this (rad): the error a step leaves is
+#: of order its cube, about 1e-12 rad. A Newton step (taken where Halley's correction is not
+#: trusted) stops below ``_FOOT_STEP_TOL``: its error is of order its square, 1e-10 rad.
+_HALLEY_STEP_TOL = 1e-4
 _FOOT_STEP_TOL = 1e-5
 
 
@@ -418,7 +421,7 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
     X = np.asarray(points, dtype=float)
     dx, dy = X[:, 0] - xc, X[:, 1] - yc
     px = c * dx + s * dy
-    py = -s * dx + c * dy
+    py = c * dy - s * dx
     a, b = np.broadcast_to(a, px.shape), np.broadcast_to(b, px.shape)
     if start is None:
         # the eccentric angle, atan2(a py, b px), as its cosine and sine (angle 0 for a point
@@ -434,40 +437,79 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
         ct, st = (np.asarray(v, dtype=float).reshape(-1) for v in start)
     e = a * a - b * b
     apx, bpy = a * px, b * py
-    # Newton on f(t); t is carried as (cos t, sin t) and turned by each step's rotation, whose
-    # sine and cosine are a Taylor series once steps are below 1e-3 rad (error < 1e-17): no
-    # trigonometric function per point after the first steps. All points step together while
+    ct, st, slope = _foot_iteration(ct, st, e, apx, bpy, iters)
+    # D(t), the squared distance, has D' = -2 f and D'' = -2 f': where f' >= 0 at the last
+    # step the iteration found a farthest point, not the nearest (a point deep inside the flat
+    # side of an eccentric ellipse, whose eccentric angle is far from its foot point's). Those
+    # points start again from the nearest of a coarse ring of angles.
+    far = np.flatnonzero(slope >= 0)
+    if len(far):
+        ring = np.linspace(-np.pi, np.pi, _FOOT_RESTARTS, endpoint=False)
+        rc, rs = np.cos(ring), np.sin(ring)
+        ai, bi = a.take(far)[:, None], b.take(far)[:, None]
+        gap = (ai * rc - px.take(far)[:, None]) ** 2 + (bi * rs - py.take(far)[:, None]) ** 2
+        best = np.argmin(gap, axis=1)
+        ct[far], st[far], _ = _foot_iteration(rc[best], rs[best], e.take(far),
+                                              apx.take(far), bpy.take(far), iters)
+    inv = 1.0 / np.sqrt(ct * ct + st * st)  # rotations keep |(cos, sin)| = 1 to rounding
+    return ct * inv, st * inv, px, py, a, b, c, s
+
+
+#: Angles tried for the points whose iteration found a farthest point (4 degree steps).
+_FOOT_RESTARTS = 90
+
+
+def _foot_iteration(ct, st, e, apx, bpy, iters: int):
+    """Foot points' (cos t, sin t) from starting ones, where ``e = a^2 - b^2`` and
+    ``apx, bpy`` are a px and b py per point (see :func:`_foot_point_frames`), and f' at each
+    point's last step."""
+    # Halley's method on f(t) = e s c - a px s + b py c, whose derivatives are cheap:
+    # f' = e (c^2 - s^2) - a px c - b py s and f'' = -3 e s c - f. Its step
+    # f f' / (f'^2 - f f'' / 2) converges cubically; where the denominator is below half of
+    # f'^2 (far from the root, near the evolute) Newton's f / f' is taken instead. t is
+    # carried as (cos t, sin t) and turned by the rotation of angle 2 atan(dt / 2),
+    # ((1 - h^2), 2 h) / (1 + h^2) with h = dt / 2: exactly a rotation, without a
+    # trigonometric function, and within dt^3 / 12 of the step. All points step together while
     # many move; the few slow ones (near the centre) are then iterated alone.
     idx = None
     cti, sti, ei, ai, bi = ct, st, e, apx, bpy
+    slope = None  # each point's f' at its last step: its sign tells a nearest point (f' < 0)
     for _ in range(iters):
-        f = ei * sti * cti - ai * sti + bi * cti
+        esc = ei * sti * cti
+        f = esc - ai * sti + bi * cti
         fp = ei * (cti * cti - sti * sti) - ai * cti - bi * sti
-        fp = np.where(np.abs(fp) < 1e-300, 1e-300, fp)
-        dt = np.clip(f / fp, -0.5, 0.5)
-        big = float(np.abs(dt).max()) if dt.size else 0.0
-        if big < 1e-3:
-            d2 = dt * dt
-            sd, cd = dt * (1.0 - d2 / 6.0), 1.0 - d2 * (0.5 - d2 / 24.0)
+        if idx is None:
+            slope = fp
         else:
-            sd, cd = np.sin(dt), np.cos(dt)
+            slope[idx] = fp
+        fp2 = fp * fp
+        den = fp2 + 0.5 * f * (3.0 * esc + f)
+        newton = ~(den > 0.5 * fp2)
+        den = np.where(newton, fp2, den)
+        # (f' = 0: no step; such a point is then started again, see _foot_point_frames)
+        dt = np.clip(f * fp / (den + 1e-300), -0.5, 0.5)
+        h = 0.5 * dt
+        h2 = h * h
+        k = 1.0 / (1.0 + h2)
+        cd, sd = (1.0 - h2) * k, dt * k
         cti, sti = cti * cd + sti * sd, sti * cd - cti * sd  # t <- t - dt
         if idx is None:
             ct, st = cti, sti
         else:
             ct[idx], st[idx] = cti, sti
-        # convergence is quadratic (the error after a step is of order dt^2): a step below
-        # 1e-5 rad leaves ~1e-10 rad, so no further step is taken. The distance is stationary
-        # in t at the foot point, so it is then off by ~R 1e-20 px, the normal by 1e-10 rad.
-        if big < _FOOT_STEP_TOL:
+        # no further step once what the last one leaves is below ~1e-10 rad: the distance is
+        # stationary in t at the foot point, so it is then off by ~R 1e-20 px, the normal by
+        # 1e-10 rad
+        size = np.abs(dt)
+        if float(size.max()) < _HALLEY_STEP_TOL and not (newton & (size >= _FOOT_STEP_TOL)).any():
             break
-        go = np.abs(dt) >= _FOOT_STEP_TOL
-        if go.sum() < 0.25 * len(go):
+        go = size >= np.where(newton, _FOOT_STEP_TOL, _HALLEY_STEP_TOL)
+        moving = int(np.count_nonzero(go))
+        if moving < 0.25 * len(go):
             sel = np.flatnonzero(go)
             idx = sel if idx is None else idx[sel]
             cti, sti, ei, ai, bi = cti[sel], sti[sel], ei[sel], ai[sel], bi[sel]
-    inv = 1.0 / np.sqrt(ct * ct + st * st)  # rotations keep |(cos, sin)| = 1 to rounding
-    return ct * inv, st * inv, px, py, a, b, c, s
+    return ct, st, slope
 
 
 def _foot_normals(ct, st, px, py, a, b):

@@ -37,9 +37,27 @@ def segment_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.nd
     return _sorting_median(values, segment, count)
 
 
+#: The row-sort path pads segments to the longest: used while that at most doubles the values.
+_PADDING_MAX = 2.0
+
+
 def _sorting_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
     """:func:`segment_median` of any values, by one sort."""
     out = np.full(count, np.nan)
+    bounds = _sorted_runs(segment)
+    if bounds is not None:
+        # segments in order (the usual case): each a row of a NaN-padded array, sorted along
+        # the rows (NaN last, as np.sort), about twice as fast as the one sort of keys below
+        n = np.diff(bounds)
+        width = int(n.max())
+        if width * len(n) <= _PADDING_MAX * len(values):
+            rows = np.full(len(n) * width, np.nan)
+            row = np.repeat(np.arange(len(n)), n)
+            rows[row * width + (np.arange(len(values)) - bounds[:-1].take(row))] = values
+            rows = np.sort(rows.reshape(len(n), width), axis=1)
+            i = np.arange(len(n))
+            out[segment.take(bounds[:-1])] = 0.5 * (rows[i, (n - 1) // 2] + rows[i, n // 2])
+            return out
     # one float sort on segment + a rank-preserving map of the value into [0, 0.5): cheaper
     # than a lexsort; NaN values sort last within their segment, as np.sort does
     finite = np.isfinite(values)

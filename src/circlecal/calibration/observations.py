@@ -24,18 +24,30 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import CameraModel, distort_pixels, undistort_point_sets
-from ..conics import center_from_vanishing_line, fit_ellipses_geometric, normalize_conic
+from ..conics import center_from_vanishing_line, conics_to_ellipses, normalize_conic
 from ..errors import InputError
 from ..rotations import rotation_matrix
+from ..sampson import fit_ellipses_sampson
 
 
 def ideal_conics(camera: CameraModel, edge_sets: list[np.ndarray],
                  weights: list[np.ndarray] | None = None,
                  initial: list[np.ndarray] | None = None) -> list[np.ndarray]:
-    """Conics of edge-point sets after undistortion by ``camera`` (ideal pixels)."""
+    """Conics of edge-point sets after undistortion by ``camera`` (ideal pixels).
+
+    The robust Sampson-distance fit (:func:`circlecal.sampson.fit_ellipses_sampson`, the
+    orthogonal-distance estimator to first order: edge points lie within ~0.1 px of their
+    ellipse, where the two distances differ by d^2 kappa / 2 < 1e-3 of the residual), one
+    round without rejection (detection already chose the inliers), warm-started from
+    ``initial``, the previous round's conics.
+    """
     sets, wts = undistort_point_sets(camera, edge_sets, weights)
-    fits = fit_ellipses_geometric(sets, initial, wts, loss="soft_l1", f_scale=0.1,
-                                  step_tol=1e-8, max_rounds=1)
+    starts = None
+    if initial is not None:
+        params, _ = conics_to_ellipses(np.asarray(initial, dtype=float))
+        starts = [p if np.all(np.isfinite(p)) else None for p in params]
+    fits = fit_ellipses_sampson(sets, wts, starts, loss="soft_l1", f_scale=0.1,
+                                outlier_sigma=None)
     out = []
     for f in fits:
         if f is None:
