@@ -266,3 +266,50 @@ def test_eight_bit_ink_mask_is_the_float_comparison(dark):
         assert 0 < want.sum() < want.size
         assert np.array_equal(got, want)
         assert np.array_equal(_ink_mask(img.astype(np.uint16), mean, margin, dark) > 0, want)
+
+
+def test_crossing_points_of_many_ellipses_are_each_ones_own():
+    """Mid-level crossings are found for all poor blobs in one pass; each blob's points are
+    the ones it has alone (its own box, levels and order), and they lie on the true ellipse
+    of a sharp render. Boxes clipped at the image border (or too small) are handled too."""
+    from circlecal.detection.edges import crossing_points_many
+    from circlecal.sampson import fit_ellipses_sampson
+
+    grid = target_from_dict({"grid": {"rows": 4, "cols": 5, "spacing": 30, "radius": 9,
+                                      "layout": "symmetric"}})
+    cam = CameraModel(640, 480, 800, 800, 319.5, 239.5, 0, np.zeros(4))
+    R, t = look_at_pose(650, 35.0, 60.0, 20.0, look_at=tuple(grid.centers.mean(axis=0)))
+    shot = render(grid, cam, R, t, RenderSettings(psf_sigma=0.25, read_noise=0.5,
+                                                  supersample=8, seed=2))
+    truth = [rec["ellipse_ideal"] for rec in shot.truth]
+    ells = [(np.array(e["center_px"]), np.array(e["axes_px"]), np.radians(e["angle_deg"]))
+            for e in truth]
+    H, W = shot.image.shape
+    ells += [((1.5, 2.0), np.array([6.0, 4.0]), 0.3),
+             ((W - 2.0, H - 1.0), np.array([5.0, 5.0]), 0.0),
+             ((100.0, 100.0), np.array([0.5, 0.4]), 0.0)]
+    many = crossing_points_many(shot.image, ells)
+    for e, got in zip(ells, many):
+        alone = crossing_points_many(shot.image, [e])[0]
+        assert (got is None) == (alone is None)
+        if got is not None:
+            assert np.array_equal(got.points, alone.points) and got.contrast == alone.contrast
+    assert many[-1] is None  # an ellipse too small for 12 crossings
+    fits = fit_ellipses_sampson([m.points for m in many[:len(truth)]], outlier_sigma=None)
+    err = [np.hypot(*(f.params[:2] - e["center_px"])) for f, e in zip(fits, truth)]
+    assert max(err) < 0.05
+
+
+def test_split_percentile_is_numpys():
+    """The joined-blob split takes each shape's 5th percentile by one partition: the same
+    value and type as np.percentile, for float32 and float64 grey levels of any count."""
+    from circlecal.detection.blobs import _percentile
+
+    rng = np.random.default_rng(5)
+    for n in [*range(1, 40), 97, 256, 1001]:
+        for dtype in (np.float32, np.float64):
+            v = (rng.normal(size=n) * 60).astype(dtype)
+            v[: n // 3] = np.round(v[: n // 3])  # ties, as 8-bit levels give
+            for q in (5.0, 50.0, 95.0):
+                got, want = _percentile(v, q), np.percentile(v, q)
+                assert got == want and np.asarray(got).dtype == np.asarray(want).dtype

@@ -127,18 +127,23 @@ def _sampson_px(theta: np.ndarray, xi: np.ndarray, scale: np.ndarray):
 
 def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
     """FNS iterations with robust (IRLS) weights on padded point sets (xi (m, K, 6) and their
-    moments (m, K, 15), padding with prior 0), all sets together until every one has settled.
+    moments (m, K, 15), padding with prior 0), all sets together while many move: once fewer
+    than half of them do, the settled ones (a step below ``tol``) stop and the rest iterate
+    alone (a poor set, or one of a real photo's noisier edges, whose robust weights move with
+    the fit and slow the contraction to about 2-fold per step, can take all ``max_iter``).
 
     Returns theta and the Sampson distances in pixels, (m, K)."""
-    sq = np.sqrt(prior)
+    theta = np.array(theta, dtype=float)
     diag = np.arange(6)
-    m = len(xi)
+    act = None  # the sets still iterating, once some have stopped (None: all)
+    th, xa, ma, pa, sa = theta, xi, moments, prior, scale
+    sq = np.sqrt(prior)
     for _ in range(max_iter):
-        F, g, r_px = _sampson_px(theta, xi, scale)
-        w = prior * _loss_weights(sq * r_px, loss, f_scale)
-        M = ((w / g)[:, None, :] @ moments)[:, 0, :] @ _MOMENTS_TO_M
-        L = ((w * F * F / (g * g))[:, None, :] @ xi)[:, 0, :] @ _SUMS_TO_V
-        X = (M - L).reshape(m, 6, 6)
+        F, g, r_px = _sampson_px(th, xa, sa)
+        w = pa * _loss_weights(sq * r_px, loss, f_scale)
+        M = ((w / g)[:, None, :] @ ma)[:, 0, :] @ _MOMENTS_TO_M
+        L = ((w * F * F / (g * g))[:, None, :] @ xa)[:, 0, :] @ _SUMS_TO_V
+        X = (M - L).reshape(len(xa), 6, 6)
         # one step of inverse iteration on M - L converges to the eigenvector whose eigenvalue
         # is nearest 0, FNS's choice, and a batched 6x6 solve is cheaper than a batched eigh;
         # both iterations share the fixed point (M - L) theta = 0
@@ -146,16 +151,25 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
         # its eigenvectors)
         X[:, diag, diag] += 1e-9 * np.abs(X).max(axis=(1, 2))[:, None]
         try:
-            new = np.linalg.solve(X, theta[:, :, None])[..., 0]
+            new = np.linalg.solve(X, th[:, :, None])[..., 0]
         except np.linalg.LinAlgError:
             lam, vec = np.linalg.eigh(X)
             new = vec[np.arange(len(X)), :, np.argmin(np.abs(lam), axis=1)]
         new /= np.linalg.norm(new, axis=1, keepdims=True)
-        new *= np.where(np.einsum("ij,ij->i", new, theta) < 0, -1.0, 1.0)[:, None]
-        step = np.abs(new - theta).max()
-        theta = new
-        if step < tol:
+        new *= np.where(np.einsum("ij,ij->i", new, th) < 0, -1.0, 1.0)[:, None]
+        moving = np.abs(new - th).max(axis=1) >= tol
+        th = new
+        if act is None:
+            theta = new
+        else:
+            theta[act] = new
+        count = int(np.count_nonzero(moving))
+        if count == 0:
             break
+        if count < 0.5 * len(moving):
+            keep = np.flatnonzero(moving)
+            act = keep if act is None else act[keep]
+            th, xa, ma, pa, sa, sq = (v[keep] for v in (th, xa, ma, pa, sa, sq))
     return theta, _sampson_px(theta, xi, scale)[2]
 
 

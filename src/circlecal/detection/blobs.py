@@ -143,40 +143,81 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
 
     Returns the blobs, and (when ``large_area`` is given) a mask of the components of more
     than ``large_area`` pixels that gave no blob (their holes left out), or None if there is
-    none.
+    none. When there is one, the caller thresholds again, and the blobs returned with it are
+    only those found before it was (small shapes are not split).
     """
     H, W = f.shape
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     blobs, origin = [], []
     outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0)
+    # shapes that cannot be large regions are split only once no large region was found (real
+    # photos hold hundreds of such shapes: JPEG texture, print, clutter)
+    deferred = []
     for i in outer:
         c = contours[i]
         blob, why = _blob_from_contour(c, cfg, W, H)
-        found = [blob] if blob is not None else \
-            _split(f, c, local, margin, cfg, W, H) if why == "shape" else []
+        if blob is not None:
+            blobs.append(blob)
+            origin.append(i)
+        elif why == "shape":
+            if large_area is not None and not _may_be_large(c, large_area):
+                deferred.append(i)
+                continue
+            found = _split(f, c, local, margin, cfg, W, H)
+            blobs.extend(found)
+            origin.extend([i] * len(found))
+    if large_area is not None and deferred:
+        # More blobs only drop more holders, and the deferred ones come from no large
+        # component: unless a large component's blob survives without them, the large
+        # regions are those decided without them
+        own = {o for o, k in zip(origin, _unheld(blobs)) if k}
+        if not any(_may_be_large(contours[i], large_area) for i in own):
+            large = _large_regions(contours, hierarchy, outer, own, large_area, H, W)
+            if large is not None:
+                return blobs, large
+    for i in deferred:
+        found = _split(f, contours[i], local, margin, cfg, W, H)
         blobs.extend(found)
         origin.extend([i] * len(found))
-    if len(blobs) >= 2:
-        centers = np.array([b.center for b in blobs])
-        axes = np.array([b.axes for b in blobs])
-        ang = np.array([b.angle for b in blobs])
-        d = centers[None, :, :] - centers[:, None, :]  # [holder, held]
-        c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
-        u = (c * d[..., 0] + s * d[..., 1]) / axes[:, :1]
-        v = (-s * d[..., 0] + c * d[..., 1]) / axes[:, 1:]
-        holds = (u * u + v * v < 1.0)
-        np.fill_diagonal(holds, False)
-        kept = ~holds.any(axis=1)
-        blobs = [b for b, k in zip(blobs, kept) if k]
-        origin = [o for o, k in zip(origin, kept) if k]
+    kept = _unheld(blobs)
+    blobs = [b for b, k in zip(blobs, kept) if k]
+    origin = [o for o, k in zip(origin, kept) if k]
     if large_area is None:
         return blobs, None
+    return blobs, _large_regions(contours, hierarchy, outer, set(origin), large_area, H, W)
+
+
+def _unheld(blobs: list[Blob]) -> list[bool]:
+    """Which blobs hold no other blob's centre inside their ellipse."""
+    if len(blobs) < 2:
+        return [True] * len(blobs)
+    centers = np.array([b.center for b in blobs])
+    axes = np.array([b.axes for b in blobs])
+    ang = np.array([b.angle for b in blobs])
+    d = centers[None, :, :] - centers[:, None, :]  # [holder, held]
+    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    u = (c * d[..., 0] + s * d[..., 1]) / axes[:, :1]
+    v = (-s * d[..., 0] + c * d[..., 1]) / axes[:, 1:]
+    holds = (u * u + v * v < 1.0)
+    np.fill_diagonal(holds, False)
+    return (~holds.any(axis=1)).tolist()
+
+
+def _may_be_large(contour: np.ndarray, large_area: float) -> bool:
+    """Whether an outer contour may bound a region of more than ``large_area`` pixels: a
+    region that large has a long outline (at least the circumference of a disk of that area,
+    which is above 3.5 sqrt(area) points)."""
+    return len(contour) >= 4 * np.sqrt(large_area)
+
+
+def _large_regions(contours, hierarchy, outer, own: set, large_area: float, H: int, W: int):
+    """A 0/1 mask of the components of more than ``large_area`` pixels (their holes left
+    out) that gave no blob (``own``: the contours that did), or None if there is none."""
     large = None
-    own = set(origin)
     h = hierarchy[0] if hierarchy is not None else np.zeros((0, 4), int)
     for i in outer:
-        if i in own or len(contours[i]) < 4 * np.sqrt(large_area):
-            continue  # a large region has a long outline: most contours stop here
+        if i in own or not _may_be_large(contours[i], large_area):
+            continue  # most contours stop here
         area = cv2.contourArea(contours[i])
         child = h[i, 2]
         while child >= 0:  # minus its holes (RETR_CCOMP: the second level)
@@ -187,7 +228,7 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
                 large = np.zeros((H, W), np.uint8)
             cv2.drawContours(large, contours, int(i), 1, thickness=-1, hierarchy=hierarchy,
                              maxLevel=1)
-    return blobs, large
+    return large
 
 
 def _without_large_regions(f, local, large, margin, win: int):
@@ -234,6 +275,23 @@ def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
                 float(area)), ""
 
 
+def _percentile(values: np.ndarray, q: float):
+    """``np.percentile(values, q)`` (linear, the same value and type) by one partition, without
+    its general machinery (a few times faster on the small sets of :func:`_split`).
+
+    >>> v = np.array([3.0, 1.0, 4.0, 1.5, 9.0, 2.6], np.float32)
+    >>> bool(_percentile(v, 5.0) == np.percentile(v, 5.0))
+    True
+    """
+    x = q / 100.0 * (values.size - 1)
+    lo = int(np.floor(x))
+    hi = min(lo + 1, values.size - 1)
+    part = np.partition(values, [lo, hi])
+    a, b = part[lo], part[hi]
+    t, d = x - lo, b - a
+    return a + d * t if t < 0.5 else b - d * (1 - t)  # numpy's own lerp, both halves
+
+
 #: Thresholds tried inside a component that is not one ellipse, as fractions of the way from
 #: its ink level to the local mean (stricter thresholds separate blobs joined by blur).
 SPLIT_LEVELS = (0.5, 0.3)
@@ -252,7 +310,7 @@ def _split(f, contour, local, margin, cfg: BlobConfig, W: int, H: int) -> list[B
     own = np.zeros((h, w), np.uint8)
     cv2.drawContours(own, [contour], -1, 1, thickness=-1, offset=(-x, -y))
     patch = f.patch(y, x, h, w)
-    ink = float(np.percentile(patch[own > 0], 5))
+    ink = float(_percentile(patch[own > 0], 5.0))
     ref = local[y:y + h, x:x + w]
     out: list[Blob] = []
     for frac in SPLIT_LEVELS:

@@ -331,11 +331,18 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     counts = np.bincount(blob, minlength=n)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     pair, local = _ragged(counts[first])
-    pix = starts[first][pair] + local
-    j = other[pair]
-    q = params[j]
-    rho_out, _ = _annulus_radii(xy[pix, 0] - q[:, 0], xy[pix, 1] - q[:, 1], q[:, 4],
-                                q[:, 2] + reach[j], q[:, 3] + reach[j], q[:, 2], q[:, 3])
+    pix = starts[first].take(pair) + local
+    j = other.take(pair)
+    # first the circle of the neighbour's grown major semi-axis (it holds the grown ellipse):
+    # in a tight grid most pixels of a blob face away from each neighbour
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    dx, dy = x.take(pix) - center[:, 0].take(j), y.take(pix) - center[:, 1].take(j)
+    grown = (np.maximum(a, params[:, 3]) + reach).take(j)
+    sel = np.flatnonzero(dx * dx + dy * dy <= grown * grown)
+    pix, j = pix.take(sel), j.take(sel)
+    q = params.take(j, axis=0)
+    rho_out, _ = _annulus_radii(dx.take(sel), dy.take(sel), q[:, 4], q[:, 2] + reach.take(j),
+                                q[:, 3] + reach.take(j), q[:, 2], q[:, 3])
     inside = rho_out <= 1.0
     if not inside.any():
         return drop
@@ -603,51 +610,93 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     return out
 
 
-def crossing_points(img: np.ndarray, center, axes, angle: float, band: float = 3.0
-                    ) -> EdgePoints | None:
-    """Edge points where the grey level crosses the local mid-level between neighbours.
+def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3.0
+                         ) -> list[EdgePoints | None]:
+    """Edge points where the grey level crosses the local mid-level between neighbours, for
+    many ellipses in one pass.
 
     For sharp (unblurred, aliased) edges, where the blurred-edge model of
     :func:`edge_points_many` has too few transition pixels: every horizontal or vertical pair
-    of neighbouring pixels near the ellipse whose levels straddle the mid-level between ink
-    and paper gives one point, linearly interpolated between the two pixel centres.
+    of neighbouring pixels in an ellipse's box whose first pixel lies within ``band`` px of
+    the ellipse and whose levels straddle the mid-level between its ink and paper gives one
+    point, linearly interpolated between the two pixel centres. The ink level is the median
+    of the box's pixels deeper than ``band`` inside, the paper level that of the pixels
+    ``band`` to ``band + 3`` px outside.
+
+    Parameters
+    ----------
+    img : (H, W) grey image
+    ellipses : (center, axes, angle) per blob (pixels, semi-axes, radians)
+    band : half-width (px) of the band of first pixels around each ellipse
+
+    Returns
+    -------
+    per blob, :class:`EdgePoints` (vertical pairs first, then horizontal, each in row-major
+    order; unit weights, width 0), or None when it has too few levels or points.
     """
+    n = len(ellipses)
+    out: list[EdgePoints | None] = [None] * n
+    if n == 0:
+        return out
     H, W = img.shape
-    a, b = float(axes[0]), float(axes[1])
-    x0, x1 = max(int(center[0] - a - band) - 1, 0), min(int(center[0] + a + band) + 2, W - 1)
-    y0, y1 = max(int(center[1] - a - band) - 1, 0), min(int(center[1] + a + band) + 2, H - 1)
-    if x1 - x0 < 3 or y1 - y0 < 3:
-        return None
-    patch = img[y0:y1 + 1, x0:x1 + 1].astype(float)
-    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
+                      dtype=float)
+    cx, cy, a, b, ang = params.T
+    # each ellipse's box: its major semi-axis and the band each way, a pixel more, clipped
+    x0 = np.maximum(np.trunc(cx - a - band) - 1, 0).astype(int)
+    x1 = np.minimum(np.trunc(cx + a + band) + 2, W - 1).astype(int)
+    y0 = np.maximum(np.trunc(cy - a - band) - 1, 0).astype(int)
+    y1 = np.minimum(np.trunc(cy + a + band) + 2, H - 1).astype(int)
+    usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
+    owner, row = _ragged(np.where(usable, y1 - y0 + 1, 0))
+    xs, ys, blob = _spans_to_pixels(y0.take(owner) + row, x0.take(owner), x1.take(owner), owner)
+    if len(xs) == 0:
+        return out
+    vals = _grey_levels(img, xs, ys)
     # orthogonal distances only near the ellipse (an algebraic pre-selection of the box):
-    # the deep interior and the corners are left at +-inf
+    # the corners, beyond the ellipse grown by band + 3 px, are left at +inf, and the deep
+    # interior at -inf. The interior is the ellipse scaled by 1 - (band + 0.5) / b: scaled by
+    # lambda, an ellipse lies (1 - lambda) b or more inside it (its support function is at
+    # least b), so those pixels are surely deeper than the band
     grow = band + 3.0
-    rho_out, rho_in = _annulus_radii(xx - center[0], yy - center[1], angle, a + grow,
-                                     b + grow, a - grow, b - grow)
-    near = (rho_out <= 1.0) & ((rho_in >= 1.0) | (b <= grow))
-    params = np.array([center[0], center[1], a, b, angle])
+    scale = np.maximum(1.0 - (band + 0.5) / np.maximum(b, 1e-6), 1e-6)
+    rho_out, rho_in = _annulus_radii(xs - cx.take(blob), ys - cy.take(blob), ang.take(blob),
+                                     (a + grow).take(blob), (b + grow).take(blob),
+                                     (a * scale).take(blob), (b * scale).take(blob))
+    near = (rho_out <= 1.0) & (rho_in >= 1.0)
     d = np.where(rho_out > 1.0, np.inf, -np.inf)
-    d[near] = ellipse_foot_points(params, np.stack([xx[near], yy[near]], 1).astype(float))[2]
-    inner = patch[d < -band]
-    outer = patch[(d > band) & (d < band + 3)]
-    if inner.size < 5 or outer.size < 5:
-        return None
-    ink, paper = np.median(inner), np.median(outer)
+    sel = np.flatnonzero(near)
+    d[sel] = ellipse_foot_points(params, _coordinates(xs.take(sel), ys.take(sel)),
+                                 owner=blob.take(sel))[2]
+    inner, outer = d < -band, (d > band) & (d < band + 3)
+    ink = segment_median(vals[inner], blob[inner], n)
+    paper = segment_median(vals[outer], blob[outer], n)
+    enough = (np.bincount(blob[inner], minlength=n) >= 5) & \
+        (np.bincount(blob[outer], minlength=n) >= 5)
     mid = 0.5 * (ink + paper)
-    pts = []
-    for axis in (0, 1):
-        v1 = patch[:-1, :] if axis == 0 else patch[:, :-1]
-        v2 = patch[1:, :] if axis == 0 else patch[:, 1:]
-        dd = d[:-1, :] if axis == 0 else d[:, :-1]
-        m = ((v1 - mid) * (v2 - mid) < 0) & (np.abs(dd) < band)
-        f = (mid - v1[m]) / (v2[m] - v1[m])
-        py, px = np.nonzero(m)
-        if axis == 0:
-            pts.append(np.stack([px + x0, py + y0 + f], axis=1))
-        else:
-            pts.append(np.stack([px + x0 + f, py + y0], axis=1))
-    pts = np.vstack(pts)
-    if len(pts) < 12:
-        return None
-    return EdgePoints(pts, np.ones(len(pts)), 0.0, float(abs(paper - ink)))
+    close = np.abs(d) < band
+    pieces = []
+    for axis in (0, 1):  # vertical pairs (x, y)-(x, y + 1), then horizontal (x + 1, y)
+        last = (ys < y1.take(blob)) if axis == 0 else (xs < x1.take(blob))
+        first = np.flatnonzero(close & last)
+        fx, fy = xs.take(first), ys.take(first)
+        v1 = vals.take(first)
+        v2 = _grey_levels(img, fx + axis, fy + (1 - axis))
+        m = mid.take(blob.take(first))
+        cut = np.flatnonzero((v1 - m) * (v2 - m) < 0)
+        f = (m.take(cut) - v1.take(cut)) / (v2.take(cut) - v1.take(cut))
+        pts = _coordinates(fx.take(cut) + axis * f, fy.take(cut) + (1 - axis) * f)
+        pieces.append((pts, blob.take(first).take(cut)))
+    pts = np.vstack([p for p, _ in pieces])
+    owner_pt = np.concatenate([o for _, o in pieces])
+    # each blob's vertical points, then its horizontal ones (both already in row-major order)
+    order = np.argsort(2 * owner_pt + np.repeat([0, 1], [len(o) for _, o in pieces]),
+                       kind="stable")
+    pts, owner_pt = pts.take(order, axis=0), owner_pt.take(order)
+    counts = np.bincount(owner_pt, minlength=n)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    contrast = np.abs(paper - ink)
+    for k in np.flatnonzero(enough & (counts >= 12)).tolist():
+        lo, hi = starts[k], starts[k + 1]
+        out[k] = EdgePoints(pts[lo:hi], np.ones(hi - lo), 0.0, float(contrast[k]))
+    return out

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..sampson import fit_ellipses_sampson
 from .blobs import BlobConfig, find_blobs
-from .edges import crossing_points, edge_points_many
+from .edges import crossing_points_many, edge_points_many
 
 #: A band this much narrower (px) than the measured edge width asks for still holds it.
 BAND_SLACK_PX = 0.25
@@ -124,7 +124,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
         fits = _fit_all(edges, cfg)
         poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
         if poor:
-            cross = [crossing_points(img, *ell[pending[i]]) for i in poor]
+            cross = crossing_points_many(img, [ell[pending[i]] for i in poor])
             cfits = _fit_all(cross, cfg)
             for i, e, f in zip(poor, cross, cfits):
                 if f is not None and (fits[i] is None or f.rms < fits[i].rms):
