@@ -18,6 +18,13 @@ target, which is no grid, ``SimpleBlobDetector.detect`` alone.
 The growth exponents are least-squares slopes of log time against log circles (at 1.2 MP)
 and log pixels (at 100 circles). ``--plot FILE`` writes the log-log plot.
 
+Real photos: the shipped BoofCV sets (640x480 JPEG): 9 photos of a 4x5 asymmetric grid
+(OpenCV: ``findCirclesGrid``) and 7 of a 336-circle hexagonal grid (OpenCV has no hexagonal
+grid finder: ``SimpleBlobDetector.detect`` alone, a lower bound). Per set, the median over the
+photos of each one's median time, and the range of the per-photo ratios. Real edges are
+noisier than rendered ones (JPEG, texture, print): most blobs take the mid-level crossings'
+second fit, and the blob stage meets hundreds of non-elliptic shapes.
+
 Usage::
 
     python bench/detect_speed.py [--quick] [--plot FILE.png]
@@ -33,7 +40,9 @@ import cv2
 import numpy as np
 
 from circlecal.camera import CameraModel
+from circlecal.datasets import image_set
 from circlecal.detection.pipeline import detect_target
+from circlecal.io import read_image
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.targets import load_target, target_from_dict
@@ -105,6 +114,55 @@ def measure(n: int, mp: float, repeats: int) -> dict:
             **{s: 1000 * float(np.median(v)) for s, v in stage.items()}}
 
 
+PHOTO_SETS = {
+    "boofcv-circle-asym": ({"rows": 5, "cols": 4, "spacing": 30, "radius": 10,
+                            "layout": "asymmetric"}, (4, 5, cv2.CALIB_CB_ASYMMETRIC_GRID)),
+    "boofcv-circle-hexagonal": ({"rows": 24, "cols": 14, "spacing": 12, "radius": 5,
+                                 "layout": "hexagonal"}, None),
+}
+
+
+def _photo_times(img: np.ndarray, target, opencv, repeats: int):
+    """circlecal's and OpenCV's (``opencv(img)``) median times on one photo (ms), the stages'
+    median times, and whether circlecal found the whole target."""
+    stage = {s: [] for s in STAGES}
+
+    def ours():
+        d = detect_target(img, target)
+        for s in STAGES:
+            stage[s].append(d.timings[s])
+        return d
+
+    whole = len(ours().ids) == len(target)
+    t_ours = _ms(ours, repeats)
+    t_cv = _ms(lambda: opencv(img), repeats)
+    return t_ours, t_cv, {s: 1000 * float(np.median(v)) for s, v in stage.items()}, whole
+
+
+def measure_photos(name: str, repeats: int) -> dict:
+    """Detection time on one shipped photo set beside OpenCV's, photo by photo."""
+    spec, cv_pattern = PHOTO_SETS[name]
+    target = target_from_dict({"grid": spec})
+    if cv_pattern is None:
+        blob = cv2.SimpleBlobDetector_create()
+        opencv = blob.detect
+    else:
+        cols, rows, flags = cv_pattern
+
+        def opencv(img):
+            return cv2.findCirclesGrid(img, (cols, rows), flags=flags)
+
+    runs = [_photo_times(read_image(p), target, opencv, repeats) for p in image_set(name)]
+    ours, cv = np.array([r[0] for r in runs]), np.array([r[1] for r in runs])
+    ratio = ours / cv
+    return {"name": name, "photos": len(runs), "found": sum(r[3] for r in runs),
+            "ours": float(np.median(ours)), "cv": float(np.median(cv)),
+            "ratio": float(np.median(ratio)), "lo": float(ratio.min()),
+            "hi": float(ratio.max()),
+            "cv_what": "SimpleBlobDetector" if cv_pattern is None else "findCirclesGrid",
+            **{s: float(np.median([r[2][s] for r in runs])) for s in STAGES}}
+
+
 def _slope(x, y) -> float:
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
@@ -136,6 +194,14 @@ def main(argv=None) -> int:
           f"(OpenCV ^{_slope(n12, [r['cv'] for r in at12]):.2f}); time ~ pixels^"
           f"{_slope(mp100, [r['ours'] for r in at100]):.2f} at 100 circles "
           f"(OpenCV ^{_slope(mp100, [r['cv'] for r in at100]):.2f})")
+    print(f"\n{'real photos':<24} {'found':>7} {'circlecal ms':>12} {'OpenCV ms':>10} "
+          f"{'ratio':>6} {'range':>10}   " + " ".join(f"{s:>9}" for s in STAGES)
+          + "   OpenCV step")
+    for name in PHOTO_SETS:
+        r = measure_photos(name, 3 if args.quick else 5)
+        print(f"{name:<24} {r['found']:>3}/{r['photos']:<3} {r['ours']:12.1f} {r['cv']:10.1f} "
+              f"{r['ratio']:6.1f} {r['lo']:4.1f}-{r['hi']:<5.1f}   "
+              + " ".join(f"{r[s]:9.1f}" for s in STAGES) + f"   {r['cv_what']}", flush=True)
     if args.plot:
         import matplotlib
 

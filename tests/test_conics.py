@@ -317,3 +317,9 @@ def test_foot_points_match_an_independent_reference():
         gap = np.abs(np.angle(np.exp(1j * (np.arctan2(st, ct) - ref))))
         assert np.abs(np.abs(d) - dist).max() < 1e-9
         assert gap.max() < 1e-8
+
+
+def test_foot_points_of_no_points():
+    _, _, d, n = cn.ellipse_foot_points(np.array([[0.0, 0.0, 2.0, 1.0, 0.0]]),
+                                        np.zeros((0, 2)), owner=np.zeros(0, int))
+    assert d.shape == (0,) and n.shape == (0, 2)

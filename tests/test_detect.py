@@ -313,3 +313,64 @@ def test_split_percentile_is_numpys():
             for q in (5.0, 50.0, 95.0):
                 got, want = _percentile(v, q), np.percentile(v, q)
                 assert got == want and np.asarray(got).dtype == np.asarray(want).dtype
+
+
+def test_pixels_within_reach_of_their_own_blobs_marks():
+    """The foreign-pixel dilation (one atlas of blob tiles, a disk per reach) against brute
+    force: a pixel is within reach of a marked pixel of its own blob, never of another's,
+    even where the blobs' pixels share the same image positions."""
+    from circlecal.detection.edges import _within_reach
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        n = int(rng.integers(1, 6))
+        sizes = rng.integers(0, 60, n)
+        blob = np.repeat(np.arange(n), sizes)
+        xy = np.c_[rng.integers(0, 25, len(blob)), rng.integers(0, 25, len(blob))].astype(float)
+        marked = rng.random(len(blob)) < 0.08
+        reach = rng.integers(1, 5, n)
+        if not len(blob):
+            continue
+        got = _within_reach(xy, blob, marked, reach, n)
+        d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=2)
+        same = (blob[:, None] == blob[None, :]) & marked[None, :]
+        want = ((d2 <= reach[blob][:, None] ** 2) & same).any(axis=1)
+        assert np.array_equal(got, want)
+
+
+def test_joined_blobs_split_in_one_atlas():
+    """Circles joined by blur, or touching a bar, are split by thresholding each component
+    again nearer its ink; all components share one atlas image, and each gives the blobs it
+    gives alone (same contours, same order), at the true centres."""
+    from circlecal.detection import blobs
+
+    big = np.full((4 * 120, 4 * 200), 220, np.uint8)
+    truth = []
+    for k, (x, y) in enumerate([(30.0, 40.0), (43.5, 41.0), (100.0, 30.0), (112.75, 35.25),
+                                (160.0, 80.0)]):
+        r = 6.0 if k < 4 else 7.0
+        X, Y = 4 * x + 1.5, 4 * y + 1.5
+        cv2.circle(big, (round(X * 4), round(Y * 4)), round(4 * r * 4), 30, -1,
+                   lineType=cv2.LINE_8, shift=2)
+        truth.append((x, y))
+    cv2.rectangle(big, (4 * 168, 4 * 60), (4 * 175, 4 * 100), 30, -1)  # a bar touching the last
+    img = cv2.GaussianBlur(cv2.resize(big, (200, 120), interpolation=cv2.INTER_AREA), (0, 0),
+                           1.3)
+    seeds = np.array([b.center for b in blobs.find_blobs(img)])
+    refined = np.array([e.center for e in detect_ellipses(img)])
+    for k, xy in enumerate(truth):
+        # a split piece's outline is eroded at the neck (seeds are off by up to a pixel);
+        # the refined joined circles are exact, the one touching the bar off by about 0.12 px
+        assert np.hypot(*(seeds - xy).T).min() < 1.0
+        assert np.hypot(*(refined - xy).T).min() < (0.05 if k < 4 else 0.25)
+    # the atlas against each component alone
+    f = blobs._SignedImage(img, True)
+    local = cv2.boxFilter(img, cv2.CV_32F, (31, 31), borderType=cv2.BORDER_REFLECT)
+    mask = cv2.compare(img, cv2.subtract(local, 20.0, dtype=cv2.CV_8U), cv2.CMP_LT)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cfg = blobs.BlobConfig()
+    together = blobs._split(f, list(contours), local, 20.0, cfg, 200, 120)
+    assert sum(len(t) > 1 for t in together) == 2  # the two joined pairs
+    for c, t in zip(contours, together):
+        alone = blobs._split(f, [c], local, 20.0, cfg, 200, 120)[0]
+        assert [b.contour.tolist() for b in alone] == [b.contour.tolist() for b in t]

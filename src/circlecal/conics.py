@@ -501,7 +501,8 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         # stationary in t at the foot point, so it is then off by ~R 1e-20 px, the normal by
         # 1e-10 rad
         size = np.abs(dt)
-        if float(size.max()) < _HALLEY_STEP_TOL and not (newton & (size >= _FOOT_STEP_TOL)).any():
+        if not size.size or (float(size.max()) < _HALLEY_STEP_TOL and
+                             not (newton & (size >= _FOOT_STEP_TOL)).any()):
             break
         go = size >= np.where(newton, _FOOT_STEP_TOL, _HALLEY_STEP_TOL)
         moving = int(np.count_nonzero(go))

@@ -143,48 +143,73 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
 
     Returns the blobs, and (when ``large_area`` is given) a mask of the components of more
     than ``large_area`` pixels that gave no blob (their holes left out), or None if there is
-    none. When there is one, the caller thresholds again, and the blobs returned with it are
-    only those found before it was (small shapes are not split).
+    none. When there is one, the caller thresholds again, and no blobs come with it.
     """
     H, W = f.shape
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-    blobs, origin = [], []
-    outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0)
-    # shapes that cannot be large regions are split only once no large region was found (real
-    # photos hold hundreds of such shapes: JPEG texture, print, clutter)
-    deferred = []
-    for i in outer:
-        c = contours[i]
-        blob, why = _blob_from_contour(c, cfg, W, H)
-        if blob is not None:
-            blobs.append(blob)
-            origin.append(i)
-        elif why == "shape":
-            if large_area is not None and not _may_be_large(c, large_area):
-                deferred.append(i)
+    outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0).tolist()
+
+    def found_in(indices: list[int]) -> dict[int, list[Blob]]:
+        """The blobs of each contour: itself, or the parts of a shape that is none."""
+        out, shapes = {}, []
+        for i in indices:
+            if len(contours[i]) < 6:
+                out[i] = []  # no blob (see _blob_from_contour): most of a photo's shapes
                 continue
-            found = _split(f, c, local, margin, cfg, W, H)
-            blobs.extend(found)
-            origin.extend([i] * len(found))
-    if large_area is not None and deferred:
-        # More blobs only drop more holders, and the deferred ones come from no large
-        # component: unless a large component's blob survives without them, the large
-        # regions are those decided without them
-        own = {o for o, k in zip(origin, _unheld(blobs)) if k}
-        if not any(_may_be_large(contours[i], large_area) for i in own):
-            large = _large_regions(contours, hierarchy, outer, own, large_area, H, W)
-            if large is not None:
-                return blobs, large
-    for i in deferred:
-        found = _split(f, contours[i], local, margin, cfg, W, H)
-        blobs.extend(found)
-        origin.extend([i] * len(found))
-    kept = _unheld(blobs)
-    blobs = [b for b, k in zip(blobs, kept) if k]
-    origin = [o for o, k in zip(origin, kept) if k]
+            blob, why = _blob_from_contour(contours[i], cfg, W, H)
+            out[i] = [blob] if blob is not None else []
+            if why == "shape":
+                shapes.append(i)
+        for i, parts in zip(shapes, _split(f, [contours[i] for i in shapes], local, margin,
+                                            cfg, W, H)):
+            out[i] = parts
+        return out
+
+    def unheld(indices) -> tuple[list[Blob], list[int]]:
+        """The blobs of these contours that hold no other's centre, and their contours."""
+        blobs = [b for i in indices for b in found[i]]
+        origin = [i for i in indices for _ in found[i]]
+        kept = _unheld(blobs)
+        return ([b for b, k in zip(blobs, kept) if k], [o for o, k in zip(origin, kept) if k])
+
+    found: dict[int, list[Blob]] = {}
+    if large_area is not None:
+        # Only long outlines bound large regions, and a component gave a blob unless all its
+        # blobs hold another blob's centre, which lies in that blob's contour's box. So the
+        # large regions are decided from the long outlines and the shapes whose boxes meet
+        # their blobs' ellipses' boxes alone: real photos hold thousands of other shapes
+        # (texture, JPEG, print), and where a large region is found the blobs are sought
+        # again anyway
+        big = [i for i in outer if _may_be_large(contours[i], large_area)]
+        found = found_in(big)
+        reach = np.array([_ellipse_box(b) for i in big for b in found[i]]).reshape(-1, 4)
+        rest = [i for i in outer if i not in found and len(contours[i]) >= 6]
+        near = []
+        if len(reach) and rest:
+            # a blob's centre lies inside its contour's box (widened by half, to be sure)
+            x, y, w, h = np.array([cv2.boundingRect(contours[i]) for i in rest]).T[:, :, None]
+            meet = ((x - w / 2 <= reach[:, 2]) & (x + 1.5 * w >= reach[:, 0]) &
+                    (y - h / 2 <= reach[:, 3]) & (y + 1.5 * h >= reach[:, 1]))
+            near = [i for i, m in zip(rest, meet.any(axis=1).tolist()) if m]
+        found.update(found_in(near))
+        own = set(unheld(big + near)[1])
+        large = _large_regions(contours, hierarchy, big, own, large_area, H, W)
+        if large is not None:
+            return [], large
+    found.update(found_in([i for i in outer if i not in found]))
+    blobs, origin = unheld(outer)
     if large_area is None:
         return blobs, None
     return blobs, _large_regions(contours, hierarchy, outer, set(origin), large_area, H, W)
+
+
+def _ellipse_box(blob: Blob) -> tuple[float, float, float, float]:
+    """The box (x0, y0, x1, y1) of a blob's ellipse (pixels)."""
+    (cx, cy), (a, b), t = blob.center, blob.axes, blob.angle
+    hx = np.hypot(a * np.cos(t), b * np.sin(t))
+    hy = np.hypot(a * np.sin(t), b * np.cos(t))
+    return cx - hx, cy - hy, cx + hx, cy + hy
+
 
 
 def _unheld(blobs: list[Blob]) -> list[bool]:
@@ -297,29 +322,87 @@ def _percentile(values: np.ndarray, q: float):
 SPLIT_LEVELS = (0.5, 0.3)
 
 
-def _split(f, contour, local, margin, cfg: BlobConfig, W: int, H: int) -> list[Blob]:
-    """Ellipses inside a component that is not one: two circles joined by blur at an oblique
+def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int, H: int
+           ) -> list[list[Blob]]:
+    """Ellipses inside components that are not one: two circles joined by blur at an oblique
     view, or a circle touching a frame or another shape.
 
-    The component's pixels are thresholded again nearer its own ink level, as a blob detector
-    at several thresholds does; the parts that pass the shape tests are blobs.
+    Each component's pixels are thresholded again nearer its own ink level (its 5th
+    percentile), as a blob detector at several thresholds does; the parts that pass the shape
+    tests are blobs. All components are handled at once, each a tile of one atlas image
+    (packed in shelves, a pixel of background around each), so that every threshold is one
+    pass of numpy and one ``findContours``.
+
+    Returns the blobs found in each component (in ``findContours``' order within it).
     """
-    x, y, w, h = cv2.boundingRect(contour)
-    if w * h > 4 * np.pi * cfg.max_radius**2 or min(w, h) < 2 * cfg.min_radius:
-        return []
-    own = np.zeros((h, w), np.uint8)
-    cv2.drawContours(own, [contour], -1, 1, thickness=-1, offset=(-x, -y))
-    patch = f.patch(y, x, h, w)
-    ink = float(_percentile(patch[own > 0], 5.0))
-    ref = local[y:y + h, x:x + w]
-    out: list[Blob] = []
+    out: list[list[Blob]] = [[] for _ in contours]
+    boxes = [cv2.boundingRect(c) for c in contours]
+    fit = [k for k, (_, _, w, h) in enumerate(boxes)
+           if w * h <= 4 * np.pi * cfg.max_radius**2 and min(w, h) >= 2 * cfg.min_radius]
+    if not fit:
+        return out
+    # shelves: tiles by decreasing height, left to right, each shelf as tall as its first
+    fit.sort(key=lambda k: -boxes[k][3])
+    width = max(256, max(boxes[k][2] for k in fit) + 2)
+    place, x, top, shelf = {}, 0, 0, boxes[fit[0]][3] + 2
+    for k in fit:
+        w, h = boxes[k][2] + 2, boxes[k][3] + 2
+        if x + w > width:
+            x, top, shelf = 0, top + shelf, h
+        place[k] = (x + 1, top + 1)  # the component's origin in the atlas
+        x += w
+    rows = top + shelf
+    tile = np.full((rows, width), -1, np.int32)
+    own = np.zeros((rows, width), np.uint8)
+    patch = np.zeros((rows, width), np.float32)
+    ref = np.zeros((rows, width), np.float32)
+    for k in fit:
+        (x, y, w, h), (ox, oy) = boxes[k], place[k]
+        tile[oy:oy + h, ox:ox + w] = k
+        patch[oy:oy + h, ox:ox + w] = f.patch(y, x, h, w)
+        ref[oy:oy + h, ox:ox + w] = local[y:y + h, x:x + w]
+    shift = {k: np.array([place[k][0] - boxes[k][0], place[k][1] - boxes[k][1]], np.int32)
+             for k in fit}
+    cv2.drawContours(own, [contours[k] + shift[k] for k in fit], -1, 1, thickness=-1)
+    # each component's ink level: the 5th percentile of its pixels (np.percentile's linear
+    # rule and float32 arithmetic, as _percentile), from one sort of (component, level)
+    inside = np.flatnonzero(own.reshape(-1))
+    comp = tile.reshape(-1).take(inside)
+    vals = patch.reshape(-1).take(inside)
+    # one integer sort of (component, level): float32 bits in order as unsigned 32 bits
+    bits = vals.view(np.int32).astype(np.int64)
+    order = np.argsort((comp.astype(np.int64) << 32) | np.where(bits >= 0, bits + (1 << 31),
+                                                                -bits - 1))
+    vals, count = vals.take(order), np.bincount(comp, minlength=len(contours))
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    pos = 0.05 * np.maximum(count - 1, 0)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, np.maximum(count - 1, 0))
+    has = count > 0
+    a = np.where(has, vals.take(np.where(has, first + lo, 0)), 0).astype(np.float32)
+    b = np.where(has, vals.take(np.where(has, first + hi, 0)), 0).astype(np.float32)
+    t, d = pos - lo, b - a
+    ink = np.where(t < 0.5, a + d * t.astype(np.float32), b - d * (1 - t).astype(np.float32))
+    ink_px = np.append(ink.astype(np.float32), np.float32(0)).take(tile)  # -1: background
+    todo = np.zeros(len(contours) + 1, bool)
+    todo[fit] = True
     for frac in SPLIT_LEVELS:
-        level = ink + frac * (ref - ink)
-        sub = ((patch < level) & (patch < ref - margin) & (own > 0)).astype(np.uint8)
+        level = ink_px + np.float32(frac) * (ref - ink_px)
+        sub = ((patch < level) & (patch < ref - np.float32(margin)) & (own > 0) &
+               todo.take(tile)).astype(np.uint8)
         cs, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        found = [b for b in (_blob_from_contour(c, cfg, W, H, (x, y))[0] for c in cs)
-                 if b is not None]
-        if found:
-            out = found
+        # (findContours' order within a tile is its order in the tile alone)
+        for c in cs:
+            if len(c) < 6:
+                continue  # no blob (see _blob_from_contour): most pieces of texture
+            k = int(tile[c[0, 0, 1], c[0, 0, 0]])
+            # in the component's own box, as the shape tests and OpenCV's fit saw it alone
+            blob = _blob_from_contour(c - np.array(place[k], np.int32), cfg, W, H,
+                                      boxes[k][:2])[0]
+            if blob is not None:
+                out[k].append(blob)
+        for k in fit:
+            todo[k] = todo[k] and not out[k]
+        if not todo.any():
             break
     return out

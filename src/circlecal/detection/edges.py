@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from ..conics import ellipse_foot_frames, ellipse_foot_points
@@ -264,18 +265,49 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
         limit = thr.take(blob)
         bad = enough.take(blob) & ((out_ & (np.abs(band.vals - paper.take(blob)) > limit)) |
                                    (in_ & (np.abs(band.vals - ink.take(blob)) > limit)))
-    drop = np.zeros(len(d), bool)
     if not bad.any():
-        return drop
-    # distance to the nearest foreign pixel of the same blob: blobs are kept apart by an
-    # offset far larger than any image
-    from scipy.spatial import cKDTree  # only here: most images have no foreign pixels
+        return np.zeros(len(d), bool)
+    return _within_reach(band.xy, blob, bad, np.ceil(1.5 * width + 1.0).astype(int), n)
 
-    offset = 1e7 * blob[:, None] * np.array([1.0, 0.0])
-    tree = cKDTree(band.xy[bad] + offset[bad])
-    reach = np.ceil(1.5 * width + 1.0)
-    dist, _ = tree.query(band.xy + offset, distance_upper_bound=float(reach.max()) + 0.5)
-    return dist <= reach.take(blob)
+
+def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: np.ndarray,
+                  n: int) -> np.ndarray:
+    """Which pixels lie within ``reach[blob]`` px (Euclidean, inclusive) of a marked pixel of
+    their own blob.
+
+    Pixels sit on the integer lattice, so this is a dilation by a disk of integer offsets
+    (dx^2 + dy^2 <= r^2): each blob's pixels are drawn into their own tile of one atlas image
+    (tiles padded by the reach, so blobs never meet), the marks dilated by OpenCV once per
+    distinct reach, and read back at the pixels.
+
+    Parameters
+    ----------
+    xy : (N, 2) integer-valued pixel coordinates, sorted by ``blob``
+    blob : (N,) int; marked : (N,) bool; reach : (n,) int px per blob
+    """
+    x, y = xy[:, 0].astype(np.intp), xy[:, 1].astype(np.intp)
+    runs = np.flatnonzero(np.r_[True, blob[1:] != blob[:-1]])
+    owner = blob.take(runs)
+    x_lo, x_hi = np.minimum.reduceat(x, runs), np.maximum.reduceat(x, runs)
+    y_lo, y_hi = np.minimum.reduceat(y, runs), np.maximum.reduceat(y, runs)
+    pad = int(reach.max())
+    width = int((x_hi - x_lo).max()) + 1 + 2 * pad
+    rows = y_hi - y_lo + 1 + 2 * pad
+    top = np.concatenate([[0], np.cumsum(rows)[:-1]])
+    tile = np.repeat(np.arange(len(runs)), np.diff(np.r_[runs, len(blob)]))
+    at = (top.take(tile) + y - y_lo.take(tile) + pad) * width + (x - x_lo.take(tile) + pad)
+    atlas = np.zeros(int(rows.sum()) * width, np.uint8)
+    atlas[at[marked]] = 1
+    atlas = atlas.reshape(-1, width)
+    out = np.zeros(len(blob), bool)
+    pixel_reach = reach.take(blob)
+    for r in np.unique(reach.take(owner)).tolist():
+        dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
+        disk = (dx * dx + dy * dy <= r * r).astype(np.uint8)
+        grown = cv2.dilate(atlas, disk, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        these = pixel_reach == r
+        out[these] = grown.reshape(-1).take(at[these]) > 0
+    return out
 
 
 #: Rows of blobs compared with all others at once when pairing neighbours.
@@ -653,19 +685,26 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     if len(xs) == 0:
         return out
     vals = _grey_levels(img, xs, ys)
-    # orthogonal distances only near the ellipse (an algebraic pre-selection of the box):
-    # the corners, beyond the ellipse grown by band + 3 px, are left at +inf, and the deep
-    # interior at -inf. The interior is the ellipse scaled by 1 - (band + 0.5) / b: scaled by
-    # lambda, an ellipse lies (1 - lambda) b or more inside it (its support function is at
-    # least b), so those pixels are surely deeper than the band
+    # The distances only classify the pixels (deep inside, within the band, just outside,
+    # beyond), so most need no foot point. A pixel at p = rho q, q on the ellipse, is at
+    # most |rho - 1| |q| <= |rho - 1| a from it, and at least |rho - 1| b (the ellipse scaled
+    # by rho lies that far from it: its support function is at least b): only pixels whose
+    # bounds straddle a class boundary are measured. The corners, beyond the ellipse grown by
+    # band + 3 px (an algebraic pre-selection), are left at +inf.
     grow = band + 3.0
-    scale = np.maximum(1.0 - (band + 0.5) / np.maximum(b, 1e-6), 1e-6)
-    rho_out, rho_in = _annulus_radii(xs - cx.take(blob), ys - cy.take(blob), ang.take(blob),
-                                     (a + grow).take(blob), (b + grow).take(blob),
-                                     (a * scale).take(blob), (b * scale).take(blob))
-    near = (rho_out <= 1.0) & (rho_in >= 1.0)
-    d = np.where(rho_out > 1.0, np.inf, -np.inf)
-    sel = np.flatnonzero(near)
+    rho_out, rho = _annulus_radii(xs - cx.take(blob), ys - cy.take(blob), ang.take(blob),
+                                  (a + grow).take(blob), (b + grow).take(blob), a.take(blob),
+                                  b.take(blob))
+    out_side = rho >= 1.0
+    ap, bp = np.maximum(a, b).take(blob), np.minimum(a, b).take(blob)
+    lo = (rho - 1.0) * np.where(out_side, bp, ap)
+    hi = (rho - 1.0) * np.where(out_side, ap, bp)
+    unsure = np.zeros(len(xs), bool)
+    for edge in (-band, band, band + 3.0):
+        unsure |= (lo <= edge + 1e-9) & (hi >= edge - 1e-9)
+    unsure &= rho_out <= 1.0
+    d = np.where(rho_out > 1.0, np.inf, 0.5 * (lo + hi))
+    sel = np.flatnonzero(unsure)
     d[sel] = ellipse_foot_points(params, _coordinates(xs.take(sel), ys.take(sel)),
                                  owner=blob.take(sel))[2]
     inner, outer = d < -band, (d > band) & (d < band + 3)
