@@ -331,7 +331,7 @@ def test_pixels_within_reach_of_their_own_blobs_marks():
         reach = rng.integers(1, 5, n)
         if not len(blob):
             continue
-        got = _within_reach(xy, blob, marked, reach, n)
+        got = _within_reach(xy, blob, marked, reach)
         d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=2)
         same = (blob[:, None] == blob[None, :]) & marked[None, :]
         want = ((d2 <= reach[blob][:, None] ** 2) & same).any(axis=1)

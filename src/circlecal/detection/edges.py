@@ -267,11 +267,11 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
                                    (in_ & (np.abs(band.vals - ink.take(blob)) > limit)))
     if not bad.any():
         return np.zeros(len(d), bool)
-    return _within_reach(band.xy, blob, bad, np.ceil(1.5 * width + 1.0).astype(int), n)
+    return _within_reach(band.xy, blob, bad, np.ceil(1.5 * width + 1.0).astype(int))
 
 
-def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: np.ndarray,
-                  n: int) -> np.ndarray:
+def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: np.ndarray
+                  ) -> np.ndarray:
     """Which pixels lie within ``reach[blob]`` px (Euclidean, inclusive) of a marked pixel of
     their own blob.
 
@@ -283,7 +283,7 @@ def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: n
     Parameters
     ----------
     xy : (N, 2) integer-valued pixel coordinates, sorted by ``blob``
-    blob : (N,) int; marked : (N,) bool; reach : (n,) int px per blob
+    blob : (N,) int; marked : (N,) bool; reach : int px per blob (indexed by ``blob``)
     """
     x, y = xy[:, 0].astype(np.intp), xy[:, 1].astype(np.intp)
     runs = np.flatnonzero(np.r_[True, blob[1:] != blob[:-1]])

@@ -100,8 +100,10 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
 
     Each round extracts edge points around every pending ellipse and fits them in one batch
     (the robust Sampson-distance fit, :func:`circlecal.sampson.fit_ellipses_sampson`); where
-    the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels),
-    mid-level crossings are tried as well and the better fit is kept. An ellipse whose fit
+    the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels;
+    the edges of the hexagonal BoofCV photos, JPEG and sharpened, fit it at 0.13-0.33 px, 5th
+    to 95th percentile, where their crossings fit at 0.04-0.06 px: 2406 of their 2413 poor
+    fits), mid-level crossings are tried as well and the better fit is kept. An ellipse whose fit
     moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
     through its normal and its angular bin. An ellipse off by delta px turns the normals by
     about delta / R (R its radius of curvature), and a point moved by w z <= 2 px along a
