@@ -300,19 +300,29 @@ def test_crossing_points_of_many_ellipses_are_each_ones_own():
     assert max(err) < 0.05
 
 
-def test_split_percentile_is_numpys():
-    """The joined-blob split takes each shape's 5th percentile by one partition: the same
-    value and type as np.percentile, for float32 and float64 grey levels of any count."""
-    from circlecal.detection.blobs import _percentile
+def test_split_percentiles_are_numpys():
+    """The joined-blob split takes every shape's 5th percentile from one sort: the same value
+    and type as np.percentile of each shape alone, for float32 and float64 grey levels of any
+    count (empty shapes give 0)."""
+    from circlecal.detection.blobs import _group_percentiles
+    from circlecal.segments import ragged
 
     rng = np.random.default_rng(5)
-    for n in [*range(1, 40), 97, 256, 1001]:
-        for dtype in (np.float32, np.float64):
-            v = (rng.normal(size=n) * 60).astype(dtype)
-            v[: n // 3] = np.round(v[: n // 3])  # ties, as 8-bit levels give
-            for q in (5.0, 50.0, 95.0):
-                got, want = _percentile(v, q), np.percentile(v, q)
-                assert got == want and np.asarray(got).dtype == np.asarray(want).dtype
+    sizes = [*range(1, 40), 97, 256, 1001, 0]
+    group = np.repeat(np.arange(len(sizes)), sizes)
+    for dtype in (np.float32, np.float64):
+        v = (rng.normal(size=len(group)) * 60).astype(dtype)
+        place = ragged(np.array(sizes))[1]
+        tie = place < np.array(sizes)[group] // 3
+        v[tie] = np.round(v[tie])  # a third of each shape tied, as 8-bit levels give
+        perm = rng.permutation(len(v))  # in any order
+        for q in (5.0, 50.0, 95.0):
+            got = _group_percentiles(v[perm], group[perm], len(sizes), q)
+            assert got.dtype == dtype and got[-1] == 0
+            for k in range(len(sizes) - 1):
+                want = np.percentile(v[group == k], q)
+                assert got[k] == want and np.asarray(want).dtype == dtype
+
 
 
 def test_pixels_within_reach_of_their_own_blobs_marks():

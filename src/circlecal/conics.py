@@ -57,6 +57,17 @@ def normalize_conics(C: np.ndarray) -> np.ndarray:
     return np.where((C[:, 0, 0] + C[:, 1, 1] < 0)[:, None, None], -C, C)
 
 
+def ellipse_half_extents(a, b, angle) -> tuple[np.ndarray, np.ndarray]:
+    """Half-widths (x, y) of the bounding box of ellipses with semi-axes (a, b), the a axis
+    at ``angle`` (radians): sqrt((a cos)^2 + (b sin)^2) and sqrt((a sin)^2 + (b cos)^2).
+
+    >>> [round(float(v), 12) for v in ellipse_half_extents(2.0, 1.0, np.pi / 2)]
+    [1.0, 2.0]
+    """
+    c, s = np.cos(angle), np.sin(angle)
+    return np.sqrt((a * c) ** 2 + (b * s) ** 2), np.sqrt((a * s) ** 2 + (b * c) ** 2)
+
+
 def is_ellipse(C: np.ndarray) -> bool:
     """True for a real, non-degenerate ellipse."""
     C = normalize_conic(C)
@@ -500,12 +511,10 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         # no further step once what the last one leaves is below ~1e-10 rad: the distance is
         # stationary in t at the foot point, so it is then off by ~R 1e-20 px, the normal by
         # 1e-10 rad
-        size = np.abs(dt)
-        if not size.size or (float(size.max()) < _HALLEY_STEP_TOL and
-                             not (newton & (size >= _FOOT_STEP_TOL)).any()):
-            break
-        go = size >= np.where(newton, _FOOT_STEP_TOL, _HALLEY_STEP_TOL)
+        go = np.abs(dt) >= np.where(newton, _FOOT_STEP_TOL, _HALLEY_STEP_TOL)
         moving = int(np.count_nonzero(go))
+        if moving == 0:
+            break
         if moving < 0.25 * len(go):
             sel = np.flatnonzero(go)
             idx = sel if idx is None else idx[sel]

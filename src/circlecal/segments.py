@@ -44,7 +44,7 @@ _PADDING_MAX = 2.0
 def _sorting_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
     """:func:`segment_median` of any values, by one sort."""
     out = np.full(count, np.nan)
-    bounds = _sorted_runs(segment)
+    bounds = sorted_runs(segment)
     if bounds is not None:
         # segments in order (the usual case): each a row of a NaN-padded array, sorted along
         # the rows (NaN last, as np.sort), about twice as fast as the one sort of keys below
@@ -52,8 +52,8 @@ def _sorting_median(values: np.ndarray, segment: np.ndarray, count: int) -> np.n
         width = int(n.max())
         if width * len(n) <= _PADDING_MAX * len(values):
             rows = np.full(len(n) * width, np.nan)
-            row = np.repeat(np.arange(len(n)), n)
-            rows[row * width + (np.arange(len(values)) - bounds[:-1].take(row))] = values
+            row, col = ragged(n)
+            rows[row * width + col] = values
             rows = np.sort(rows.reshape(len(n), width), axis=1)
             i = np.arange(len(n))
             out[segment.take(bounds[:-1])] = 0.5 * (rows[i, (n - 1) // 2] + rows[i, n // 2])
@@ -121,11 +121,22 @@ def segment_mad(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarr
     return segment_median(np.abs(values - med[segment]), segment, count)
 
 
-def _sorted_runs(segment: np.ndarray) -> np.ndarray | None:
+def ragged(length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Runs of ``length[i]`` items, concatenated: each item's run ``i`` and its place
+    ``0 .. length[i] - 1`` within it.
+
+    >>> [v.tolist() for v in ragged(np.array([2, 0, 3]))]
+    [[0, 0, 2, 2, 2], [0, 1, 0, 1, 2]]
+    """
+    seg = np.repeat(np.arange(len(length)), length)
+    return seg, np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)
+
+
+def sorted_runs(segment: np.ndarray) -> np.ndarray | None:
     """Where each run of equal segments begins, and the end, when the (non-empty) segments
     come sorted (the usual case: sets concatenated in order); None otherwise.
 
-    >>> _sorted_runs(np.array([0, 0, 2, 3, 3])).tolist(), _sorted_runs(np.array([1, 0]))
+    >>> sorted_runs(np.array([0, 0, 2, 3, 3])).tolist(), sorted_runs(np.array([1, 0]))
     ([0, 2, 3, 5], None)
     """
     if not np.all(segment[1:] >= segment[:-1]):
@@ -155,7 +166,7 @@ def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
     g = None if v is None else np.zeros((count, k))
     if len(segment) == 0:
         return G, g
-    bounds = _sorted_runs(segment)
+    bounds = sorted_runs(segment)
     if bounds is not None:
         for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
             rows = A[lo:hi]
@@ -189,7 +200,7 @@ def segment_sum(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarr
     out = np.zeros((count, K))
     if len(segment) == 0:
         return out
-    bounds = _sorted_runs(segment)
+    bounds = sorted_runs(segment)
     if bounds is not None:
         # one contiguous reduction per non-empty segment, without an index per value
         first = bounds[:-1]

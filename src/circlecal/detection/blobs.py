@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..conics import ellipse_half_extents
+
 
 @dataclass(frozen=True)
 class BlobConfig:
@@ -153,8 +155,8 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
         """The blobs of each contour: itself, or the parts of a shape that is none."""
         out, shapes = {}, []
         for i in indices:
-            if len(contours[i]) < 6:
-                out[i] = []  # no blob (see _blob_from_contour): most of a photo's shapes
+            if len(contours[i]) < _MIN_CONTOUR_POINTS:
+                out[i] = []  # no blob: most of a real photo's shapes stop here
                 continue
             blob, why = _blob_from_contour(contours[i], cfg, W, H)
             out[i] = [blob] if blob is not None else []
@@ -183,7 +185,8 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
         big = [i for i in outer if _may_be_large(contours[i], large_area)]
         found = found_in(big)
         reach = np.array([_ellipse_box(b) for i in big for b in found[i]]).reshape(-1, 4)
-        rest = [i for i in outer if i not in found and len(contours[i]) >= 6]
+        rest = [i for i in outer if i not in found and
+                len(contours[i]) >= _MIN_CONTOUR_POINTS]
         near = []
         if len(reach) and rest:
             # a blob's centre lies inside its contour's box (widened by half, to be sure)
@@ -205,9 +208,8 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
 
 def _ellipse_box(blob: Blob) -> tuple[float, float, float, float]:
     """The box (x0, y0, x1, y1) of a blob's ellipse (pixels)."""
-    (cx, cy), (a, b), t = blob.center, blob.axes, blob.angle
-    hx = np.hypot(a * np.cos(t), b * np.sin(t))
-    hy = np.hypot(a * np.sin(t), b * np.cos(t))
+    (cx, cy), (a, b) = blob.center, blob.axes
+    hx, hy = ellipse_half_extents(a, b, blob.angle)
     return cx - hx, cy - hy, cx + hx, cy + hy
 
 
@@ -275,10 +277,14 @@ def _without_large_regions(f, local, large, margin, win: int):
     return masked, ((f < masked - margin) & (region == 0)).astype(np.uint8)
 
 
+#: Fewer contour points than this make no blob (the first test of :func:`_blob_from_contour`).
+_MIN_CONTOUR_POINTS = 6
+
+
 def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
                        offset=(0, 0)) -> tuple[Blob | None, str]:
     """The blob of one outer contour, or None with the reason: "size", "border" or "shape"."""
-    if len(c) < 6:
+    if len(c) < _MIN_CONTOUR_POINTS:
         return None, "size"
     area = cv2.contourArea(c)
     if not np.pi * cfg.min_radius**2 <= area <= np.pi * cfg.max_radius**2:
@@ -300,21 +306,37 @@ def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
                 float(area)), ""
 
 
-def _percentile(values: np.ndarray, q: float):
-    """``np.percentile(values, q)`` (linear, the same value and type) by one partition, without
-    its general machinery (a few times faster on the small sets of :func:`_split`).
+def _group_percentiles(values: np.ndarray, group: np.ndarray, count: int, q: float
+                       ) -> np.ndarray:
+    """``np.percentile(values[group == k], q)`` for every k < ``count`` (linear: the same value
+    and type; 0 for an empty group), from one sort of (group, value).
 
     >>> v = np.array([3.0, 1.0, 4.0, 1.5, 9.0, 2.6], np.float32)
-    >>> bool(_percentile(v, 5.0) == np.percentile(v, 5.0))
+    >>> g = np.array([0, 0, 0, 1, 1, 1])
+    >>> bool(_group_percentiles(v, g, 2, 5.0)[1] == np.percentile(v[3:], 5.0))
     True
     """
-    x = q / 100.0 * (values.size - 1)
-    lo = int(np.floor(x))
-    hi = min(lo + 1, values.size - 1)
-    part = np.partition(values, [lo, hi])
-    a, b = part[lo], part[hi]
-    t, d = x - lo, b - a
-    return a + d * t if t < 0.5 else b - d * (1 - t)  # numpy's own lerp, both halves
+    n = np.bincount(group, minlength=count)
+    if not len(values):
+        return np.zeros(count, values.dtype)
+    if values.dtype == np.float32:
+        # one integer sort: the float32 bits in their order as unsigned 32 bits
+        bits = values.view(np.int32).astype(np.int64)
+        order = np.argsort((group.astype(np.int64) << 32) |
+                           np.where(bits >= 0, bits + (1 << 31), -bits - 1))
+    else:
+        order = np.lexsort((values, group))
+    v = values.take(order)
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    pos = q / 100.0 * np.maximum(n - 1, 0)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, np.maximum(n - 1, 0))
+    has = n > 0
+    a = np.where(has, v.take(np.where(has, first + lo, 0)), 0).astype(v.dtype)
+    b = np.where(has, v.take(np.where(has, first + hi, 0)), 0).astype(v.dtype)
+    t, d = pos - lo, b - a
+    # numpy's own lerp, both halves, in the values' type
+    return np.where(t < 0.5, a + d * t.astype(v.dtype), b - d * (1 - t).astype(v.dtype))
 
 
 #: Thresholds tried inside a component that is not one ellipse, as fractions of the way from
@@ -364,25 +386,10 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
     shift = {k: np.array([place[k][0] - boxes[k][0], place[k][1] - boxes[k][1]], np.int32)
              for k in fit}
     cv2.drawContours(own, [contours[k] + shift[k] for k in fit], -1, 1, thickness=-1)
-    # each component's ink level: the 5th percentile of its pixels (np.percentile's linear
-    # rule and float32 arithmetic, as _percentile), from one sort of (component, level)
+    # each component's ink level: the 5th percentile of its pixels
     inside = np.flatnonzero(own.reshape(-1))
-    comp = tile.reshape(-1).take(inside)
-    vals = patch.reshape(-1).take(inside)
-    # one integer sort of (component, level): float32 bits in order as unsigned 32 bits
-    bits = vals.view(np.int32).astype(np.int64)
-    order = np.argsort((comp.astype(np.int64) << 32) | np.where(bits >= 0, bits + (1 << 31),
-                                                                -bits - 1))
-    vals, count = vals.take(order), np.bincount(comp, minlength=len(contours))
-    first = np.concatenate([[0], np.cumsum(count)[:-1]])
-    pos = 0.05 * np.maximum(count - 1, 0)
-    lo = np.floor(pos).astype(int)
-    hi = np.minimum(lo + 1, np.maximum(count - 1, 0))
-    has = count > 0
-    a = np.where(has, vals.take(np.where(has, first + lo, 0)), 0).astype(np.float32)
-    b = np.where(has, vals.take(np.where(has, first + hi, 0)), 0).astype(np.float32)
-    t, d = pos - lo, b - a
-    ink = np.where(t < 0.5, a + d * t.astype(np.float32), b - d * (1 - t).astype(np.float32))
+    ink = _group_percentiles(patch.reshape(-1).take(inside), tile.reshape(-1).take(inside),
+                             len(contours), 5.0)
     ink_px = np.append(ink.astype(np.float32), np.float32(0)).take(tile)  # -1: background
     todo = np.zeros(len(contours) + 1, bool)
     todo[fit] = True
@@ -393,8 +400,8 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
         cs, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         # (findContours' order within a tile is its order in the tile alone)
         for c in cs:
-            if len(c) < 6:
-                continue  # no blob (see _blob_from_contour): most pieces of texture
+            if len(c) < _MIN_CONTOUR_POINTS:
+                continue  # no blob: most pieces of texture stop here
             k = int(tile[c[0, 0, 1], c[0, 0, 0]])
             # in the component's own box, as the shape tests and OpenCV's fit saw it alone
             blob = _blob_from_contour(c - np.array(place[k], np.int32), cfg, W, H,

@@ -19,8 +19,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from ..conics import ellipse_foot_frames, ellipse_foot_points
-from ..segments import segment_gram, segment_median
+from ..conics import ellipse_foot_frames, ellipse_foot_points, ellipse_half_extents
+from ..segments import ragged, segment_gram, segment_median, sorted_runs
 
 
 @dataclass(frozen=True)
@@ -135,20 +135,9 @@ def _row_spans(dy, a, b, angle):
     return (-beta * dy - root) / alpha, (-beta * dy + root) / alpha
 
 
-def _ragged(length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Runs of ``length[i]`` items, concatenated: each item's run ``i`` and its place
-    ``0 .. length[i] - 1`` within it.
-
-    >>> [v.tolist() for v in _ragged(np.array([2, 0, 3]))]
-    [[0, 0, 2, 2, 2], [0, 1, 0, 1, 2]]
-    """
-    seg = np.repeat(np.arange(len(length)), length)
-    return seg, np.arange(int(length.sum())) - np.repeat(np.cumsum(length) - length, length)
-
-
 def _spans_to_pixels(row_y, x_start, x_end, owner):
     """Pixel coordinates of integer spans [x_start, x_end] on rows, with each span's owner."""
-    seg, local = _ragged(np.maximum(x_end - x_start + 1, 0))
+    seg, local = ragged(np.maximum(x_end - x_start + 1, 0))
     return x_start.take(seg) + local, row_y.take(seg), owner.take(seg)
 
 
@@ -189,15 +178,14 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     cx, cy, a, b, ang = params.T
     band_in = _inner_band(bands, b)
     ag, bg = a + bands, b + bands
-    hx = np.sqrt((ag * np.cos(ang)) ** 2 + (bg * np.sin(ang)) ** 2)
-    hy = np.sqrt((ag * np.sin(ang)) ** 2 + (bg * np.cos(ang)) ** 2)
+    hx, hy = ellipse_half_extents(ag, bg, ang)
     x0 = np.maximum(np.floor(cx - hx), 0).astype(int)
     y0 = np.maximum(np.floor(cy - hy), 0).astype(int)
     x1 = np.minimum(np.ceil(cx + hx), W - 1).astype(int)
     y1 = np.minimum(np.ceil(cy + hy), H - 1).astype(int)
     usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
     rows = np.where(usable, y1 - y0 + 1, 0)
-    owner, row = _ragged(rows)
+    owner, row = ragged(rows)
     ry = y0.take(owner) + row
     dy = ry - cy.take(owner)
     ol, orr = _row_spans(dy, ag.take(owner), bg.take(owner), ang.take(owner))
@@ -229,7 +217,7 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
     start = np.maximum(in_lo, x0.take(owner))[take]  # the interior's part inside the image
     first = start + (-start) % s_row[take]  # lattice columns: multiples of s
     count = np.maximum((np.minimum(in_hi, x1.take(owner))[take] - first) // s_row[take] + 1, 0)
-    seg, local = _ragged(count)
+    seg, local = ragged(count)
     ix = first.take(seg) + local * s_row[take][seg]
     iy = ry[take][seg]
     ib = owner[take][seg]
@@ -286,7 +274,8 @@ def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: n
     blob : (N,) int; marked : (N,) bool; reach : int px per blob (indexed by ``blob``)
     """
     x, y = xy[:, 0].astype(np.intp), xy[:, 1].astype(np.intp)
-    runs = np.flatnonzero(np.r_[True, blob[1:] != blob[:-1]])
+    bounds = sorted_runs(blob)
+    runs = bounds[:-1]
     owner = blob.take(runs)
     x_lo, x_hi = np.minimum.reduceat(x, runs), np.maximum.reduceat(x, runs)
     y_lo, y_hi = np.minimum.reduceat(y, runs), np.maximum.reduceat(y, runs)
@@ -294,7 +283,7 @@ def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: n
     width = int((x_hi - x_lo).max()) + 1 + 2 * pad
     rows = y_hi - y_lo + 1 + 2 * pad
     top = np.concatenate([[0], np.cumsum(rows)[:-1]])
-    tile = np.repeat(np.arange(len(runs)), np.diff(np.r_[runs, len(blob)]))
+    tile = ragged(np.diff(bounds))[0]
     at = (top.take(tile) + y - y_lo.take(tile) + pad) * width + (x - x_lo.take(tile) + pad)
     atlas = np.zeros(int(rows.sum()) * width, np.uint8)
     atlas[at[marked]] = 1
@@ -362,7 +351,7 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     # blob: pixels sorted by blob, pairs by first
     counts = np.bincount(blob, minlength=n)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    pair, local = _ragged(counts[first])
+    pair, local = ragged(counts[first])
     pix = starts[first].take(pair) + local
     j = other.take(pair)
     # first the circle of the neighbour's grown major semi-axis (it holds the grown ellipse):
@@ -680,7 +669,7 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     y0 = np.maximum(np.trunc(cy - a - band) - 1, 0).astype(int)
     y1 = np.minimum(np.trunc(cy + a + band) + 2, H - 1).astype(int)
     usable = (x1 - x0 >= 3) & (y1 - y0 >= 3)
-    owner, row = _ragged(np.where(usable, y1 - y0 + 1, 0))
+    owner, row = ragged(np.where(usable, y1 - y0 + 1, 0))
     xs, ys, blob = _spans_to_pixels(y0.take(owner) + row, x0.take(owner), x1.take(owner), owner)
     if len(xs) == 0:
         return out
@@ -697,13 +686,13 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
                                   b.take(blob))
     out_side = rho >= 1.0
     ap, bp = np.maximum(a, b).take(blob), np.minimum(a, b).take(blob)
-    lo = (rho - 1.0) * np.where(out_side, bp, ap)
-    hi = (rho - 1.0) * np.where(out_side, ap, bp)
+    d_lo = (rho - 1.0) * np.where(out_side, bp, ap)
+    d_hi = (rho - 1.0) * np.where(out_side, ap, bp)
     unsure = np.zeros(len(xs), bool)
     for edge in (-band, band, band + 3.0):
-        unsure |= (lo <= edge + 1e-9) & (hi >= edge - 1e-9)
+        unsure |= (d_lo <= edge + 1e-9) & (d_hi >= edge - 1e-9)
     unsure &= rho_out <= 1.0
-    d = np.where(rho_out > 1.0, np.inf, 0.5 * (lo + hi))
+    d = np.where(rho_out > 1.0, np.inf, 0.5 * (d_lo + d_hi))
     sel = np.flatnonzero(unsure)
     d[sel] = ellipse_foot_points(params, _coordinates(xs.take(sel), ys.take(sel)),
                                  owner=blob.take(sel))[2]
