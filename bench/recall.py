@@ -14,7 +14,9 @@ asymmetric grid at 300-650 mm, tilt up to 55 degrees), under one stress conditio
 - ``noise``: noise 3-5 grey levels, a gradient of +-40 % and vignetting of 40 %;
 - ``small``: far views with minor semi-axes of 2.5-4.5 px;
 - ``partial``: the grid cut by the image border (findCirclesGrid cannot succeed by design);
-- ``light on dark``: light circles on a dark board (findCirclesGrid with blobColor 255).
+- ``light on dark``: light circles on a dark board (findCirclesGrid with blobColor 255);
+- ``glare``: a spot of reflected light (sigma 30-80 px, 60-200 grey levels) added to ink and
+  paper alike somewhere over the grid, saturating the paper where it exceeds 255.
 
 Judged per image, against the truth:
 
@@ -55,7 +57,7 @@ from circlecal.simulate.surroundings import (
 from circlecal.targets import target_from_dict
 
 CONDITIONS = ("plain", "dark room", "frame", "bright rim", "clutter", "jpeg", "motion",
-              "low contrast", "noise", "small", "partial", "light on dark")
+              "low contrast", "noise", "small", "partial", "light on dark", "glare")
 GRIDS = {
     "7x6": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8, "layout": "symmetric"},
     "4x11": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric"},
@@ -116,6 +118,10 @@ def scene(condition: str, seed: int):
                   read_noise=float(rng.uniform(1, 2)))
     elif condition == "noise":
         kw.update(read_noise=float(rng.uniform(3, 5)), gradient=(0.4, -0.4), vignetting=0.4)
+    elif condition == "glare":
+        kw["glare"] = (float(rng.uniform(0.3, 0.7) * CAMERA.width),
+                       float(rng.uniform(0.3, 0.7) * CAMERA.height),
+                       float(rng.uniform(30, 80)), float(rng.uniform(60, 200)))
     return name, target, R, t, RenderSettings(**kw), sur
 
 

@@ -112,6 +112,31 @@ def test_photometric_conditions(kw, tol):
     assert np.sqrt(np.mean(np.sum(e**2, axis=1))) < tol
 
 
+@pytest.mark.slow
+def test_additive_glare_does_not_shift_the_centres():
+    # a glare spot adds light to ink and paper alike: the ink is no multiple of the paper
+    # there (the last release, with ink = kappa x paper only: RMS 0.066 px, worst 0.167)
+    r = _render(GRID, paper=150.0, glare=(430.0, 280.0, 40.0, 90.0))
+    det = detect_target(r.image, GRID)
+    assert len(det.ids) == len(GRID)
+    e = np.linalg.norm(_errors(det, r, GRID), axis=1)
+    assert np.sqrt(np.mean(e**2)) < 0.015 and e.max() < 0.04  # measured 0.0071, 0.016
+
+
+@pytest.mark.slow
+def test_glare_that_saturates_part_of_a_circles_paper():
+    # paper + glare beyond 255: where part of a circle's paper is clipped that part of its
+    # edge is left out (the last release found 47 of the 48 circles, RMS 0.147 px). Circles
+    # whose paper is clipped all round keep a bias (their true paper level is unknown and
+    # varies): RMS 0.117 px, worst 0.37, measured
+    r = _render(GRID, glare=(430.0, 280.0, 40.0, 160.0))
+    assert (r.image == 255).sum() > 1000
+    det = detect_target(r.image, GRID)
+    assert len(det.ids) == len(GRID)
+    e = np.linalg.norm(_errors(det, r, GRID), axis=1)
+    assert np.sqrt(np.mean(e**2)) < 0.13 and np.median(e) < 0.03
+
+
 def test_ellipses_down_to_a_3px_minor_axis():
     tiny = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 8, "radius": 1.5,
                                       "layout": "symmetric"}})

@@ -143,6 +143,11 @@ def test_photometry_noise_gradient_depth_and_polarity():
     assert vig[0, 0] == pytest.approx(220 * 0.7, rel=1e-9) and vig[75, 100] > 219
     deep = render(CUMCM, cam, R, t, RenderSettings(bit_depth=16)).image
     assert deep.dtype == np.uint16 and deep.max() == 220 * 257
+    # glare adds light: a Gaussian of its level at its centre, whatever the paper
+    glare = render(CUMCM, cam, R, t, RenderSettings(glare=(60.0, 40.0, 15.0, 50.0),
+                                                    bit_depth=None)).image
+    assert glare[40, 60] == pytest.approx(270) and glare[40, 75] == pytest.approx(
+        220 + 50 * np.exp(-0.5)) and glare[0, 199] == pytest.approx(220, abs=1e-6)
     gam = render(CUMCM, cam, R, t, RenderSettings(gamma=2.2, bit_depth=None)).image
     assert gam.mean() == pytest.approx(255 * (220 / 255) ** (1 / 2.2))
     R, t = look_at_pose(400, 0, 0, 0)
@@ -193,6 +198,9 @@ def test_pose_dict_validation():
 def test_render_settings_validation():
     with pytest.raises(InputError):
         RenderSettings(psf_sigma=-1)
+    for glare in [(0, 0, 10, -1), (0, 0, 0, 20), (0, 0, 10, np.nan), (0, 0, 10)]:
+        with pytest.raises(InputError, match=r"glare|finite"):
+            RenderSettings(glare=glare)
     with pytest.raises(InputError):
         RenderSettings(bit_depth=12)
     with pytest.raises(InputError):

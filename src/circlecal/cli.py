@@ -122,7 +122,7 @@ def cmd_render(args) -> int:
                   vignetting=args.vignetting, read_noise=args.noise,
                   electrons_per_level=args.electrons, gamma=args.gamma, bit_depth=args.bits,
                   seed=args.seed, motion_blur=_floats(args.motion_blur, 2, "--motion-blur"),
-                  jpeg_quality=args.jpeg)
+                  jpeg_quality=args.jpeg, glare=_floats(args.glare, 4, "--glare"))
     if not (shot.coverage > 0).any():
         print("circlecal: warning: no part of the target is in view", file=sys.stderr)
     shot.save(args.output, target, camera, args.truth)
@@ -533,6 +533,9 @@ def _parser_render(sub) -> None:
                    help="linear motion during the exposure: LENGTH_PX,ANGLE_DEG")
     r.add_argument("--jpeg", type=int, default=None,
                    help="compress the 8-bit image at this JPEG quality (1-100) first")
+    r.add_argument("--glare", default="0,0,0,0",
+                   help="a glare spot X,Y,SIGMA,LEVEL (px, grey levels): light added to ink "
+                        "and paper alike")
     r.add_argument("--board-margin", type=float, default=None,
                    help="the board ends this many mm beyond the circles (else: endless paper)")
     r.add_argument("--warp", help="bend the board: WX,WY mm, the paraboloid z = WX (1 - u^2) "
@@ -756,7 +759,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ---------------------------------------------------------------------- main
 #: Options whose value is X,Y numbers, which may start with a minus sign.
-_XY_OPTIONS = ("--left", "--right", "--principal-point", "--gradient", "--motion-blur")
+_XY_OPTIONS = ("--left", "--right", "--principal-point", "--gradient", "--motion-blur",
+               "--glare")
 
 
 def _glue_negative_values(argv: list[str]) -> list[str]:

@@ -43,6 +43,11 @@ class EdgePoints:
 
 #: chi-square 99% points for 2 and 5 extra degrees of freedom (plane, quadric)
 _CHI2_99 = {2: 9.21, 5: 15.09}
+#: ... and the 1 - 3e-7 point for 2 (5 sigma): the ink's own plane, which light that adds
+#: to the paper's (glare) gives a blob, is promoted only then. A plane that is not there
+#: moves a small blob's centre by up to 0.01 px (at the 99.9 % point, bench/centers.py's
+#: worst centres moved so); the glare gradients that matter score in the hundreds
+_CHI2_INK_PLANE = 30.2
 #: Inverse normal CDF on the transition range of u, tabulated once and interpolated linearly:
 #: the error is below 3e-8 (w x 3e-8 px on an edge point), and detection does not pay
 #: scipy.special's import (0.17 s) per call.
@@ -226,7 +231,7 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
 
 
 def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.ndarray,
-                  n: int) -> np.ndarray:
+                  n: int, saturation: float = np.inf) -> np.ndarray:
     """Band pixels near something that is neither their blob's ink nor its paper.
 
     A bright rim, glare, a printed frame, a dark surround or a neighbouring shape beside a
@@ -236,6 +241,13 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     px) whose level is far from the blob's robust paper level (outside) or ink level (inside)
     are foreign; every pixel of the same blob within the reach of their own blur
     (1.5 w + 1 px, rounded up) is dropped.
+
+    Saturated pixels (at ``saturation``, the image type's largest value) are foreign too
+    where only part of a blob's paper (or ink) is saturated, as under a glare spot: the
+    clipped profile there puts the edge where the true, unknown level is not, on one side of
+    the blob only, a shift of its centre (0.1-0.5 px, rendered). A side saturated all round
+    (an overexposed board) is kept: its clipped edge grows or shrinks the ellipse alike all
+    round, which does not move its centre.
 
     Returns a boolean mask over the band pixels: True = drop.
     """
@@ -253,9 +265,19 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
         limit = thr.take(blob)
         bad = enough.take(blob) & ((out_ & (np.abs(band.vals - paper.take(blob)) > limit)) |
                                    (in_ & (np.abs(band.vals - ink.take(blob)) > limit)))
+    sat = band.vals >= saturation
+    if sat.any():
+        for side in (out_, in_):
+            count = np.bincount(blob[side], minlength=n)
+            frac = np.bincount(blob[side], sat[side], n) / np.maximum(count, 1)
+            bad |= side & sat & ((frac > 0) & (frac < _SATURATED_ALL_ROUND)).take(blob)
     if not bad.any():
         return np.zeros(len(d), bool)
     return _within_reach(band.xy, blob, bad, np.ceil(1.5 * width + 1.0).astype(int))
+
+
+#: A blob's side (paper or ink) this much saturated counts as saturated all round.
+_SATURATED_ALL_ROUND = 0.9
 
 
 def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: np.ndarray
@@ -401,6 +423,79 @@ def _segment_lstsq(A: np.ndarray, v: np.ndarray, blob: np.ndarray, use: np.ndarr
     return np.linalg.solve(N, g[:, :, None])[..., 0]
 
 
+@dataclass(frozen=True)
+class _Surface:
+    """A robust low-order surface per blob (see :func:`_robust_surface`)."""
+
+    coef: np.ndarray  # (n, columns) least-squares coefficients over the kept values
+    mean: np.ndarray  # (n,) mean of the kept values
+    spread: np.ndarray  # (n,) robust sigma (1.4826 MAD) of the residuals
+    enough: np.ndarray  # (n,) bool: at least 3 kept values per column
+    kept: np.ndarray  # (n,) number of kept values
+    rss_full: np.ndarray  # (n,) residual sum of squares of the surface over the kept values
+    rss_const: np.ndarray  # (n,) ... and of their mean
+
+    def constant(self, chi2: np.ndarray, variance: np.ndarray) -> np.ndarray:
+        """Where the terms beyond the constant are not significant: they lower the residual
+        sum of squares by less than ``chi2`` (the chi-square point for their number) times
+        the residual ``variance``."""
+        return self.rss_const - self.rss_full < chi2 * variance
+
+
+def _robust_surface(A: np.ndarray, v: np.ndarray, seg: np.ndarray, ncols: np.ndarray,
+                    floor: np.ndarray, n: int) -> _Surface:
+    """Least squares of values ``v`` on the design ``A`` per blob, with two passes that drop
+    values beyond 3 robust sigmas, and what the test of the terms beyond the constant needs
+    (:meth:`_Surface.constant`). ``floor`` bounds the robust sigma below (quantised
+    noise-free levels have zero MAD)."""
+    enough = np.bincount(seg, minlength=n) >= 3 * ncols
+    keep = np.ones(len(v), bool)
+    spread = np.zeros(n)
+    coef = np.zeros((n, A.shape[1]))
+    for _ in range(2):
+        coef = _segment_lstsq(A, v, seg, keep, ncols, n)
+        res = v - np.einsum("ij,ij->i", A, coef.take(seg, axis=0))
+        kept = np.flatnonzero(keep)
+        kb = seg.take(kept)
+        spread = np.maximum(1.4826 * segment_median(np.abs(res.take(kept)), kb, n), floor)
+        with np.errstate(invalid="ignore"):
+            keep = np.abs(res) <= 3.0 * spread.take(seg)
+        enough &= np.bincount(seg[keep], minlength=n) >= 3 * ncols
+    res = v - np.einsum("ij,ij->i", A, coef.take(seg, axis=0))
+    kept = np.flatnonzero(keep)
+    kb, kv = seg.take(kept), v.take(kept)
+    m = np.maximum(np.bincount(kb, minlength=n), 1)
+    rss_full = np.bincount(kb, res.take(kept) ** 2, n)
+    mean = np.bincount(kb, kv, n) / m
+    rss_const = np.bincount(kb, (kv - mean.take(kb)) ** 2, n)
+    return _Surface(coef, mean, spread, enough, np.bincount(kb, minlength=n), rss_full,
+                    rss_const)
+
+
+def _plane_scores(A: np.ndarray, v: np.ndarray, seg: np.ndarray, n: int) -> np.ndarray:
+    """Per blob, the drop of the residual sum of squares from a constant to the plane
+    ``A`` = (1, x, y) by plain least squares, over the plane's residual variance (a
+    chi-square with 2 degrees of freedom for pure noise); 0 where there are fewer than 6
+    values."""
+    x, y = A[:, 1], A[:, 2]
+    m = np.bincount(seg, minlength=n).astype(float)
+    N = np.empty((n, 3, 3))
+    cols = (np.ones(len(v)), x, y)
+    for i in range(3):
+        for j in range(i, 3):
+            N[:, i, j] = N[:, j, i] = m if i == j == 0 else np.bincount(seg, cols[i] * cols[j], n)
+    g = np.stack([np.bincount(seg, v * c, n) for c in cols], axis=1)
+    vv = np.bincount(seg, v * v, n)
+    use = m >= 6
+    N[~use] = np.eye(3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        coef = np.linalg.solve(N + 1e-12 * np.eye(3), g[:, :, None])[..., 0]
+        rss_full = vv - np.einsum("ij,ij->i", g, coef)
+        rss_const = vv - g[:, 0] ** 2 / np.maximum(m, 1)
+        score = (rss_const - rss_full) / (np.maximum(rss_full, 1e-300) / np.maximum(m - 3, 1))
+    return np.where(use & np.isfinite(score), score, 0.0)
+
+
 def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
             bands: np.ndarray, band_in: np.ndarray, n: int):
     """Ink and paper levels at the band's pixels and the contrast per blob, all blobs at once.
@@ -411,7 +506,14 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     noise: a level gradient across a blob mimics a shift of its centre, so fitting one that is
     not there costs accuracy (on small, noisy blobs a plane fitted everywhere doubled the
     centre error). Two passes drop pixels beyond 3 robust sigmas (a neighbour in the band).
-    Illumination is a multiplicative field, so ink = kappa x paper, one robust kappa per blob.
+
+    Illumination is mostly a multiplicative field, so ink = kappa x paper, one robust kappa
+    per blob. Light that adds instead (glare, a specular highlight, a reflection) raises ink
+    and paper by the same amount, so the ink is then no multiple of the paper: its own
+    gradient across the blob, left out, shifts the centre (0.1-0.9 px under a rendered glare
+    spot). The ink pixels' residuals from kappa x paper get the same test, at 5 sigma:
+    a plane where its slope is significant, else none (nor is the median kappa then
+    changed).
 
     Returns (lo_in, hi_out) at the band pixels, the contrast per blob, and which blobs have
     measurable levels.
@@ -429,32 +531,14 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     q = (fo.xy - center.take(fo.blob, axis=0)) / scale.take(fo.blob)[:, None]
     A = _design(q, quadric.take(fo.blob), columns)
     v, fb = fo.vals, fo.blob
-    ok = np.bincount(fb, minlength=n) >= 3 * ncols
     vmax = np.zeros(n)
     np.maximum.at(vmax, fb, np.abs(v))
-    floor = np.maximum(1e-3 * vmax, 1e-9)  # quantised noise-free levels have zero MAD
-    keep = np.ones(len(v), bool)
-    spread = np.zeros(n)
-    coef = np.zeros((n, columns))
-    for _ in range(2):
-        coef = _segment_lstsq(A, v, fb, keep, ncols, n)
-        res = v - np.einsum("ij,ij->i", A, coef.take(fb, axis=0))
-        kept = np.flatnonzero(keep)
-        kb = fb.take(kept)
-        spread = np.maximum(1.4826 * segment_median(np.abs(res.take(kept)), kb, n), floor)
-        with np.errstate(invalid="ignore"):
-            keep = np.abs(res) <= 3.0 * spread.take(fb)
-        ok &= np.bincount(fb[keep], minlength=n) >= 3 * ncols
-    res = v - np.einsum("ij,ij->i", A, coef.take(fb, axis=0))
-    kept = np.flatnonzero(keep)
-    kb, kv = fb.take(kept), v.take(kept)
-    m = np.maximum(np.bincount(kb, minlength=n), 1)
-    rss_full = np.bincount(kb, res.take(kept) ** 2, n)
-    mean = np.bincount(kb, kv, n) / m
-    rss_const = np.bincount(kb, (kv - mean.take(kb)) ** 2, n)
-    chi2 = np.where(quadric, _CHI2_99[5], _CHI2_99[2])
-    constant = rss_const - rss_full < chi2 * spread**2
-    coef = np.where(constant[:, None], np.c_[mean, np.zeros((n, columns - 1))], coef)
+    floor = np.maximum(1e-3 * vmax, 1e-9)
+    paper = _robust_surface(A, v, fb, ncols, floor, n)
+    ok = paper.enough
+    constant = paper.constant(np.where(quadric, _CHI2_99[5], _CHI2_99[2]), paper.spread**2)
+    coef = np.where(constant[:, None], np.c_[paper.mean, np.zeros((n, columns - 1))],
+                    paper.coef)
     offset_level = np.ascontiguousarray(coef[:, 0])
 
     def paper_at(px: _Pixels) -> np.ndarray:
@@ -467,35 +551,69 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
                                       coef.take(sb, axis=0))
         return level
 
-    # the ink pixels: the band's deep-inside ones and the interior samples; their positions
-    # are needed only where the paper is sloped (a constant needs no surface evaluated)
+    # the ink pixels: the band's deep-inside ones and the interior samples
     inner = band.take(deep_in)
-    ink_vals = np.concatenate([inner.vals, interior.vals])
-    ink_blob = np.concatenate([inner.blob, interior.blob])
+    ink = _Pixels(np.vstack([inner.xy, interior.xy]), np.concatenate([inner.vals, interior.vals]),
+                  np.concatenate([inner.blob, interior.blob]))
     # kappa = median(ink / paper) per blob; where the paper is a constant (most blobs) that is
     # median(ink) / constant, a median of grey levels (see segment_median's counting path)
-    flat = constant.take(ink_blob)
+    base = paper_at(ink)
+    flat = constant.take(ink.blob)
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = segment_median(ink_vals[flat], ink_blob[flat], n) / offset_level
+        kappa = segment_median(ink.vals[flat], ink.blob[flat], n) / offset_level
         zero_base = constant & (offset_level == 0)
         if not flat.all():
             sloped = ~flat
-            ink_xy = np.vstack([inner.xy, interior.xy])
-            base = paper_at(_Pixels(ink_xy[sloped], ink_vals[sloped], ink_blob[sloped]))
-            ratio = segment_median(ink_vals[sloped] / base, ink_blob[sloped], n)
+            ratio = segment_median(ink.vals[sloped] / base[sloped], ink.blob[sloped], n)
             kappa = np.where(constant, kappa, ratio)
-            zero_base |= np.bincount(ink_blob[sloped], base == 0, n) > 0
-    ok &= (np.bincount(ink_blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
+            zero_base |= np.bincount(ink.blob[sloped], base[sloped] == 0, n) > 0
+    ok &= (np.bincount(ink.blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
+    # the ink's residual plane (the additive part of the light), where significant, from the
+    # interior samples alone: the band's deep-inside pixels of an ellipse still a fraction of
+    # a pixel off hold a trace of the blurred edge on one side, which a plane would take for
+    # a gradient of the ink
+    deep = slice(len(inner.vals), None)
+    qi = (interior.xy - center.take(interior.blob, axis=0)) / scale.take(interior.blob)[:, None]
+    Ai = _design(qi, np.zeros(len(qi), bool), 3)
+    with np.errstate(invalid="ignore"):
+        resid = np.nan_to_num(interior.vals - kappa.take(interior.blob) * base[deep])
+        ink_floor = np.maximum(np.nan_to_num(1e-3 * np.abs(kappa) * vmax), 1e-9)
+    # the robust fit only for the blobs whose plain least-squares plane already scores a
+    # quarter of the test's point (most images have none: a few sums per blob)
+    additive = np.zeros(n, bool)
+    maybe = _plane_scores(Ai, resid, interior.blob, n) > 0.25 * _CHI2_INK_PLANE
+    if maybe.any():
+        sel = np.flatnonzero(maybe.take(interior.blob))
+        ink_plane = _robust_surface(Ai.take(sel, axis=0), resid.take(sel),
+                                    interior.blob.take(sel), np.full(n, 3), ink_floor, n)
+        # the residual variance of the plane itself: the MAD of grey levels quantised to
+        # whole numbers, at a noise of about one level, is 0.5 or 1, which misjudges sigma
+        # by 25-40 %
+        variance = np.maximum(ink_plane.rss_full / np.maximum(ink_plane.kept - 3, 1),
+                              ink_floor**2)
+        additive = maybe & ok & ink_plane.enough & ~ink_plane.constant(_CHI2_INK_PLANE,
+                                                                        variance)
     hi_out = paper_at(band)
-    lo_in = kappa.take(blob) * hi_out
+    with np.errstate(invalid="ignore"):  # kappa is not finite where the levels are not ok
+        lo_in = kappa.take(blob) * hi_out
+    if additive.any():
+        on = np.flatnonzero(additive.take(blob))
+        ob = blob.take(on)
+        qb = (band.xy.take(on, axis=0) - center.take(ob, axis=0)) / scale.take(ob)[:, None]
+        lo_in[on] += np.einsum("ij,ij->i", _design(qb, np.zeros(len(qb), bool), 3),
+                               ink_plane.coef.take(ob, axis=0))
     # |hi - lo| = |1 - kappa| |hi|: the median of |hi| is the constant itself where the paper
-    # is flat, and needs a median only where it is sloped
+    # is flat, and needs a median only where it is sloped (or the ink has its own plane)
     level = np.abs(offset_level)
     sloped = ~constant.take(blob)
     if sloped.any():
         med = segment_median(np.abs(hi_out[sloped]), blob[sloped], n)
         level = np.where(constant, level, med)
-    contrast = np.abs(1.0 - kappa) * level
+    with np.errstate(invalid="ignore"):
+        contrast = np.abs(1.0 - kappa) * level
+    if additive.any():
+        contrast = np.where(additive, segment_median(np.abs(hi_out - lo_in), blob, n),
+                            contrast)
     ok &= np.isfinite(contrast) & (contrast > 0)
     return lo_in, hi_out, contrast, ok
 
@@ -574,7 +692,8 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     keep = (d_all <= bands_a.take(blob)) & (d_all >= -band_in.take(blob))
     where = np.flatnonzero(keep)  # each kept pixel's place in the band arrays
     band, d = band.take(keep), d_all[keep]
-    drop = _near_foreign(band, d, interior, _previous_width(bands_a), n)
+    saturation = np.iinfo(img.dtype).max if img.dtype.kind in "ui" else np.inf
+    drop = _near_foreign(band, d, interior, _previous_width(bands_a), n, saturation)
     drop[~drop] = _near_neighbour(band.xy[~drop], members[band.blob[~drop]], all_params,
                                   all_bands, members)
     ok = np.bincount(band.blob[~drop], minlength=n) >= 20

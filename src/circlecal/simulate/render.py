@@ -66,6 +66,10 @@ class RenderSettings:
     motion_blur : (length px, angle degrees), a uniform linear motion during the exposure,
         centred on the pose (so the circles' centre images are unchanged); (0, 0) = none
     jpeg_quality : None, or the JPEG quality (1-100) the 8-bit image is compressed with
+    glare : (x px, y px, sigma px, level), a spot of light reflected off the board (a
+        specular highlight): a Gaussian of peak ``level`` grey levels *added* to ink and paper
+        alike, before noise and clipping (so it saturates where paper + glare > 255);
+        level 0 = none
     """
 
     supersample: int = 16
@@ -81,12 +85,14 @@ class RenderSettings:
     seed: int = 0
     motion_blur: tuple[float, float] = (0.0, 0.0)
     jpeg_quality: int | None = None
+    glare: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.supersample, int) and 1 <= self.supersample <= 64):
             raise InputError("supersample must be an integer from 1 to 64")
         vals = [self.psf_sigma, self.paper, self.ink, *self.gradient, self.vignetting,
-                self.read_noise, self.electrons_per_level, self.gamma, *self.motion_blur]
+                self.read_noise, self.electrons_per_level, self.gamma, *self.motion_blur,
+                *self.glare]
         if not np.all(np.isfinite(vals)):
             raise InputError("render settings must be finite")
         if not (0 <= self.psf_sigma <= 50 and 0 <= self.read_noise <= 1e4 and
@@ -108,6 +114,10 @@ class RenderSettings:
             raise InputError("bit_depth must be 8, 16 or None")
         if not 0 <= self.motion_blur[0] <= 200:
             raise InputError("the motion blur length must be in [0, 200] px")
+        if len(self.glare) != 4 or not (0 <= self.glare[3] <= 1e6 and
+                                        (self.glare[3] == 0 or 0 < self.glare[2] <= 1e5)):
+            raise InputError("glare is X,Y,SIGMA,LEVEL: a level of 0-1e6 grey levels, and a "
+                             "sigma of up to 1e5 px (above 0 where the level is)")
         if self.jpeg_quality is not None and (self.bit_depth != 8 or
                                               not 1 <= self.jpeg_quality <= 100):
             raise InputError("jpeg_quality must be 1-100, with bit_depth 8")
@@ -577,6 +587,11 @@ def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = Tr
             r2 = ((xx - xc) ** 2 + (yy - yc) ** 2) / (xc**2 + yc**2)
             gain *= 1.0 - s.vignetting * r2
         img = img * gain
+    if s.glare[3] > 0:
+        # reflected light adds to ink and paper alike (no multiple of the illumination)
+        gx, gy, sigma, level = s.glare
+        yy, xx = np.mgrid[0:H, 0:W].astype(float)
+        img = img + level * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2.0 * sigma**2))
     rng = np.random.default_rng(s.seed)
     if s.electrons_per_level > 0:
         img = rng.poisson(np.clip(img, 0, None) * s.electrons_per_level) / s.electrons_per_level
