@@ -533,9 +533,7 @@ def _parser_render(sub) -> None:
                    help="linear motion during the exposure: LENGTH_PX,ANGLE_DEG")
     r.add_argument("--jpeg", type=int, default=None,
                    help="compress the 8-bit image at this JPEG quality (1-100) first")
-    r.add_argument("--glare", default="0,0,0,0",
-                   help="a glare spot X,Y,SIGMA,LEVEL (px, grey levels): light added to ink "
-                        "and paper alike")
+    r.add_argument("--glare", default="0,0,0,0", help="a glare spot X,Y,SIGMA,LEVEL")
     r.add_argument("--board-margin", type=float, default=None,
                    help="the board ends this many mm beyond the circles (else: endless paper)")
     r.add_argument("--warp", help="bend the board: WX,WY mm, the paraboloid z = WX (1 - u^2) "
