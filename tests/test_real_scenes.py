@@ -125,16 +125,34 @@ def test_additive_glare_does_not_shift_the_centres():
 
 @pytest.mark.slow
 def test_glare_that_saturates_part_of_a_circles_paper():
-    # paper + glare beyond 255: where part of a circle's paper is clipped that part of its
-    # edge is left out (the last release found 47 of the 48 circles, RMS 0.147 px). Circles
-    # whose paper is clipped all round keep a bias (their true paper level is unknown and
-    # varies): RMS 0.117 px, worst 0.37, measured
+    # paper + glare beyond 255: a clipped paper's level is the ink's plus the image's typical
+    # contrast (the last release found 47 of the 48 circles, RMS 0.147 px, worst 0.36; with
+    # the ink plane alone, RMS 0.117, worst 0.37)
     r = _render(GRID, glare=(430.0, 280.0, 40.0, 160.0))
     assert (r.image == 255).sum() > 1000
     det = detect_target(r.image, GRID)
     assert len(det.ids) == len(GRID)
     e = np.linalg.norm(_errors(det, r, GRID), axis=1)
-    assert np.sqrt(np.mean(e**2)) < 0.13 and np.median(e) < 0.03
+    assert np.sqrt(np.mean(e**2)) < 0.02 and e.max() < 0.1  # measured 0.011, 0.058
+
+
+def test_a_clipped_paper_is_known_to_the_edge_points():
+    # the edge points say where their paper level came from: the blobs under the glare spot
+    # only, and a board with no glare has none
+    from circlecal.detection.edges import edge_points_many
+
+    r = _render(GRID, glare=(430.0, 280.0, 40.0, 160.0))
+    blobs = find_blobs(r.image)
+    edges = edge_points_many(r.image, [(b.center, b.axes, b.angle) for b in blobs])
+    clipped = [e.clipped for e in edges if e is not None]
+    assert 0 < sum(clipped) < len(clipped) / 2
+    near = [np.hypot(*(b.center - (430, 280))) < 120 for b, e in zip(blobs, edges)
+            if e is not None and e.clipped]
+    assert all(near)
+    plain = _render(GRID)
+    blobs = find_blobs(plain.image)
+    assert not any(e.clipped for e in edge_points_many(
+        plain.image, [(b.center, b.axes, b.angle) for b in blobs]) if e is not None)
 
 
 def test_ellipses_down_to_a_3px_minor_axis():

@@ -33,12 +33,21 @@ class EdgePoints:
     weights : (K,) relative information of each point
     width : float, the fitted edge width w (px)
     contrast : float, median |ink - paper| at the edge (grey levels)
+    clipped : bool, part of the paper is saturated: its level was the ink's plus the image's
+        typical contrast (see :func:`_levels`), or, where none was known, the clipped one
     """
 
     points: np.ndarray
     weights: np.ndarray
     width: float
     contrast: float
+    clipped: bool = False
+
+
+def typical_contrast(edge_sets: list[EdgePoints | None]) -> float | None:
+    """The median contrast (grey levels) of the edges whose paper is not clipped, or None."""
+    clean = [e.contrast for e in edge_sets if e is not None and not e.clipped]
+    return float(np.median(clean)) if clean else None
 
 
 #: chi-square 99% points for 2 and 5 extra degrees of freedom (plane, quadric)
@@ -48,6 +57,8 @@ _CHI2_99 = {2: 9.21, 5: 15.09}
 #: moves a small blob's centre by up to 0.01 px (at the 99.9 % point, bench/centers.py's
 #: worst centres moved so); the glare gradients that matter score in the hundreds
 _CHI2_INK_PLANE = 30.2
+#: ... when it changes the ink level at the edge by more than this fraction of the contrast.
+_INK_PLANE_MIN = 0.01
 #: Inverse normal CDF on the transition range of u, tabulated once and interpolated linearly:
 #: the error is below 3e-8 (w x 3e-8 px on an edge point), and detection does not pay
 #: scipy.special's import (0.17 s) per call.
@@ -231,7 +242,7 @@ def _box_pixels(img: np.ndarray, params: np.ndarray, bands: np.ndarray):
 
 
 def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.ndarray,
-                  n: int, saturation: float = np.inf) -> np.ndarray:
+                  n: int) -> np.ndarray:
     """Band pixels near something that is neither their blob's ink nor its paper.
 
     A bright rim, glare, a printed frame, a dark surround or a neighbouring shape beside a
@@ -241,13 +252,6 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     px) whose level is far from the blob's robust paper level (outside) or ink level (inside)
     are foreign; every pixel of the same blob within the reach of their own blur
     (1.5 w + 1 px, rounded up) is dropped.
-
-    Saturated pixels (at ``saturation``, the image type's largest value) are foreign too
-    where only part of a blob's paper (or ink) is saturated, as under a glare spot: the
-    clipped profile there puts the edge where the true, unknown level is not, on one side of
-    the blob only, a shift of its centre (0.1-0.5 px, rendered). A side saturated all round
-    (an overexposed board) is kept: its clipped edge grows or shrinks the ellipse alike all
-    round, which does not move its centre.
 
     Returns a boolean mask over the band pixels: True = drop.
     """
@@ -265,19 +269,9 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
         limit = thr.take(blob)
         bad = enough.take(blob) & ((out_ & (np.abs(band.vals - paper.take(blob)) > limit)) |
                                    (in_ & (np.abs(band.vals - ink.take(blob)) > limit)))
-    sat = band.vals >= saturation
-    if sat.any():
-        for side in (out_, in_):
-            count = np.bincount(blob[side], minlength=n)
-            frac = np.bincount(blob[side], sat[side], n) / np.maximum(count, 1)
-            bad |= side & sat & ((frac > 0) & (frac < _SATURATED_ALL_ROUND)).take(blob)
     if not bad.any():
         return np.zeros(len(d), bool)
     return _within_reach(band.xy, blob, bad, np.ceil(1.5 * width + 1.0).astype(int))
-
-
-#: A blob's side (paper or ink) this much saturated counts as saturated all round.
-_SATURATED_ALL_ROUND = 0.9
 
 
 def _within_reach(xy: np.ndarray, blob: np.ndarray, marked: np.ndarray, reach: np.ndarray
@@ -497,7 +491,8 @@ def _plane_scores(A: np.ndarray, v: np.ndarray, seg: np.ndarray, n: int) -> np.n
 
 
 def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
-            bands: np.ndarray, band_in: np.ndarray, n: int):
+            bands: np.ndarray, band_in: np.ndarray, n: int, saturation: float = np.inf,
+            contrast_prior: float | None = None):
     """Ink and paper levels at the band's pixels and the contrast per blob, all blobs at once.
 
     The paper level is a robust low-order surface fitted to the pixels just outside the edge:
@@ -511,12 +506,23 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     per blob. Light that adds instead (glare, a specular highlight, a reflection) raises ink
     and paper by the same amount, so the ink is then no multiple of the paper: its own
     gradient across the blob, left out, shifts the centre (0.1-0.9 px under a rendered glare
-    spot). The ink pixels' residuals from kappa x paper get the same test, at 5 sigma:
-    a plane where its slope is significant, else none (nor is the median kappa then
-    changed).
+    spot). The interior's residuals from kappa x paper get the same test, at 5 sigma,
+    where the paper shows the light too (sloped or clipped): a plane where its slope is
+    significant and changes the ink at the edge by over 1 % of the contrast, else none (nor
+    is the median kappa then changed).
 
-    Returns (lo_in, hi_out) at the band pixels, the contrast per blob, and which blobs have
-    measurable levels.
+    Where glare saturates a blob's paper (at ``saturation``, the image type's largest value),
+    in part or all round, the paper's true level is not measured there, and under glare it
+    varies round the blob: the clipped level would put the edge off by an amount that varies
+    round it, a shift of the centre (0.1-0.5 px, rendered). The paper is then the ink surface
+    plus ``contrast_prior``, the contrast typical of the image's blobs without saturation
+    (:func:`typical_contrast`; None: the clipped level stays): glare adds to both, so their
+    difference holds, and an error of that contrast changes the normalised profile alike all
+    round, which grows or shrinks the ellipse without moving it (the clipped pixels
+    themselves are no transition pixels, see :func:`_edge_points_block`).
+
+    Returns (lo_in, hi_out) at the band pixels, the contrast per blob, which blobs have
+    measurable levels, and which have clipped paper.
     """
     blob = band.blob
     center, a = params[:, :2], params[:, 2]
@@ -551,37 +557,47 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
                                       coef.take(sb, axis=0))
         return level
 
-    # the ink pixels: the band's deep-inside ones and the interior samples
+    # the ink pixels: the band's deep-inside ones and the interior samples; their positions
+    # are needed only where the paper is sloped (a constant needs no surface evaluated)
     inner = band.take(deep_in)
-    ink = _Pixels(np.vstack([inner.xy, interior.xy]), np.concatenate([inner.vals, interior.vals]),
-                  np.concatenate([inner.blob, interior.blob]))
+    ink_vals = np.concatenate([inner.vals, interior.vals])
+    ink_blob = np.concatenate([inner.blob, interior.blob])
     # kappa = median(ink / paper) per blob; where the paper is a constant (most blobs) that is
     # median(ink) / constant, a median of grey levels (see segment_median's counting path)
-    base = paper_at(ink)
-    flat = constant.take(ink.blob)
+    flat = constant.take(ink_blob)
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = segment_median(ink.vals[flat], ink.blob[flat], n) / offset_level
+        kappa = segment_median(ink_vals[flat], ink_blob[flat], n) / offset_level
         zero_base = constant & (offset_level == 0)
         if not flat.all():
             sloped = ~flat
-            ratio = segment_median(ink.vals[sloped] / base[sloped], ink.blob[sloped], n)
+            ink_xy = np.vstack([inner.xy, interior.xy])
+            base = paper_at(_Pixels(ink_xy[sloped], ink_vals[sloped], ink_blob[sloped]))
+            ratio = segment_median(ink_vals[sloped] / base, ink_blob[sloped], n)
             kappa = np.where(constant, kappa, ratio)
-            zero_base |= np.bincount(ink.blob[sloped], base[sloped] == 0, n) > 0
-    ok &= (np.bincount(ink.blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
-    # the ink's residual plane (the additive part of the light), where significant, from the
+            zero_base |= np.bincount(ink_blob[sloped], base == 0, n) > 0
+    ok &= (np.bincount(ink_blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
+    # The ink's residual plane (the additive part of the light), where significant, from the
     # interior samples alone: the band's deep-inside pixels of an ellipse still a fraction of
     # a pixel off hold a trace of the blurred edge on one side, which a plane would take for
-    # a gradient of the ink
-    deep = slice(len(inner.vals), None)
-    qi = (interior.xy - center.take(interior.blob, axis=0)) / scale.take(interior.blob)[:, None]
-    Ai = _design(qi, np.zeros(len(qi), bool), 3)
-    with np.errstate(invalid="ignore"):
-        resid = np.nan_to_num(interior.vals - kappa.take(interior.blob) * base[deep])
-        ink_floor = np.maximum(np.nan_to_num(1e-3 * np.abs(kappa) * vmax), 1e-9)
-    # the robust fit only for the blobs whose plain least-squares plane already scores a
-    # quarter of the test's point (most images have none: a few sums per blob)
+    # a gradient of the ink. Light that adds to the ink adds to the paper too: its slope
+    # shows there, or the paper is clipped (JPEG's blocks give a small blob's interior slopes
+    # that its paper lacks), so only such blobs are tested (most images have none).
     additive = np.zeros(n, bool)
-    maybe = _plane_scores(Ai, resid, interior.blob, n) > 0.25 * _CHI2_INK_PLANE
+    lit = ~constant
+    if np.isfinite(saturation):
+        lit |= np.bincount(fb, v >= saturation, n) > 0
+    maybe = np.zeros(n, bool)
+    if lit.any():
+        interior = interior.take(lit.take(interior.blob))
+        qi = (interior.xy - center.take(interior.blob, axis=0)) / \
+            scale.take(interior.blob)[:, None]
+        Ai = _design(qi, np.zeros(len(qi), bool), 3)
+        with np.errstate(invalid="ignore"):
+            resid = np.nan_to_num(interior.vals - kappa.take(interior.blob) * paper_at(interior))
+            ink_floor = np.maximum(np.nan_to_num(1e-3 * np.abs(kappa) * vmax), 1e-9)
+        # the robust fit only for the blobs whose plain least-squares plane already scores
+        # a quarter of the test's point (a few sums per blob)
+        maybe = lit & (_plane_scores(Ai, resid, interior.blob, n) > 0.25 * _CHI2_INK_PLANE)
     if maybe.any():
         sel = np.flatnonzero(maybe.take(interior.blob))
         ink_plane = _robust_surface(Ai.take(sel, axis=0), resid.take(sel),
@@ -591,8 +607,13 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
         # by 25-40 %
         variance = np.maximum(ink_plane.rss_full / np.maximum(ink_plane.kept - 3, 1),
                               ink_floor**2)
-        additive = maybe & ok & ink_plane.enough & ~ink_plane.constant(_CHI2_INK_PLANE,
-                                                                        variance)
+        # ... and only where it matters: a plane that changes the ink at the edge by under
+        # 1 % of the contrast moves the centre by under ~0.006 w px
+        with np.errstate(invalid="ignore"):
+            change = np.hypot(ink_plane.coef[:, 1], ink_plane.coef[:, 2]) * a / scale
+            matters = change > _INK_PLANE_MIN * np.abs((1.0 - kappa) * offset_level)
+        additive = maybe & ok & ink_plane.enough & matters & ~ink_plane.constant(
+            _CHI2_INK_PLANE, variance)
     hi_out = paper_at(band)
     with np.errstate(invalid="ignore"):  # kappa is not finite where the levels are not ok
         lo_in = kappa.take(blob) * hi_out
@@ -615,7 +636,16 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
         contrast = np.where(additive, segment_median(np.abs(hi_out - lo_in), blob, n),
                             contrast)
     ok &= np.isfinite(contrast) & (contrast > 0)
-    return lo_in, hi_out, contrast, ok
+    clipped = np.zeros(n, bool)
+    if np.isfinite(saturation):
+        clipped = ok & (np.bincount(fb, v >= saturation, n) > 0)
+        if contrast_prior is not None and clipped.any():
+            # the paper above the ink for dark ink (kappa < 1), below it for light
+            sign = np.where(kappa < 1.0, 1.0, -1.0)
+            on = np.flatnonzero(clipped.take(blob))
+            hi_out[on] = lo_in[on] + (sign * contrast_prior).take(blob.take(on))
+            contrast = np.where(clipped, contrast_prior, contrast)
+    return lo_in, hi_out, contrast, ok, clipped
 
 
 #: Band and interior pixels of one block of blobs (about): the per-pixel temporaries of a
@@ -639,7 +669,8 @@ def _pixel_blocks(params: np.ndarray, bands: np.ndarray) -> list[np.ndarray]:
 
 
 def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] | None = None,
-                     bins: int | None = None) -> list[EdgePoints | None]:
+                     bins: int | None = None, contrast: float | None = None
+                     ) -> list[EdgePoints | None]:
     """Sub-pixel edge points around many initial ellipses, all in one pass.
 
     Every stage (pixel boxes, foreign pixels, level surfaces, orthogonal distances, the edge
@@ -656,6 +687,9 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     bands : half-width (px) of the band of pixels used on each side of each initial edge
         (default 4 px each)
     bins : number of angular bins (edge points); default about one per pixel of perimeter
+    contrast : the image's typical contrast (grey levels) for the blobs whose paper is
+        clipped (:func:`_levels`); None: that of these blobs without saturation, where some
+        are clipped (their blocks are then done again with it)
 
     Returns
     -------
@@ -668,14 +702,25 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     bands_a = np.full(n, 4.0) if bands is None else np.asarray(bands, float)
     params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
                       dtype=float)
-    for members in _pixel_blocks(params, bands_a):
-        for k, e in zip(members, _edge_points_block(img, params, bands_a, members, bins)):
+    blocks = _pixel_blocks(params, bands_a)
+    for members in blocks:
+        for k, e in zip(members, _edge_points_block(img, params, bands_a, members, bins,
+                                                    contrast)):
             out[k] = e
+    if contrast is None and any(e is not None and e.clipped for e in out):
+        # the clipped blobs' paper from the contrast of all the others, not of their block's
+        typical = typical_contrast(out)
+        for members in blocks if typical is not None else ():
+            if any(out[k] is not None and out[k].clipped for k in members):
+                for k, e in zip(members, _edge_points_block(img, params, bands_a, members,
+                                                            bins, typical)):
+                    out[k] = e
     return out
 
 
 def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.ndarray,
-                       members: np.ndarray, bins: int | None) -> list[EdgePoints | None]:
+                       members: np.ndarray, bins: int | None, contrast_prior: float | None
+                       ) -> list[EdgePoints | None]:
     """:func:`edge_points_many` for the blobs ``members`` (indices into ``all_params``, whose
     other rows are the neighbours)."""
     n = len(members)
@@ -693,17 +738,20 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     where = np.flatnonzero(keep)  # each kept pixel's place in the band arrays
     band, d = band.take(keep), d_all[keep]
     saturation = np.iinfo(img.dtype).max if img.dtype.kind in "ui" else np.inf
-    drop = _near_foreign(band, d, interior, _previous_width(bands_a), n, saturation)
+    drop = _near_foreign(band, d, interior, _previous_width(bands_a), n)
     drop[~drop] = _near_neighbour(band.xy[~drop], members[band.blob[~drop]], all_params,
                                   all_bands, members)
     ok = np.bincount(band.blob[~drop], minlength=n) >= 20
     keep = ~drop & ok.take(band.blob)
     where, band, d = where[keep], band.take(keep), d[keep]
-    lo_in, hi_out, contrasts, ok_lv = _levels(band, d, interior, params, bands_a, band_in, n)
+    lo_in, hi_out, contrasts, ok_lv, clipped = _levels(band, d, interior, params, bands_a,
+                                                       band_in, n, saturation, contrast_prior)
     ok &= ok_lv
     with np.errstate(divide="ignore", invalid="ignore"):
         u = (band.vals - hi_out) / (lo_in - hi_out)  # 1 inside (ink), 0 outside
     trans = (u > 0.04) & (u < 0.96) & np.isfinite(u) & ok_lv.take(band.blob)
+    if np.isfinite(saturation):  # a clipped level says only that the true one is higher
+        trans &= band.vals < saturation
     sel = np.flatnonzero(trans)
     u, d, pix, blob = u.take(sel), d.take(sel), band.xy.take(sel, axis=0), band.blob.take(sel)
     where = where.take(sel)
@@ -746,7 +794,8 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     run = np.searchsorted(filled, offset)
     for k in np.flatnonzero(ok & (counts >= 12)).tolist():
         lo, hi = run[k], run[k + 1]
-        out[k] = EdgePoints(pts[lo:hi], weight[lo:hi], float(w[k]), float(contrasts[k]))
+        out[k] = EdgePoints(pts[lo:hi], weight[lo:hi], float(w[k]), float(contrasts[k]),
+                            bool(clipped[k]))
     return out
 
 

@@ -17,14 +17,12 @@ import numpy as np
 from ..errors import InputError
 from ..sampson import fit_ellipses_sampson
 from .blobs import BlobConfig, find_blobs
-from .edges import crossing_points_many, edge_points_many
+from .edges import crossing_points_many, edge_points_many, typical_contrast
 
 #: A band this much narrower (px) than the measured edge width asks for still holds it.
 BAND_SLACK_PX = 0.25
-#: Above this fit RMS (px) of the blurred-edge model, mid-level crossings are tried too ...
+#: Above this fit RMS (px) of the blurred-edge model, mid-level crossings are tried too.
 POOR_FIT_RMS = 0.12
-#: ... and above this many times the median fit RMS of the blobs refined together.
-RELATIVE_POOR = 4.0
 
 
 @dataclass(frozen=True)
@@ -121,17 +119,16 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     result: list[DetectedEllipse | None] = [None] * n
     done: dict[int, tuple] = {}
     pending = list(range(n))
+    contrast = None  # the first round's typical contrast, for clipped paper in later rounds
     for it in range(cfg.iterations):
         if not pending:
             break
-        edges = edge_points_many(img, [ell[k] for k in pending], [band[k] for k in pending])
+        edges = edge_points_many(img, [ell[k] for k in pending], [band[k] for k in pending],
+                                 contrast=contrast)
+        if it == 0:
+            contrast = typical_contrast(edges)
         fits = _fit_all(edges, cfg)
-        # poor: above POOR_FIT_RMS, or far above this round's typical fit (a circle under
-        # glare that saturates its paper all round fits its clipped edge at 0.12 px where the
-        # others fit at 0.012: :func:`detect_ellipses` would refuse it, its crossings may hold)
-        rms = [f.rms for f in fits if f is not None]
-        limit = min(POOR_FIT_RMS, RELATIVE_POOR * float(np.median(rms))) if rms else 0.0
-        poor = [i for i, f in enumerate(fits) if f is None or f.rms > limit]
+        poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
         if poor:
             cross = crossing_points_many(img, [ell[pending[i]] for i in poor])
             cfits = _fit_all(cross, cfg)
