@@ -676,8 +676,8 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     Every stage (pixel boxes, foreign pixels, level surfaces, orthogonal distances, the edge
     model's inversion, the closed-form width, the binned averages) runs once over the pixels
     of a block of blobs (:func:`_pixel_blocks`), each pixel carrying its blob's index; each
-    blob's result depends only on its own pixels and its neighbours' ellipses, not on the
-    blocks.
+    blob's result depends only on its own pixels and its neighbours' ellipses (and, where its
+    paper is clipped, on the typical contrast of all the others), not on the blocks.
 
     Parameters
     ----------
