@@ -171,8 +171,8 @@ def test_one_edge_pass_where_the_band_held_the_edge(blur, monkeypatch):
     passes = []
     real = ellipses_module.edge_points_many
     monkeypatch.setattr(ellipses_module, "edge_points_many",
-                        lambda img, ells, bands=None, bins=None:
-                        passes.append(len(ells)) or real(img, ells, bands, bins))
+                        lambda img, ells, bands=None, bins=None, contrast=None:
+                        passes.append(len(ells)) or real(img, ells, bands, bins, contrast))
     one = detect_target(r.image, CUMCM)
     single = list(passes)
     passes.clear()
