@@ -136,6 +136,33 @@ def test_glare_that_saturates_part_of_a_circles_paper():
     assert np.sqrt(np.mean(e**2)) < 0.02 and e.max() < 0.1  # measured 0.011, 0.058
 
 
+@pytest.mark.slow
+def test_glare_that_saturates_light_circles():
+    # light circles on a dark board: the glare clips the circles (the lighter side), whose
+    # level is then the board's plus the typical contrast (without it: RMS 0.047 px, worst
+    # 0.137)
+    light = target_from_dict({"grid": {"rows": 6, "cols": 8, "spacing": 20, "radius": 6,
+                                       "layout": "symmetric"}, "dark_on_light": False})
+    r = _render(light, glare=(430.0, 280.0, 40.0, 120.0))
+    assert (r.image == 255).sum() > 1000
+    det = detect_target(r.image, light)
+    assert len(det.ids) == len(light)
+    e = np.linalg.norm(_errors(det, r, light), axis=1)
+    assert np.sqrt(np.mean(e**2)) < 0.015 and e.max() < 0.04  # measured 0.0048, 0.011
+
+
+def test_arc_coverage_counts_the_sectors_that_hold_edge_points():
+    # an ellipse fitted to less than half of its edge (a glare, a shadow) is refused: the
+    # coverage is what that refusal counts, on half a circle and on a whole rotated ellipse
+    from circlecal.detection.ellipses import arc_coverage
+
+    t = np.linspace(-0.5 * np.pi, 0.5 * np.pi, 40)
+    assert arc_coverage(np.c_[5 * np.cos(t), 5 * np.sin(t)], (0, 0), (5, 5), 0.0) == 0.5625
+    t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
+    assert arc_coverage(np.c_[9 * np.cos(t), 4 * np.sin(t)] @ [[0.6, 0.8], [-0.8, 0.6]],
+                        (0, 0), (9, 4), np.arctan2(0.8, 0.6)) == 1.0
+
+
 def test_a_clipped_paper_is_known_to_the_edge_points():
     # the edge points say where their paper level came from: the blobs under the glare spot
     # only, and a board with no glare has none

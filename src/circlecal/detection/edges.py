@@ -33,8 +33,9 @@ class EdgePoints:
     weights : (K,) relative information of each point
     width : float, the fitted edge width w (px)
     contrast : float, median |ink - paper| at the edge (grey levels)
-    clipped : bool, part of the paper is saturated: its level was the ink's plus the image's
-        typical contrast (see :func:`_levels`), or, where none was known, the clipped one
+    clipped : bool, part of the lighter side (paper, or light ink) is saturated: its level
+        was the darker side's plus the image's typical contrast (see :func:`_levels`), or,
+        where none was known, the clipped one
     """
 
     points: np.ndarray
@@ -511,15 +512,17 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     significant and changes the ink at the edge by over 1 % of the contrast, else none (nor
     is the median kappa then changed).
 
-    Where glare saturates a blob's paper (at ``saturation``, the image type's largest value),
-    in part or all round, the paper's true level is not measured there, and under glare it
-    varies round the blob: the clipped level would put the edge off by an amount that varies
-    round it, a shift of the centre (0.1-0.5 px, rendered). The paper is then the ink surface
-    plus ``contrast_prior``, the contrast typical of the image's blobs without saturation
-    (:func:`typical_contrast`; None: the clipped level stays): glare adds to both, so their
-    difference holds, and an error of that contrast changes the normalised profile alike all
-    round, which grows or shrinks the ellipse without moving it (the clipped pixels
-    themselves are no transition pixels, see :func:`_edge_points_block`).
+    Where glare saturates a blob's lighter side (at ``saturation``, the image type's largest
+    value: the paper of dark ink, the ink of light), in part or all round, its true level is
+    not measured there, and under glare it varies round the blob: the clipped level would put
+    the edge off by an amount that varies round it, a shift of the centre (0.1-0.5 px,
+    rendered). That level is then the darker side's surface plus ``contrast_prior``, the
+    contrast typical of the image's blobs without saturation (:func:`typical_contrast`;
+    None: the clipped level stays): glare adds to both, so their difference holds, and an
+    error of that contrast changes the normalised profile alike all round, which grows or
+    shrinks the ellipse without moving it (the clipped pixels themselves are no transition
+    pixels, see :func:`_edge_points_block`). A blob whose darker side is clipped too has a
+    part that is not seen at all: it has no measurable levels.
 
     Returns (lo_in, hi_out) at the band pixels, the contrast per blob, which blobs have
     measurable levels, and which have clipped paper.
@@ -638,12 +641,20 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     ok &= np.isfinite(contrast) & (contrast > 0)
     clipped = np.zeros(n, bool)
     if np.isfinite(saturation):
-        clipped = ok & (np.bincount(fb, v >= saturation, n) > 0)
+        paper_clipped = np.bincount(fb, v >= saturation, n) > 0
+        ink_clipped = np.bincount(ink_blob, ink_vals >= saturation, n) > 0
+        light_paper = kappa < 1.0  # dark ink on light paper
+        # the lighter side clipped is measured from the darker one (below); the darker side
+        # clipped means both are at the top there: that part of the blob is not seen at
+        # all, and its outline is the edge of the saturation, not of the circle
+        ok &= ~np.where(light_paper, ink_clipped, paper_clipped)
+        clipped = ok & np.where(light_paper, paper_clipped, ink_clipped)
         if contrast_prior is not None and clipped.any():
-            # the paper above the ink for dark ink (kappa < 1), below it for light
-            sign = np.where(kappa < 1.0, 1.0, -1.0)
-            on = np.flatnonzero(clipped.take(blob))
-            hi_out[on] = lo_in[on] + (sign * contrast_prior).take(blob.take(on))
+            sign = np.where(light_paper, 1.0, -1.0).take(blob)
+            on = np.flatnonzero((clipped & light_paper).take(blob))
+            hi_out[on] = lo_in[on] + sign[on] * contrast_prior
+            on = np.flatnonzero((clipped & ~light_paper).take(blob))
+            lo_in[on] = hi_out[on] - sign[on] * contrast_prior
             contrast = np.where(clipped, contrast_prior, contrast)
     return lo_in, hi_out, contrast, ok, clipped
 
@@ -687,7 +698,7 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     bands : half-width (px) of the band of pixels used on each side of each initial edge
         (default 4 px each)
     bins : number of angular bins (edge points); default about one per pixel of perimeter
-    contrast : the image's typical contrast (grey levels) for the blobs whose paper is
+    contrast : the image's typical contrast (grey levels) for the blobs whose lighter side is
         clipped (:func:`_levels`); None: that of these blobs without saturation, where some
         are clipped (their blocks are then done again with it)
 

@@ -38,6 +38,7 @@ class EllipseConfig:
     relative_fit_rms: float = 8.0  # nor one above this many times the image's median fit RMS
     relative_fit_floor: float = 0.1  # ... unless below this, px
     min_edge_points: int = 16
+    min_coverage: float = 0.5  # of the 16 sectors of eccentric angle, those with edge points
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,28 @@ def _fit_all(edge_sets, cfg: EllipseConfig) -> list:
             if g:
                 out[k] = f
     return out
+
+
+#: Sectors of eccentric angle counted by :func:`arc_coverage`.
+COVERAGE_SECTORS = 16
+
+
+def arc_coverage(points: np.ndarray, center, axes, angle: float) -> float:
+    """The fraction of an ellipse's ``COVERAGE_SECTORS`` sectors of eccentric angle that hold
+    at least one of the edge points (pixels): an ellipse fitted to an arc is no measurement of
+    the whole (half a circle's edge hidden by glare, a shadow or a neighbour leaves a fit
+    whose centre can be pixels off with a low RMS).
+
+    >>> t = np.linspace(0, np.pi, 50)
+    >>> arc_coverage(np.c_[10 + 5 * np.cos(t), 20 + 3 * np.sin(t)], (10, 20), (5, 3), 0.0)
+    0.5625
+    """
+    (cx, cy), (a, b) = center, axes
+    c, s = np.cos(angle), np.sin(angle)
+    dx, dy = points[:, 0] - cx, points[:, 1] - cy
+    t = np.arctan2((c * dy - s * dx) / b, (c * dx + s * dy) / a)
+    sector = np.floor((t + np.pi) * (COVERAGE_SECTORS / (2 * np.pi))).astype(int)
+    return len(np.unique(sector % COVERAGE_SECTORS)) / COVERAGE_SECTORS
 
 
 def refine_ellipses(img: np.ndarray, initial: list[tuple],
@@ -159,7 +182,8 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                 still.append(k)
         pending = still
     for k, (e, f, (c, ax, ang)) in done.items():
-        if f.rms > cfg.max_fit_rms:
+        if f.rms > cfg.max_fit_rms or arc_coverage(e.points[f.inliers], c, ax, ang) < \
+                cfg.min_coverage:
             continue
         w = e.weights[f.inliers]
         result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),
