@@ -384,3 +384,30 @@ def test_joined_blobs_split_in_one_atlas():
     for c, t in zip(contours, together):
         alone = blobs._split(f, [c], local, 20.0, cfg, 200, 120)[0]
         assert [b.contour.tolist() for b in alone] == [b.contour.tolist() for b in t]
+
+
+@pytest.mark.slow
+def test_jpeg_photos_skip_the_edge_model_where_crossings_win(monkeypatch):
+    """On a real JPEG photo the mid-level crossings beat the blurred-edge model on nearly every
+    blob: after a first sample, the others skip the model, and the circles come out as the
+    full path (both ways on every blob) gives them."""
+    import circlecal.detection.ellipses as ellipses_module
+    from circlecal.datasets import image_set
+
+    img = read_image(image_set("boofcv-circle-hexagonal")[0])
+    hexagonal = target_from_dict({"grid": {"rows": 24, "cols": 14, "spacing": 12, "radius": 5,
+                                           "layout": "hexagonal"}})
+    modelled = []
+    real = ellipses_module.edge_points_many
+    monkeypatch.setattr(ellipses_module, "edge_points_many",
+                        lambda img, ells, bands=None, bins=None, contrast=None:
+                        modelled.append(len(ells)) or real(img, ells, bands, bins, contrast))
+    fast = detect_target(img, hexagonal)
+    assert modelled == [ellipses_module._PROBE_BLOBS]  # the sample only, in every round
+    monkeypatch.setattr(ellipses_module, "_CROSSINGS_WIN", 2.0)  # never skip
+    full = detect_target(img, hexagonal)
+    assert fast.ids == full.ids and len(fast.ids) == len(hexagonal)
+    d = np.linalg.norm(fast.centers.centers - full.centers.centers, axis=1)
+    # the few where the model would win move (and, through the exact centres' homography,
+    # the others by about 2e-6 px)
+    assert np.median(d) < 1e-4 and d.max() < 0.1

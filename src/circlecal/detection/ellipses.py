@@ -117,6 +117,35 @@ def arc_coverage(points: np.ndarray, center, axes, angle: float) -> float:
     return len(np.unique(sector % COVERAGE_SECTORS)) / COVERAGE_SECTORS
 
 
+#: Blobs of the first round measured both ways before the rest of an image's are.
+_PROBE_BLOBS = 24
+#: ... and the share of them on which the crossings must win for the rest to skip the model.
+_CROSSINGS_WIN = 0.9
+
+
+def _measure(img, ellipses, bands, contrast, cfg: EllipseConfig, model: bool):
+    """Edge points and their fits for some ellipses: the blurred-edge model's and, where that
+    fits poorly (or is not tried), the mid-level crossings', the better fit kept. Returns the
+    edge sets, the fits, on how many the crossings won, and the typical contrast of the
+    model's edges (or the given one)."""
+    if model:
+        edges = edge_points_many(img, ellipses, bands, contrast=contrast)
+        fits = _fit_all(edges, cfg)
+        if contrast is None:
+            contrast = typical_contrast(edges)
+    else:
+        edges, fits = [None] * len(ellipses), [None] * len(ellipses)
+    poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
+    won = 0
+    if poor:
+        cross = crossing_points_many(img, [ellipses[i] for i in poor])
+        for i, e, f in zip(poor, cross, _fit_all(cross, cfg)):
+            if f is not None and (fits[i] is None or f.rms < fits[i].rms):
+                edges[i], fits[i] = e, f
+                won += 1
+    return edges, fits, won, contrast
+
+
 def refine_ellipses(img: np.ndarray, initial: list[tuple],
                     config: EllipseConfig | None = None) -> list[DetectedEllipse | None]:
     """Refine many ellipses from initial guesses (centre, semi-axes, angle), all at once.
@@ -126,7 +155,10 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     the blurred-edge model fits poorly (a sharp, aliased edge has few transition pixels;
     the edges of the hexagonal BoofCV photos, JPEG and sharpened, fit it at 0.13-0.33 px, 5th
     to 95th percentile, where their crossings fit at 0.04-0.06 px: 2406 of their 2413 poor
-    fits), mid-level crossings are tried as well and the better fit is kept. An ellipse whose fit
+    fits), mid-level crossings are tried as well and the better fit is kept. Where the
+    crossings win on nearly all of a first sample of an image's blobs (``_PROBE_BLOBS``, at
+    least ``_CROSSINGS_WIN`` of them), the image's other blobs are measured by crossings alone,
+    which spares real photos the model's edge pass and fit. An ellipse whose fit
     moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
     through its normal and its angular bin. An ellipse off by delta px turns the normals by
     about delta / R (R its radius of curvature), and a point moved by w z <= 2 px along a
@@ -143,21 +175,28 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     done: dict[int, tuple] = {}
     pending = list(range(n))
     contrast = None  # the first round's typical contrast, for clipped paper in later rounds
+    model = True  # the blurred-edge model is tried (else: the image's edges are crossings')
     for it in range(cfg.iterations):
         if not pending:
             break
-        edges = edge_points_many(img, [ell[k] for k in pending], [band[k] for k in pending],
-                                 contrast=contrast)
-        if it == 0:
-            contrast = typical_contrast(edges)
-        fits = _fit_all(edges, cfg)
-        poor = [i for i, f in enumerate(fits) if f is None or f.rms > POOR_FIT_RMS]
-        if poor:
-            cross = crossing_points_many(img, [ell[pending[i]] for i in poor])
-            cfits = _fit_all(cross, cfg)
-            for i, e, f in zip(poor, cross, cfits):
-                if f is not None and (fits[i] is None or f.rms < fits[i].rms):
-                    edges[i], fits[i] = e, f
+        if it == 0 and len(pending) >= 2 * _PROBE_BLOBS:
+            # a sample of the blobs first: where the crossings win on nearly all of them (real
+            # JPEG photos), the others skip the model's edge points and fit
+            probe = set(np.linspace(0, len(pending) - 1, _PROBE_BLOBS).astype(int).tolist())
+            first = [k for i, k in enumerate(pending) if i in probe]
+            rest = [k for i, k in enumerate(pending) if i not in probe]
+            e1, f1, won, contrast = _measure(img, [ell[k] for k in first],
+                                             [band[k] for k in first], None, cfg, True)
+            model = won < _CROSSINGS_WIN * len(first)
+            e2, f2, _, c2 = _measure(img, [ell[k] for k in rest], [band[k] for k in rest],
+                                     contrast, cfg, model)
+            contrast = contrast if contrast is not None else c2
+            pending = first + rest
+            edges, fits = e1 + e2, f1 + f2
+        else:
+            edges, fits, _, c = _measure(img, [ell[k] for k in pending],
+                                         [band[k] for k in pending], contrast, cfg, model)
+            contrast = c if it == 0 else contrast
         still = []
         for k, e, f in zip(pending, edges, fits):
             if f is None:
