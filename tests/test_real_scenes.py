@@ -151,6 +151,18 @@ def test_glare_that_saturates_light_circles():
     assert np.sqrt(np.mean(e**2)) < 0.015 and e.max() < 0.04  # measured 0.0048, 0.011
 
 
+@pytest.mark.slow
+def test_glare_far_above_a_low_contrast():
+    # 30 grey levels of contrast under +190 of glare: the crossings' mid-level follows the
+    # sloped ink and paper (with one mid-level per circle: RMS 0.92 px, 12 centres more than
+    # 0.5 px off, the worst 2.5)
+    r = _render(GRID, paper=120.0, ink=90.0, glare=(430.0, 280.0, 50.0, 190.0))
+    det = detect_target(r.image, GRID)
+    assert len(det.ids) >= 40  # the circles under the spot are washed out: refused
+    e = np.linalg.norm(_errors(det, r, GRID), axis=1)
+    assert np.sqrt(np.mean(e**2)) < 0.08 and e.max() < 0.25  # measured 0.041, 0.109
+
+
 def test_arc_coverage_counts_the_sectors_that_hold_edge_points():
     # an ellipse fitted to less than half of its edge (a glare, a shadow) is refused: the
     # coverage is what that refusal counts, on half a circle and on a whole rotated ellipse

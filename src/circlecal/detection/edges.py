@@ -810,6 +810,70 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     return out
 
 
+#: The crossings' mid-level follows the levels' planes where they change across a blob by
+#: more than this fraction of its contrast (and pass the ink plane's 5-sigma test).
+_CROSSING_SLOPE_MIN = 0.05
+
+
+def _sloped_levels(xs, ys, vals, blob, inner, outer, params, band, ink, paper, n):
+    """Where glare (light several times a circle's contrast across it) slopes both levels
+    round a blob, one mid-level puts its crossings off by an amount that varies round it
+    (2-5 px at a contrast of 30 under +60-200 grey levels of glare, rendered). There the
+    mid-level is the mean of robust planes fitted to the blob's paper and ink pixels (as
+    :func:`_levels`' surfaces, at the ink plane's 5 sigma) wherever both change across it by
+    over ``_CROSSING_SLOPE_MIN`` of the contrast; elsewhere (the usual case) it stays.
+    Returns a function of pixel positions, their blobs and their constant mid-levels giving
+    the mid-levels there, or None where no blob is sloped."""
+    center, a = params[:, :2], params[:, 2]
+    scale = a + band + 3.0
+    contrast = np.abs(paper - ink)
+
+    def design(x, y, b):
+        return np.stack([np.ones(len(x)), (x - center[:, 0].take(b)) / scale.take(b),
+                         (y - center[:, 1].take(b)) / scale.take(b)], axis=1)
+
+    surfaces = []
+    for side in (outer, inner):
+        sel = np.flatnonzero(side)
+        x, y, v, b = xs.take(sel).astype(float), ys.take(sel).astype(float), vals.take(sel), \
+            blob.take(sel)
+        A = design(x, y, b)
+        if not surfaces:  # the paper decides which blobs are tested at all
+            with np.errstate(invalid="ignore"):
+                maybe = _plane_scores(A, v, b, n) > 0.25 * _CHI2_INK_PLANE
+            if not maybe.any():
+                return None
+        keep = np.flatnonzero(maybe.take(b))
+        vmax = np.zeros(n)
+        np.maximum.at(vmax, b, np.abs(v))
+        fit = _robust_surface(A.take(keep, axis=0), v.take(keep), b.take(keep), np.full(n, 3),
+                              np.maximum(1e-3 * vmax, 1e-9), n)
+        variance = np.maximum(fit.rss_full / np.maximum(fit.kept - 3, 1), 1e-18)
+        with np.errstate(invalid="ignore"):
+            change = np.hypot(fit.coef[:, 1], fit.coef[:, 2]) * a / scale
+            steep = fit.enough & ~fit.constant(_CHI2_INK_PLANE, variance) & \
+                (change > _CROSSING_SLOPE_MIN * contrast)
+        surfaces.append((fit.coef, steep))
+    # both sloped: light that adds slopes ink and paper alike, where a neighbour's ink or
+    # the board's edge in the paper's ring (real photos) slopes the paper's plane alone
+    (paper_coef, steep_paper), (ink_coef, steep_ink) = surfaces
+    use = maybe & steep_paper & steep_ink
+    if not use.any():
+        return None
+
+    def at(x, y, b, m):
+        on = np.flatnonzero(use.take(b))
+        if len(on):
+            bo = b.take(on)
+            A = design(np.asarray(x, float).take(on), np.asarray(y, float).take(on), bo)
+            m = m.copy()
+            m[on] = 0.5 * np.einsum("ij,ij->i", A, paper_coef.take(bo, axis=0) +
+                                    ink_coef.take(bo, axis=0))
+        return m
+
+    return at
+
+
 def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3.0
                          ) -> list[EdgePoints | None]:
     """Edge points where the grey level crosses the local mid-level between neighbours, for
@@ -881,6 +945,7 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     enough = (np.bincount(blob[inner], minlength=n) >= 5) & \
         (np.bincount(blob[outer], minlength=n) >= 5)
     mid = 0.5 * (ink + paper)
+    sloped = _sloped_levels(xs, ys, vals, blob, inner, outer, params, band, ink, paper, n)
     close = np.abs(d) < band
     pieces = []
     for axis in (0, 1):  # vertical pairs (x, y)-(x, y + 1), then horizontal (x + 1, y)
@@ -890,6 +955,8 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
         v1 = vals.take(first)
         v2 = _grey_levels(img, fx + axis, fy + (1 - axis))
         m = mid.take(blob.take(first))
+        if sloped is not None:  # the mid-level where the pair meets
+            m = sloped(fx + 0.5 * axis, fy + 0.5 * (1 - axis), blob.take(first), m)
         cut = np.flatnonzero((v1 - m) * (v2 - m) < 0)
         f = (m.take(cut) - v1.take(cut)) / (v2.take(cut) - v1.take(cut))
         pts = _coordinates(fx.take(cut) + axis * f, fy.take(cut) + (1 - axis) * f)
