@@ -176,7 +176,6 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     pending = list(range(n))
     contrast = None  # the first round's typical contrast, for clipped paper in later rounds
     model = True  # the blurred-edge model is tried (else: the image's edges are crossings')
-    crossed: set[int] = set()  # the blobs whose last edge points were crossings
     for it in range(cfg.iterations):
         if not pending:
             break
@@ -195,20 +194,9 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             pending = first + rest
             edges, fits = e1 + e2, f1 + f2
         else:
-            # a blob whose crossings won its last round is measured by them alone (they win
-            # again: on the BoofCV photos the model won none of its later rounds)
-            groups = ([k for k in pending if k in crossed], False), \
-                ([k for k in pending if k not in crossed], model)
-            measured = {}
-            for ks, use_model in groups:
-                if ks:
-                    e, f, _, c = _measure(img, [ell[k] for k in ks], [band[k] for k in ks],
-                                          contrast, cfg, use_model)
-                    contrast = c if it == 0 and contrast is None else contrast
-                    measured.update(zip(ks, zip(e, f)))
-            edges = [measured[k][0] for k in pending]
-            fits = [measured[k][1] for k in pending]
-        crossed = {k for k, e, f in zip(pending, edges, fits) if f is not None and e.width == 0}
+            edges, fits, _, c = _measure(img, [ell[k] for k in pending],
+                                         [band[k] for k in pending], contrast, cfg, model)
+            contrast = c if it == 0 else contrast
         still = []
         for k, e, f in zip(pending, edges, fits):
             if f is None:
