@@ -169,10 +169,12 @@ def test_arc_coverage_counts_the_sectors_that_hold_edge_points():
     from circlecal.detection.ellipses import arc_coverage
 
     t = np.linspace(-0.5 * np.pi, 0.5 * np.pi, 40)
-    assert arc_coverage(np.c_[5 * np.cos(t), 5 * np.sin(t)], (0, 0), (5, 5), 0.0) == 0.5625
+    half = np.c_[5 * np.cos(t), 5 * np.sin(t)]
     t = np.linspace(0, 2 * np.pi, 80, endpoint=False)
-    assert arc_coverage(np.c_[9 * np.cos(t), 4 * np.sin(t)] @ [[0.6, 0.8], [-0.8, 0.6]],
-                        (0, 0), (9, 4), np.arctan2(0.8, 0.6)) == 1.0
+    whole = np.c_[9 * np.cos(t), 4 * np.sin(t)] @ [[0.6, 0.8], [-0.8, 0.6]] + [30, 40]
+    got = arc_coverage([half, whole], np.array([[0, 0, 5, 5, 0.0],
+                                                [30, 40, 9, 4, np.arctan2(0.8, 0.6)]]))
+    assert got.tolist() == [0.5625, 1.0]
 
 
 def test_a_clipped_paper_is_known_to_the_edge_points():

@@ -99,26 +99,42 @@ def _fit_all(edge_sets, cfg: EllipseConfig) -> list:
 COVERAGE_SECTORS = 16
 
 
-def arc_coverage(points: np.ndarray, center, axes, angle: float) -> float:
-    """The fraction of an ellipse's ``COVERAGE_SECTORS`` sectors of eccentric angle that hold
-    at least one of the edge points (pixels): an ellipse fitted to an arc is no measurement of
-    the whole (half a circle's edge hidden by glare, a shadow or a neighbour leaves a fit
-    whose centre can be pixels off with a low RMS).
+def arc_coverage(point_sets: list[np.ndarray], params: np.ndarray) -> np.ndarray:
+    """For each ellipse, the fraction of its ``COVERAGE_SECTORS`` sectors of eccentric angle
+    that hold at least one of its edge points (pixels), all ellipses at once: an ellipse
+    fitted to an arc is no measurement of the whole (half a circle's edge hidden by glare, a
+    shadow or a neighbour leaves a fit whose centre can be pixels off with a low RMS).
+
+    Parameters
+    ----------
+    point_sets : per ellipse, (K_i, 2) edge points
+    params : (N, 5) ``(xc, yc, a, b, angle)`` per ellipse
 
     >>> t = np.linspace(0, np.pi, 50)
-    >>> arc_coverage(np.c_[10 + 5 * np.cos(t), 20 + 3 * np.sin(t)], (10, 20), (5, 3), 0.0)
-    0.5625
+    >>> arc_coverage([np.c_[10 + 5 * np.cos(t), 20 + 3 * np.sin(t)]],
+    ...              np.array([[10, 20, 5, 3, 0.0]])).tolist()
+    [0.5625]
     """
-    (cx, cy), (a, b) = center, axes
-    c, s = np.cos(angle), np.sin(angle)
-    dx, dy = points[:, 0] - cx, points[:, 1] - cy
+    n = len(point_sets)
+    if n == 0:
+        return np.zeros(0)
+    owner = np.repeat(np.arange(n), [len(p) for p in point_sets])
+    pts = np.vstack(point_sets).reshape(-1, 2)
+    cx, cy, a, b, ang = (np.asarray(params, float)[:, i].take(owner) for i in range(5))
+    c, s = np.cos(ang), np.sin(ang)
+    dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
     t = np.arctan2((c * dy - s * dx) / b, (c * dx + s * dy) / a)
     sector = np.floor((t + np.pi) * (COVERAGE_SECTORS / (2 * np.pi))).astype(int)
-    return len(np.unique(sector % COVERAGE_SECTORS)) / COVERAGE_SECTORS
+    cells = np.bincount(owner * COVERAGE_SECTORS + sector % COVERAGE_SECTORS,
+                        minlength=n * COVERAGE_SECTORS).reshape(n, COVERAGE_SECTORS)
+    return np.count_nonzero(cells, axis=1) / COVERAGE_SECTORS
 
 
-#: Blobs of the first round measured both ways before the rest of an image's are.
+#: Blobs of the first round measured both ways before the rest of an image's are ...
 _PROBE_BLOBS = 24
+#: ... in an image of at least this many blobs: the sample's own passes cost about 3 ms
+#: (7 % of a 100-circle detection at 0.3 MP), which a few hundred blobs repay
+_PROBE_MIN_BLOBS = 160
 #: ... and the share of them on which the crossings must win for the rest to skip the model.
 _CROSSINGS_WIN = 0.9
 
@@ -156,9 +172,10 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     the edges of the hexagonal BoofCV photos, JPEG and sharpened, fit it at 0.13-0.33 px, 5th
     to 95th percentile, where their crossings fit at 0.04-0.06 px: 2406 of their 2413 poor
     fits), mid-level crossings are tried as well and the better fit is kept. Where the
-    crossings win on nearly all of a first sample of an image's blobs (``_PROBE_BLOBS``, at
-    least ``_CROSSINGS_WIN`` of them), the image's other blobs are measured by crossings alone,
-    which spares real photos the model's edge pass and fit. An ellipse whose fit
+    crossings win on nearly all of a first sample of a crowded image's blobs
+    (``_PROBE_BLOBS`` of at least ``_PROBE_MIN_BLOBS``; at least ``_CROSSINGS_WIN`` of them),
+    the image's other blobs are measured by crossings alone, which spares real photos the
+    model's edge pass and fit. An ellipse whose fit
     moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
     through its normal and its angular bin. An ellipse off by delta px turns the normals by
     about delta / R (R its radius of curvature), and a point moved by w z <= 2 px along a
@@ -179,7 +196,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     for it in range(cfg.iterations):
         if not pending:
             break
-        if it == 0 and len(pending) >= 2 * _PROBE_BLOBS:
+        if it == 0 and len(pending) >= _PROBE_MIN_BLOBS:
             # a sample of the blobs first: where the crossings win on nearly all of them (real
             # JPEG photos), the others skip the model's edge points and fit
             probe = set(np.linspace(0, len(pending) - 1, _PROBE_BLOBS).astype(int).tolist())
@@ -220,9 +237,11 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             else:
                 still.append(k)
         pending = still
-    for k, (e, f, (c, ax, ang)) in done.items():
-        if f.rms > cfg.max_fit_rms or arc_coverage(e.points[f.inliers], c, ax, ang) < \
-                cfg.min_coverage:
+    final = list(done.items())
+    coverage = arc_coverage([e.points[f.inliers] for _, (e, f, _) in final],
+                            np.array([[*c, *ax, ang] for _, (_, _, (c, ax, ang)) in final]))
+    for (k, (e, f, (c, ax, ang))), covered in zip(final, coverage.tolist()):
+        if f.rms > cfg.max_fit_rms or covered < cfg.min_coverage:
             continue
         w = e.weights[f.inliers]
         result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),
