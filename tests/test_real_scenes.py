@@ -112,55 +112,42 @@ def test_photometric_conditions(kw, tol):
     assert np.sqrt(np.mean(np.sum(e**2, axis=1))) < tol
 
 
-@pytest.mark.slow
-def test_additive_glare_does_not_shift_the_centres():
+LIGHT_GRID = target_from_dict({"grid": {"rows": 6, "cols": 8, "spacing": 20, "radius": 6,
+                                        "layout": "symmetric"}, "dark_on_light": False})
+
+
+@pytest.mark.parametrize("target, kw, saturated, found, rms, worst", [
     # a glare spot adds light to ink and paper alike: the ink is no multiple of the paper
-    # there (the last release, with ink = kappa x paper only: RMS 0.066 px, worst 0.167)
-    r = _render(GRID, paper=150.0, glare=(430.0, 280.0, 40.0, 90.0))
-    det = detect_target(r.image, GRID)
-    assert len(det.ids) == len(GRID)
-    e = np.linalg.norm(_errors(det, r, GRID), axis=1)
-    assert np.sqrt(np.mean(e**2)) < 0.015 and e.max() < 0.04  # measured 0.0071, 0.016
-
-
-@pytest.mark.slow
-def test_glare_that_saturates_part_of_a_circles_paper():
+    # there (measured 0.0071 / 0.016 px; the last release, with ink = kappa x paper only:
+    # RMS 0.066 px, worst 0.167)
+    pytest.param(GRID, {"paper": 150.0, "glare": (430.0, 280.0, 40.0, 90.0)}, 0, 48, 0.015,
+                 0.04, id="additive"),
     # paper + glare beyond 255: a clipped paper's level is the ink's plus the image's typical
-    # contrast (the last release found 47 of the 48 circles, RMS 0.147 px, worst 0.36; with
-    # the ink plane alone, RMS 0.117, worst 0.37)
-    r = _render(GRID, glare=(430.0, 280.0, 40.0, 160.0))
-    assert (r.image == 255).sum() > 1000
-    det = detect_target(r.image, GRID)
-    assert len(det.ids) == len(GRID)
-    e = np.linalg.norm(_errors(det, r, GRID), axis=1)
-    assert np.sqrt(np.mean(e**2)) < 0.02 and e.max() < 0.1  # measured 0.011, 0.058
-
-
-@pytest.mark.slow
-def test_glare_that_saturates_light_circles():
+    # contrast (measured 0.011 / 0.058; the last release found 47 of the 48 circles, RMS
+    # 0.147 px, worst 0.36; with the ink plane alone, RMS 0.117, worst 0.37)
+    pytest.param(GRID, {"glare": (430.0, 280.0, 40.0, 160.0)}, 1000, 48, 0.02, 0.1,
+                 id="saturated paper"),
     # light circles on a dark board: the glare clips the circles (the lighter side), whose
-    # level is then the board's plus the typical contrast (without it: RMS 0.047 px, worst
-    # 0.137)
-    light = target_from_dict({"grid": {"rows": 6, "cols": 8, "spacing": 20, "radius": 6,
-                                       "layout": "symmetric"}, "dark_on_light": False})
-    r = _render(light, glare=(430.0, 280.0, 40.0, 120.0))
-    assert (r.image == 255).sum() > 1000
-    det = detect_target(r.image, light)
-    assert len(det.ids) == len(light)
-    e = np.linalg.norm(_errors(det, r, light), axis=1)
-    assert np.sqrt(np.mean(e**2)) < 0.015 and e.max() < 0.04  # measured 0.0048, 0.011
-
-
-@pytest.mark.slow
-def test_glare_far_above_a_low_contrast():
+    # level is then the board's plus the typical contrast (measured 0.0048 / 0.011; without
+    # it: RMS 0.047 px, worst 0.137)
+    pytest.param(LIGHT_GRID, {"glare": (430.0, 280.0, 40.0, 120.0)}, 1000, 48, 0.015, 0.04,
+                 id="saturated light circles"),
     # 30 grey levels of contrast under +190 of glare: the crossings' mid-level follows the
-    # sloped ink and paper (with one mid-level per circle: RMS 0.92 px, 12 centres more than
-    # 0.5 px off, the worst 2.5)
-    r = _render(GRID, paper=120.0, ink=90.0, glare=(430.0, 280.0, 50.0, 190.0))
-    det = detect_target(r.image, GRID)
-    assert len(det.ids) >= 40  # the circles under the spot are washed out: refused
-    e = np.linalg.norm(_errors(det, r, GRID), axis=1)
-    assert np.sqrt(np.mean(e**2)) < 0.08 and e.max() < 0.25  # measured 0.041, 0.109
+    # sloped ink and paper (measured 0.041 / 0.109; with one mid-level per circle: RMS
+    # 0.92 px, 12 centres more than 0.5 px off, the worst 2.5); the circles under the spot
+    # are washed out: refused
+    pytest.param(GRID, {"paper": 120.0, "ink": 90.0, "glare": (430.0, 280.0, 50.0, 190.0)},
+                 0, 40, 0.08, 0.25, id="low contrast"),
+])
+@pytest.mark.slow
+def test_glare_does_not_shift_the_centres(target, kw, saturated, found, rms, worst):
+    r = _render(target, **kw)
+    if saturated:
+        assert (r.image == 255).sum() > saturated
+    det = detect_target(r.image, target)
+    assert len(target) >= len(det.ids) >= found
+    e = np.linalg.norm(_errors(det, r, target), axis=1)
+    assert np.sqrt(np.mean(e**2)) < rms and e.max() < worst
 
 
 def test_arc_coverage_counts_the_sectors_that_hold_edge_points():

@@ -756,7 +756,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ---------------------------------------------------------------------- main
-#: Options whose value is X,Y numbers, which may start with a minus sign.
+#: Options whose value is comma-separated numbers (X,Y and the like), which may start with a
+#: minus sign.
 _XY_OPTIONS = ("--left", "--right", "--principal-point", "--gradient", "--motion-blur",
                "--glare")
 

@@ -436,6 +436,17 @@ class _Surface:
         the residual ``variance``."""
         return self.rss_const - self.rss_full < chi2 * variance
 
+    def steep(self, reach: np.ndarray, limit: np.ndarray, variance_floor) -> np.ndarray:
+        """Where a plane's (1, x, y) slope is both significant, at ``_CHI2_INK_PLANE`` times
+        its own residual variance (the MAD of grey levels quantised to whole numbers, at a
+        noise of about one level, is 0.5 or 1, which misjudges sigma by 25-40 %; bounded
+        below by ``variance_floor``), and large: it changes the level over ``reach`` (in the
+        design's units) by more than ``limit``."""
+        variance = np.maximum(self.rss_full / np.maximum(self.kept - 3, 1), variance_floor)
+        with np.errstate(invalid="ignore"):
+            change = np.hypot(self.coef[:, 1], self.coef[:, 2]) * reach
+            return self.enough & ~self.constant(_CHI2_INK_PLANE, variance) & (change > limit)
+
 
 def _robust_surface(A: np.ndarray, v: np.ndarray, seg: np.ndarray, ncols: np.ndarray,
                     floor: np.ndarray, n: int) -> _Surface:
@@ -459,12 +470,11 @@ def _robust_surface(A: np.ndarray, v: np.ndarray, seg: np.ndarray, ncols: np.nda
     res = v - np.einsum("ij,ij->i", A, coef.take(seg, axis=0))
     kept = np.flatnonzero(keep)
     kb, kv = seg.take(kept), v.take(kept)
-    m = np.maximum(np.bincount(kb, minlength=n), 1)
+    count = np.bincount(kb, minlength=n)
     rss_full = np.bincount(kb, res.take(kept) ** 2, n)
-    mean = np.bincount(kb, kv, n) / m
+    mean = np.bincount(kb, kv, n) / np.maximum(count, 1)
     rss_const = np.bincount(kb, (kv - mean.take(kb)) ** 2, n)
-    return _Surface(coef, mean, spread, enough, np.bincount(kb, minlength=n), rss_full,
-                    rss_const)
+    return _Surface(coef, mean, spread, enough, count, rss_full, rss_const)
 
 
 def _plane_scores(A: np.ndarray, v: np.ndarray, seg: np.ndarray, n: int) -> np.ndarray:
@@ -586,9 +596,9 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     # shows there, or the paper is clipped (JPEG's blocks give a small blob's interior slopes
     # that its paper lacks), so only such blobs are tested (most images have none).
     additive = np.zeros(n, bool)
-    lit = ~constant
-    if np.isfinite(saturation):
-        lit |= np.bincount(fb, v >= saturation, n) > 0
+    # (far-out pixels at the saturation level, per blob)
+    paper_clipped = np.isfinite(saturation) & (np.bincount(fb, v >= saturation, n) > 0)
+    lit = ~constant | paper_clipped
     maybe = np.zeros(n, bool)
     if lit.any():
         interior = interior.take(lit.take(interior.blob))
@@ -605,18 +615,11 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
         sel = np.flatnonzero(maybe.take(interior.blob))
         ink_plane = _robust_surface(Ai.take(sel, axis=0), resid.take(sel),
                                     interior.blob.take(sel), np.full(n, 3), ink_floor, n)
-        # the residual variance of the plane itself: the MAD of grey levels quantised to
-        # whole numbers, at a noise of about one level, is 0.5 or 1, which misjudges sigma
-        # by 25-40 %
-        variance = np.maximum(ink_plane.rss_full / np.maximum(ink_plane.kept - 3, 1),
-                              ink_floor**2)
-        # ... and only where it matters: a plane that changes the ink at the edge by under
+        # ... kept only where it matters: a plane that changes the ink at the edge by under
         # 1 % of the contrast moves the centre by under ~0.006 w px
         with np.errstate(invalid="ignore"):
-            change = np.hypot(ink_plane.coef[:, 1], ink_plane.coef[:, 2]) * a / scale
-            matters = change > _INK_PLANE_MIN * np.abs((1.0 - kappa) * offset_level)
-        additive = maybe & ok & ink_plane.enough & matters & ~ink_plane.constant(
-            _CHI2_INK_PLANE, variance)
+            limit = _INK_PLANE_MIN * np.abs((1.0 - kappa) * offset_level)
+        additive = maybe & ok & ink_plane.steep(a / scale, limit, ink_floor**2)
     hi_out = paper_at(band)
     with np.errstate(invalid="ignore"):  # kappa is not finite where the levels are not ok
         lo_in = kappa.take(blob) * hi_out
@@ -641,7 +644,6 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     ok &= np.isfinite(contrast) & (contrast > 0)
     clipped = np.zeros(n, bool)
     if np.isfinite(saturation):
-        paper_clipped = np.bincount(fb, v >= saturation, n) > 0
         ink_clipped = np.bincount(ink_blob, ink_vals >= saturation, n) > 0
         light_paper = kappa < 1.0  # dark ink on light paper
         # the lighter side clipped is measured from the darker one (below); the darker side
@@ -848,12 +850,8 @@ def _sloped_levels(xs, ys, vals, blob, inner, outer, params, band, ink, paper, n
         np.maximum.at(vmax, b, np.abs(v))
         fit = _robust_surface(A.take(keep, axis=0), v.take(keep), b.take(keep), np.full(n, 3),
                               np.maximum(1e-3 * vmax, 1e-9), n)
-        variance = np.maximum(fit.rss_full / np.maximum(fit.kept - 3, 1), 1e-18)
-        with np.errstate(invalid="ignore"):
-            change = np.hypot(fit.coef[:, 1], fit.coef[:, 2]) * a / scale
-            steep = fit.enough & ~fit.constant(_CHI2_INK_PLANE, variance) & \
-                (change > _CROSSING_SLOPE_MIN * contrast)
-        surfaces.append((fit.coef, steep))
+        surfaces.append((fit.coef, fit.steep(a / scale, _CROSSING_SLOPE_MIN * contrast,
+                                             1e-18)))
     # both sloped: light that adds slopes ink and paper alike, where a neighbour's ink or
     # the board's edge in the paper's ring (real photos) slopes the paper's plane alone
     (paper_coef, steep_paper), (ink_coef, steep_ink) = surfaces

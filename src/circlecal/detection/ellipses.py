@@ -205,9 +205,8 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             e1, f1, won, contrast = _measure(img, [ell[k] for k in first],
                                              [band[k] for k in first], None, cfg, True)
             model = won < _CROSSINGS_WIN * len(first)
-            e2, f2, _, c2 = _measure(img, [ell[k] for k in rest], [band[k] for k in rest],
-                                     contrast, cfg, model)
-            contrast = contrast if contrast is not None else c2
+            e2, f2, _, contrast = _measure(img, [ell[k] for k in rest],
+                                           [band[k] for k in rest], contrast, cfg, model)
             pending = first + rest
             edges, fits = e1 + e2, f1 + f2
         else:

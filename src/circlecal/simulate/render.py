@@ -579,8 +579,9 @@ def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = Tr
     if crop:
         img = img[crop:-crop, crop:-crop]
     H, W = img.shape
-    if any(s.gradient) or s.vignetting:
+    if any(s.gradient) or s.vignetting or s.glare[3] > 0:
         yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    if any(s.gradient) or s.vignetting:
         xc, yc = (W - 1) / 2.0, (H - 1) / 2.0
         gain = 1.0 + s.gradient[0] * (xx - xc) / W + s.gradient[1] * (yy - yc) / H
         if s.vignetting:
@@ -590,7 +591,6 @@ def form_image(cov: Coverage, settings: RenderSettings, dark_on_light: bool = Tr
     if s.glare[3] > 0:
         # reflected light adds to ink and paper alike (no multiple of the illumination)
         gx, gy, sigma, level = s.glare
-        yy, xx = np.mgrid[0:H, 0:W].astype(float)
         img = img + level * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2.0 * sigma**2))
     rng = np.random.default_rng(s.seed)
     if s.electrons_per_level > 0:
