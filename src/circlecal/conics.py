@@ -601,9 +601,13 @@ def _loss_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
     Minimising sum rho(z_i) by iteratively reweighted least squares with these weights has the
     same stationary points as the robust problem itself.
     """
-    z = (r / f_scale) ** 2
+    return loss_weights_of_z((r / f_scale) ** 2, loss)
+
+
+def loss_weights_of_z(z: np.ndarray, loss: str) -> np.ndarray:
+    """:func:`_loss_weights` from the squared scaled residuals z themselves."""
     if loss == "linear":
-        return np.ones_like(r)
+        return np.ones_like(z)
     if loss == "soft_l1":
         return 1.0 / np.sqrt(1.0 + z)
     if loss == "huber":

@@ -29,12 +29,12 @@ import numpy as np
 from .conics import (
     EllipseFit,
     _direct_from_scatter,
-    _loss_weights,
     _monomials,
     _pixel_conics,
     _set_frames,
     conics_to_ellipses,
     ellipse_foot_points,
+    loss_weights_of_z,
     normalize_conics,
 )
 from .segments import segment_mad
@@ -125,6 +125,32 @@ def _sampson_px(theta: np.ndarray, xi: np.ndarray, scale: np.ndarray):
     return F, g, F / np.sqrt(g) / scale[:, None]
 
 
+def _value_and_gradient_map() -> np.ndarray:
+    """(6, 18): theta -> the (6, 3) matrix T whose product with xi gives a conic's value and
+    gradient there, (F, F_x, F_y) = xi T, with F = theta . xi, F_x = 2 A x + B y + D and
+    F_y = B x + 2 C y + E (theta = (A, B, C, D, E, F0), xi = (x^2, x y, y^2, x, y, 1))."""
+    G = np.zeros((6, 6, 3))  # (theta entry, xi entry, output)
+    G[np.arange(6), np.arange(6), 0] = 1.0
+    for t, x, c in ((0, 3, 2.0), (1, 4, 1.0), (3, 5, 1.0)):  # F_x: 2A x + B y + D
+        G[t, x, 1] = c
+    for t, x, c in ((1, 3, 1.0), (2, 4, 2.0), (4, 5, 1.0)):  # F_y: B x + 2C y + E
+        G[t, x, 2] = c
+    return G.reshape(6, 18)
+
+
+def _fns_map() -> np.ndarray:
+    """(30, 36): M - L (row-major) from the weighted sums of the 15 moments with M's weights
+    (first 15) and with L's (last 15): L's sums of xi are those of moments of degree <= 2."""
+    xi_columns = [_MOMENT_EXPONENTS.index(e) for e in _XI_EXPONENTS]
+    to_l = np.zeros((15, 36))
+    to_l[xi_columns] = _SUMS_TO_V
+    return np.vstack([_MOMENTS_TO_M, -to_l])
+
+
+_VALUE_AND_GRADIENT = _value_and_gradient_map()
+_FNS_MAP = _fns_map()
+
+
 def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
     """FNS iterations with robust (IRLS) weights on padded point sets (xi (m, K, 6) and their
     moments (m, K, 15), padding with prior 0), all sets together while many move: once fewer
@@ -132,18 +158,28 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
     alone (a poor set, or one of a real photo's noisier edges, whose robust weights move with
     the fit and slow the contraction to about 2-fold per step, can take all ``max_iter``).
 
+    An iteration is a few batched products, so that small batches (a real photo's few
+    blobs) pay few numpy calls: the conic's value and gradient at every point from one
+    product of xi with a (6, 3) map of theta; the sums of M and L from one product of the
+    two rows of weights with the moments; M - L from one constant map of those.
+
     Returns theta and the Sampson distances in pixels, (m, K)."""
     theta = np.array(theta, dtype=float)
     diag = np.arange(6)
     act = None  # the sets still iterating, once some have stopped (None: all)
-    th, xa, ma, pa, sa = theta, xi, moments, prior, scale
-    sq = np.sqrt(prior)
+    # the robust loss's z = (sqrt(prior) r_px / f_scale)^2 = F^2 / g times this, per point
+    z_per = prior / (scale[:, None] * f_scale) ** 2
+    th, xa, ma, pa, za = theta, xi, moments, prior, z_per
+    weights = np.empty((len(xi), 2, xi.shape[1]))
     for _ in range(max_iter):
-        F, g, r_px = _sampson_px(th, xa, sa)
-        w = pa * _loss_weights(sq * r_px, loss, f_scale)
-        M = ((w / g)[:, None, :] @ ma)[:, 0, :] @ _MOMENTS_TO_M
-        L = ((w * F * F / (g * g))[:, None, :] @ xa)[:, 0, :] @ _SUMS_TO_V
-        X = (M - L).reshape(len(xa), 6, 6)
+        FG = xa @ (th @ _VALUE_AND_GRADIENT).reshape(-1, 6, 3)
+        F, gx, gy = FG[..., 0], FG[..., 1], FG[..., 2]
+        # (a floor where the gradient vanishes: the centre of the conic, or an empty slot)
+        g = np.maximum(gx * gx + gy * gy, 1e-12)
+        Fg = F * F / g
+        w = pa * loss_weights_of_z(Fg * za, loss) / g
+        weights[:, 0], weights[:, 1] = w, w * Fg  # M's and L's per point
+        X = ((weights @ ma).reshape(len(xa), 30) @ _FNS_MAP).reshape(len(xa), 6, 6)
         # one step of inverse iteration on M - L converges to the eigenvector whose eigenvalue
         # is nearest 0, FNS's choice, and a batched 6x6 solve is cheaper than a batched eigh;
         # both iterations share the fixed point (M - L) theta = 0
@@ -155,8 +191,9 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
         except np.linalg.LinAlgError:
             lam, vec = np.linalg.eigh(X)
             new = vec[np.arange(len(X)), :, np.argmin(np.abs(lam), axis=1)]
-        new /= np.linalg.norm(new, axis=1, keepdims=True)
-        new *= np.where(np.einsum("ij,ij->i", new, th) < 0, -1.0, 1.0)[:, None]
+        # unit length, on theta's side
+        flip = np.where(np.einsum("ij,ij->i", new, th) < 0, -1.0, 1.0)
+        new *= (flip / np.sqrt(np.einsum("ij,ij->i", new, new)))[:, None]
         moving = np.abs(new - th).max(axis=1) >= tol
         th = new
         if act is None:
@@ -169,7 +206,8 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
         if count < 0.5 * len(moving):
             keep = np.flatnonzero(moving)
             act = keep if act is None else act[keep]
-            th, xa, ma, pa, sa, sq = (v[keep] for v in (th, xa, ma, pa, sa, sq))
+            th, xa, ma, pa, za = (v[keep] for v in (th, xa, ma, pa, za))
+            weights = weights[:len(keep)]
     return theta, _sampson_px(theta, xi, scale)[2]
 
 
