@@ -296,7 +296,7 @@ def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
     hull = cv2.convexHull(c)
     if area < cfg.min_solidity * cv2.contourArea(hull):
         return None, "shape"
-    (cx, cy), (d1, d2), ang = cv2.fitEllipse(c)
+    (cx, cy), (d1, d2), ang = cv2.fitEllipseDirect(c)
     a, b = 0.5 * max(d1, d2), 0.5 * min(d1, d2)
     if b <= 0 or abs(area / (np.pi * a * b) - 1.0) > cfg.max_ellipse_misfit:
         return None, "shape"

@@ -28,6 +28,7 @@ image's y-down frame (seen from the front, target +y points up when +x points ri
 from __future__ import annotations
 
 import math
+from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,6 +162,7 @@ def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
 #: The 5x5 window of :func:`_predict`: offsets and weights w = 1 / (1 + L1 distance), squared.
 _WINDOW = tuple((da, db, (1.0 / (1.0 + abs(da) + abs(db))) * (1.0 / (1.0 + abs(da) + abs(db))))
                 for da in range(-2, 3) for db in range(-2, 3))
+_WINDOW_WEIGHTS = tuple(sorted({w for _, _, w in _WINDOW}))
 
 
 def _predict(q, members: list, seed_affine) -> tuple[float, float]:
@@ -269,25 +271,39 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     offsets = [(int(a), int(b)) for a, b in lattice.neighbours]
     # members_of[q]: the assigned points in q's 5x5 window, (a, b, weight, x, y), kept up to
     # date as points are assigned; their number is q's support
-    members_of: dict[tuple[int, int], list] = {}
+    members_of: defaultdict[tuple[int, int], list] = defaultdict(list)
+    xy_of = centers.tolist()  # plain floats: numpy scalars cost more than the arithmetic
 
     def assign(q, j):
-        x, y = float(centers[j][0]), float(centers[j][1])
+        x, y = xy_of[j]
         assigned[q] = (x, y)
         index[q] = int(j)
         used.add(int(j))
         a, b = q
+        # one member tuple per distinct weight of the window, shared by its offsets
+        member = {w: (a, b, w, x, y) for w in _WINDOW_WEIGHTS}
         for da, db, w in _WINDOW:
-            members_of.setdefault((a + da, b + db), []).append((a, b, w, x, y))
+            members_of[(a + da, b + db)].append(member[w])
 
     assign((0, 0), seed)
+    # Each pass visits the assigned points in the order they were assigned (those of this
+    # pass in the next); a point all of whose neighbours are assigned has nothing left to
+    # try, now or in any later pass, and is no longer visited.
+    visit: list[tuple[int, int]] = []
+    seen = 0  # points of ``index`` (in its order) already in ``visit``
     frontier = True
     while frontier:
         frontier = False
-        for p in list(index):
+        keys = list(index)
+        visit += keys[seen:]
+        seen = len(keys)
+        still = []
+        for p in visit:
+            filled = 0
             for off in offsets:
                 q = (p[0] + off[0], p[1] + off[1])
                 if q in index:
+                    filled += 1
                     continue
                 members = members_of.get(q, ())
                 support = len(members)
@@ -311,6 +327,9 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                     continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assign(q, j)
                 frontier = True
+            if filled < len(offsets):
+                still.append(p)
+        visit = still
     return index
 
 
