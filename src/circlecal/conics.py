@@ -420,10 +420,12 @@ _HALLEY_STEP_TOL = 1e-4
 _FOOT_STEP_TOL = 1e-5
 
 
-def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, iters: int = 30):
+def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, iters: int = 30,
+                       single: bool = False):
     """The foot-point iteration of :func:`ellipse_foot_points`, started from ``start`` (None,
     or the (cos t, sin t) of starting angles); returns cos t, sin t, the points in the ellipse
-    frame (px, py) and the per-point (a, b, cos angle, sin angle)."""
+    frame (px, py) and the per-point (a, b, cos angle, sin angle). ``single``: the iteration
+    (not the frame) in float32 (see :func:`ellipse_foot_frames`)."""
     P = np.asarray(params, dtype=float)
     xc, yc, a, b, ang = P.T
     c, s = np.cos(ang), np.sin(ang)  # once per ellipse when an owner index is given
@@ -433,6 +435,8 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
     dx, dy = X[:, 0] - xc, X[:, 1] - yc
     px = c * dx + s * dy
     py = c * dy - s * dx
+    if single:
+        px, py, a, b = (np.asarray(v, np.float32) for v in (px, py, a, b))
     a, b = np.broadcast_to(a, px.shape), np.broadcast_to(b, px.shape)
     if start is None:
         # the eccentric angle, atan2(a py, b px), as its cosine and sine (angle 0 for a point
@@ -484,6 +488,8 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
     # many move; the few slow ones (near the centre) are then iterated alone.
     idx = None
     cti, sti, ei, ai, bi = ct, st, e, apx, bpy
+    # (keeps 0 / 0 at 0 where a point sits at a circle's centre; 1e-300 is 0 in float32)
+    tiny = 1e-300 if np.result_type(ct, e) == np.float64 else np.float32(1e-37)
     slope = None  # each point's f' at its last step: its sign tells a nearest point (f' < 0)
     for _ in range(iters):
         esc = ei * sti * cti
@@ -498,7 +504,7 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         newton = ~(den > 0.5 * fp2)
         den = np.where(newton, fp2, den)
         # (f' = 0: no step; such a point is then started again, see _foot_point_frames)
-        dt = np.clip(f * fp / (den + 1e-300), -0.5, 0.5)
+        dt = np.clip(f * fp / (den + tiny), -0.5, 0.5)
         h = 0.5 * dt
         h2 = h * h
         k = 1.0 / (1.0 + h2)
@@ -565,7 +571,8 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     return np.arctan2(st, ct), np.stack([px, py], axis=1), sd, np.stack([nx, ny], axis=1)
 
 
-def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarray):
+def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarray,
+                        single: bool = False):
     """Signed orthogonal distances and foot-point normals of points near many ellipses: the
     part of :func:`ellipse_foot_points` a caller needs for every point, with the foot points'
     angles as (cos t, sin t), so that ``arctan2`` is paid only where the angle is wanted.
@@ -573,6 +580,10 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     Parameters
     ----------
     params : (M, 5) ``(xc, yc, a, b, angle)`` per ellipse; points : (N, 2); owner : (N,) int
+    single : iterate in float32 from each point's coordinates in its ellipse's frame (taken in
+        float64): twice numpy's throughput, for distances within a few 1e-6 px and normals
+        within about 2e-7 rad of float64's for points within tens of px of their centre (the
+        float32 results are returned)
 
     Returns
     -------
@@ -585,7 +596,7 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     >>> d.round(12).tolist(), np.arctan2(s, c).round(12).tolist()
     ([1.0, -0.5], [0.0, -1.570796326795])
     """
-    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, None, owner)
+    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, None, owner, single=single)
     nx, ny, sd = _foot_normals(ct, st, px, py, a, b)
     return sd, np.stack([nx, ny], axis=1), ct, st
 

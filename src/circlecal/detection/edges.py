@@ -744,8 +744,12 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
         return out
     # orthogonal distances of every band pixel to its own blob's ellipse, in one call; the
     # foot points' angles and normals are kept as they are and read only at the transition
-    # pixels, which are the only ones that need them
-    d_all, normal_all, foot_cos, foot_sin = ellipse_foot_frames(params, band.xy, band.blob)
+    # pixels, which are the only ones that need them. The iteration runs in float32 (twice
+    # numpy's throughput): an edge point is its pixel moved by w z along the normal, so the
+    # distances' few 1e-6 px enter only through the width w, and the normals' 2e-7 rad move
+    # it by under 1e-6 px
+    d_all, normal_all, foot_cos, foot_sin = ellipse_foot_frames(params, band.xy, band.blob,
+                                                                single=True)
     blob = band.blob
     keep = (d_all <= bands_a.take(blob)) & (d_all >= -band_in.take(blob))
     where = np.flatnonzero(keep)  # each kept pixel's place in the band arrays
