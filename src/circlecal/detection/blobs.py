@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from ..conics import ellipse_half_extents
+from ..segments import ragged
 
 
 @dataclass(frozen=True)
@@ -215,19 +216,31 @@ def _ellipse_box(blob: Blob) -> tuple[float, float, float, float]:
 
 
 def _unheld(blobs: list[Blob]) -> list[bool]:
-    """Which blobs hold no other blob's centre inside their ellipse."""
+    """Which blobs hold no other blob's centre inside their ellipse.
+
+    A centre inside an ellipse lies within its major semi-axis of the ellipse's centre, so
+    only the pairs that close in x are tested (from the blobs sorted by x): a few per blob in
+    a grid, where all pairs would grow with the square of a cluttered photo's blobs."""
     if len(blobs) < 2:
         return [True] * len(blobs)
     centers = np.array([b.center for b in blobs])
     axes = np.array([b.axes for b in blobs])
     ang = np.array([b.angle for b in blobs])
-    d = centers[None, :, :] - centers[:, None, :]  # [holder, held]
-    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    u = (c * d[..., 0] + s * d[..., 1]) / axes[:, :1]
-    v = (-s * d[..., 0] + c * d[..., 1]) / axes[:, 1:]
-    holds = (u * u + v * v < 1.0)
-    np.fill_diagonal(holds, False)
-    return (~holds.any(axis=1)).tolist()
+    order = np.argsort(centers[:, 0], kind="stable")
+    xs = centers[order, 0]
+    a = axes[:, 0]
+    lo = np.searchsorted(xs, centers[:, 0] - a, side="left")
+    hi = np.searchsorted(xs, centers[:, 0] + a, side="right")
+    holder, k = ragged(hi - lo)
+    held = order.take(lo.take(holder) + k)
+    pair = held != holder
+    holder, held = holder[pair], held[pair]
+    d = centers.take(held, axis=0) - centers.take(holder, axis=0)
+    c, s = np.cos(ang).take(holder), np.sin(ang).take(holder)
+    u = (c * d[:, 0] + s * d[:, 1]) / a.take(holder)
+    v = (-s * d[:, 0] + c * d[:, 1]) / axes[:, 1].take(holder)
+    holds = np.bincount(holder, u * u + v * v < 1.0, len(blobs)) > 0
+    return (~holds).tolist()
 
 
 def _may_be_large(contour: np.ndarray, large_area: float) -> bool:

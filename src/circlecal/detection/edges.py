@@ -405,9 +405,12 @@ def _segment_lstsq(A: np.ndarray, v: np.ndarray, blob: np.ndarray, use: np.ndarr
                    ncols: np.ndarray, n: int) -> np.ndarray:
     """Least squares per blob over the pixels in ``use`` (normal equations, batched); columns
     beyond a blob's ``ncols`` are held at 0."""
-    sel = np.flatnonzero(use)
     k = A.shape[1]
-    N, g = segment_gram(A.take(sel, axis=0), blob.take(sel), n, v.take(sel))
+    if use.all():  # (a robust fit's first pass: no copies)
+        N, g = segment_gram(A, blob, n, v)
+    else:
+        sel = np.flatnonzero(use)
+        N, g = segment_gram(A.take(sel, axis=0), blob.take(sel), n, v.take(sel))
     unused = np.arange(k)[None, :] >= ncols[:, None]
     N[unused[:, :, None] | unused[:, None, :]] = 0.0
     diag = np.einsum("bii->bi", N)
@@ -467,8 +470,7 @@ def _robust_surface(A: np.ndarray, v: np.ndarray, seg: np.ndarray, ncols: np.nda
         with np.errstate(invalid="ignore"):
             keep = np.abs(res) <= 3.0 * spread.take(seg)
         enough &= np.bincount(seg[keep], minlength=n) >= 3 * ncols
-    res = v - np.einsum("ij,ij->i", A, coef.take(seg, axis=0))
-    kept = np.flatnonzero(keep)
+    kept = np.flatnonzero(keep)  # (res is that of the last coefficients)
     kb, kv = seg.take(kept), v.take(kept)
     count = np.bincount(kb, minlength=n)
     rss_full = np.bincount(kb, res.take(kept) ** 2, n)
