@@ -151,12 +151,13 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
     H, W = f.shape
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     outer = [] if hierarchy is None else np.flatnonzero(hierarchy[0][:, 3] < 0).tolist()
+    fewest = _fewest_points(cfg)
 
     def found_in(indices: list[int]) -> dict[int, list[Blob]]:
         """The blobs of each contour: itself, or the parts of a shape that is none."""
         out, shapes = {}, []
         for i in indices:
-            if len(contours[i]) < _MIN_CONTOUR_POINTS:
+            if len(contours[i]) < fewest:
                 out[i] = []  # no blob: most of a real photo's shapes stop here
                 continue
             blob, why = _blob_from_contour(contours[i], cfg, W, H)
@@ -186,8 +187,7 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
         big = [i for i in outer if _may_be_large(contours[i], large_area)]
         found = found_in(big)
         reach = np.array([_ellipse_box(b) for i in big for b in found[i]]).reshape(-1, 4)
-        rest = [i for i in outer if i not in found and
-                len(contours[i]) >= _MIN_CONTOUR_POINTS]
+        rest = [i for i in outer if i not in found and len(contours[i]) >= fewest]
         near = []
         if len(reach) and rest:
             # a blob's centre lies inside its contour's box (widened by half, to be sure)
@@ -294,6 +294,15 @@ def _without_large_regions(f, local, large, margin, win: int):
 _MIN_CONTOUR_POINTS = 6
 
 
+def _fewest_points(cfg: BlobConfig) -> int:
+    """Fewer points than this make a contour too small for a blob of ``cfg.min_radius``,
+    before any of OpenCV's measures: a closed chain of n 8-connected steps is at most n sqrt(2)
+    long, and encloses at most (n sqrt(2))^2 / (4 pi) (the isoperimetric inequality), under
+    pi r^2 for n < sqrt(2) pi r (11 points for 2.5 px). Most of a real photo's texture stops
+    here, a Python call earlier."""
+    return max(_MIN_CONTOUR_POINTS, int(np.floor(np.sqrt(2.0) * np.pi * cfg.min_radius)))
+
+
 def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
                        offset=(0, 0)) -> tuple[Blob | None, str]:
     """The blob of one outer contour, or None with the reason: "size", "border" or "shape"."""
@@ -371,6 +380,7 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
     Returns the blobs found in each component (in ``findContours``' order within it).
     """
     out: list[list[Blob]] = [[] for _ in contours]
+    fewest = _fewest_points(cfg)
     boxes = [cv2.boundingRect(c) for c in contours]
     fit = [k for k, (_, _, w, h) in enumerate(boxes)
            if w * h <= 4 * np.pi * cfg.max_radius**2 and min(w, h) >= 2 * cfg.min_radius]
@@ -413,7 +423,7 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
         cs, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         # (findContours' order within a tile is its order in the tile alone)
         for c in cs:
-            if len(c) < _MIN_CONTOUR_POINTS:
+            if len(c) < fewest:
                 continue  # no blob: most pieces of texture stop here
             k = int(tile[c[0, 0, 1], c[0, 0, 0]])
             # in the component's own box, as the shape tests and OpenCV's fit saw it alone
