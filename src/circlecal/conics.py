@@ -485,26 +485,31 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
     # carried as (cos t, sin t) and turned by the rotation of angle 2 atan(dt / 2),
     # ((1 - h^2), 2 h) / (1 + h^2) with h = dt / 2: exactly a rotation, without a
     # trigonometric function, and within dt^3 / 12 of the step. All points step together while
-    # many move; the few slow ones (near the centre) are then iterated alone.
+    # many move (a point that has stopped takes no further step: each point's result is its
+    # own, whatever else is in the batch); the few slow ones (near the centre) are then
+    # iterated alone.
     idx = None
     cti, sti, ei, ai, bi = ct, st, e, apx, bpy
     # (keeps 0 / 0 at 0 where a point sits at a circle's centre; 1e-300 is 0 in float32)
     tiny = 1e-300 if np.result_type(ct, e) == np.float64 else np.float32(1e-37)
     slope = None  # each point's f' at its last step: its sign tells a nearest point (f' < 0)
+    active = None  # which of the points iterated still step (None: all)
     for _ in range(iters):
         esc = ei * sti * cti
         f = esc - ai * sti + bi * cti
         fp = ei * (cti * cti - sti * sti) - ai * cti - bi * sti
         if idx is None:
-            slope = fp
+            slope = fp if active is None else np.where(active, fp, slope)
         else:
-            slope[idx] = fp
+            slope[idx] = fp if active is None else np.where(active, fp, slope[idx])
         fp2 = fp * fp
         den = fp2 + 0.5 * f * (3.0 * esc + f)
         newton = ~(den > 0.5 * fp2)
         den = np.where(newton, fp2, den)
         # (f' = 0: no step; such a point is then started again, see _foot_point_frames)
         dt = np.clip(f * fp / (den + tiny), -0.5, 0.5)
+        if active is not None:
+            dt = np.where(active, dt, 0.0)  # a turn by 0 leaves (cos t, sin t) exactly
         h = 0.5 * dt
         h2 = h * h
         k = 1.0 / (1.0 + h2)
@@ -521,10 +526,12 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         moving = int(np.count_nonzero(go))
         if moving == 0:
             break
+        active = go
         if moving < 0.25 * len(go):
             sel = np.flatnonzero(go)
             idx = sel if idx is None else idx[sel]
             cti, sti, ei, ai, bi = cti[sel], sti[sel], ei[sel], ai[sel], bi[sel]
+            active = None
     return ct, st, slope
 
 
