@@ -14,6 +14,7 @@ including those inside another's hole; the holes' own boundaries are left out.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -322,10 +323,11 @@ def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
     a, b = 0.5 * max(d1, d2), 0.5 * min(d1, d2)
     if b <= 0 or abs(area / (np.pi * a * b) - 1.0) > cfg.max_ellipse_misfit:
         return None, "shape"
-    theta = np.radians(ang) + (0.0 if d1 >= d2 else np.pi / 2)
-    return Blob(c.reshape(-1, 2) + np.asarray(offset), np.array([cx + offset[0], cy + offset[1]]),
-                np.array([a, b]), float(np.arctan2(np.sin(theta), np.cos(theta))),
-                float(area)), ""
+    # (plain floats: this runs per contour, where numpy's scalar calls cost more than the sums)
+    theta = math.radians(ang) + (0.0 if d1 >= d2 else math.pi / 2)
+    points = c.reshape(-1, 2) if offset == (0, 0) else c.reshape(-1, 2) + np.asarray(offset)
+    return Blob(points, np.array([cx + offset[0], cy + offset[1]]), np.array([a, b]),
+                math.atan2(math.sin(theta), math.cos(theta)), float(area)), ""
 
 
 def _group_percentiles(values: np.ndarray, group: np.ndarray, count: int, q: float
