@@ -840,28 +840,33 @@ def _sloped_levels(xs, ys, vals, blob, inner, outer, params, band, ink, paper, n
         return np.stack([np.ones(len(x)), (x - center[:, 0].take(b)) / scale.take(b),
                          (y - center[:, 1].take(b)) / scale.take(b)], axis=1)
 
-    surfaces = []
-    for side in (outer, inner):
-        sel = np.flatnonzero(side)
+    def steep_plane(side, tested):
+        """The robust planes of one side's levels for the blobs ``tested``, and where they
+        are steep (each blob's from its own values alone)."""
+        sel = np.flatnonzero(side & tested.take(blob))
         x, y, v, b = xs.take(sel).astype(float), ys.take(sel).astype(float), vals.take(sel), \
             blob.take(sel)
-        A = design(x, y, b)
-        if not surfaces:  # the paper decides which blobs are tested at all
-            with np.errstate(invalid="ignore"):
-                maybe = _plane_scores(A, v, b, n) > 0.25 * _CHI2_INK_PLANE
-            if not maybe.any():
-                return None
-        keep = np.flatnonzero(maybe.take(b))
         vmax = np.zeros(n)
         np.maximum.at(vmax, b, np.abs(v))
-        fit = _robust_surface(A.take(keep, axis=0), v.take(keep), b.take(keep), np.full(n, 3),
+        fit = _robust_surface(design(x, y, b), v, b, np.full(n, 3),
                               np.maximum(1e-3 * vmax, 1e-9), n)
-        surfaces.append((fit.coef, fit.steep(a / scale, _CROSSING_SLOPE_MIN * contrast,
-                                             1e-18)))
+        return fit.coef, tested & fit.steep(a / scale, _CROSSING_SLOPE_MIN * contrast, 1e-18)
+
+    # the paper decides which blobs are tested at all: those whose plain least-squares plane
+    # scores a quarter of the test's point, then those whose robust one is steep
+    sel = np.flatnonzero(outer)
+    b = blob.take(sel)
+    A = design(xs.take(sel).astype(float), ys.take(sel).astype(float), b)
+    with np.errstate(invalid="ignore"):
+        maybe = _plane_scores(A, vals.take(sel), b, n) > 0.25 * _CHI2_INK_PLANE
+    if not maybe.any():
+        return None
+    paper_coef, steep_paper = steep_plane(outer, maybe)
+    if not steep_paper.any():
+        return None
     # both sloped: light that adds slopes ink and paper alike, where a neighbour's ink or
     # the board's edge in the paper's ring (real photos) slopes the paper's plane alone
-    (paper_coef, steep_paper), (ink_coef, steep_ink) = surfaces
-    use = maybe & steep_paper & steep_ink
+    ink_coef, use = steep_plane(inner, steep_paper)
     if not use.any():
         return None
 
