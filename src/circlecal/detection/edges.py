@@ -122,12 +122,11 @@ class _Pixels:
         return _Pixels(self.xy.take(sel, axis=0), self.vals.take(sel), self.blob.take(sel))
 
 
-def _annulus_radii(dx, dy, angle, a_out, b_out, a_in, b_in):
-    """Normalised radii of points (offsets dx, dy from an ellipse's centre) against the
-    ellipse grown to semi-axes (a_out, b_out) and shrunk to (a_in, b_in): a point lies between
-    the two when the first is <= 1 and the second >= 1 (an algebraic pre-selection, cheaper
-    than orthogonal distances)."""
-    c, s = np.cos(angle), np.sin(angle)
+def _annulus_radii(dx, dy, c, s, a_out, b_out, a_in, b_in):
+    """Normalised radii of points (offsets dx, dy from an ellipse's centre, whose a axis has
+    the direction (c, s)) against the ellipse grown to semi-axes (a_out, b_out) and shrunk to
+    (a_in, b_in): a point lies between the two when the first is <= 1 and the second >= 1 (an
+    algebraic pre-selection, cheaper than orthogonal distances)."""
     px, py = c * dx + s * dy, -s * dx + c * dy
     rho_out = np.sqrt((px / a_out) ** 2 + (py / b_out) ** 2)
     rho_in = np.sqrt((px / np.maximum(a_in, 1e-6)) ** 2 + (py / np.maximum(b_in, 1e-6)) ** 2)
@@ -379,7 +378,8 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     sel = np.flatnonzero(dx * dx + dy * dy <= grown * grown)
     pix, j = pix.take(sel), j.take(sel)
     q = params.take(j, axis=0)
-    rho_out, _ = _annulus_radii(dx.take(sel), dy.take(sel), q[:, 4], q[:, 2] + reach.take(j),
+    rho_out, _ = _annulus_radii(dx.take(sel), dy.take(sel), np.cos(params[:, 4]).take(j),
+                                np.sin(params[:, 4]).take(j), q[:, 2] + reach.take(j),
                                 q[:, 3] + reach.take(j), q[:, 2], q[:, 3])
     inside = rho_out <= 1.0
     if not inside.any():
@@ -933,7 +933,10 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     # bounds straddle a class boundary are measured. The corners, beyond the ellipse grown by
     # band + 3 px (an algebraic pre-selection), are left at +inf.
     grow = band + 3.0
-    rho_out, rho = _annulus_radii(xs - cx.take(blob), ys - cy.take(blob), ang.take(blob),
+    # (the direction per ellipse, not per pixel: two transcendentals per pixel cost more than
+    # the rest of the pre-selection)
+    rho_out, rho = _annulus_radii(xs - cx.take(blob), ys - cy.take(blob),
+                                  np.cos(ang).take(blob), np.sin(ang).take(blob),
                                   (a + grow).take(blob), (b + grow).take(blob), a.take(blob),
                                   b.take(blob))
     out_side = rho >= 1.0
