@@ -59,8 +59,28 @@ def noise_sigma(img: np.ndarray) -> float:
     """
     H, W = img.shape
     step = max(1, int(np.ceil(H * (W - 1) / _NOISE_SAMPLES)))
-    d = np.diff(img[::step].astype(np.float64), axis=1).ravel()
+    rows = img[::step]
+    if rows.dtype.kind in "ui" and rows.dtype.itemsize <= 2:
+        # integer levels: both medians by counting (one histogram each, no sort), the same
+        # values as np.median's
+        d = np.diff(rows.astype(np.int32), axis=1).ravel()
+        if len(d):
+            med2 = _twice_median_of_integers(d)  # 2 x the median, an integer
+            return float(1.4826 * 0.5 * _twice_median_of_integers(np.abs(2 * d - med2))
+                         / 2.0 / np.sqrt(2.0))
+    d = np.diff(rows.astype(np.float64), axis=1).ravel()
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def _twice_median_of_integers(v: np.ndarray) -> int:
+    """Twice the median of integers (the sum of the two middle values of the sorted ones, an
+    integer: the median itself can be a half), from their histogram."""
+    lo = int(v.min())
+    cum = np.cumsum(np.bincount(v - lo))
+    n = int(cum[-1])
+    below = int(np.searchsorted(cum, (n - 1) // 2, side="right"))  # value of rank (n - 1) // 2
+    above = int(np.searchsorted(cum, n // 2, side="right"))
+    return below + above + 2 * lo
 
 
 def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = None
