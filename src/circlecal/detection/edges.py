@@ -458,18 +458,27 @@ def _robust_surface(A: np.ndarray, v: np.ndarray, seg: np.ndarray, ncols: np.nda
     (:meth:`_Surface.constant`). ``floor`` bounds the robust sigma below (quantised
     noise-free levels have zero MAD)."""
     enough = np.bincount(seg, minlength=n) >= 3 * ncols
-    keep = np.ones(len(v), bool)
-    spread = np.zeros(n)
-    coef = np.zeros((n, A.shape[1]))
-    for _ in range(2):
-        coef = _segment_lstsq(A, v, seg, keep, ncols, n)
-        res = v - np.einsum("ij,ij->i", A, coef.take(seg, axis=0))
-        kept = np.flatnonzero(keep)
-        kb = seg.take(kept)
-        spread = np.maximum(1.4826 * segment_median(np.abs(res.take(kept)), kb, n), floor)
+    coef = _segment_lstsq(A, v, seg, np.ones(len(v), bool), ncols, n)
+    res = v - np.einsum("ij,ij->i", A, coef.take(seg, axis=0))
+    spread = np.maximum(1.4826 * segment_median(np.abs(res), seg, n), floor)
+    with np.errstate(invalid="ignore"):
+        keep = np.abs(res) <= 3.0 * spread.take(seg)
+    enough &= np.bincount(seg[keep], minlength=n) >= 3 * ncols
+    # The second pass: a blob that kept all its values would fit them again to the same
+    # coefficients, residuals, spread and values kept, so only those that dropped some do
+    changed = np.bincount(seg, ~keep, n) > 0
+    if changed.any():
+        on = np.flatnonzero(changed.take(seg))
+        sub = (A.take(on, axis=0), v.take(on), seg.take(on), keep.take(on))
+        coef = np.where(changed[:, None], _segment_lstsq(*sub[:3], sub[3], ncols, n), coef)
+        res_on = sub[1] - np.einsum("ij,ij->i", sub[0], coef.take(sub[2], axis=0))
+        res[on] = res_on
+        kept = np.flatnonzero(sub[3])
+        again = 1.4826 * segment_median(np.abs(res_on.take(kept)), sub[2].take(kept), n)
+        spread = np.where(changed, np.maximum(again, floor), spread)
         with np.errstate(invalid="ignore"):
-            keep = np.abs(res) <= 3.0 * spread.take(seg)
-        enough &= np.bincount(seg[keep], minlength=n) >= 3 * ncols
+            keep[on] = np.abs(res_on) <= 3.0 * spread.take(sub[2])
+        enough &= ~changed | (np.bincount(seg[keep], minlength=n) >= 3 * ncols)
     kept = np.flatnonzero(keep)  # (res is that of the last coefficients)
     kb, kv = seg.take(kept), v.take(kept)
     count = np.bincount(kb, minlength=n)
