@@ -237,13 +237,15 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                 still.append(k)
         pending = still
     final = list(done.items())
-    coverage = arc_coverage([e.points[f.inliers] for _, (e, f, _) in final],
+    inlier_points = [e.points[f.inliers] for _, (e, f, _) in final]
+    coverage = arc_coverage(inlier_points,
                             np.array([[*c, *ax, ang] for _, (_, _, (c, ax, ang)) in final]))
-    for (k, (e, f, (c, ax, ang))), covered in zip(final, coverage.tolist()):
+    for (k, (e, f, (c, ax, ang))), points, covered in zip(final, inlier_points,
+                                                          coverage.tolist()):
         if f.rms > cfg.max_fit_rms or covered < cfg.min_coverage:
             continue
         w = e.weights[f.inliers]
-        result[k] = DetectedEllipse(f.conic, c, ax, ang, e.points[f.inliers], w / w.mean(),
+        result[k] = DetectedEllipse(f.conic, c, ax, ang, points, w / (w.sum() / len(w)),
                                     f.rms, e.width, e.contrast)
     return result
 
