@@ -807,8 +807,7 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
         w = np.where(s_zz > 0, np.clip(-s_dz / s_zz, 0.3, 3.0), 1.0)
     d0 = d + w.take(blob) * z
     # each estimate as a point: the pixel moved along its normal onto the edge
-    ang = params[:, 4].take(blob)
-    ca, sa = np.cos(ang), np.sin(ang)
+    ca, sa = np.cos(params[:, 4]).take(blob), np.sin(params[:, 4]).take(blob)  # per blob
     n_img = np.stack([ca * normal_local[:, 0] - sa * normal_local[:, 1],
                       sa * normal_local[:, 0] + ca * normal_local[:, 1]], axis=1)
     edge = pix + (d0 - d)[:, None] * n_img

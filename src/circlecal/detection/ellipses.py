@@ -120,8 +120,9 @@ def arc_coverage(point_sets: list[np.ndarray], params: np.ndarray) -> np.ndarray
         return np.zeros(0)
     owner = np.repeat(np.arange(n), [len(p) for p in point_sets])
     pts = np.vstack(point_sets).reshape(-1, 2)
-    cx, cy, a, b, ang = (np.asarray(params, float)[:, i].take(owner) for i in range(5))
-    c, s = np.cos(ang), np.sin(ang)
+    params = np.asarray(params, float)
+    cx, cy, a, b = (params[:, i].take(owner) for i in range(4))
+    c, s = np.cos(params[:, 4]).take(owner), np.sin(params[:, 4]).take(owner)  # per ellipse
     dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
     t = np.arctan2((c * dy - s * dx) / b, (c * dx + s * dy) / a)
     sector = np.floor((t + np.pi) * (COVERAGE_SECTORS / (2 * np.pi))).astype(int)
