@@ -256,15 +256,17 @@ def _near_foreign(band: _Pixels, d: np.ndarray, interior: _Pixels, width: np.nda
     Returns a boolean mask over the band pixels: True = drop.
     """
     blob = band.blob
-    clear = 2.5 * width + 0.5
-    out_, in_ = d > clear.take(blob), d < -clear.take(blob)
-    paper = segment_median(band.vals[out_], blob[out_], n)
+    clear = (2.5 * width + 0.5).take(blob)
+    out_, in_ = d > clear, d < -clear
+    outside = np.flatnonzero(out_)
+    out_v, out_b = band.vals.take(outside), blob.take(outside)
+    paper = segment_median(out_v, out_b, n)
     ink_v = np.concatenate([band.vals[in_], interior.vals])
     ink_b = np.concatenate([blob[in_], interior.blob])
     ink = segment_median(ink_v, ink_b, n)
-    noise = 1.4826 * segment_median(np.abs(band.vals[out_] - paper[blob[out_]]), blob[out_], n)
+    noise = 1.4826 * segment_median(np.abs(out_v - paper.take(out_b)), out_b, n)
     thr = np.maximum(5.0 * noise, 0.1 * np.abs(paper - ink))
-    enough = (np.bincount(blob[out_], minlength=n) >= 8) & (np.bincount(ink_b, minlength=n) >= 3)
+    enough = (np.bincount(out_b, minlength=n) >= 8) & (np.bincount(ink_b, minlength=n) >= 3)
     with np.errstate(invalid="ignore"):
         limit = thr.take(blob)
         bad = enough.take(blob) & ((out_ & (np.abs(band.vals - paper.take(blob)) > limit)) |
