@@ -585,18 +585,20 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
 
     # the ink pixels: the band's deep-inside ones and the interior samples; their positions
     # are needed only where the paper is sloped (a constant needs no surface evaluated)
-    inner = band.take(deep_in)
-    ink_vals = np.concatenate([inner.vals, interior.vals])
-    ink_blob = np.concatenate([inner.blob, interior.blob])
+    inner = np.flatnonzero(deep_in)
+    ink_vals = np.concatenate([band.vals.take(inner), interior.vals])
+    ink_blob = np.concatenate([blob.take(inner), interior.blob])
     # kappa = median(ink / paper) per blob; where the paper is a constant (most blobs) that is
     # median(ink) / constant, a median of grey levels (see segment_median's counting path)
     flat = constant.take(ink_blob)
+    every = flat.all()
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = segment_median(ink_vals[flat], ink_blob[flat], n) / offset_level
+        kappa = segment_median(ink_vals if every else ink_vals[flat],
+                               ink_blob if every else ink_blob[flat], n) / offset_level
         zero_base = constant & (offset_level == 0)
-        if not flat.all():
+        if not every:
             sloped = ~flat
-            ink_xy = np.vstack([inner.xy, interior.xy])
+            ink_xy = np.vstack([band.xy.take(inner, axis=0), interior.xy])
             base = paper_at(_Pixels(ink_xy[sloped], ink_vals[sloped], ink_blob[sloped]))
             ratio = segment_median(ink_vals[sloped] / base, ink_blob[sloped], n)
             kappa = np.where(constant, kappa, ratio)
