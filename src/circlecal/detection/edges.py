@@ -918,14 +918,32 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     -------
     per blob, :class:`EdgePoints` (vertical pairs first, then horizontal, each in row-major
     order; unit weights, width 0), or None when it has too few levels or points.
+
+    The blobs are handled in consecutive blocks of about ``_BLOCK_PIXELS`` box pixels, as in
+    :func:`edge_points_many` (a whole photo's boxes at once are 10^5-10^6 pixels, whose
+    temporaries leave the processor's cache); each blob's points depend on its own pixels
+    alone.
     """
     n = len(ellipses)
     out: list[EdgePoints | None] = [None] * n
     if n == 0:
         return out
-    H, W = img.shape
     params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
                       dtype=float)
+    side = 2.0 * (params[:, 2] + band) + 4.0  # each box's side before clipping, px
+    block = np.floor(np.cumsum(side * side) / _BLOCK_PIXELS).astype(int)
+    for members in np.split(np.arange(n), np.flatnonzero(np.diff(block)) + 1):
+        for k, e in zip(members.tolist(), _crossing_points_block(img, params[members], band)):
+            out[k] = e
+    return out
+
+
+def _crossing_points_block(img: np.ndarray, params: np.ndarray, band: float
+                           ) -> list[EdgePoints | None]:
+    """:func:`crossing_points_many` for the blobs of ``params`` (one row each)."""
+    n = len(params)
+    out: list[EdgePoints | None] = [None] * n
+    H, W = img.shape
     cx, cy, a, b, ang = params.T
     # each ellipse's box: its major semi-axis and the band each way, a pixel more, clipped
     x0 = np.maximum(np.trunc(cx - a - band) - 1, 0).astype(int)
