@@ -507,7 +507,7 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         newton = ~(den > 0.5 * fp2)
         den = np.where(newton, fp2, den)
         # (f' = 0: no step; such a point is then started again, see _foot_point_frames)
-        dt = np.clip(f * fp / (den + tiny), -0.5, 0.5)
+        dt = np.minimum(np.maximum(f * fp / (den + tiny), -0.5), 0.5)  # (np.clip's cost)
         if active is not None:
             dt = np.where(active, dt, 0.0)  # a turn by 0 leaves (cos t, sin t) exactly
         h = 0.5 * dt
@@ -522,7 +522,8 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         # no further step once what the last one leaves is below ~1e-10 rad: the distance is
         # stationary in t at the foot point, so it is then off by ~R 1e-20 px, the normal by
         # 1e-10 rad
-        go = np.abs(dt) >= np.where(newton, _FOOT_STEP_TOL, _HALLEY_STEP_TOL)
+        size = np.abs(dt)
+        go = (size >= _HALLEY_STEP_TOL) | (newton & (size >= _FOOT_STEP_TOL))
         moving = int(np.count_nonzero(go))
         if moving == 0:
             break
@@ -606,6 +607,7 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, None, owner, single=single)
     nx, ny, sd = _foot_normals(ct, st, px, py, a, b)
     return sd, np.stack([nx, ny], axis=1), ct, st
+
 
 
 def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
