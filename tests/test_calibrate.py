@@ -356,6 +356,52 @@ def test_pruning_checks_its_premise(monkeypatch):
             assert a.heldout_rms_px == pytest.approx(b.heldout_rms_px, rel=1e-9, nan_ok=True)
 
 
+def test_a_fit_that_folds_over_at_its_own_edge_points_is_not_invertible():
+    """A rational8 fit whose numerator and denominator nearly cancel (fitted by auto to six
+    views of one camera of a three-camera rig, which then could not solve its poses) folds
+    over inside the image: some pixels there have no ray. _inverts says so for views holding
+    such pixels, and not for the same views under a brown5 camera; the flag is stored, read
+    back and named in the table."""
+    import json
+    from dataclasses import replace
+
+    import circlecal
+    from circlecal.calibration.mono import CalibrationView
+    from circlecal.calibration.selection import ModelEvidence, ModelSelection, _inverts
+    from circlecal.camera import undistort
+    from circlecal.exports import calibration_document, calibration_from_document
+
+    folded = CameraModel(1280, 960, 1199.26, 1210.29, 635.93, 475.57, 0.0,
+                         np.array([-41.5637, 420.0275, 0.00085, 0.00082, 248.3402, -41.3795,
+                                   412.2644, 330.1139]), model="rational8")
+    u, v = np.meshgrid(np.linspace(0, 1279, 129), np.linspace(0, 959, 97))
+    grid = np.c_[u.ravel(), v.ravel()]
+    bad = grid[~undistort(folded, grid)[1]]
+    assert len(bad)  # the model folds over somewhere inside the image
+
+    def view(points):
+        return CalibrationView("v", ["a"], np.zeros((1, 3)), [points], [np.ones(len(points))],
+                               [np.eye(3)])
+
+    ring = bad[0] + 3.0 * np.c_[np.cos(np.linspace(0, 6.2, 40)), np.sin(np.linspace(0, 6.2, 40))]
+    holding = [view(np.vstack([ring, bad[:1]])), view(grid[:50])]
+    assert not _inverts(folded, holding)
+    brown = CameraModel(1280, 960, 1199.26, 1210.29, 635.93, 475.57, 0.0,
+                        np.array([-0.184, 0.132, 0.001, 0.001, -0.101]))
+    assert _inverts(brown, holding)
+    views, _ = exact_views(TRUE, n=5, noise=0.02)
+    cal = circlecal.calibrate(views, GRID, model="brown5")
+    sel = ModelSelection([ModelEvidence("brown5", 0.02, 0.03, 0.002, 0.01),
+                          ModelEvidence("rational8", 0.02, 0.03, 0.002, 0.005,
+                                        invertible=False)],
+                         "brown5", "brown5 predicts left-out views best", 5)
+    back = calibration_from_document(json.loads(json.dumps(
+        calibration_document(replace(cal, model_selection=sel)))))
+    assert not back.model_selection.candidates[1].invertible
+    assert back.model_selection.candidates[0].invertible
+    assert "not invertible" in back.model_selection.table()
+
+
 def test_a_model_the_views_do_not_determine_is_stored_and_reported():
     """A candidate that failed in some folds: not chosen, written as null, read back, and
     named in the table."""

@@ -259,7 +259,7 @@ def _selection_from(d):
             return str(v)
         if k == "failed_folds":
             return int(v)
-        if k == "judged":
+        if k in ("judged", "invertible"):
             return bool(v)
         return np.nan if v is None else float(v)
 

@@ -72,6 +72,10 @@ class ModelEvidence:
         left-out view (a model the views do not determine): such a model is not chosen
     judged : False for a candidate not judged on folds because its fit to all views is over
         :data:`PRUNE_RATIO` times worse than the best fit (its held-out numbers are NaN)
+    invertible : False where the fit to all views cannot be inverted at some of the views'
+        own edge points (a rational model whose numerator and denominator nearly cancel
+        folds over between them): no pixel there has one ray, so a pose, a bias-free centre
+        or a rig cannot be computed with it, and it is not chosen
     """
 
     model: str
@@ -81,6 +85,7 @@ class ModelEvidence:
     fold_spread_px: float
     failed_folds: int = 0
     judged: bool = True
+    invertible: bool = True
 
 
 @dataclass(frozen=True)
@@ -119,6 +124,10 @@ class ModelSelection:
                 lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f}   not determined: failed in "
                              f"{e.failed_folds} of {self.folds} folds")
                 continue
+            if not e.invertible:
+                lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f}   not invertible at some of "
+                             "the views' edge points: its fit folds over there")
+                continue
             lines.append(f"{e.model:<10} {e.fit_rms_px:11.4f} {e.heldout_rms_px:12.4f} "
                          f"{e.heldout_se_px:8.4f} {e.fold_spread_px:15.4f}{mark}")
         return "\n".join(lines)
@@ -149,8 +158,16 @@ def one_standard_error_choice(evidence: list[ModelEvidence]) -> tuple[str, str]:
     ...       ModelEvidence("brown5", 0.1, 0.100, 0.01, 0.04)]
     >>> one_standard_error_choice(ev)[0]
     'brown5'
+
+    A model whose fit folds over at some of the views' edge points is never chosen (here it
+    would be: as good, and steadier):
+
+    >>> ev = [ModelEvidence("brown5", 0.1, 0.101, 0.01, 0.50),
+    ...       ModelEvidence("rational8", 0.1, 0.100, 0.01, 0.10, invertible=False)]
+    >>> one_standard_error_choice(ev)[0]
+    'brown5'
     """
-    usable = [e for e in evidence if np.isfinite(e.heldout_rms_px)]
+    usable = [e for e in evidence if np.isfinite(e.heldout_rms_px) and e.invertible]
     if not usable:
         raise InputError("no lens model could be fitted to the folds of these views")
     best = min(usable, key=lambda e: e.heldout_rms_px)
@@ -319,7 +336,7 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
                         folds_of(c, [m for m in candidates if m not in pruned[c]])], 0.2, 0.8))
     # the premise of pruning: a pruned model's held-out error would be at least its fit RMS,
     # so above the limit of the one-standard-error rule; where it is not clearly, judge it
-    found = [_evidence(candidates, results, c, pruned[c], F[c], *cameras[c][1:])
+    found = [_evidence(candidates, results, c, pruned[c], F[c], *cameras[c])
              for c in range(len(cameras))]
     doubt = []
     for c, (evidence, _) in enumerate(found):
@@ -337,7 +354,7 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     for c in range(len(cameras)):
         kept = [m for m in pruned[c] if m not in doubt[c]]
         # the evidence again only where doubted models were judged after all
-        evidence, fits = _evidence(candidates, results, c, kept, F[c], *cameras[c][1:]) \
+        evidence, fits = _evidence(candidates, results, c, kept, F[c], *cameras[c]) \
             if doubt[c] else found[c]
         try:
             chosen, reason = one_standard_error_choice(evidence)
@@ -347,11 +364,25 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
             reason += (f"; not judged on folds, their fits to all views over {PRUNE_RATIO:g}x "
                        "the best fit: " + ", ".join(f"{m} ({fit_rms[c][m]:.4f} px)"
                                                    for m in kept))
+        folded = [e.model for e in evidence if not e.invertible]
+        if folded:
+            reason += ("; not invertible at some of the views' edge points (the fit folds over "
+                       "there): " + ", ".join(folded))
         out.append(ModelSelection(evidence, chosen, reason, F[c], fits=fits))
     return out
 
 
-def _evidence(candidates, results, camera, pruned, F, width, height):
+def _inverts(camera: CameraModel | None, views) -> bool:
+    """Whether a fitted camera undistorts every edge point of the views (see
+    :attr:`ModelEvidence.invertible`)."""
+    from ..camera import undistort
+
+    if camera is None:
+        return True
+    return bool(undistort(camera, np.vstack([p for v in views for p in v.edge_points]))[1].all())
+
+
+def _evidence(candidates, results, camera, pruned, F, views, width, height):
     """One camera's :class:`ModelEvidence` per candidate from the fit results keyed
     (camera, model, fold) (fold None: the fit to all views), and the fits per model."""
     from .mono import model_difference, pixel_grid
@@ -378,6 +409,6 @@ def _evidence(candidates, results, camera, pruned, F, width, height):
         se = float(np.std(e[ok], ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else np.nan
         evidence.append(ModelEvidence(m, float(fit), held, se,
                                       float(np.sqrt(np.mean(spread))) if spread else np.nan,
-                                      failed))
+                                      failed, invertible=_inverts(full, views)))
     return evidence, fits
 
