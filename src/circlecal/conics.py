@@ -609,7 +609,6 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     return sd, np.stack([nx, ny], axis=1), ct, st
 
 
-
 def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Signed orthogonal distances of points to an ellipse (positive outside)."""
     return ellipse_foot_points(_ellipse_params(C), points)[2]
