@@ -150,6 +150,41 @@ def test_glare_does_not_shift_the_centres(target, kw, saturated, found, rms, wor
     assert np.sqrt(np.mean(e**2)) < rms and e.max() < worst
 
 
+@pytest.mark.slow
+def test_a_circle_whose_paper_glare_saturates_all_round_is_refused(monkeypatch):
+    """Under a glare spot that saturates a circle's paper all round, only the ink side of its
+    edge is seen: the blurred-edge model's width goes to its lower bound, which no blurred
+    edge reaches (pixel integration alone blurs by 0.29 px), and the circle is refused. Kept,
+    it was 0.14 px off: the worst of the 9286 circles of bench/recall.py (its glare scene
+    10, rendered here)."""
+    from circlecal.detection import ellipses
+
+    grid = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
+                                      "layout": "symmetric"}})
+    cam = CameraModel(800, 600, 900, 900, 399.5, 299.5, 0, np.zeros(4))
+    R = np.array([[-0.37647063, -0.9160084, -0.13855852],
+                  [-0.86640579, 0.40107797, -0.29745162],
+                  [0.32804095, 0.00806611, -0.94462906]])
+    t = np.array([85.48582282, 39.91306103, 465.22250691])
+    r = render(grid, cam, R, t, RenderSettings(
+        psf_sigma=0.6625, read_noise=1.0, supersample=8, seed=10,
+        glare=(399.2924, 197.4348, 55.5178, 190.4989)))
+    truth = np.array([c["center_px"] for c in r.truth])
+
+    def nearest():  # each centre's distance to its true circle, and which (ids aside)
+        d = np.linalg.norm(detect_target(r.image, grid).centers.centers[:, None] - truth[None],
+                           axis=2)
+        return d.min(axis=1), d.argmin(axis=1).tolist()
+
+    e, which = nearest()
+    monkeypatch.setattr(ellipses, "WIDTH_MIN_PX", 0.0)  # the floor's rule off
+    e_all, which_all = nearest()
+    extra = set(which_all) - set(which)
+    assert len(extra) == 1 and set(which) <= set(which_all)
+    assert e_all[which_all.index(extra.pop())] > 0.1
+    assert e.max() < 0.05
+
+
 def test_arc_coverage_counts_the_sectors_that_hold_edge_points():
     # an ellipse fitted to less than half of its edge (a glare, a shadow) is refused: the
     # coverage is what that refusal counts, on half a circle and on a whole rotated ellipse

@@ -808,7 +808,7 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     s_zz = np.bincount(blob, info * zc * zc, n)
     s_dz = np.bincount(blob, info * dc * zc, n)
     with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.where(s_zz > 0, np.clip(-s_dz / s_zz, 0.3, 3.0), 1.0)
+        w = np.where(s_zz > 0, np.clip(-s_dz / s_zz, WIDTH_MIN_PX, WIDTH_MAX_PX), 1.0)
     d0 = d + w.take(blob) * z
     # each estimate as a point: the pixel moved along its normal onto the edge
     ca, sa = np.cos(params[:, 4]).take(blob), np.sin(params[:, 4]).take(blob)  # per blob
@@ -828,6 +828,12 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
         out[k] = EdgePoints(pts[lo:hi], weight[lo:hi], float(w[k]), float(contrasts[k]),
                             bool(clipped[k]))
     return out
+
+
+#: Bounds (px) of the blurred-edge model's width. Pixel integration alone blurs an edge by
+#: 1 / sqrt(12) = 0.29 px, so a width the fit puts at the lower bound is no blurred edge: a
+#: profile cut by saturation, or aliasing (rendered edges with a PSF of 0.2 px measure 0.36).
+WIDTH_MIN_PX, WIDTH_MAX_PX = 0.3, 3.0
 
 
 #: The crossings' mid-level follows the levels' planes where they change across a blob by

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..sampson import fit_ellipses_sampson
 from .blobs import BlobConfig, find_blobs
-from .edges import crossing_points_many, edge_points_many, typical_contrast
+from .edges import WIDTH_MIN_PX, crossing_points_many, edge_points_many, typical_contrast
 
 #: A band this much narrower (px) than the measured edge width asks for still holds it.
 BAND_SLACK_PX = 0.25
@@ -243,7 +243,10 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                             np.array([[*c, *ax, ang] for _, (_, _, (c, ax, ang)) in final]))
     for (k, (e, f, (c, ax, ang))), points, covered in zip(final, inlier_points,
                                                           coverage.tolist()):
-        if f.rms > cfg.max_fit_rms or covered < cfg.min_coverage:
+        # (a model fit whose width sits at its lower bound measured no blurred edge: under a
+        # glare spot that saturates a circle's paper all round, its centre was 0.14 px off)
+        if f.rms > cfg.max_fit_rms or covered < cfg.min_coverage or \
+                0.0 < e.width <= WIDTH_MIN_PX:
             continue
         w = e.weights[f.inliers]
         result[k] = DetectedEllipse(f.conic, c, ax, ang, points, w / (w.sum() / len(w)),
