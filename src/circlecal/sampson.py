@@ -163,12 +163,10 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
     product of xi with a (6, 3) map of theta; the sums of M and L from one product of the
     two rows of weights with the moments; M - L from one constant map of those.
 
-    Returns theta, the Sampson distances in pixels, (m, K), and which sets converged (their
-    last step below ``tol``; the others ran out of iterations)."""
+    Returns theta and the Sampson distances in pixels, (m, K)."""
     theta = np.array(theta, dtype=float)
     diag = np.arange(6)
     act = None  # the sets still iterating, once some have stopped (None: all)
-    converged = np.zeros(len(theta), bool)
     # the robust loss's z = (sqrt(prior) r_px / f_scale)^2 = F^2 / g times this, per point
     z_per = prior / (scale[:, None] * f_scale) ** 2
     th, xa, ma, pa, za = theta, xi, moments, prior, z_per
@@ -200,10 +198,8 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
         th = new
         if act is None:
             theta = new
-            converged = ~moving
         else:
             theta[act] = new
-            converged[act] = ~moving
         count = int(np.count_nonzero(moving))
         if count == 0:
             break
@@ -212,7 +208,7 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
             act = keep if act is None else act[keep]
             th, xa, ma, pa, za = (v[keep] for v in (th, xa, ma, pa, za))
             weights = weights[:len(keep)]
-    return theta, _sampson_px(theta, xi, scale)[2], converged
+    return theta, _sampson_px(theta, xi, scale)[2]
 
 
 def _padded(values: np.ndarray, sets: int, K: int, rows, cols, where) -> np.ndarray:
@@ -337,10 +333,6 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
     inl = np.ones(len(X), bool)
     r_px = np.zeros(len(X))
     todo = np.ones(m, bool)  # the sets whose inliers changed: only they are fitted again
-    # ... unless their last fit did not converge in max_iter steps (a shape that is no
-    # ellipse, whose robust weights chase the fit): outliers of a fit that is not one are no
-    # outliers, and each refit would run all max_iter steps again
-    stuck = np.zeros(m, bool)
     rounds = 1 if outlier_sigma is None else max_rounds
     for rnd in range(rounds):
         for sel, rows, cols, where, xi, mom in groups:
@@ -354,9 +346,8 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
                 cols, where = cols[slot], where[slot]
             K = xi.shape[1]
             wp = _padded(prior * inl, len(xi), K, rows, cols, where)
-            theta[sel], r_g, done = _fns(theta[sel], xi, mom, wp, scale[sel], loss, f_scale,
-                                         max_iter, tol)
-            stuck[sel] = ~done
+            theta[sel], r_g = _fns(theta[sel], xi, mom, wp, scale[sel], loss, f_scale,
+                                   max_iter, tol)
             r_px[where] = r_g.reshape(-1).take(rows * K + cols)
         if outlier_sigma is None or rnd == rounds - 1:
             break
@@ -364,7 +355,7 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         spread = 1.4826 * segment_mad(r[inl], seg[inl], m)
         new_inl = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[seg]
         alive &= np.bincount(seg, new_inl, m) >= 6
-        todo = alive & ~stuck & (np.bincount(seg, new_inl != inl, m) > 0)
+        todo = alive & (np.bincount(seg, new_inl != inl, m) > 0)
         if not todo.any():
             break
         inl = np.where(todo[seg], new_inl, inl)
