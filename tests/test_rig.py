@@ -381,6 +381,26 @@ def test_rig_report_shows_every_camera_and_small_pairwise_epipolar_errors(ring, 
     assert text.count("<img") == 1 + 4  # the top view and each camera's residuals
 
 
+def test_a_camera_whose_lens_model_folds_over_is_named(monkeypatch):
+    """A camera model that cannot be inverted at its own image points stops the rig with one
+    error that names the camera and its model (it said only that some points lay outside a
+    lens model's valid domain)."""
+    from circlecal.calibration import multirig
+
+    scene = rig_scene("line", GRID, 4, np.random.default_rng(3))
+    solve_pose = multirig.solve_pose
+
+    def refuse(camera, *args, **kw):
+        if camera is scene.cameras[2]:
+            raise InputError("some image points lie outside the lens model's valid domain")
+        return solve_pose(camera, *args, **kw)
+
+    monkeypatch.setattr(multirig, "solve_pose", refuse)
+    with pytest.raises(InputError, match=r"^camera cam2 \(brown5 model\): some image points"):
+        calibrate_cameras(scene.cameras, scene.names, _views(scene),
+                          [f"m{m}" for m in range(len(scene.poses))], [BROWN] * 3)
+
+
 @pytest.mark.slow
 def test_the_readme_three_camera_script_matches_the_cli(tmp_path, capsys):
     import os

@@ -536,17 +536,19 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
     for c in range(N):
         mine = [o for o in obs if o.camera == c]
         start = [_start_centers(o.view, mode) for o in mine]
-        if mode == "exact" and mine:
-            est = [solve_pose(cameras[c], o.object_points, s) for o, s in zip(mine, start)]
-            start, _ = bias_free_centers(cameras[c], np.array([rotation_vector(e.R) for e in est]),
-                                         np.array([e.t for e in est]),
-                                         [o.view.edge_points for o in mine],
-                                         [o.view.edge_weights for o in mine],
-                                         normals=[o.normals for o in mine])
-        for o, s in zip(mine, start):
-            centres[c, o.moment] = s
-            e = solve_pose(cameras[c], o.object_points, s)
-            poses[c, o.moment] = (e.R, e.t)
+        try:
+            if mode == "exact" and mine:
+                est = [solve_pose(cameras[c], o.object_points, s) for o, s in zip(mine, start)]
+                start, _ = bias_free_centers(
+                    cameras[c], np.array([rotation_vector(e.R) for e in est]),
+                    np.array([e.t for e in est]), [o.view.edge_points for o in mine],
+                    [o.view.edge_weights for o in mine], normals=[o.normals for o in mine])
+            for o, s in zip(mine, start):
+                centres[c, o.moment] = s
+                e = solve_pose(cameras[c], o.object_points, s)
+                poses[c, o.moment] = (e.R, e.t)
+        except InputError as exc:  # e.g. a lens model that folds over at its own points
+            raise InputError(f"camera {names[c]} ({cameras[c].model} model): {exc}") from None
     # pairs whose relative pose disagrees with their link's others (a wrong file, a board
     # moved between exposures) are left out, camera by camera along the tree
     dropped = []
