@@ -114,17 +114,6 @@ _MOMENTS_TO_M = _moment_to_m()
 _SUMS_TO_V = _v_matrices(np.eye(6)).reshape(6, 36)
 
 
-def _sampson_px(theta: np.ndarray, xi: np.ndarray, scale: np.ndarray):
-    """F, |grad F|^2 and the Sampson distances (px) of padded point sets, xi (m, K, 6)."""
-    F = (xi @ theta[:, :, None])[..., 0]
-    x, y = xi[..., 3], xi[..., 4]
-    A, B, C, D, E = (theta[:, i, None] for i in range(5))
-    gx, gy = 2 * A * x + B * y + D, B * x + 2 * C * y + E
-    # (a floor where the gradient vanishes: the centre of the conic, or an empty slot)
-    g = np.maximum(gx * gx + gy * gy, 1e-12)
-    return F, g, F / np.sqrt(g) / scale[:, None]
-
-
 def _value_and_gradient_map() -> np.ndarray:
     """(6, 18): theta -> the (6, 3) matrix T whose product with xi gives a conic's value and
     gradient there, (F, F_x, F_y) = xi T, with F = theta . xi, F_x = 2 A x + B y + D and
@@ -151,6 +140,15 @@ _VALUE_AND_GRADIENT = _value_and_gradient_map()
 _FNS_MAP = _fns_map()
 
 
+def _value_and_gradient(theta: np.ndarray, xi: np.ndarray):
+    """F and |grad F|^2 of conics theta (m, 6) at padded point sets, xi (m, K, 6): one
+    product of xi with each conic's (6, 3) map (see :func:`_value_and_gradient_map`)."""
+    FG = xi @ (theta @ _VALUE_AND_GRADIENT).reshape(-1, 6, 3)
+    gx, gy = FG[..., 1], FG[..., 2]
+    # (a floor where the gradient vanishes: the centre of the conic, or an empty slot)
+    return FG[..., 0], np.maximum(gx * gx + gy * gy, 1e-12)
+
+
 def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
     """FNS iterations with robust (IRLS) weights on padded point sets (xi (m, K, 6) and their
     moments (m, K, 15), padding with prior 0), all sets together while many move: once fewer
@@ -172,10 +170,7 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
     th, xa, ma, pa, za = theta, xi, moments, prior, z_per
     weights = np.empty((len(xi), 2, xi.shape[1]))
     for _ in range(max_iter):
-        FG = xa @ (th @ _VALUE_AND_GRADIENT).reshape(-1, 6, 3)
-        F, gx, gy = FG[..., 0], FG[..., 1], FG[..., 2]
-        # (a floor where the gradient vanishes: the centre of the conic, or an empty slot)
-        g = np.maximum(gx * gx + gy * gy, 1e-12)
+        F, g = _value_and_gradient(th, xa)
         Fg = F * F / g
         w = pa * loss_weights_of_z(Fg * za, loss) / g
         weights[:, 0], weights[:, 1] = w, w * Fg  # M's and L's per point
@@ -208,7 +203,8 @@ def _fns(theta, xi, moments, prior, scale, loss, f_scale, max_iter, tol):
             act = keep if act is None else act[keep]
             th, xa, ma, pa, za = (v[keep] for v in (th, xa, ma, pa, za))
             weights = weights[:len(keep)]
-    return theta, _sampson_px(theta, xi, scale)[2]
+    F, g = _value_and_gradient(theta, xi)
+    return theta, F / np.sqrt(g) / scale[:, None]
 
 
 def _padded(values: np.ndarray, sets: int, K: int, rows, cols, where) -> np.ndarray:
