@@ -392,7 +392,7 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     return drop
 
 
-def _design(q: np.ndarray, quadric: np.ndarray, columns: int = 6) -> np.ndarray:
+def _design(q: np.ndarray, quadric: np.ndarray | None, columns: int = 6) -> np.ndarray:
     """Columns 1, x, y (and x^2, x y, y^2) of the paper surface; the quadric ones zero unless
     the pixel's blob has a quadric surface. ``columns`` 3 leaves them out altogether (no blob
     is big enough for a quadric)."""
@@ -401,6 +401,21 @@ def _design(q: np.ndarray, quadric: np.ndarray, columns: int = 6) -> np.ndarray:
         return np.stack([np.ones(len(q)), x, y], axis=1)
     z = quadric.astype(float)
     return np.stack([np.ones(len(q)), x, y, z * x * x, z * x * y, z * y * y], axis=1)
+
+
+def _plane_design(xy: np.ndarray, blob: np.ndarray, center: np.ndarray, scale: np.ndarray
+                  ) -> np.ndarray:
+    """Columns 1, x, y of a plane per blob at pixels ``xy`` (N, 2), in each blob's own frame:
+    the offsets from its ``center`` over its ``scale``."""
+    return _design((xy - center.take(blob, axis=0)) / scale.take(blob)[:, None], None, 3)
+
+
+def _largest_levels(v: np.ndarray, blob: np.ndarray, n: int) -> np.ndarray:
+    """Per blob, the largest |v| of its values (0 for a blob without any): the scale of the
+    floors that keep quantised noise-free levels' zero MAD from being a zero sigma."""
+    out = np.zeros(n)
+    np.maximum.at(out, blob, np.abs(v))
+    return out
 
 
 def _segment_lstsq(A: np.ndarray, v: np.ndarray, blob: np.ndarray, use: np.ndarray,
@@ -563,8 +578,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     q = (fo.xy - center.take(fo.blob, axis=0)) / scale.take(fo.blob)[:, None]
     A = _design(q, quadric.take(fo.blob), columns)
     v, fb = fo.vals, fo.blob
-    vmax = np.zeros(n)
-    np.maximum.at(vmax, fb, np.abs(v))
+    vmax = _largest_levels(v, fb, n)
     floor = np.maximum(1e-3 * vmax, 1e-9)
     paper = _robust_surface(A, v, fb, ncols, floor, n)
     ok = paper.enough
@@ -617,9 +631,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     maybe = np.zeros(n, bool)
     if lit.any():
         interior = interior.take(lit.take(interior.blob))
-        qi = (interior.xy - center.take(interior.blob, axis=0)) / \
-            scale.take(interior.blob)[:, None]
-        Ai = _design(qi, np.zeros(len(qi), bool), 3)
+        Ai = _plane_design(interior.xy, interior.blob, center, scale)
         with np.errstate(invalid="ignore"):
             resid = np.nan_to_num(interior.vals - kappa.take(interior.blob) * paper_at(interior))
             ink_floor = np.maximum(np.nan_to_num(1e-3 * np.abs(kappa) * vmax), 1e-9)
@@ -641,9 +653,8 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     if additive.any():
         on = np.flatnonzero(additive.take(blob))
         ob = blob.take(on)
-        qb = (band.xy.take(on, axis=0) - center.take(ob, axis=0)) / scale.take(ob)[:, None]
-        lo_in[on] += np.einsum("ij,ij->i", _design(qb, np.zeros(len(qb), bool), 3),
-                               ink_plane.coef.take(ob, axis=0))
+        lo_in[on] += np.einsum("ij,ij->i", _plane_design(band.xy.take(on, axis=0), ob, center,
+                                                         scale), ink_plane.coef.take(ob, axis=0))
     # |hi - lo| = |1 - kappa| |hi|: the median of |hi| is the constant itself where the paper
     # is flat, and needs a median only where it is sloped (or the ink has its own plane)
     level = np.abs(offset_level)
@@ -691,9 +702,14 @@ def _pixel_blocks(params: np.ndarray, bands: np.ndarray) -> list[np.ndarray]:
     band_in = _inner_band(bands, b)
     ring = np.pi * ((a + bands) * (b + bands) - (a - band_in) * (b - band_in))
     inner = np.minimum(np.pi * (a - band_in) * (b - band_in), _INTERIOR_SAMPLES)
-    block = np.floor(np.cumsum(ring + inner) / _BLOCK_PIXELS).astype(int)
-    cut = np.flatnonzero(np.diff(block)) + 1
-    return np.split(np.arange(len(params)), cut)
+    return _consecutive_blocks(ring + inner)
+
+
+def _consecutive_blocks(pixels: np.ndarray) -> list[np.ndarray]:
+    """Consecutive runs of blobs (indices) whose ``pixels`` sum to about ``_BLOCK_PIXELS``
+    each (a blob larger than that is a block of its own)."""
+    block = np.floor(np.cumsum(pixels) / _BLOCK_PIXELS).astype(int)
+    return np.split(np.arange(len(pixels)), np.flatnonzero(np.diff(block)) + 1)
 
 
 def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] | None = None,
@@ -855,26 +871,22 @@ def _sloped_levels(xs, ys, vals, blob, inner, outer, params, band, ink, paper, n
     contrast = np.abs(paper - ink)
 
     def design(x, y, b):
-        return np.stack([np.ones(len(x)), (x - center[:, 0].take(b)) / scale.take(b),
-                         (y - center[:, 1].take(b)) / scale.take(b)], axis=1)
+        return _plane_design(_coordinates(x, y), b, center, scale)
 
     def steep_plane(side, tested):
         """The robust planes of one side's levels for the blobs ``tested``, and where they
         are steep (each blob's from its own values alone)."""
         sel = np.flatnonzero(side & tested.take(blob))
-        x, y, v, b = xs.take(sel).astype(float), ys.take(sel).astype(float), vals.take(sel), \
-            blob.take(sel)
-        vmax = np.zeros(n)
-        np.maximum.at(vmax, b, np.abs(v))
-        fit = _robust_surface(design(x, y, b), v, b, np.full(n, 3),
-                              np.maximum(1e-3 * vmax, 1e-9), n)
+        v, b = vals.take(sel), blob.take(sel)
+        fit = _robust_surface(design(xs.take(sel), ys.take(sel), b), v, b, np.full(n, 3),
+                              np.maximum(1e-3 * _largest_levels(v, b, n), 1e-9), n)
         return fit.coef, tested & fit.steep(a / scale, _CROSSING_SLOPE_MIN * contrast, 1e-18)
 
     # the paper decides which blobs are tested at all: those whose plain least-squares plane
     # scores a quarter of the test's point, then those whose robust one is steep
     sel = np.flatnonzero(outer)
     b = blob.take(sel)
-    A = design(xs.take(sel).astype(float), ys.take(sel).astype(float), b)
+    A = design(xs.take(sel), ys.take(sel), b)
     with np.errstate(invalid="ignore"):
         maybe = _plane_scores(A, vals.take(sel), b, n) > 0.25 * _CHI2_INK_PLANE
     if not maybe.any():
@@ -892,7 +904,7 @@ def _sloped_levels(xs, ys, vals, blob, inner, outer, params, band, ink, paper, n
         on = np.flatnonzero(use.take(b))
         if len(on):
             bo = b.take(on)
-            A = design(np.asarray(x, float).take(on), np.asarray(y, float).take(on), bo)
+            A = design(np.asarray(x).take(on), np.asarray(y).take(on), bo)
             m = m.copy()
             m[on] = 0.5 * np.einsum("ij,ij->i", A, paper_coef.take(bo, axis=0) +
                                     ink_coef.take(bo, axis=0))
@@ -937,8 +949,7 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
                       dtype=float)
     side = 2.0 * (params[:, 2] + band) + 4.0  # each box's side before clipping, px
-    block = np.floor(np.cumsum(side * side) / _BLOCK_PIXELS).astype(int)
-    for members in np.split(np.arange(n), np.flatnonzero(np.diff(block)) + 1):
+    for members in _consecutive_blocks(side * side):
         for k, e in zip(members.tolist(), _crossing_points_block(img, params[members], band)):
             out[k] = e
     return out
