@@ -326,8 +326,8 @@ def _previous_width(bands: np.ndarray) -> np.ndarray:
     return np.maximum(0.5, (bands - 1.5) / 3.0)
 
 
-def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands: np.ndarray,
-                    members: np.ndarray) -> np.ndarray:
+def _near_neighbour(xy: np.ndarray, blob: np.ndarray, skip: np.ndarray, params: np.ndarray,
+                    bands: np.ndarray, members: np.ndarray) -> np.ndarray:
     """Band pixels within the blur of another blob's edge.
 
     Circles closer than about two bands apart (small, far or oblique views of a tight grid)
@@ -336,13 +336,14 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     another blob's ellipse is below that blob's blur reach, 2.5 w + 0.5 px (its ink
     contributes under 0.6 % there), is dropped. Only pairs of blobs whose grown ellipses can
     meet are examined, and only pixels inside the neighbour's grown ellipse are measured, so
-    targets with wider gaps pay one comparison per pair.
+    targets with wider gaps pay one comparison per pair (and no pixel is gathered at all).
 
     Parameters
     ----------
-    xy, blob : the pixels and their blobs (rows of ``params``), sorted by blob
+    xy, blob : the pixels and their blobs (indices into ``members``), sorted by blob
+    skip : the pixels already dropped (not measured; False in the result)
     params, bands : every blob of the image (its neighbours included)
-    members : the blobs the pixels belong to
+    members : the blobs (rows of ``params``) the pixels belong to
 
     Returns a boolean mask over the pixels: True = drop.
     """
@@ -352,22 +353,24 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
         return drop
     reach = 2.5 * _previous_width(bands) + 0.5
     center, a = params[:, :2], params[:, 2]
+    cx, cy = center[:, 0], center[:, 1]
     # pairs by blocks of rows: a cluttered image may hold thousands of blobs
     firsts, others = [], []
     for lo in range(0, len(members), _PAIR_BLOCK):
         rows = members[lo:lo + _PAIR_BLOCK]
-        gap = np.linalg.norm(center[rows, None] - center[None], axis=2)
-        near = gap < (a + bands)[rows, None] + (a + reach)[None, :]
+        gx, gy = cx.take(rows)[:, None] - cx, cy.take(rows)[:, None] - cy
+        limit = (a + bands).take(rows)[:, None] + (a + reach)
+        near = gx * gx + gy * gy < limit * limit
         near[np.arange(len(rows)), rows] = False
         f, o = np.nonzero(near)
-        firsts.append(rows[f])
+        firsts.append(lo + f)
         others.append(o)
     first, other = np.concatenate(firsts), np.concatenate(others)
     if len(first) == 0:
         return drop
     # blob first's pixels against blob other's edge, each pixel once per neighbour of its
     # blob: pixels sorted by blob, pairs by first
-    counts = np.bincount(blob, minlength=n)
+    counts = np.bincount(blob, minlength=len(members))
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     pair, local = ragged(counts[first])
     pix = starts[first].take(pair) + local
@@ -375,9 +378,9 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, params: np.ndarray, bands:
     # first the circle of the neighbour's grown major semi-axis (it holds the grown ellipse):
     # in a tight grid most pixels of a blob face away from each neighbour
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    dx, dy = x.take(pix) - center[:, 0].take(j), y.take(pix) - center[:, 1].take(j)
+    dx, dy = x.take(pix) - cx.take(j), y.take(pix) - cy.take(j)
     grown = (np.maximum(a, params[:, 3]) + reach).take(j)
-    sel = np.flatnonzero(dx * dx + dy * dy <= grown * grown)
+    sel = np.flatnonzero((dx * dx + dy * dy <= grown * grown) & ~skip.take(pix))
     pix, j = pix.take(sel), j.take(sel)
     q = params.take(j, axis=0)
     rho_out, _ = _annulus_radii(dx.take(sel), dy.take(sel), np.cos(params[:, 4]).take(j),
@@ -787,8 +790,7 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     band, d = band.take(keep), d_all[keep]
     saturation = np.iinfo(img.dtype).max if img.dtype.kind in "ui" else np.inf
     drop = _near_foreign(band, d, interior, _previous_width(bands_a), n)
-    drop[~drop] = _near_neighbour(band.xy[~drop], members[band.blob[~drop]], all_params,
-                                  all_bands, members)
+    drop |= _near_neighbour(band.xy, band.blob, drop, all_params, all_bands, members)
     ok = np.bincount(band.blob[~drop], minlength=n) >= 20
     keep = ~drop & ok.take(band.blob)
     where, band, d = where[keep], band.take(keep), d[keep]
