@@ -1,7 +1,7 @@
 """Recall on a stress set of rendered scenes, circlecal beside cv2.findCirclesGrid (issue 10).
 
 Every scene is rendered with its exact truth (800x600, f = 900 px, a 7x6 symmetric or 4x11
-asymmetric grid at 300-650 mm, tilt up to 55 degrees), under one stress condition:
+asymmetric grid at 300-650 mm, tilt up to 55 degrees unless said), under one stress condition:
 
 - ``plain``: blur 0.6-1.2 px, noise 1;
 - ``dark room``: the board ends 0.3-1 spacing beyond the circles, in a dark surround;
@@ -16,7 +16,9 @@ asymmetric grid at 300-650 mm, tilt up to 55 degrees), under one stress conditio
 - ``partial``: the grid cut by the image border (findCirclesGrid cannot succeed by design);
 - ``light on dark``: light circles on a dark board (findCirclesGrid with blobColor 255);
 - ``glare``: a spot of reflected light (sigma 30-80 px, 60-200 grey levels) added to ink and
-  paper alike somewhere over the grid, saturating the paper where it exceeds 255.
+  paper alike somewhere over the grid, saturating the paper where it exceeds 255;
+- ``steep``: views at 62-76 degrees of tilt from 200-450 mm, where the spacing and the
+  ellipses' shapes change fast from the far side to the near one (often cut by the border).
 
 Judged per image, against the truth:
 
@@ -57,7 +59,7 @@ from circlecal.simulate.surroundings import (
 from circlecal.targets import target_from_dict
 
 CONDITIONS = ("plain", "dark room", "frame", "bright rim", "clutter", "jpeg", "motion",
-              "low contrast", "noise", "small", "partial", "light on dark", "glare")
+              "low contrast", "noise", "small", "partial", "light on dark", "glare", "steep")
 GRIDS = {
     "7x6": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8, "layout": "symmetric"},
     "4x11": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric"},
@@ -79,6 +81,8 @@ def scene(condition: str, seed: int):
         tilt = float(rng.uniform(0, 50))
         minor = float(rng.uniform(2.5, 4.5))
         distance = CAMERA.fx * spec["radius"] * np.cos(np.radians(tilt)) / minor
+    if condition == "steep":
+        tilt, distance = float(rng.uniform(62, 76)), float(rng.uniform(200, 450))
     look = target.centers.mean(axis=0)
     if condition == "partial":  # aim at a corner region: part of the grid leaves the image
         look = look + rng.choice([-1, 1], 2) * np.array([x1 - x0, y1 - y0]) * 0.45

@@ -14,6 +14,7 @@ from circlecal.io import encode_image
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.scenes import random_view
+from circlecal.simulate.surroundings import Surroundings, second_target, target_extent
 from circlecal.targets import target_from_dict
 
 CAM = CameraModel(1280, 960, 1200, 1200, 640.5, 480.5, 0, np.zeros(4))
@@ -106,6 +107,75 @@ def test_partial_grid_hidden_inside_the_image_is_refused_as_ambiguous():
             img[y - 22:y + 23, x - 22:x + 23] = 220  # paint the circle over
     with pytest.raises(InputError, match="ambiguous"):
         detect_target(img, T, "exact")
+
+
+#: Steep views (tilt 70-75 degrees, 200-235 mm away) where the spacing and the ellipses'
+#: shapes change fast from the far side to the near one: the last release grew these lattices
+#: with a slip of one spacing and reported 21 and 7 circles under wrong ids.
+STEEP_VIEWS = [("asymmetric", 202.8, 70.3, 304.1, 351.1, 1.07),
+               ("symmetric", 234.5, 75.3, 253.8, 7.8, 0.71)]
+STEEP_CAM = CameraModel(800, 600, 900, 900, 399.5, 299.5, 0, np.zeros(4))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("view", STEEP_VIEWS, ids=["asymmetric", "symmetric"])
+def test_steep_views_are_identified_without_a_slip(view):
+    layout, distance, tilt, axis, roll, psf = view
+    T = _grid(layout)
+    R, t = look_at_pose(distance, tilt, axis, roll, look_at=tuple(T.centers.mean(axis=0)))
+    r = render(T, STEEP_CAM, R, t, RenderSettings(psf_sigma=psf, read_noise=1.0,
+                                                  supersample=8, seed=3))
+    det = detect_target(r.image, T, "exact")
+    truth = _truth(r)
+    # a whole symmetric grid is identified up to its half turn (r, c) -> (5 - r, 6 - c)
+    maps = [lambda i: i]
+    if layout == "symmetric":
+        def turned(i):
+            r, c = map(int, i[1:].split("c"))
+            return f"r{5 - r}c{6 - c}"
+        maps.append(turned)
+    err = min((np.array([np.linalg.norm(c - truth[m(i)][0])
+                         for i, c in zip(det.ids, det.centers.centers)]) for m in maps),
+              key=lambda e: np.sum(e > 1.0))
+    assert err.max() < 0.1, err.max()  # every reported circle is at its own id's truth
+    seen = [i for i, (c, vis) in truth.items() if vis == "full" and
+            4 < c[0] < STEEP_CAM.width - 5 and 4 < c[1] < STEEP_CAM.height - 5]
+    assert len(det.ids) >= len(seen) - 1, (len(det.ids), len(seen))
+
+
+def test_place_lattice_refuses_a_placement_that_the_image_contradicts():
+    T = _grid("symmetric")  # 7 columns, 6 rows, 25 mm apart
+    lat = target_lattice(T)
+    grown = {(a, b): 6 * a + b for a in range(3) for b in range(6)}  # 3 columns found
+
+    def block(x0):  # the 3 columns' ellipses, 40 px apart, the first at x0
+        return np.array([[x0 + 40.0 * a, 800.0 + 40 * b] for a in range(3) for b in range(6)])
+
+    # at the left border (x0 = 20 px) they are the target's last 3 columns, the others cut off
+    ids = place_lattice(T, lat, grown, block(20.0), 2000, 2000)
+    assert sorted(ids) == sorted(f"r{r}c{c}" for r in range(6) for c in (4, 5, 6))
+    # 80 px further right, every placement puts at least 2 more columns well inside the image,
+    # where there is nothing: the least contradicted one would be a guess
+    with pytest.raises(InputError, match="predicts at least 12 more circles"):
+        place_lattice(T, lat, grown, block(100.0), 2000, 2000)
+
+
+@pytest.mark.slow
+def test_two_copies_of_the_grid_in_view_are_refused():
+    # a second, identical board beside the first: either is "the" target, and a stereo pair
+    # could take one in each camera
+    T = _grid("symmetric")
+    x0, y0, x1, y1 = target_extent(T)
+    twin = second_target(T, (x1 - x0 + 50.0, 0.0))
+    sur = Surroundings((x0 - 50, y0 - 50, 2 * x1 - x0 + 100, y1 + 50), clutter=twin)
+    R, t = look_at_pose(900, 15, 30, 0, look_at=(x1 + 25.0, (y0 + y1) / 2))
+    r = render(T, CAM, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, supersample=8),
+               surroundings=sur)
+    with pytest.raises(InputError, match="two copies"):
+        detect_target(r.image, T)
+    # the same board alone in the same view is identified
+    alone = render(T, CAM, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0, supersample=8))
+    assert len(detect_target(alone.image, T).ids) == 42
 
 
 def test_place_lattice_refuses_a_grid_that_does_not_fit():

@@ -12,11 +12,16 @@ Three stages, each a pure function:
    lattice's true shape and the nearest-neighbour basis is found without guessing. The lattice
    then grows outwards; each new point is predicted by an affine map fitted to the already
    assigned points around it, so perspective and lens distortion, which bend the grid globally,
-   stay small locally.
+   stay small locally. Where an ellipse lies near but not at that prediction (a steep view,
+   whose spacing changes too fast for an affine map), a homography of the same points predicts
+   again. A new point must have its neighbour's size and shape, or continue their trend from
+   the point behind (perspective changes both steadily).
 3. :func:`place_lattice`: the grown coordinates are a rotated and shifted copy of a subset of the
    target's. Every rotation of the lattice and every shift that puts all the grown points on
    target circles is a candidate. A candidate that predicts a target circle well inside the image
-   where no ellipse was found is contradicted by the image. If the survivors differ only by a
+   where no ellipse was found is contradicted by the image; when even the least contradicted
+   candidate is contradicted at more than a few places, the grown points are no view of the
+   target (a growth that slipped by a spacing) and are refused. If the survivors differ only by a
    symmetry of the whole target (a full 7x6 grid turned by 180 degrees looks the same), the one
    nearest the upright view is taken (the target's +x axis nearest the image's +x axis, as
    OpenCV orders grids); otherwise the assignment is ambiguous and refused.
@@ -48,6 +53,11 @@ MAX_SIZE_RATIO = 1.6
 MAX_SHAPE_CHANGE = 0.35
 #: Most seeds tried before giving up on a bigger lattice.
 MAX_SEEDS = 8
+#: A placement of the grown lattice may predict at most this many target circles well inside
+#: the image where no ellipse was found (glare, a shadow or an occluder hides a few), or this
+#: share of the grown circles' number, whichever is more; beyond, the view is refused.
+MAX_CONTRADICTIONS = 3
+MAX_CONTRADICTION_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -227,6 +237,25 @@ def _predict(q, members: list, seed_affine) -> tuple[float, float]:
             float(origin[1] + q[0] * e1[1] + q[1] * e2[1]))
 
 
+def _predict_projective(members: list):
+    """The homography fitted to the assigned points of a window, ``members`` as in
+    :func:`_predict` (lattice coordinates to image positions), as a function of a lattice
+    point giving its image position (x, y), or None where the points do not fix one."""
+    pts = {(a, b): (x, y) for a, b, _, x, y in members}
+    src = np.array(list(pts), float)
+    dst = np.array(list(pts.values()))
+    try:
+        H = fit_homography(src, dst)
+    except InputError:
+        return lambda q: None
+
+    def at(q):
+        x, y = apply_homography(H, np.array([q], float))[0]
+        return (float(x), float(y)) if math.isfinite(x) and math.isfinite(y) else None
+
+    return at
+
+
 def ellipse_shapes(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """Each ellipse's shape without its size: ``R diag(a/b, b/a) R^T`` (unit determinant),
     (N, 2, 2)."""
@@ -318,12 +347,29 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 rx, ry = assigned[p]
                 step = math.hypot(xy[0] - rx, xy[1] - ry) / max(math.hypot(*off), 1.0)
                 dist, j = tree.query(xy)
+                if MATCH_TOLERANCE * step < dist <= 2 * MATCH_TOLERANCE * step and \
+                        support >= 6:
+                    # an ellipse near, not at, the affine prediction: under strong perspective
+                    # (a steep view, the near side) the spacing changes too fast for an affine
+                    # map, which a homography of the same points follows
+                    xy = _predict_projective(members)(q)
+                    if xy is None:
+                        continue
+                    step = math.hypot(xy[0] - rx, xy[1] - ry) / max(math.hypot(*off), 1.0)
+                    dist, j = tree.query(xy)
                 if j in used or dist > MATCH_TOLERANCE * step:
                     continue
+                # the neighbour's size and shape, or their trend along the step: from the
+                # point behind p, perspective changes them steadily (a steep view's near side)
+                behind = index.get((p[0] - off[0], p[1] - off[1]))
                 ratio = size[j] / size[ref]
-                if not 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO:
+                if not 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and (
+                        behind is None or not 1 / MAX_SIZE_RATIO < ratio * size[behind] /
+                        size[ref] < MAX_SIZE_RATIO):
                     continue
-                if math.dist(shape[j], shape[ref]) > MAX_SHAPE_CHANGE:
+                if math.dist(shape[j], shape[ref]) > MAX_SHAPE_CHANGE and (
+                        behind is None or math.dist(shape[j], [2 * u - v for u, v in zip(
+                            shape[ref], shape[behind])]) > MAX_SHAPE_CHANGE):
                     continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assign(q, j)
                 frontier = True
@@ -386,22 +432,32 @@ def _fits(lattice: Lattice, grown: dict, max_extra: int = 0) -> list[Placement]:
 def _predicted_inside(target: Target, found: dict[int, int], centers, width, height,
                       margin: float) -> tuple[np.ndarray, set[int]]:
     """Homography target -> image from the found circles; which missing circles it puts well
-    inside the image (their whole outline ``margin`` px from the border)."""
+    inside the image (their whole outline ``margin`` px from the border) with no ellipse
+    there: no ellipse centre within the predicted outline's smaller half-extent of its
+    centre. A missing circle at whose place an ellipse was found but not grown into the
+    lattice (a steep view's fast-changing spacing) contradicts nothing: counted as missing,
+    it made the true placement look worse than a wrong one that puts its circles off the
+    image."""
     src = target.centers[list(found)]
     dst = centers[list(found.values())]
     H = fit_homography(src, dst)
+    missing = np.array([n for n in range(len(target)) if n not in found], dtype=int)
+    if len(missing) == 0:
+        return H, set()
     t = np.linspace(0, 2 * np.pi, 16, endpoint=False)
     ring = np.column_stack([np.cos(t), np.sin(t)])
-    inside = set()
-    for n in range(len(target)):
-        if n in found:
-            continue
-        outline = apply_homography(H, target.centers[n] + target.radii[n] * ring)
-        if np.all(np.isfinite(outline)) and outline[:, 0].min() > margin and \
-                outline[:, 1].min() > margin and outline[:, 0].max() < width - 1 - margin and \
-                outline[:, 1].max() < height - 1 - margin:
-            inside.add(n)
-    return H, inside
+    outline = apply_homography(H, (target.centers[missing, None] + target.radii[missing, None,
+                                                                                None] * ring
+                                   ).reshape(-1, 2)).reshape(len(missing), len(t), 2)
+    with np.errstate(invalid="ignore"):
+        lo, hi = outline.min(axis=1), outline.max(axis=1)
+        inside = np.all(np.isfinite(outline), axis=(1, 2)) & np.all(lo > margin, axis=1) & \
+            (hi[:, 0] < width - 1 - margin) & (hi[:, 1] < height - 1 - margin)
+        middle = apply_homography(H, target.centers[missing])
+        reach = 0.5 * np.min(hi - lo, axis=1)
+        gap = np.linalg.norm(middle[:, None] - centers[None], axis=2).min(axis=1)
+        inside &= ~(gap <= reach)
+    return H, set(missing[inside].tolist())
 
 
 def _is_symmetry(lattice: Lattice, a: Placement, b: Placement) -> bool:
@@ -426,8 +482,10 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
 
     Raises
     ------
-    InputError when the grown points fit the target nowhere, or in several places that the image
-    cannot tell apart.
+    InputError when the grown points fit the target nowhere, in several places that the image
+    cannot tell apart, or only where the image contradicts the placement (more than
+    ``MAX_CONTRADICTIONS``, or ``MAX_CONTRADICTION_SHARE`` of the grown points' number, of
+    the target's circles predicted well inside the image with no ellipse there).
     """
     cands = _fits(lattice, grown) or _fits(lattice, grown, max(1, len(grown) // 20))
     if not cands:
@@ -447,6 +505,13 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
         raise InputError(f"{len(grown)} circles of {target.name!r} found, but the grid is only "
                          f"partly visible and its position on the target is ambiguous "
                          f"({len(alive)} placements fit)")
+    if best > max(MAX_CONTRADICTIONS, MAX_CONTRADICTION_SHARE * len(grown)):
+        # every placement predicts many circles where the image has none: the grown points
+        # are no view of this grid (a growth that slipped by a spacing, or another pattern),
+        # and the least contradicted placement would be a guess
+        raise InputError(f"found a grid of {len(grown)} circles, but every placement on "
+                         f"{target.name!r} predicts at least {best} more circles well inside "
+                         "the image where none was found")
     if len(alive) > 1 and all(s[2] is not None for s in alive):
         alive.sort(key=lambda s: _upright_angle(s[2], target))
     chosen = alive[0][1]
@@ -470,13 +535,8 @@ def identify_grid(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, tar
     if n == 1:
         grown = {(0, 0): 0}
     else:
-        # seeds: the ellipses whose size is most typical, nearest the ellipses' median first
-        size = np.sqrt(axes[:, 0] * axes[:, 1])
-        typical = np.abs(np.log(size / np.median(size)))
-        spread = np.linalg.norm(centers - np.median(centers, axis=0), axis=1)
-        order = np.lexsort((spread, np.round(typical, 1)))
         grown = {}
-        for seed in order[:MAX_SEEDS]:
+        for seed in _seeds(centers, axes)[:MAX_SEEDS]:
             g = grow_lattice(centers, axes, angles, lattice, int(seed))
             if len(g) > len(grown):
                 grown = g
@@ -484,4 +544,43 @@ def identify_grid(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, tar
                 break
     if len(grown) < min(4, len(target)):
         return {}
-    return place_lattice(target, lattice, grown, centers, width, height)
+    found = place_lattice(target, lattice, grown, centers, width, height)
+    _refuse_a_second_copy(found, centers, axes, angles, target, lattice, width, height)
+    return found
+
+
+def _seeds(centers: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Ellipse indices in the order they are tried as seeds: the most typical size first, and
+    among equals the nearest the ellipses' median position."""
+    size = np.sqrt(axes[:, 0] * axes[:, 1])
+    typical = np.abs(np.log(size / np.median(size)))
+    spread = np.linalg.norm(centers - np.median(centers, axis=0), axis=1)
+    return np.lexsort((spread, np.round(typical, 1)))
+
+
+#: Seeds tried among the ellipses left over by an identification, for a second copy.
+SECOND_COPY_SEEDS = 2
+
+
+def _refuse_a_second_copy(found: dict[str, int], centers, axes, angles, target: Target,
+                          lattice: Lattice, width: int, height: int) -> None:
+    """Raise InputError when the ellipses left over by an identification hold a second copy
+    of the grid of at least half its circles (two identical boards in view). Either copy is
+    a view of "the" target, so a stereo pair or a rig could take one in one camera and the
+    other in the next: a relative pose between two boards, not between the cameras."""
+    need = max(4, len(target) // 2)
+    rest = np.setdiff1d(np.arange(len(centers)), list(found.values()))
+    if len(rest) < need:
+        return
+    c, a, t = centers[rest], axes[rest], angles[rest]
+    for seed in _seeds(c, a)[:SECOND_COPY_SEEDS]:
+        g = grow_lattice(c, a, t, lattice, int(seed))
+        if len(g) < need:
+            continue
+        try:
+            place_lattice(target, lattice, g, c, width, height)
+        except InputError:
+            continue
+        raise InputError(f"two copies of {target.name!r} are in view ({len(found)} and "
+                         f"{len(g)} of its circles found): which one is meant cannot be told; "
+                         "cover or remove one")
