@@ -347,14 +347,18 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
             r_px[where] = r_g.reshape(-1).take(rows * K + cols)
         if outlier_sigma is None or rnd == rounds - 1:
             break
-        r = np.sqrt(prior) * r_px
-        spread = 1.4826 * segment_mad(r[inl], seg[inl], m)
-        new_inl = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[seg]
-        alive &= np.bincount(seg, new_inl, m) >= 6
-        todo = alive & (np.bincount(seg, new_inl != inl, m) > 0)
+        # only the sets just fitted can change their inliers (the others' residuals, spread
+        # and inliers are those of the last round), so only their points are tested
+        on = np.flatnonzero(todo.take(seg))
+        r = np.sqrt(prior.take(on)) * r_px.take(on)
+        s_on, i_on = seg.take(on), inl.take(on)
+        spread = 1.4826 * segment_mad(r[i_on], s_on[i_on], m)
+        new_inl = np.abs(r) <= outlier_sigma * np.maximum(np.nan_to_num(spread), 1e-12)[s_on]
+        alive &= ~todo | (np.bincount(s_on, new_inl, m) >= 6)
+        todo = alive & (np.bincount(s_on, new_inl != i_on, m) > 0)
         if not todo.any():
             break
-        inl = np.where(todo[seg], new_inl, inl)
+        inl[on] = np.where(todo.take(s_on), new_inl, i_on)
     C = normalize_conics(_pixel_conics(theta, center, scale))
     params, real = conics_to_ellipses(C)
     alive &= real & np.all(np.isfinite(C), axis=(1, 2))
