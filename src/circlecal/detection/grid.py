@@ -361,16 +361,19 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                     continue
                 # the neighbour's size and shape, or their trend along the step: from the
                 # point behind p, perspective changes them steadily (a steep view's near side)
-                behind = index.get((p[0] - off[0], p[1] - off[1]))
                 ratio = size[j] / size[ref]
-                if not 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and (
-                        behind is None or not 1 / MAX_SIZE_RATIO < ratio * size[behind] /
-                        size[ref] < MAX_SIZE_RATIO):
-                    continue
-                if math.dist(shape[j], shape[ref]) > MAX_SHAPE_CHANGE and (
-                        behind is None or math.dist(shape[j], [2 * u - v for u, v in zip(
-                            shape[ref], shape[behind])]) > MAX_SHAPE_CHANGE):
-                    continue  # not the neighbour's shape: clutter, or a corrupted fit
+                alike = 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and \
+                    math.dist(shape[j], shape[ref]) <= MAX_SHAPE_CHANGE
+                if not alike:
+                    behind = index.get((p[0] - off[0], p[1] - off[1]))
+                    if behind is None or not (
+                            1 / MAX_SIZE_RATIO < ratio * size[behind] / size[ref] <
+                            MAX_SIZE_RATIO or 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO):
+                        continue
+                    if math.dist(shape[j], shape[ref]) > MAX_SHAPE_CHANGE and math.dist(
+                            shape[j], [2 * u - v for u, v in zip(shape[ref], shape[behind])]
+                    ) > MAX_SHAPE_CHANGE:
+                        continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assign(q, j)
                 frontier = True
             if filled < len(offsets):
@@ -501,7 +504,10 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
         scored.append((len(inside), c, H))
     best = min(s[0] for s in scored)
     alive = [s for s in scored if s[0] == best]
-    if any(not _is_symmetry(lattice, alive[0][1], s[1]) for s in alive[1:]):
+    # (placements that each take every target circle onto the same ellipses differ by a map
+    # of the whole target onto itself: a symmetry, with nothing to test)
+    whole = all(len(s[1].assignment) == len(target) for s in alive)
+    if not whole and any(not _is_symmetry(lattice, alive[0][1], s[1]) for s in alive[1:]):
         raise InputError(f"{len(grown)} circles of {target.name!r} found, but the grid is only "
                          f"partly visible and its position on the target is ambiguous "
                          f"({len(alive)} placements fit)")
