@@ -13,6 +13,8 @@ index per value and reduced here in a few vectorised calls.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 
@@ -139,9 +141,12 @@ def sorted_runs(segment: np.ndarray) -> np.ndarray | None:
     >>> sorted_runs(np.array([0, 0, 2, 3, 3])).tolist(), sorted_runs(np.array([1, 0]))
     ([0, 2, 3, 5], None)
     """
-    if not np.all(segment[1:] >= segment[:-1]):
+    if len(segment) == 0:
+        return np.zeros(1, dtype=np.intp)  # no runs
+    step = np.diff(np.asarray(segment).astype(np.intp, copy=False))  # (signed: no wrap)
+    if step.size and step.min() < 0:
         return None
-    return np.flatnonzero(np.r_[True, segment[1:] != segment[:-1], True])
+    return np.concatenate([[0], np.flatnonzero(step) + 1, [len(segment)]])
 
 
 def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
@@ -150,9 +155,12 @@ def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
     ``A_s^T v_s`` when ``v`` (N,) is given: the normal equations of many small least-squares
     problems. Zero for an empty segment.
 
-    Each segment's rows are one matrix product when the segments come sorted (sets
-    concatenated in order): cheaper than forming the k (k + 1) / 2 column products of every
-    row, whose (N, k^2) temporaries dominate otherwise.
+    When the segments come sorted (sets concatenated in order), the k (k + 1) / 2 column
+    products (and the k products with v) are formed once as rows of one (K, N) array and
+    summed per run by one ``np.add.reduceat`` along its contiguous rows: a Python loop of
+    one small matrix product per segment costs several times more for a few dozen segments
+    of a few hundred rows. The sums' order differs from a matrix product's, so the entries
+    agree with it to rounding (1e-14 relative).
 
     >>> A = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
     >>> G, g = segment_gram(A, np.array([0, 0, 2]), 3, np.array([1.0, 1.0, 2.0]))
@@ -167,20 +175,34 @@ def segment_gram(A: np.ndarray, segment: np.ndarray, count: int,
     if len(segment) == 0:
         return G, g
     bounds = sorted_runs(segment)
+    iu, ju = _upper_triangle(k)
     if bounds is not None:
-        for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
-            rows = A[lo:hi]
-            s = segment[lo]
-            G[s] = rows.T @ rows
-            if v is not None:
-                g[s] = v[lo:hi] @ rows
+        runs = bounds[:-1]
+        owner = segment.take(runs)
+        cols = np.ascontiguousarray(A.T)
+        pairs = len(iu)
+        P = np.empty((pairs + (0 if v is None else k), len(segment)))
+        for r, (i, j) in enumerate(zip(iu.tolist(), ju.tolist())):
+            np.multiply(cols[i], cols[j], out=P[r])
+        if v is not None:
+            np.multiply(cols, np.asarray(v, dtype=float), out=P[pairs:])
+        S = np.add.reduceat(P, runs, axis=1)
+        G[owner[:, None], iu, ju] = S[:pairs].T
+        G[owner[:, None], ju, iu] = S[:pairs].T
+        if v is not None:
+            g[owner] = S[pairs:].T
         return G, g
-    iu, ju = np.triu_indices(k)
     G[:, iu, ju] = segment_sum(A[:, iu] * A[:, ju], segment, count)
     G[:, ju, iu] = G[:, iu, ju]
     if v is not None:
         g = segment_sum(A * np.asarray(v, dtype=float)[:, None], segment, count)
     return G, g
+
+
+@lru_cache(maxsize=8)
+def _upper_triangle(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(k)``, once per size (it costs more than a small segment's sums)."""
+    return np.triu_indices(k)
 
 
 def segment_sum(values: np.ndarray, segment: np.ndarray, count: int) -> np.ndarray:
