@@ -418,6 +418,14 @@ def _params_conic(p: np.ndarray) -> np.ndarray:
 #: trusted) stops below ``_FOOT_STEP_TOL``: its error is of order its square, 1e-10 rad.
 _HALLEY_STEP_TOL = 1e-4
 _FOOT_STEP_TOL = 1e-5
+#: ... and in float32 (:func:`ellipse_foot_frames` with ``single``), whose own rounding is
+#: 1e-7 rad: a Halley step below 1e-2 rad leaves about 1e-6 rad, a Newton step below 1e-3 rad
+#: as much. The edge pass needs no more: an edge point is its pixel moved by w z (under 2 px)
+#: along the normal, so a normal off by 1e-6 rad slides it along the edge by 2e-6 px, and the
+#: distance, stationary at the foot point, is off by R 1e-12 px. Nearly every band pixel then
+#: stops after its first step, where the float64 tolerances take a second.
+_HALLEY_STEP_TOL_SINGLE = 1e-2
+_FOOT_STEP_TOL_SINGLE = 1e-3
 
 
 def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, iters: int = 30,
@@ -429,6 +437,8 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
     P = np.asarray(params, dtype=float)
     xc, yc, a, b, ang = P.T
     c, s = np.cos(ang), np.sin(ang)  # once per ellipse when an owner index is given
+    if single:  # (the semi-axes in the iteration's type before they are spread per point)
+        a, b = a.astype(np.float32), b.astype(np.float32)
     if owner is not None:
         xc, yc, a, b, c, s = (v.take(owner) for v in (xc, yc, a, b, c, s))
     X = np.asarray(points, dtype=float)
@@ -436,8 +446,9 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
     px = c * dx + s * dy
     py = c * dy - s * dx
     if single:
-        px, py, a, b = (np.asarray(v, np.float32) for v in (px, py, a, b))
-    a, b = np.broadcast_to(a, px.shape), np.broadcast_to(b, px.shape)
+        px, py = px.astype(np.float32), py.astype(np.float32)
+    if a.shape != px.shape:
+        a, b = np.broadcast_to(a, px.shape), np.broadcast_to(b, px.shape)
     if start is None:
         # the eccentric angle, atan2(a py, b px), as its cosine and sine (angle 0 for a point
         # at the centre)
@@ -452,7 +463,9 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
         ct, st = (np.asarray(v, dtype=float).reshape(-1) for v in start)
     e = a * a - b * b
     apx, bpy = a * px, b * py
-    ct, st, slope = _foot_iteration(ct, st, e, apx, bpy, iters)
+    tols = (_HALLEY_STEP_TOL_SINGLE, _FOOT_STEP_TOL_SINGLE) if single else \
+        (_HALLEY_STEP_TOL, _FOOT_STEP_TOL)
+    ct, st, slope = _foot_iteration(ct, st, e, apx, bpy, iters, *tols)
     # D(t), the squared distance, has D' = -2 f and D'' = -2 f': where f' >= 0 at the last
     # step the iteration found a farthest point, not the nearest (a point deep inside the flat
     # side of an eccentric ellipse, whose eccentric angle is far from its foot point's). Those
@@ -465,7 +478,7 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
         gap = (ai * rc - px.take(far)[:, None]) ** 2 + (bi * rs - py.take(far)[:, None]) ** 2
         best = np.argmin(gap, axis=1)
         ct[far], st[far], _ = _foot_iteration(rc[best], rs[best], e.take(far),
-                                              apx.take(far), bpy.take(far), iters)
+                                              apx.take(far), bpy.take(far), iters, *tols)
     inv = 1.0 / np.sqrt(ct * ct + st * st)  # rotations keep |(cos, sin)| = 1 to rounding
     return ct * inv, st * inv, px, py, a, b, c, s
 
@@ -474,7 +487,8 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
 _FOOT_RESTARTS = 90
 
 
-def _foot_iteration(ct, st, e, apx, bpy, iters: int):
+def _foot_iteration(ct, st, e, apx, bpy, iters: int, halley_tol: float = _HALLEY_STEP_TOL,
+                    newton_tol: float = _FOOT_STEP_TOL):
     """Foot points' (cos t, sin t) from starting ones, where ``e = a^2 - b^2`` and
     ``apx, bpy`` are a px and b py per point (see :func:`_foot_point_frames`), and f' at each
     point's last step."""
@@ -486,8 +500,8 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
     # ((1 - h^2), 2 h) / (1 + h^2) with h = dt / 2: exactly a rotation, without a
     # trigonometric function, and within dt^3 / 12 of the step. All points step together while
     # many move (a point that has stopped takes no further step: each point's result is its
-    # own, whatever else is in the batch); the few slow ones (near the centre) are then
-    # iterated alone.
+    # own, whatever else is in the batch); once fewer than half move (after the first step
+    # in float32, whose looser tolerance most points meet at once), those are iterated alone.
     idx = None
     cti, sti, ei, ai, bi = ct, st, e, apx, bpy
     # (keeps 0 / 0 at 0 where a point sits at a circle's centre; 1e-300 is 0 in float32)
@@ -523,12 +537,12 @@ def _foot_iteration(ct, st, e, apx, bpy, iters: int):
         # stationary in t at the foot point, so it is then off by ~R 1e-20 px, the normal by
         # 1e-10 rad
         size = np.abs(dt)
-        go = (size >= _HALLEY_STEP_TOL) | (newton & (size >= _FOOT_STEP_TOL))
+        go = (size >= halley_tol) | (newton & (size >= newton_tol))
         moving = int(np.count_nonzero(go))
         if moving == 0:
             break
         active = go
-        if moving < 0.25 * len(go):
+        if moving < 0.5 * len(go):
             sel = np.flatnonzero(go)
             idx = sel if idx is None else idx[sel]
             cti, sti, ei, ai, bi = cti[sel], sti[sel], ei[sel], ai[sel], bi[sel]
@@ -589,8 +603,9 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     ----------
     params : (M, 5) ``(xc, yc, a, b, angle)`` per ellipse; points : (N, 2); owner : (N,) int
     single : iterate in float32 from each point's coordinates in its ellipse's frame (taken in
-        float64): twice numpy's throughput, for distances within a few 1e-6 px and normals
-        within about 2e-7 rad of float64's for points within tens of px of their centre (the
+        float64), to float32's looser step tolerances: twice numpy's throughput and most
+        points done after one step, for distances within a few 1e-6 px and normals within
+        about 1e-6 rad of float64's for points within tens of px of their centre (the
         float32 results are returned)
 
     Returns

@@ -779,9 +779,9 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     # orthogonal distances of every band pixel to its own blob's ellipse, in one call; the
     # foot points' angles and normals are kept as they are and read only at the transition
     # pixels, which are the only ones that need them. The iteration runs in float32 (twice
-    # numpy's throughput): an edge point is its pixel moved by w z along the normal, so the
-    # distances' few 1e-6 px enter only through the width w, and the normals' 2e-7 rad move
-    # it by under 1e-6 px
+    # numpy's throughput) to float32's tolerances (most pixels take one step): an edge point
+    # is its pixel moved by w z along the normal, so the distances' few 1e-6 px enter only
+    # through the width w, and the normals' 1e-6 rad slide it along the edge by 2e-6 px
     d_all, normal_all, foot_cos, foot_sin = ellipse_foot_frames(params, band.xy, band.blob,
                                                                 single=True)
     blob = band.blob
