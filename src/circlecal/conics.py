@@ -419,21 +419,23 @@ def _params_conic(p: np.ndarray) -> np.ndarray:
 _HALLEY_STEP_TOL = 1e-4
 _FOOT_STEP_TOL = 1e-5
 #: ... and in float32 (:func:`ellipse_foot_frames` with ``single``), whose own rounding is
-#: 1e-7 rad: a Halley step below 1e-2 rad leaves about 1e-6 rad, a Newton step below 1e-3 rad
-#: as much. The edge pass needs no more: an edge point is its pixel moved by w z (under 2 px)
-#: along the normal, so a normal off by 1e-6 rad slides it along the edge by 2e-6 px, and the
-#: distance, stationary at the foot point, is off by R 1e-12 px. Nearly every band pixel then
-#: stops after its first step, where the float64 tolerances take a second.
-_HALLEY_STEP_TOL_SINGLE = 1e-2
-_FOOT_STEP_TOL_SINGLE = 1e-3
+#: 1e-7 rad, or where only distances are wanted (``loose``): a Halley step below 1e-2 rad
+#: leaves about 1e-6 rad, a Newton step below 1e-3 rad as much. The edge pass needs no more:
+#: an edge point is its pixel moved by w z (under 2 px) along the normal, so a normal off by
+#: 1e-6 rad slides it along the edge by 2e-6 px, and the distance, stationary at the foot
+#: point, is off by R 1e-12 px. Nearly every band pixel then stops after its first step,
+#: where the strict tolerances take a second.
+_HALLEY_STEP_TOL_LOOSE = 1e-2
+_FOOT_STEP_TOL_LOOSE = 1e-3
 
 
 def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, iters: int = 30,
-                       single: bool = False):
+                       single: bool = False, loose: bool = False):
     """The foot-point iteration of :func:`ellipse_foot_points`, started from ``start`` (None,
     or the (cos t, sin t) of starting angles); returns cos t, sin t, the points in the ellipse
     frame (px, py) and the per-point (a, b, cos angle, sin angle). ``single``: the iteration
-    (not the frame) in float32 (see :func:`ellipse_foot_frames`)."""
+    (not the frame) in float32 (see :func:`ellipse_foot_frames`); it and ``loose`` stop at
+    the looser tolerances."""
     P = np.asarray(params, dtype=float)
     xc, yc, a, b, ang = P.T
     c, s = np.cos(ang), np.sin(ang)  # once per ellipse when an owner index is given
@@ -463,7 +465,7 @@ def _foot_point_frames(params: np.ndarray, points: np.ndarray, start, owner, ite
         ct, st = (np.asarray(v, dtype=float).reshape(-1) for v in start)
     e = a * a - b * b
     apx, bpy = a * px, b * py
-    tols = (_HALLEY_STEP_TOL_SINGLE, _FOOT_STEP_TOL_SINGLE) if single else \
+    tols = (_HALLEY_STEP_TOL_LOOSE, _FOOT_STEP_TOL_LOOSE) if single or loose else \
         (_HALLEY_STEP_TOL, _FOOT_STEP_TOL)
     ct, st, slope = _foot_iteration(ct, st, e, apx, bpy, iters, *tols)
     # D(t), the squared distance, has D' = -2 f and D'' = -2 f': where f' >= 0 at the last
@@ -560,7 +562,8 @@ def _foot_normals(ct, st, px, py, a, b):
 
 
 def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
-                        t0: np.ndarray | None = None, owner: np.ndarray | None = None):
+                        t0: np.ndarray | None = None, owner: np.ndarray | None = None,
+                        loose: bool = False):
     """Orthogonal projections of points onto an ellipse.
 
     Newton's method on the foot-point condition in the ellipse's own frame,
@@ -574,6 +577,9 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     points : (N, 2)
     t0 : (N,) optional starting angles (e.g. the previous iteration's foot points)
     owner : (N,) optional int, each point's ellipse (row of ``params``)
+    loose : stop at the looser step tolerances of :func:`ellipse_foot_frames`'s float32 (the
+        angles and normals then within about 1e-6 rad): where only the distances are wanted,
+        which are stationary in the angle at the foot point, so off by R 1e-12 px
 
     Returns
     -------
@@ -588,7 +594,8 @@ def ellipse_foot_points(params: np.ndarray, points: np.ndarray, iters: int = 30,
     ([1.0, -0.5], [[1.0, 0.0], [0.0, -1.0]])
     """
     start = None if t0 is None else (np.cos(t0), np.sin(t0))
-    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, start, owner, iters)
+    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, start, owner, iters,
+                                                    loose=loose)
     nx, ny, sd = _foot_normals(ct, st, px, py, a, b)
     return np.arctan2(st, ct), np.stack([px, py], axis=1), sd, np.stack([nx, ny], axis=1)
 

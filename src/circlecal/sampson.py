@@ -366,7 +366,9 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         return out
     on = np.flatnonzero(alive.take(seg))
     r_orth = np.full(len(X), np.nan)
-    r_orth[on] = ellipse_foot_points(params, X.take(on, axis=0), owner=seg.take(on))[2]
+    # (distances only: stationary in the foot point's angle, so its looser tolerance)
+    r_orth[on] = ellipse_foot_points(params, X.take(on, axis=0), owner=seg.take(on),
+                                     loose=True)[2]
     with np.errstate(invalid="ignore", divide="ignore"):
         rms_in = np.sqrt(np.bincount(seg, np.where(inl, r_orth, 0.0) ** 2, m) /
                          np.bincount(seg, inl, m))

@@ -390,7 +390,7 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, skip: np.ndarray, params: 
     if not inside.any():
         return drop
     pix, j = pix[inside], j[inside]
-    d_other = ellipse_foot_points(params, xy[pix], owner=j)[2]
+    d_other = ellipse_foot_points(params, xy[pix], owner=j, loose=True)[2]
     drop[pix[d_other < reach[j]]] = True
     return drop
 
@@ -999,7 +999,7 @@ def _crossing_points_block(img: np.ndarray, params: np.ndarray, band: float
     d = np.where(rho_out > 1.0, np.inf, 0.5 * (d_lo + d_hi))
     sel = np.flatnonzero(unsure)
     d[sel] = ellipse_foot_points(params, _coordinates(xs.take(sel), ys.take(sel)),
-                                 owner=blob.take(sel))[2]
+                                 owner=blob.take(sel), loose=True)[2]
     inner, outer = d < -band, (d > band) & (d < band + 3)
     ink = segment_median(vals[inner], blob[inner], n)
     paper = segment_median(vals[outer], blob[outer], n)
