@@ -29,23 +29,28 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     if len(src) < 4 or len(src) != len(dst):
         raise InputError("a homography needs at least 4 point pairs")
     Ts, Td = normalizing_similarity(src), normalizing_similarity(dst)
-    s = src @ Ts[:2, :2].T + Ts[:2, 2]
-    d = dst @ Td[:2, :2].T + Td[:2, 2]
+    # (the similarities are a scale and a shift: applied as such, not as matrix products)
+    s = src * Ts[0, 0] + Ts[:2, 2]
+    d = dst * Td[0, 0] + Td[:2, 2]
     n = len(s)
-    A = np.zeros((2 * n, 9))
-    A[0::2, 0:2] = s
-    A[0::2, 2] = 1
-    A[0::2, 6:8] = -d[:, :1] * s
-    A[0::2, 8] = -d[:, 0]
-    A[1::2, 3:5] = s
-    A[1::2, 5] = 1
-    A[1::2, 6:8] = -d[:, 1:2] * s
-    A[1::2, 8] = -d[:, 1]
-    sv, null = null_vector(A)
+    # the DLT rows of each pair, x rows then y rows (the null vector does not depend on
+    # their order)
+    A = np.zeros((2, n, 9))
+    A[0, :, 0:2] = s
+    A[0, :, 2] = 1
+    A[0, :, 6:8] = -d[:, :1] * s
+    A[0, :, 8] = -d[:, 0]
+    A[1, :, 3:5] = s
+    A[1, :, 5] = 1
+    A[1, :, 6:8] = -d[:, 1:2] * s
+    A[1, :, 8] = -d[:, 1]
+    sv, null = null_vector(A.reshape(2 * n, 9))
     if n >= 5 and sv[-2] < 1e-10 * sv[0]:
         raise InputError("the points are degenerate for a homography (collinear?)")
-    Hn = null.reshape(3, 3)
-    H = np.linalg.solve(Td, Hn @ Ts)
+    # H = Td^-1 Hn Ts, with Td^-1 the inverse similarity in closed form
+    k = 1.0 / Td[0, 0]
+    Td_inv = np.array([[k, 0.0, -k * Td[0, 2]], [0.0, k, -k * Td[1, 2]], [0.0, 0.0, 1.0]])
+    H = Td_inv @ null.reshape(3, 3) @ Ts
     return H / H[2, 2] if abs(H[2, 2]) > 1e-12 * np.abs(H).max() else H / np.linalg.norm(H)
 
 

@@ -33,7 +33,8 @@ def normalizing_similarity(points: np.ndarray) -> np.ndarray:
     ([0.0, 0.0, 1.0], 1.0)
     """
     p = np.asarray(points, dtype=float)
-    c = p.mean(axis=0)
-    d = np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1)))
+    c = p.sum(axis=0) / len(p)
+    q = p - c
+    d = np.sqrt(np.einsum("ij,ij->", q, q) / len(p))
     s = np.sqrt(2.0) / max(d, 1e-300)
     return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
