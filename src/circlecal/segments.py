@@ -95,6 +95,9 @@ def _counting_median(values: np.ndarray, segment: np.ndarray, count: int):
     ...                     equal_nan=True))
     True
     """
+    head = values[:64] * 2.0  # (residuals and other real values fail here, at once)
+    if not np.array_equal(head, np.rint(head)):
+        return None
     halves = values * 2.0
     lo, hi = halves.min(), halves.max()
     if not (np.isfinite(lo) and np.isfinite(hi)):
@@ -103,17 +106,19 @@ def _counting_median(values: np.ndarray, segment: np.ndarray, count: int):
     if span * count > _COUNTING_CELLS or not np.array_equal(halves, np.rint(halves)):
         return None
     level = (halves - lo).astype(np.intp)
-    hist = np.bincount(segment * span + level, minlength=count * span).reshape(count, span)
-    cum = np.cumsum(hist, axis=1)
-    n = cum[:, -1]
+    # the histograms of all segments, row after row, and their running count through all of
+    # them: within row r it is the count of the rows before (base) plus the row's own
+    cum = np.cumsum(np.bincount(segment * span + level, minlength=count * span))
+    ends = cum[span - 1::span]
+    n = np.diff(ends, prepend=0)
     out = np.full(count, np.nan)
-    ok = n > 0
-    c = cum[ok]
-    # the (n - 1) // 2-th and n // 2-th smallest values (from 0): the first levels whose
-    # cumulative count exceeds those ranks
-    below = np.argmax(c > ((n[ok] - 1) // 2)[:, None], axis=1)
-    above = np.argmax(c > (n[ok] // 2)[:, None], axis=1)
-    out[ok] = (below + above + 2.0 * lo) / 4.0  # the mean of the two, in half units
+    r = np.flatnonzero(n > 0)
+    base, m = (ends - n)[r], n[r]
+    # the (m - 1) // 2-th and m // 2-th smallest values (from 0) of row r: the first levels
+    # where its running count exceeds those ranks, found in the one nondecreasing sequence
+    below = np.searchsorted(cum, base + (m - 1) // 2, side="right") - r * span
+    above = np.searchsorted(cum, base + m // 2, side="right") - r * span
+    out[r] = (below + above + 2.0 * lo) / 4.0  # the mean of the two, in half units
     return out
 
 
