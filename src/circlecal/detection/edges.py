@@ -592,10 +592,10 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
 
     def paper_at(px: _Pixels) -> np.ndarray:
         level = offset_level.take(px.blob)  # the usual case: a constant, nothing to evaluate
-        sloped = ~constant.take(px.blob)
-        if sloped.any():
-            sb = px.blob[sloped]
-            qq = (px.xy[sloped] - center.take(sb, axis=0)) / scale.take(sb)[:, None]
+        sloped = np.flatnonzero(~constant.take(px.blob))
+        if len(sloped):
+            sb = px.blob.take(sloped)
+            qq = (px.xy.take(sloped, axis=0) - center.take(sb, axis=0)) / scale.take(sb)[:, None]
             level[sloped] = np.einsum("ij,ij->i", _design(qq, quadric.take(sb), columns),
                                       coef.take(sb, axis=0))
         return level
@@ -614,12 +614,13 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
                                ink_blob if every else ink_blob[flat], n) / offset_level
         zero_base = constant & (offset_level == 0)
         if not every:
-            sloped = ~flat
+            sloped = np.flatnonzero(~flat)
             ink_xy = np.vstack([band.xy.take(inner, axis=0), interior.xy])
-            base = paper_at(_Pixels(ink_xy[sloped], ink_vals[sloped], ink_blob[sloped]))
-            ratio = segment_median(ink_vals[sloped] / base, ink_blob[sloped], n)
+            sv, sb = ink_vals.take(sloped), ink_blob.take(sloped)
+            base = paper_at(_Pixels(ink_xy.take(sloped, axis=0), sv, sb))
+            ratio = segment_median(sv / base, sb, n)
             kappa = np.where(constant, kappa, ratio)
-            zero_base |= np.bincount(ink_blob[sloped], base == 0, n) > 0
+            zero_base |= np.bincount(sb, base == 0, n) > 0
     ok &= (np.bincount(ink_blob, minlength=n) >= 3) & np.isfinite(kappa) & ~zero_base
     # The ink's residual plane (the additive part of the light), where significant, from the
     # interior samples alone: the band's deep-inside pixels of an ellipse still a fraction of
@@ -661,9 +662,9 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     # |hi - lo| = |1 - kappa| |hi|: the median of |hi| is the constant itself where the paper
     # is flat, and needs a median only where it is sloped (or the ink has its own plane)
     level = np.abs(offset_level)
-    sloped = ~constant.take(blob)
-    if sloped.any():
-        med = segment_median(np.abs(hi_out[sloped]), blob[sloped], n)
+    sloped = np.flatnonzero(~constant.take(blob))
+    if len(sloped):
+        med = segment_median(np.abs(hi_out.take(sloped)), blob.take(sloped), n)
         level = np.where(constant, level, med)
     with np.errstate(invalid="ignore"):
         contrast = np.abs(1.0 - kappa) * level
