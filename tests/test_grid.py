@@ -178,6 +178,25 @@ def test_two_copies_of_the_grid_in_view_are_refused():
     assert len(detect_target(alone.image, T).ids) == 42
 
 
+@pytest.mark.slow
+def test_a_block_of_hidden_circles_inside_the_grid_leaves_the_rest_identified():
+    # glare or an occluder hides 12 of 42 circles in the middle: the true placement is
+    # contradicted at those 12 places, every other one at far more, so it is no guess
+    T = _grid("symmetric")
+    R, t = look_at_pose(500, 20, 30, 0, look_at=tuple(T.centers.mean(axis=0)))
+    r = render(T, CAM, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0))
+    img = r.image.copy()
+    truth = _truth(r)
+    hidden = {f"r{i}c{j}" for i in (1, 2, 3, 4) for j in (2, 3, 4)}
+    for cid in hidden:
+        x, y = np.round(truth[cid][0]).astype(int)
+        img[y - 22:y + 23, x - 22:x + 23] = 220  # paint the circle over
+    det = detect_target(img, T, "exact")
+    assert sorted(det.ids) == sorted(set(truth) - hidden)
+    assert max(np.linalg.norm(c - truth[i][0]) for i, c in zip(det.ids, det.centers.centers)) \
+        < 0.05
+
+
 def test_place_lattice_refuses_a_grid_that_does_not_fit():
     T = _grid("symmetric")
     lat = target_lattice(T)

@@ -20,8 +20,10 @@ Three stages, each a pure function:
    target's. Every rotation of the lattice and every shift that puts all the grown points on
    target circles is a candidate. A candidate that predicts a target circle well inside the image
    where no ellipse was found is contradicted by the image; when even the least contradicted
-   candidate is contradicted at more than a few places, the grown points are no view of the
-   target (a growth that slipped by a spacing) and are refused. If the survivors differ only by a
+   candidate is contradicted at more than a few places and no other at twice as many, the
+   grown points are no view of the target (a growth that slipped by a spacing) and are
+   refused (circles hidden by glare or an occluder contradict the true placement alone
+   little). If the survivors differ only by a
    symmetry of the whole target (a full 7x6 grid turned by 180 degrees looks the same), the one
    nearest the upright view is taken (the target's +x axis nearest the image's +x axis, as
    OpenCV orders grids); otherwise the assignment is ambiguous and refused.
@@ -55,9 +57,12 @@ MAX_SHAPE_CHANGE = 0.35
 MAX_SEEDS = 8
 #: A placement of the grown lattice may predict at most this many target circles well inside
 #: the image where no ellipse was found (glare, a shadow or an occluder hides a few), or this
-#: share of the grown circles' number, whichever is more; beyond, the view is refused.
+#: share of the grown circles' number, whichever is more; beyond, the view is refused ...
 MAX_CONTRADICTIONS = 3
 MAX_CONTRADICTION_SHARE = 0.25
+#: ... unless every other placement (no symmetry of it) is contradicted at this many times as
+#: many places: circles hidden by glare or an occluder, and nothing else, are missing.
+CLEAR_WIN = 2.0
 
 
 @dataclass(frozen=True)
@@ -488,7 +493,8 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
     InputError when the grown points fit the target nowhere, in several places that the image
     cannot tell apart, or only where the image contradicts the placement (more than
     ``MAX_CONTRADICTIONS``, or ``MAX_CONTRADICTION_SHARE`` of the grown points' number, of
-    the target's circles predicted well inside the image with no ellipse there).
+    the target's circles predicted well inside the image with no ellipse there), unless every
+    other placement is contradicted at ``CLEAR_WIN`` times as many places.
     """
     cands = _fits(lattice, grown) or _fits(lattice, grown, max(1, len(grown) // 20))
     if not cands:
@@ -511,10 +517,15 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
         raise InputError(f"{len(grown)} circles of {target.name!r} found, but the grid is only "
                          f"partly visible and its position on the target is ambiguous "
                          f"({len(alive)} placements fit)")
-    if best > max(MAX_CONTRADICTIONS, MAX_CONTRADICTION_SHARE * len(grown)):
-        # every placement predicts many circles where the image has none: the grown points
-        # are no view of this grid (a growth that slipped by a spacing, or another pattern),
-        # and the least contradicted placement would be a guess
+    # (the others: placements that are no symmetry of the chosen one, which share its count)
+    runner = min((s[0] for s in scored if s[0] > best), default=np.inf)
+    if best > max(MAX_CONTRADICTIONS, MAX_CONTRADICTION_SHARE * len(grown)) and \
+            runner < CLEAR_WIN * best:
+        # every placement predicts many circles where the image has none, and none by far
+        # the fewest: the grown points are no view of this grid (a growth that slipped by a
+        # spacing, or another pattern), and the least contradicted placement would be a
+        # guess. (Circles hidden by glare or an occluder contradict only the true placement
+        # little; any other, much more.)
         raise InputError(f"found a grid of {len(grown)} circles, but every placement on "
                          f"{target.name!r} predicts at least {best} more circles well inside "
                          "the image where none was found")
