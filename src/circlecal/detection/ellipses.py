@@ -119,8 +119,13 @@ def arc_coverage(point_sets: list[np.ndarray], params: np.ndarray) -> np.ndarray
     if n == 0:
         return np.zeros(0)
     owner = np.repeat(np.arange(n), [len(p) for p in point_sets])
-    pts = np.vstack(point_sets).reshape(-1, 2)
-    params = np.asarray(params, float)
+    return _arc_coverage(np.vstack(point_sets).reshape(-1, 2), owner, np.asarray(params, float))
+
+
+def _arc_coverage(pts: np.ndarray, owner: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """:func:`arc_coverage` of points (K, 2) concatenated, each with its ellipse (row of
+    ``params``) in ``owner``."""
+    n = len(params)
     cx, cy, a, b = (params[:, i].take(owner) for i in range(4))
     c, s = np.cos(params[:, 4]).take(owner), np.sin(params[:, 4]).take(owner)  # per ellipse
     dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
@@ -238,19 +243,27 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                 still.append(k)
         pending = still
     final = list(done.items())
-    inlier_points = [e.points[f.inliers] for _, (e, f, _) in final]
-    coverage = arc_coverage(inlier_points,
-                            np.array([[*c, *ax, ang] for _, (_, _, (c, ax, ang)) in final]))
-    for (k, (e, f, (c, ax, ang))), points, covered in zip(final, inlier_points,
-                                                          coverage.tolist()):
+    if not final:
+        return result
+    # every final ellipse's inlier points and weights at once: concatenated, then split
+    sel = np.flatnonzero(np.concatenate([f.inliers for _, (_, f, _) in final]))
+    owner = np.repeat(np.arange(len(final)), [len(f.inliers) for _, (_, f, _) in final])
+    owner = owner.take(sel)
+    points = np.concatenate([e.points for _, (e, _, _) in final]).take(sel, axis=0)
+    weights = np.concatenate([e.weights for _, (e, _, _) in final]).take(sel)
+    count = np.bincount(owner, minlength=len(final))
+    weights = weights / (np.bincount(owner, weights, len(final)) / count).take(owner)
+    coverage = _arc_coverage(points, owner, np.array(
+        [[*c, *ax, ang] for _, (_, _, (c, ax, ang)) in final]))
+    cut = np.cumsum(count)[:-1]
+    for (k, (e, f, (c, ax, ang))), pts, w, covered in zip(
+            final, np.split(points, cut), np.split(weights, cut), coverage.tolist()):
         # (a model fit whose width sits at its lower bound measured no blurred edge: under a
         # glare spot that saturates a circle's paper all round, its centre was 0.14 px off)
         if f.rms > cfg.max_fit_rms or covered < cfg.min_coverage or \
                 0.0 < e.width <= WIDTH_MIN_PX:
             continue
-        w = e.weights[f.inliers]
-        result[k] = DetectedEllipse(f.conic, c, ax, ang, points, w / (w.sum() / len(w)),
-                                    f.rms, e.width, e.contrast)
+        result[k] = DetectedEllipse(f.conic, c, ax, ang, pts, w, f.rms, e.width, e.contrast)
     return result
 
 
