@@ -1,6 +1,7 @@
 """Detection time against the number of circles and the image size, beside OpenCV in the same
 run (issue 10). Milliseconds per image: the median of several runs after one warm-up, one
-process, OpenCV limited to one thread like circlecal.
+process, OpenCV limited to one thread like circlecal; the two are timed alternately, call by
+call, so that the shared machine's changing load falls on both.
 
 Scenes (rendered with a 0.8 px PSF and 1 grey level of noise, supersample 4: speed does not
 need the exact renderer): the target fills the same part of the image at every size (the
@@ -60,14 +61,18 @@ SIZES = {0.3: (640, 480), 1.2: (1280, 960), 5.0: (2592, 1944), 12.0: (4000, 3000
 STAGES = ("blobs", "ellipses", "identify", "centers")
 
 
-def _ms(fn, repeats: int) -> float:
-    fn()
-    times = []
+def _paired_ms(ours, theirs, repeats: int) -> tuple[float, float]:
+    """Median times (ms) of two functions timed alternately, call by call, after one warm-up
+    call each: a change of the shared machine's load falls on both sides of the ratio alike,
+    where timing one side's runs and then the other's put it on one side."""
+    ours(), theirs()
+    a, b = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000.0 * float(np.median(times))
+        for fn, times in ((ours, a), (theirs, b)):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    return 1000.0 * float(np.median(a)), 1000.0 * float(np.median(b))
 
 
 def scene(n: int, mp: float):
@@ -96,10 +101,10 @@ def measure(n: int, mp: float, repeats: int) -> dict:
         for s in STAGES:
             stage[s].append(d.timings[s])
 
-    t_ours = _ms(ours, repeats)
     if cv_pattern is None:
         blob = cv2.SimpleBlobDetector_create()
-        t_cv, cv_what = _ms(lambda: blob.detect(img), repeats), "SimpleBlobDetector"
+        t_ours, t_cv = _paired_ms(ours, lambda: blob.detect(img), repeats)
+        cv_what = "SimpleBlobDetector"
     else:
         cols, rows, flags = cv_pattern
         # the default blob detector refuses blobs over 5000 px^2 (big images): widened
@@ -107,8 +112,8 @@ def measure(n: int, mp: float, repeats: int) -> dict:
         params.maxArea = 1e8
         blob = cv2.SimpleBlobDetector_create(params)
         ok, _ = cv2.findCirclesGrid(img, (cols, rows), flags=flags, blobDetector=blob)
-        t_cv = _ms(lambda: cv2.findCirclesGrid(img, (cols, rows), flags=flags,
-                                               blobDetector=blob), repeats)
+        t_ours, t_cv = _paired_ms(ours, lambda: cv2.findCirclesGrid(
+            img, (cols, rows), flags=flags, blobDetector=blob), repeats)
         cv_what = "findCirclesGrid" if ok else "findCirclesGrid (failed)"
     return {"n": n, "mp": mp, "ours": t_ours, "cv": t_cv, "cv_what": cv_what,
             **{s: 1000 * float(np.median(v)) for s, v in stage.items()}}
@@ -134,8 +139,7 @@ def _photo_times(img: np.ndarray, target, opencv, repeats: int):
         return d
 
     whole = len(ours().ids) == len(target)
-    t_ours = _ms(ours, repeats)
-    t_cv = _ms(lambda: opencv(img), repeats)
+    t_ours, t_cv = _paired_ms(ours, lambda: opencv(img), repeats)
     return t_ours, t_cv, {s: 1000 * float(np.median(v)) for s, v in stage.items()}, whole
 
 
