@@ -32,6 +32,7 @@ import math
 import os
 import re
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +95,17 @@ class Target:
         return np.concatenate([self.centers, np.zeros((len(self), 1))], axis=1)
 
     def index_of(self, circle_id: str) -> int:
-        return self.ids.index(circle_id)
+        """The index of a circle id (ValueError for an id the target has not)."""
+        try:
+            return self._index[circle_id]
+        except KeyError:
+            raise ValueError(f"{circle_id!r} is not a circle of {self.name!r}") from None
+
+    @cached_property
+    def _index(self) -> dict[str, int]:
+        # once per target: a list search per id made identifying a 336-circle grid
+        # quadratic in its circles
+        return {cid: k for k, cid in enumerate(self.ids)}
 
     def describe(self) -> dict:
         """A JSON-ready description (the spec form)."""
