@@ -33,6 +33,16 @@ def _truth(r):
     return {c["id"]: (np.array(c["center_px"]), c["visibility"]) for c in r.truth}
 
 
+def _painted_over(img, truth, ids):
+    """A copy of the image with the circles ``ids`` painted over in the paper's level (each
+    a 45 px square about its true centre: these views image the circles under 40 px across)."""
+    img = img.copy()
+    for cid in ids:
+        x, y = np.round(truth[cid][0]).astype(int)
+        img[y - 22:y + 23, x - 22:x + 23] = 220
+    return img
+
+
 @pytest.mark.parametrize("layout", list(GRIDS))
 def test_target_lattice_reproduces_the_layout(layout):
     T = _grid(layout)
@@ -98,13 +108,9 @@ def test_partial_grid_hidden_inside_the_image_is_refused_as_ambiguous():
     T = _grid("symmetric")
     R, t = look_at_pose(500, 10, 0, 0, look_at=tuple(T.centers.mean(axis=0)))
     r = render(T, CAM, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0))
-    img = r.image.copy()
     truth = _truth(r)
     keep = {f"r{i}c{j}" for i in (2, 3, 4) for j in (2, 3, 4)}
-    for cid, (c, _) in truth.items():
-        if cid not in keep:
-            x, y = np.round(c).astype(int)
-            img[y - 22:y + 23, x - 22:x + 23] = 220  # paint the circle over
+    img = _painted_over(r.image, truth, set(truth) - keep)
     with pytest.raises(InputError, match="ambiguous"):
         detect_target(img, T, "exact")
 
@@ -185,13 +191,9 @@ def test_a_block_of_hidden_circles_inside_the_grid_leaves_the_rest_identified():
     T = _grid("symmetric")
     R, t = look_at_pose(500, 20, 30, 0, look_at=tuple(T.centers.mean(axis=0)))
     r = render(T, CAM, R, t, RenderSettings(psf_sigma=0.7, read_noise=1.0))
-    img = r.image.copy()
     truth = _truth(r)
     hidden = {f"r{i}c{j}" for i in (1, 2, 3, 4) for j in (2, 3, 4)}
-    for cid in hidden:
-        x, y = np.round(truth[cid][0]).astype(int)
-        img[y - 22:y + 23, x - 22:x + 23] = 220  # paint the circle over
-    det = detect_target(img, T, "exact")
+    det = detect_target(_painted_over(r.image, truth, hidden), T, "exact")
     assert sorted(det.ids) == sorted(set(truth) - hidden)
     assert max(np.linalg.norm(c - truth[i][0]) for i, c in zip(det.ids, det.centers.centers)) \
         < 0.05

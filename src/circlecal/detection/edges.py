@@ -406,11 +406,18 @@ def _design(q: np.ndarray, quadric: np.ndarray | None, columns: int = 6) -> np.n
     return np.stack([np.ones(len(q)), x, y, z * x * x, z * x * y, z * y * y], axis=1)
 
 
+def _blob_frame(xy: np.ndarray, blob: np.ndarray, center: np.ndarray, scale: np.ndarray
+                ) -> np.ndarray:
+    """Pixels ``xy`` (N, 2) in their blobs' own frames: the offsets from each blob's
+    ``center`` over its ``scale`` (the coordinates of the level surfaces)."""
+    return (xy - center.take(blob, axis=0)) / scale.take(blob)[:, None]
+
+
 def _plane_design(xy: np.ndarray, blob: np.ndarray, center: np.ndarray, scale: np.ndarray
                   ) -> np.ndarray:
-    """Columns 1, x, y of a plane per blob at pixels ``xy`` (N, 2), in each blob's own frame:
-    the offsets from its ``center`` over its ``scale``."""
-    return _design((xy - center.take(blob, axis=0)) / scale.take(blob)[:, None], None, 3)
+    """Columns 1, x, y of a plane per blob at pixels ``xy`` (N, 2), in each blob's own frame
+    (:func:`_blob_frame`)."""
+    return _design(_blob_frame(xy, blob, center, scale), None, 3)
 
 
 def _largest_levels(v: np.ndarray, blob: np.ndarray, n: int) -> np.ndarray:
@@ -578,8 +585,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
     # the paper surface is fitted to the far-out pixels only
     fo = band.take(far_out)
     columns = 6 if quadric.any() else 3
-    q = (fo.xy - center.take(fo.blob, axis=0)) / scale.take(fo.blob)[:, None]
-    A = _design(q, quadric.take(fo.blob), columns)
+    A = _design(_blob_frame(fo.xy, fo.blob, center, scale), quadric.take(fo.blob), columns)
     v, fb = fo.vals, fo.blob
     vmax = _largest_levels(v, fb, n)
     floor = np.maximum(1e-3 * vmax, 1e-9)
@@ -595,7 +601,7 @@ def _levels(band: _Pixels, d: np.ndarray, interior: _Pixels, params: np.ndarray,
         sloped = np.flatnonzero(~constant.take(px.blob))
         if len(sloped):
             sb = px.blob.take(sloped)
-            qq = (px.xy.take(sloped, axis=0) - center.take(sb, axis=0)) / scale.take(sb)[:, None]
+            qq = _blob_frame(px.xy.take(sloped, axis=0), sb, center, scale)
             level[sloped] = np.einsum("ij,ij->i", _design(qq, quadric.take(sb), columns),
                                       coef.take(sb, axis=0))
         return level
@@ -709,6 +715,12 @@ def _pixel_blocks(params: np.ndarray, bands: np.ndarray) -> list[np.ndarray]:
     return _consecutive_blocks(ring + inner)
 
 
+def _ellipse_rows(ellipses: list[tuple]) -> np.ndarray:
+    """(N, 5) ``(xc, yc, a, b, angle)`` rows of ellipses given as (center, axes, angle)."""
+    return np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
+                    dtype=float)
+
+
 def _consecutive_blocks(pixels: np.ndarray) -> list[np.ndarray]:
     """Consecutive runs of blobs (indices) whose ``pixels`` sum to about ``_BLOCK_PIXELS``
     each (a blob larger than that is a block of its own)."""
@@ -748,8 +760,7 @@ def edge_points_many(img: np.ndarray, ellipses: list[tuple], bands: list[float] 
     if n == 0:
         return out
     bands_a = np.full(n, 4.0) if bands is None else np.asarray(bands, float)
-    params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
-                      dtype=float)
+    params = _ellipse_rows(ellipses)
     blocks = _pixel_blocks(params, bands_a)
     for members in blocks:
         for k, e in zip(members, _edge_points_block(img, params, bands_a, members, bins,
@@ -949,8 +960,7 @@ def crossing_points_many(img: np.ndarray, ellipses: list[tuple], band: float = 3
     out: list[EdgePoints | None] = [None] * n
     if n == 0:
         return out
-    params = np.array([[e[0][0], e[0][1], e[1][0], e[1][1], e[2]] for e in ellipses],
-                      dtype=float)
+    params = _ellipse_rows(ellipses)
     side = 2.0 * (params[:, 2] + band) + 4.0  # each box's side before clipping, px
     for members in _consecutive_blocks(side * side):
         for k, e in zip(members.tolist(), _crossing_points_block(img, params[members], band)):
