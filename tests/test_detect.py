@@ -325,6 +325,26 @@ def test_split_percentiles_are_numpys():
 
 
 
+def test_grey_range_percentiles_are_numpys():
+    """The blob stage's grey range (its 1st and 99th percentiles) is counted from a histogram
+    for 8- and 16-bit images: the same values as np.percentile, to the last bit, for any
+    count, range and percentile (sorted, tied or one level)."""
+    from circlecal.detection.blobs import _percentiles
+
+    rng = np.random.default_rng(17)
+    qs = (0.0, 1.0, 2.5, 33.3, 50.0, 99.0, 100.0)
+    for dtype, top in ((np.uint8, 255), (np.uint16, 4095), (np.uint16, 65535)):
+        for n in (1, 2, 3, 10, 101, 4096, 19200):
+            for v in (rng.integers(0, top + 1, n), np.sort(rng.integers(0, 40, n)),
+                      np.full(n, top)):
+                v = v.astype(dtype)
+                got = _percentiles(v, qs)
+                want = np.percentile(v, qs)
+                assert np.array_equal(got, want), (dtype, n, got, want)
+    f = rng.normal(size=300).astype(np.float32)  # other types: numpy's own
+    assert np.array_equal(_percentiles(f, (1.0, 99.0)), np.percentile(f, [1.0, 99.0]))
+
+
 def test_pixels_within_reach_of_their_own_blobs_marks():
     """The foreign-pixel dilation (one atlas of blob tiles, a disk per reach) against brute
     force: a pixel is within reach of a marked pixel of its own blob, never of another's,

@@ -631,9 +631,24 @@ def ellipse_foot_frames(params: np.ndarray, points: np.ndarray, owner: np.ndarra
     return sd, np.stack([nx, ny], axis=1), ct, st
 
 
+def ellipse_signed_distances(params: np.ndarray, points: np.ndarray,
+                             owner: np.ndarray | None = None, loose: bool = False
+                             ) -> np.ndarray:
+    """Signed orthogonal distances (positive outside) of points to ellipses: the distances of
+    :func:`ellipse_foot_points` (same arguments) without the angles and normals that most
+    callers drop.
+
+    >>> ellipse_signed_distances(np.array([0, 0, 2.0, 1.0, 0]),
+    ...                          np.array([[3.0, 0], [0, -0.5]])).round(12).tolist()
+    [1.0, -0.5]
+    """
+    ct, st, px, py, a, b, _, _ = _foot_point_frames(params, points, None, owner, loose=loose)
+    return _foot_normals(ct, st, px, py, a, b)[2]
+
+
 def ellipse_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Signed orthogonal distances of points to an ellipse (positive outside)."""
-    return ellipse_foot_points(_ellipse_params(C), points)[2]
+    return ellipse_signed_distances(_ellipse_params(C), points)
 
 
 def _loss_weights(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
@@ -829,7 +844,7 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
         params[:, 2:4] = np.abs(params[:, 2:4])
         if outlier_sigma is None:
             break
-        r = np.sqrt(prior) * ellipse_foot_points(params, X, owner=seg)[2]
+        r = np.sqrt(prior) * ellipse_signed_distances(params, X, owner=seg)
         # robust spread of each ellipse's inlier residuals, all ellipses at once
         n_in = np.bincount(seg, inl.astype(float), len(pts))
         spread = 1.4826 * segment_mad(r[inl], seg[inl], len(pts))
@@ -841,7 +856,7 @@ def fit_ellipses_geometric(point_sets: list[np.ndarray], initial: list[np.ndarra
         inl = np.where(todo[seg], new_inl, inl)
         if not todo.any():
             break
-    r_all = ellipse_foot_points(params, X, owner=seg)[2]
+    r_all = ellipse_signed_distances(params, X, owner=seg)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     for e, k in enumerate(owner):
         sl = slice(starts[e], starts[e] + sizes[e])

@@ -33,7 +33,7 @@ from .conics import (
     _pixel_conics,
     _set_frames,
     conics_to_ellipses,
-    ellipse_foot_points,
+    ellipse_signed_distances,
     loss_weights_of_z,
     normalize_conics,
 )
@@ -367,8 +367,8 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
     on = np.flatnonzero(alive.take(seg))
     r_orth = np.full(len(X), np.nan)
     # (distances only: stationary in the foot point's angle, so its looser tolerance)
-    r_orth[on] = ellipse_foot_points(params, X.take(on, axis=0), owner=seg.take(on),
-                                     loose=True)[2]
+    r_orth[on] = ellipse_signed_distances(params, X.take(on, axis=0), owner=seg.take(on),
+                                          loose=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         rms_in = np.sqrt(np.bincount(seg, np.where(inl, r_orth, 0.0) ** 2, m) /
                          np.bincount(seg, inl, m))

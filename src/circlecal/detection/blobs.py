@@ -106,7 +106,7 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     # no float copy of the whole image is made; ``local`` is that of the signed image
     mean = cv2.boxFilter(grey.source, cv2.CV_32F, (win, win), borderType=cv2.BORDER_REFLECT)
     k = max(4, int(np.sqrt(img.size / 62_500)))  # the grey range needs no full resolution
-    p1, p99 = np.percentile(grey.source[::k, ::k], [1, 99])
+    p1, p99 = _percentiles(grey.source[::k, ::k], (1.0, 99.0))
     spread = float(p99 - p1)
     margin = max(4.0 * noise_sigma(grey.source), 0.04 * spread, 1e-6)
     mask = _ink_mask(grey.source, mean, margin, dark)
@@ -117,6 +117,34 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
         blobs, _ = _blobs_of_mask(grey, mask, local, margin, cfg, None)
     blobs.sort(key=lambda b: -b.area)
     return blobs
+
+
+def _percentiles(values: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile(values, q)`` (linear interpolation), by counting for 8- and 16-bit
+    grey levels: one histogram and a search of its running count for each rank, not a
+    partition of the values (a fifth of the cost at 0.3 MP).
+
+    >>> v = np.array([[3, 9, 1], [200, 7, 7]], np.uint8)
+    >>> bool(np.array_equal(_percentiles(v, (1.0, 50.0, 99.0)), np.percentile(v, [1, 50, 99])))
+    True
+    """
+    flat = values.reshape(-1)
+    if flat.dtype not in (np.uint8, np.uint16) or not len(flat):
+        return np.percentile(flat, q)
+    running = np.cumsum(np.bincount(flat))
+    n = len(flat)
+    quantile = np.asarray(q, float) / 100.0
+    # numpy's own virtual index and interpolation (its "linear" method), in its order of
+    # operations, so that the values are the same to the last bit
+    at = (n - 1) * quantile
+    lo = np.floor(at)
+    t = at - lo
+    lo_rank = np.clip(lo, 0, n - 1).astype(np.intp)
+    hi_rank = np.clip(lo + 1, 0, n - 1).astype(np.intp)
+    a = np.searchsorted(running, lo_rank, side="right").astype(float)
+    b = np.searchsorted(running, hi_rank, side="right").astype(float)
+    step = b - a
+    return np.where(t >= 0.5, b - step * (1.0 - t), a + step * t)
 
 
 def _ink_mask(img: np.ndarray, mean: np.ndarray, margin: float, dark: bool) -> np.ndarray:

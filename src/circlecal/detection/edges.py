@@ -19,7 +19,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from ..conics import ellipse_foot_frames, ellipse_foot_points, ellipse_half_extents
+from ..conics import ellipse_foot_frames, ellipse_half_extents, ellipse_signed_distances
 from ..segments import ragged, segment_gram, segment_median, sorted_runs
 
 
@@ -98,7 +98,7 @@ def inverse_normal_cdf(u: np.ndarray) -> np.ndarray:
     x = (np.clip(u, _U_MIN, _U_MAX) - _U_MIN) * ((_U_STEPS - 1) / (_U_MAX - _U_MIN))
     i = np.minimum(x.astype(np.intp), _U_STEPS - 2)
     f = x - i
-    return values[i] * (1.0 - f) + values[i + 1] * f
+    return values.take(i) * (1.0 - f) + values.take(i + 1) * f
 
 
 #: Interior pixels sampled per blob for its ink level (big blobs are subsampled). With the
@@ -390,7 +390,7 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, skip: np.ndarray, params: 
     if not inside.any():
         return drop
     pix, j = pix[inside], j[inside]
-    d_other = ellipse_foot_points(params, xy[pix], owner=j, loose=True)[2]
+    d_other = ellipse_signed_distances(params, xy[pix], owner=j, loose=True)
     drop[pix[d_other < reach[j]]] = True
     return drop
 
@@ -723,8 +723,19 @@ def _ellipse_rows(ellipses: list[tuple]) -> np.ndarray:
 
 def _consecutive_blocks(pixels: np.ndarray) -> list[np.ndarray]:
     """Consecutive runs of blobs (indices) whose ``pixels`` sum to about ``_BLOCK_PIXELS``
-    each (a blob larger than that is a block of its own)."""
-    block = np.floor(np.cumsum(pixels) / _BLOCK_PIXELS).astype(int)
+    each (a blob larger than that is a block of its own).
+
+    The blocks are as many as the nearest whole number of ``_BLOCK_PIXELS`` in the total
+    (at least one), of equal shares: 1.2 blocks' worth is one block, not a full one and a
+    fifth that pays a second block's calls (100 circles at 0.3 MP: 3 % of the detection).
+
+    >>> [b.tolist() for b in _consecutive_blocks(np.array([3e4, 3e4, 1.5e4, 4e4, 3e4]))]
+    [[0, 1], [2, 3, 4]]
+    """
+    total = float(np.sum(pixels))
+    count = max(1, round(total / _BLOCK_PIXELS))
+    share = np.cumsum(pixels) * (count / total) if total > 0 else np.zeros(len(pixels))
+    block = np.minimum(np.floor(share).astype(int), count - 1)
     return np.split(np.arange(len(pixels)), np.flatnonzero(np.diff(block)) + 1)
 
 
@@ -825,7 +836,10 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     nb = np.full(n, bins) if bins else np.clip(np.round(np.pi * ab), 16, 1440).astype(int)
     offset = np.concatenate([[0], np.cumsum(nb)])
     nb_px = nb.take(blob)
-    local_bin = np.floor((t % (2 * np.pi)) / (2 * np.pi) * nb_px).astype(int) % nb_px
+    # (t mod 2 pi is >= 0, so truncation is the floor; it reaches nb_px only where the
+    # fraction rounds to 1, which is bin 0 again)
+    local_bin = ((t % (2 * np.pi)) / (2 * np.pi) * nb_px).astype(np.intp)
+    local_bin[local_bin >= nb_px] = 0
     gbin = offset.take(blob) + local_bin
     total = int(offset[-1])
     # The within-bin weighted variance of d0 = d + w z is a quadratic in w,
@@ -842,11 +856,10 @@ def _edge_points_block(img: np.ndarray, all_params: np.ndarray, all_bands: np.nd
     d0 = d + w.take(blob) * z
     # each estimate as a point: the pixel moved along its normal onto the edge
     ca, sa = np.cos(params[:, 4]).take(blob), np.sin(params[:, 4]).take(blob)  # per blob
-    n_img = np.stack([ca * normal_local[:, 0] - sa * normal_local[:, 1],
-                      sa * normal_local[:, 0] + ca * normal_local[:, 1]], axis=1)
-    edge = pix + (d0 - d)[:, None] * n_img
-    ex = np.bincount(gbin, info * edge[:, 0], total)
-    ey = np.bincount(gbin, info * edge[:, 1], total)
+    nx, ny = normal_local[:, 0], normal_local[:, 1]
+    move = info * (d0 - d)  # (the weight times the move along the image normal)
+    ex = np.bincount(gbin, info * pix[:, 0] + move * (ca * nx - sa * ny), total)
+    ey = np.bincount(gbin, info * pix[:, 1] + move * (sa * nx + ca * ny), total)
     counts = np.bincount(blob, minlength=n)
     # the filled bins of all blobs at once; each blob's are a run of them (bins are by blob)
     filled = np.flatnonzero(sw > 0)
@@ -1009,8 +1022,8 @@ def _crossing_points_block(img: np.ndarray, params: np.ndarray, band: float
     unsure &= rho_out <= 1.0
     d = np.where(rho_out > 1.0, np.inf, 0.5 * (d_lo + d_hi))
     sel = np.flatnonzero(unsure)
-    d[sel] = ellipse_foot_points(params, _coordinates(xs.take(sel), ys.take(sel)),
-                                 owner=blob.take(sel), loose=True)[2]
+    d[sel] = ellipse_signed_distances(params, _coordinates(xs.take(sel), ys.take(sel)),
+                                      owner=blob.take(sel), loose=True)
     inner, outer = d < -band, (d > band) & (d < band + 3)
     ink = segment_median(vals[inner], blob[inner], n)
     paper = segment_median(vals[outer], blob[outer], n)

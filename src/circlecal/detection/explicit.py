@@ -24,7 +24,7 @@ from itertools import combinations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..conics import circle_conic, conics_to_ellipses, ellipse_foot_points
+from ..conics import circle_conic, conics_to_ellipses, ellipse_signed_distances
 from ..errors import InputError
 from ..homography import apply_homography, fit_homography
 from ..targets import Target
@@ -170,7 +170,7 @@ def _shape_residual(H: np.ndarray, target: Target, found: dict[int, int], center
                     yc + a * np.cos(t) * s + b * np.sin(t) * c], axis=2).reshape(-1, 2)
     e = np.repeat([found[n] for n in n_ids], t.shape[1])
     obs = np.column_stack([centers[e], axes[e], angles[e]])
-    r = ellipse_foot_points(obs, pts)[2] / np.sqrt(axes[e, 0] * axes[e, 1])
+    r = ellipse_signed_distances(obs, pts) / np.sqrt(axes[e, 0] * axes[e, 1])
     return float(np.sqrt(np.mean(r * r)))
 
 

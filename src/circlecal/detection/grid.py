@@ -178,6 +178,12 @@ def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
 _WINDOW = tuple((da, db, (1.0 / (1.0 + abs(da) + abs(db))) * (1.0 / (1.0 + abs(da) + abs(db))))
                 for da in range(-2, 3) for db in range(-2, 3))
 _WINDOW_WEIGHTS = tuple(sorted({w for _, _, w in _WINDOW}))
+#: ... each offset with its weight's place in ``_WINDOW_WEIGHTS``
+_WINDOW_SLOTS = tuple((da, db, _WINDOW_WEIGHTS.index(w)) for da, db, w in _WINDOW)
+
+
+#: det N of :func:`_predict`'s normal equations below this: the window's points are on a line.
+_PREDICT_DET_MIN = 1e-8
 
 
 def _predict(q, members: list, seed_affine) -> tuple[float, float]:
@@ -191,18 +197,11 @@ def _predict(q, members: list, seed_affine) -> tuple[float, float]:
     in plain floats: there are at most 24 points, where numpy's per-call cost would dominate.
     """
     qa, qb = q
-    # plain local floats: n, sa, sb, saa, sab, sbb (unweighted), then W, Wa, Wb, Waa, Wab, Wbb
-    # and the right-hand sides W x, Wa x, Wb x, W y, Wa y, Wb y
-    n = sa = sb = saa = sab = sbb = 0.0
+    # plain local floats: W, Wa, Wb, Waa, Wab, Wbb and the right-hand sides W x, Wa x, Wb x,
+    # W y, Wa y, Wb y
     sw = swa = swb = swaa = swab = swbb = 0.0
     rx = rax = rbx = ry = ray = rby = 0.0
     for a, b, w, x, y in members:
-        n += 1
-        sa += a
-        sb += b
-        saa += a * a
-        sab += a * b
-        sbb += b * b
         wa, wb = w * a, w * b
         sw += w
         swa += wa
@@ -216,23 +215,22 @@ def _predict(q, members: list, seed_affine) -> tuple[float, float]:
         ry += w * y
         ray += wa * y
         rby += wb * y
-    if n >= 4:
-        # an affine map needs lattice points not all on one line (integer coordinates: the
-        # scatter's determinant is then at least of order one)
-        caa = saa - sa * sa / n
-        cab = sab - sa * sb / n
-        cbb = sbb - sb * sb / n
-        if caa * cbb - cab * cab > 1e-6:
-            # the prediction is (qa, qb, 1) N^-1 r per image axis: with N symmetric, solve
-            # N v = (qa, qb, 1) once by the adjugate and take v . r for x and for y
-            n00, n01, n02, n11, n12, n22 = swaa, swab, swa, swbb, swb, sw
-            c00 = n11 * n22 - n12 * n12
-            c01 = n02 * n12 - n01 * n22
-            c02 = n01 * n12 - n02 * n11
-            c11 = n00 * n22 - n02 * n02
-            c12 = n01 * n02 - n00 * n12
-            c22 = n00 * n11 - n01 * n01
-            det = n00 * c00 + n01 * c01 + n02 * c02
+    if len(members) >= 4:
+        # the prediction is (qa, qb, 1) N^-1 r per image axis: with N symmetric, solve
+        # N v = (qa, qb, 1) once by the adjugate and take v . r for x and for y
+        n00, n01, n02, n11, n12, n22 = swaa, swab, swa, swbb, swb, sw
+        c00 = n11 * n22 - n12 * n12
+        c01 = n02 * n12 - n01 * n22
+        c02 = n01 * n12 - n02 * n11
+        c11 = n00 * n22 - n02 * n02
+        c12 = n01 * n02 - n00 * n12
+        c22 = n00 * n11 - n01 * n01
+        det = n00 * c00 + n01 * c01 + n02 * c02
+        # An affine map needs lattice points not all on one line. N is the weighted sum of
+        # (a, b, 1)(a, b, 1)^T, so det N = sum over triples of w_i w_j w_k (twice the area of
+        # their triangle)^2: 0 on one line, else at least (1 / 25)^3 (integer coordinates,
+        # weights at least 1 / 25); the sums' rounding leaves under 1e-11 where it is 0
+        if det > _PREDICT_DET_MIN:
             v0 = (c00 * qa + c01 * qb + c02) / det
             v1 = (c01 * qa + c11 * qb + c12) / det
             v2 = (c02 * qa + c12 * qb + c22) / det
@@ -309,15 +307,16 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     xy_of = centers.tolist()  # plain floats: numpy scalars cost more than the arithmetic
 
     def assign(q, j):
+        j = int(j)
         x, y = xy_of[j]
         assigned[q] = (x, y)
-        index[q] = int(j)
-        used.add(int(j))
+        index[q] = j
+        used.add(j)
         a, b = q
         # one member tuple per distinct weight of the window, shared by its offsets
-        member = {w: (a, b, w, x, y) for w in _WINDOW_WEIGHTS}
-        for da, db, w in _WINDOW:
-            members_of[(a + da, b + db)].append(member[w])
+        member = [(a, b, w, x, y) for w in _WINDOW_WEIGHTS]
+        for da, db, k in _WINDOW_SLOTS:
+            members_of[(a + da, b + db)].append(member[k])
 
     assign((0, 0), seed)
     # Each pass visits the assigned points in the order they were assigned (those of this
