@@ -1,6 +1,8 @@
 """Detection, identification and centre estimators against the renderer's ground truth."""
 
 import json
+import os
+import sys
 
 import cv2
 import numpy as np
@@ -431,3 +433,48 @@ def test_jpeg_photos_skip_the_edge_model_where_crossings_win(monkeypatch):
     # the few where the model would win move (and, through the exact centres' homography,
     # the others by about 2e-6 px)
     assert np.median(d) < 1e-4 and d.max() < 0.1
+
+
+_FAULTS_SCRIPT = r"""
+import resource, sys
+import numpy as np
+from circlecal.detection.memory import keep_freed_memory
+ok = keep_freed_memory()
+rng = np.random.default_rng(0)
+def work():
+    # the edge pass's pattern: temporaries of 0.2-2 MB made and freed, sizes varying
+    for n in rng.integers(30_000, 250_000, 40):
+        a = np.ones(int(n))
+        b = a * 2.0
+        c = np.cumsum(b)
+        del a, b, c
+work()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    work()
+print(int(ok), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc settings")
+def test_detection_keeps_its_temporaries_pages():
+    """Detection's temporaries of 0.1-2 MB come back from the heap image after image, not as
+    fresh pages from the system (each of which faults on its first write): with the
+    allocator's settings (detection.memory) a loop of such arrays faults a hundredth as often
+    as with the system's defaults (CIRCLECAL_MALLOC=system), which fault on every fresh page
+    (35 against 208 000 here)."""
+    import subprocess
+
+    def run(extra):
+        env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+        env.update(extra)
+        out = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT], env=env, check=True,
+                             capture_output=True, text=True).stdout.split()
+        return int(out[0]), int(out[1])
+
+    kept_set, kept = run({})
+    default_set, default = run({"CIRCLECAL_MALLOC": "system"})
+    assert default_set == 0
+    if not kept_set:
+        pytest.skip("the C library is not glibc")
+    assert default > 10_000 and kept < 0.01 * default, (kept, default)

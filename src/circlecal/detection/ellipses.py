@@ -18,6 +18,7 @@ from ..errors import InputError
 from ..sampson import fit_ellipses_sampson
 from .blobs import BlobConfig, find_blobs
 from .edges import WIDTH_MIN_PX, crossing_points_many, edge_points_many, typical_contrast
+from .memory import keep_freed_memory
 
 #: A band this much narrower (px) than the measured edge width asks for still holds it.
 BAND_SLACK_PX = 0.25
@@ -279,6 +280,7 @@ def detect_ellipses(img: np.ndarray, dark: bool = True, config: EllipseConfig | 
     """
     if img.ndim != 2:
         raise InputError("detection needs a single-channel image")
+    keep_freed_memory()  # (once per process: the allocator keeps the temporaries' pages)
     cfg = config or EllipseConfig()
     H, W = img.shape
     t0 = time.perf_counter()
