@@ -1,7 +1,10 @@
 """Detection time against the number of circles and the image size, beside OpenCV in the same
-run (issue 10). Milliseconds per image: the median of several runs after one warm-up, one
-process, OpenCV limited to one thread like circlecal; the two are timed alternately, call by
-call, so that the shared machine's changing load falls on both.
+run (issue 10). Milliseconds per image: the median of several runs after three warm-up runs
+(the first runs of a new scene still grow the process's heap), one process, OpenCV limited to
+one thread like circlecal; the two are timed alternately, call by call, so that the shared
+machine's changing load falls on both. 15 runs per scene up to 1.2 MP (the load of these
+shared machines changes within seconds: with 7, the ratio of one scene moved by 0.1-0.2
+between full runs), 5 from 5 MP on, 5 with ``--quick`` (0.3 and 1.2 MP only).
 
 Scenes (rendered with a 0.8 px PSF and 1 grey level of noise, supersample 4: speed does not
 need the exact renderer): the target fills the same part of the image at every size (the
@@ -61,11 +64,16 @@ SIZES = {0.3: (640, 480), 1.2: (1280, 960), 5.0: (2592, 1944), 12.0: (4000, 3000
 STAGES = ("blobs", "ellipses", "identify", "centers")
 
 
+#: Untimed calls of each side before the timed ones.
+WARM_UP = 3
+
+
 def _paired_ms(ours, theirs, repeats: int) -> tuple[float, float]:
-    """Median times (ms) of two functions timed alternately, call by call, after one warm-up
-    call each: a change of the shared machine's load falls on both sides of the ratio alike,
-    where timing one side's runs and then the other's put it on one side."""
-    ours(), theirs()
+    """Median times (ms) of two functions timed alternately, call by call, after ``WARM_UP``
+    untimed calls each: a change of the shared machine's load falls on both sides of the
+    ratio alike, where timing one side's runs and then the other's put it on one side."""
+    for _ in range(WARM_UP):
+        ours(), theirs()
     a, b = [], []
     for _ in range(repeats):
         for fn, times in ((ours, a), (theirs, b)):
@@ -173,7 +181,7 @@ def _slope(x, y) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="0.3 and 1.2 MP only, 3 runs")
+    ap.add_argument("--quick", action="store_true", help="0.3 and 1.2 MP only, 5 runs")
     ap.add_argument("--plot", help="write the log-log plot (PNG)")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
@@ -185,7 +193,7 @@ def main(argv=None) -> int:
         for n in TARGETS:
             if n == 336 and mp == 0.3:
                 continue  # 3.5 mm circles at 640x480 are below 3 px: not a fair scene
-            r = measure(n, mp, 3 if (args.quick or mp >= 5) else 7)
+            r = measure(n, mp, (5 if mp < 5 else 3) if args.quick else (15 if mp < 5 else 5))
             rows.append(r)
             print(f"{n:7d} {mp:5.1f} {r['ours']:12.1f} {r['cv']:10.1f} "
                   f"{r['ours'] / r['cv']:6.1f}   "
