@@ -431,6 +431,7 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
     """
     out: list[list[Blob]] = [[] for _ in contours]
     fewest = _fewest_points(cfg)
+    small_area, large_area = np.pi * cfg.min_radius**2, np.pi * cfg.max_radius**2
     boxes = [cv2.boundingRect(c) for c in contours]
     fit = [k for k, (_, _, w, h) in enumerate(boxes)
            if w * h <= 4 * np.pi * cfg.max_radius**2 and min(w, h) >= 2 * cfg.min_radius]
@@ -473,8 +474,8 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
         cs, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         # (findContours' order within a tile is its order in the tile alone)
         for c in cs:
-            if len(c) < fewest:
-                continue  # no blob: most pieces of texture stop here
+            if len(c) < fewest or not small_area <= cv2.contourArea(c) <= large_area:
+                continue  # no blob (the area is the shifted contour's): most pieces stop here
             k = int(tile[c[0, 0, 1], c[0, 0, 0]])
             # in the component's own box, as the shape tests and OpenCV's fit saw it alone
             blob = _blob_from_contour(c - np.array(place[k], np.int32), cfg, W, H,
