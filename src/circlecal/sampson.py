@@ -276,19 +276,23 @@ def fit_ellipses_sampson(point_sets: list[np.ndarray], weights: list[np.ndarray]
         return out
     # the usable sets: at least 6 points, all finite (one test over all points)
     lengths = np.array([len(P) for P in sets])
-    finite = np.isfinite(np.vstack(sets)).all(axis=1)
+    every = np.vstack(sets)
+    finite = np.isfinite(every).all(axis=1)
     clean = np.bincount(np.repeat(np.arange(len(sets)), lengths), ~finite,
                         len(sets)) == 0
-    use = np.flatnonzero(clean & (lengths >= 6)).tolist()
+    usable = clean & (lengths >= 6)
+    use = np.flatnonzero(usable).tolist()
     if not use:
         return out
     m = len(use)
     sizes = lengths[use]
     first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     seg = np.repeat(np.arange(m), sizes)
-    X = np.vstack([sets[k] for k in use])
-    prior = np.concatenate([np.ones(len(sets[k])) if weights is None or weights[k] is None
-                            else np.asarray(weights[k], float).reshape(-1) for k in use])
+    # (the usual case, every set usable, keeps the one stack of them all)
+    X = every if usable.all() else np.vstack([sets[k] for k in use])
+    prior = np.ones(len(X)) if weights is None else np.concatenate(
+        [np.ones(len(sets[k])) if weights[k] is None
+         else np.asarray(weights[k], float).reshape(-1) for k in use])
     prior = prior / (np.bincount(seg, prior, m) / sizes)[seg]
     # each set in its own well-conditioned frame: centroid 0, RMS radius sqrt(2)
     center, scale, q = _set_frames(X, seg, m)
