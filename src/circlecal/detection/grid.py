@@ -178,8 +178,11 @@ def _seed_basis(k: int, centers, axes, angles, tree, turn: float):
 _WINDOW = tuple((da, db, (1.0 / (1.0 + abs(da) + abs(db))) * (1.0 / (1.0 + abs(da) + abs(db))))
                 for da in range(-2, 3) for db in range(-2, 3))
 _WINDOW_WEIGHTS = tuple(sorted({w for _, _, w in _WINDOW}))
-#: ... each offset with its weight's place in ``_WINDOW_WEIGHTS``
-_WINDOW_SLOTS = tuple((da, db, _WINDOW_WEIGHTS.index(w)) for da, db, w in _WINDOW)
+#: Lattice point (a, b)'s key in the growth: a * _KEY_STRIDE + b (one integer per point while
+#: |b| stays below half the stride: a growth spans at most a few hundred points).
+_KEY_STRIDE = 1 << 20
+#: ... the window's offsets as keys, each with its weight's place in ``_WINDOW_WEIGHTS``
+_WINDOW_KEYS = tuple((da * _KEY_STRIDE + db, _WINDOW_WEIGHTS.index(w)) for da, db, w in _WINDOW)
 
 
 #: det N of :func:`_predict`'s normal equations below this: the window's points are on a line.
@@ -296,33 +299,38 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     size = np.sqrt(axes[:, 0] * axes[:, 1]).tolist()
     # each shape's four entries as floats: their Frobenius distance is math.dist
     shape = ellipse_shapes(axes, angles).reshape(-1, 4).tolist()
-    assigned: dict[tuple[int, int], tuple[float, float]] = {}
-    index: dict[tuple[int, int], int] = {}
+    # Lattice points are keyed by one integer, a * _KEY_STRIDE + b (a neighbour's key is the
+    # point's plus its offset's): the growth looks points up thousands of times, and an
+    # integer's sum and hash cost less than a tuple's
+    assigned: dict[int, tuple[float, float]] = {}
+    index: dict[int, int] = {}  # key -> ellipse, in the order assigned
+    coords: dict[int, tuple[int, int]] = {}  # key -> (a, b)
     used: set[int] = set()
-    tried: dict[tuple[int, int], int] = {}
-    offsets = [(int(a), int(b)) for a, b in lattice.neighbours]
-    # members_of[q]: the assigned points in q's 5x5 window, (a, b, weight, x, y), kept up to
-    # date as points are assigned; their number is q's support
-    members_of: defaultdict[tuple[int, int], list] = defaultdict(list)
+    tried: dict[int, int] = {}
+    offsets = [(int(a) * _KEY_STRIDE + int(b), (int(a), int(b))) for a, b in lattice.neighbours]
+    # members_of[key]: the assigned points in that point's 5x5 window, (a, b, weight, x, y),
+    # kept up to date as points are assigned; their number is its support
+    members_of: defaultdict[int, list] = defaultdict(list)
     xy_of = centers.tolist()  # plain floats: numpy scalars cost more than the arithmetic
 
-    def assign(q, j):
+    def assign(q, key, j):
         j = int(j)
         x, y = xy_of[j]
-        assigned[q] = (x, y)
-        index[q] = j
+        assigned[key] = (x, y)
+        index[key] = j
+        coords[key] = q
         used.add(j)
         a, b = q
         # one member tuple per distinct weight of the window, shared by its offsets
         member = [(a, b, w, x, y) for w in _WINDOW_WEIGHTS]
-        for da, db, k in _WINDOW_SLOTS:
-            members_of[(a + da, b + db)].append(member[k])
+        for dk, k in _WINDOW_KEYS:
+            members_of[key + dk].append(member[k])
 
-    assign((0, 0), seed)
+    assign((0, 0), 0, seed)
     # Each pass visits the assigned points in the order they were assigned (those of this
     # pass in the next); a point all of whose neighbours are assigned has nothing left to
     # try, now or in any later pass, and is no longer visited.
-    visit: list[tuple[int, int]] = []
+    visit: list[int] = []
     seen = 0  # points of ``index`` (in its order) already in ``visit``
     frontier = True
     while frontier:
@@ -331,24 +339,26 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
         visit += keys[seen:]
         seen = len(keys)
         still = []
-        for p in visit:
+        for kp in visit:
             filled = 0
-            for off in offsets:
-                q = (p[0] + off[0], p[1] + off[1])
-                if q in index:
+            for dk, off in offsets:
+                kq = kp + dk
+                if kq in index:
                     filled += 1
                     continue
-                members = members_of.get(q, ())
+                members = members_of.get(kq, ())
                 support = len(members)
-                if tried.get(q, -1) >= support:
+                if tried.get(kq, -1) >= support:
                     continue  # nothing new to predict it from
-                tried[q] = support
+                tried[kq] = support
+                p = coords[kp]
+                q = (p[0] + off[0], p[1] + off[1])
                 xy = _predict(q, members, seed_affine)
                 if not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
                     continue
                 # local spacing: distance to the nearest assigned lattice neighbour's prediction
-                ref = index[p]
-                rx, ry = assigned[p]
+                ref = index[kp]
+                rx, ry = assigned[kp]
                 step = math.hypot(xy[0] - rx, xy[1] - ry) / max(math.hypot(*off), 1.0)
                 dist, j = tree.query(xy)
                 if MATCH_TOLERANCE * step < dist <= 2 * MATCH_TOLERANCE * step and \
@@ -369,7 +379,7 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 alike = 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and \
                     math.dist(shape[j], shape[ref]) <= MAX_SHAPE_CHANGE
                 if not alike:
-                    behind = index.get((p[0] - off[0], p[1] - off[1]))
+                    behind = index.get(kp - dk)
                     if behind is None or not (
                             1 / MAX_SIZE_RATIO < ratio * size[behind] / size[ref] <
                             MAX_SIZE_RATIO or 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO):
@@ -378,12 +388,12 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                             shape[j], [2 * u - v for u, v in zip(shape[ref], shape[behind])]
                     ) > MAX_SHAPE_CHANGE:
                         continue  # not the neighbour's shape: clutter, or a corrupted fit
-                assign(q, j)
+                assign(q, kq, j)
                 frontier = True
             if filled < len(offsets):
-                still.append(p)
+                still.append(kp)
         visit = still
-    return index
+    return {coords[k]: j for k, j in index.items()}
 
 
 @dataclass(frozen=True)
