@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         for n in TARGETS:
             if n == 336 and mp == 0.3:
                 continue  # 3.5 mm circles at 640x480 are below 3 px: not a fair scene
-            r = measure(n, mp, (5 if mp < 5 else 3) if args.quick else (15 if mp < 5 else 5))
+            r = measure(n, mp, 5 if args.quick or mp >= 5 else 15)
             rows.append(r)
             print(f"{n:7d} {mp:5.1f} {r['ours']:12.1f} {r['cv']:10.1f} "
                   f"{r['ours'] / r['cv']:6.1f}   "

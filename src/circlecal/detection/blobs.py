@@ -352,13 +352,18 @@ def _fewest_points(cfg: BlobConfig) -> int:
     return max(_MIN_CONTOUR_POINTS, int(np.floor(np.sqrt(2.0) * np.pi * cfg.min_radius)))
 
 
+def _blob_sized(area: float, cfg: BlobConfig) -> bool:
+    """Whether a contour's area (px^2) is that of a blob between ``cfg``'s radii."""
+    return np.pi * cfg.min_radius**2 <= area <= np.pi * cfg.max_radius**2
+
+
 def _blob_from_contour(c: np.ndarray, cfg: BlobConfig, W: int, H: int,
                        offset=(0, 0)) -> tuple[Blob | None, str]:
     """The blob of one outer contour, or None with the reason: "size", "border" or "shape"."""
     if len(c) < _MIN_CONTOUR_POINTS:
         return None, "size"
     area = cv2.contourArea(c)
-    if not np.pi * cfg.min_radius**2 <= area <= np.pi * cfg.max_radius**2:
+    if not _blob_sized(area, cfg):
         return None, "size"
     x, y, w, h = cv2.boundingRect(c)
     x, y = x + offset[0], y + offset[1]
@@ -431,7 +436,6 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
     """
     out: list[list[Blob]] = [[] for _ in contours]
     fewest = _fewest_points(cfg)
-    small_area, large_area = np.pi * cfg.min_radius**2, np.pi * cfg.max_radius**2
     boxes = [cv2.boundingRect(c) for c in contours]
     fit = [k for k, (_, _, w, h) in enumerate(boxes)
            if w * h <= 4 * np.pi * cfg.max_radius**2 and min(w, h) >= 2 * cfg.min_radius]
@@ -474,7 +478,7 @@ def _split(f, contours: list[np.ndarray], local, margin, cfg: BlobConfig, W: int
         cs, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         # (findContours' order within a tile is its order in the tile alone)
         for c in cs:
-            if len(c) < fewest or not small_area <= cv2.contourArea(c) <= large_area:
+            if len(c) < fewest or not _blob_sized(cv2.contourArea(c), cfg):
                 continue  # no blob (the area is the shifted contour's): most pieces stop here
             k = int(tile[c[0, 0, 1], c[0, 0, 0]])
             # in the component's own box, as the shape tests and OpenCV's fit saw it alone

@@ -390,7 +390,7 @@ def _near_neighbour(xy: np.ndarray, blob: np.ndarray, skip: np.ndarray, params: 
     if not inside.any():
         return drop
     pix, j = pix[inside], j[inside]
-    d_other = ellipse_signed_distances(params, xy[pix], owner=j, loose=True)
+    d_other = ellipse_signed_distances(params, xy.take(pix, axis=0), owner=j, loose=True)
     drop[pix[d_other < reach[j]]] = True
     return drop
 

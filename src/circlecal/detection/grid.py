@@ -247,9 +247,9 @@ def _predict_projective(members: list):
     """The homography fitted to the assigned points of a window, ``members`` as in
     :func:`_predict` (lattice coordinates to image positions), as a function of a lattice
     point giving its image position (x, y), or None where the points do not fix one."""
-    pts = {(a, b): (x, y) for a, b, _, x, y in members}
-    src = np.array(list(pts), float)
-    dst = np.array(list(pts.values()))
+    # (each assigned point is a member of a window once)
+    src = np.array([(a, b) for a, b, _, _, _ in members], float)
+    dst = np.array([(x, y) for _, _, _, x, y in members])
     try:
         H = fit_homography(src, dst)
     except InputError:

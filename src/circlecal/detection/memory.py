@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import os
 import sys
 
@@ -29,8 +30,6 @@ MMAP_THRESHOLD = 32 << 20
 #: Free memory kept at the heap's top (bytes) before it is given back to the system.
 TRIM_THRESHOLD = 128 << 20
 
-_done: list[bool] = []
-
 
 def _user_settings() -> bool:
     """Whether the environment already chooses malloc's settings (or asks for none)."""
@@ -40,22 +39,20 @@ def _user_settings() -> bool:
             "glibc.malloc" in env.get("GLIBC_TUNABLES", ""))
 
 
+@functools.cache
 def keep_freed_memory() -> bool:
     """Set glibc's mmap and trim thresholds for detection's temporaries, once per process.
 
     Returns whether they were set (False off glibc, or where the environment decides).
     """
-    if _done:
-        return _done[0]
-    ok = False
-    if sys.platform.startswith("linux") and not _user_settings():
-        try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-            # gnu_get_libc_version exists only in glibc (musl's mallopt does nothing)
-            if hasattr(libc, "gnu_get_libc_version") and hasattr(libc, "mallopt"):
-                ok = bool(libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and \
-                    bool(libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
-        except OSError:
-            ok = False
-    _done.append(ok)
-    return ok
+    if not sys.platform.startswith("linux") or _user_settings():
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return False
+    # gnu_get_libc_version exists only in glibc (musl's mallopt does nothing)
+    if not (hasattr(libc, "gnu_get_libc_version") and hasattr(libc, "mallopt")):
+        return False
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and \
+        bool(libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
