@@ -241,36 +241,42 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
                      jackknife: bool = True):
     """One camera from its views: the named model, or the one chosen by held-out evidence;
     with the warnings of coefficients that strain, and (``jackknife``) the jackknife of the
-    projection (from the folds of the choice, or for a named model its own fold fits)."""
+    projection (from the folds of the choice, or for a named model its own fold fits). The
+    board model ``auto`` is chosen by the same folds where there are enough views."""
     from .calibration import mono
 
-    opts, selection, folds = _chosen_model(views, width, height, opts, auto, jobs,
-                                           _scaled(progress, 0.0, 0.8), jackknife)
-    cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2))
+    opts, selection, folds, start = _chosen_model(views, width, height, opts, auto, jobs,
+                                                  _scaled(progress, 0.0, 0.8), jackknife)
+    cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2), start=start)
     return _with_evidence(cal, len(views), selection, folds)
 
 
 def _chosen_model(views, width, height, opts, auto: bool, jobs, progress, jackknife: bool):
-    """The options of the model to fit (chosen by held-out evidence when ``auto``), the
-    selection (or None) and the fold fits for the jackknife (or None)."""
+    """The options of the model to fit (chosen by held-out evidence when ``auto``, its board
+    too when the board is ``auto``), the selection (or None), the fold fits for the
+    jackknife (or None) and the fit to all views the final fit starts from (or None)."""
     from .calibration import mono
     from .calibration.selection import select_model
 
-    selection, folds = None, None
+    selection, folds, start = None, None, None
     if auto:
         selection = select_model(views, width, height, opts, jobs=jobs, progress=progress)
-        opts = opts.for_model(selection.chosen)
-        folds = selection.fits[selection.chosen]
     elif jackknife and len(views) >= mono.MIN_JACKKNIFE_VIEWS:
-        # the named model's refits without each fold, for the jackknife of the projection;
-        # where the folds cannot be fitted (a model the fewer views do not determine), the
-        # calibration stands without it
+        # the named model's refits without each fold, for the jackknife of the projection
+        # (and the board's choice); where the folds cannot be fitted (a model the fewer
+        # views do not determine), the calibration stands without them
         try:
-            folds = select_model(views, width, height, opts, candidates=(opts.model,),
-                                 jobs=jobs, progress=progress).fits[opts.model]
+            selection = select_model(views, width, height, opts, candidates=(opts.model,),
+                                     jobs=jobs, progress=progress)
         except InputError:
-            folds = None
-    return opts, selection, folds
+            selection = None
+    if selection is not None:
+        opts = replace(opts.for_model(selection.chosen), board=selection.board)
+        folds = selection.chosen_fits()
+        start = selection.warm.get((selection.chosen, selection.board))
+        if not auto:
+            selection = replace(selection, requested=selection.chosen)
+    return opts, selection, folds, start
 
 
 def _with_evidence(cal, n_views: int, selection, folds):
@@ -290,8 +296,8 @@ def _with_evidence(cal, n_views: int, selection, folds):
 
 
 def _mono_task(task):
-    """One camera's calibration in a worker: (views, width, height, options) -> Calibration,
-    or the InputError that refused it."""
+    """One camera's calibration in a worker: (views, width, height, options, progress,
+    warm start) -> Calibration, or the InputError that refused it."""
     from .calibration import mono
 
     try:
@@ -396,7 +402,8 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
 
     The lens models of all cameras are chosen together (their fold fits share the worker
     processes), then the cameras' own calibrations run side by side."""
-    from .calibration.selection import select_models
+    from .calibration.board import MIN_WARP_VIEWS
+    from .calibration.selection import CANDIDATES, select_models, shared_model
     from .parallel import parallel_map
 
     for name, found, cam in zip(names, cams, given):
@@ -406,19 +413,31 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
         if cam is None and not found.found:
             raise InputError(f"camera {name}: no image shows the target")
     todo = [k for k, cam in enumerate(given) if cam is None]
-    chosen = {k: (opts, None) for k in todo}  # the options to fit, and the selection
-    if auto and todo:
-        _scaled(progress, 0.5, 0.3)("choosing the cameras' lens models", 0.0)
+    chosen = {k: (opts, None, None) for k in todo}  # the options, the selection, the start
+    judge_board = opts.board == "auto" and all(len(cams[k].found) >= MIN_WARP_VIEWS
+                                               for k in todo)
+    if (auto or judge_board) and todo:
+        _scaled(progress, 0.5, 0.3)("choosing the cameras' lens models" if auto else
+                                    "choosing the board model", 0.0)
+        # one board for all the cameras (they see one board), chosen from all their folds;
         # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
         selections = select_models([(cams[k].found, *cams[k].size) for k in todo], opts,
+                                   candidates=CANDIDATES if auto else (opts.model,),
                                    jobs=jobs, progress=_scaled(progress, 0.5, 0.3),
                                    labels=[f"the {names[k]} camera's own calibration"
-                                           for k in todo])
+                                           for k in todo], shared_board=True)
+        common, why = shared_model(selections) if auto else (None, "")
+        if common is not None:
+            notes.append(why)
         for k, sel in zip(todo, selections):
-            chosen[k] = (opts.for_model(sel.chosen), sel)
+            model = common or sel.chosen
+            chosen[k] = (replace(opts.for_model(model), board=sel.board),
+                         sel if auto else None, sel.warm.get((model, sel.board)))
+        notes.append(f"board model {selections[0].board} by held-out evidence: "
+                     f"{selections[0].board_reason}")
     order = list(chosen)
-    cals = parallel_map(_mono_task, [(cams[k].found, *cams[k].size, chosen[k][0])
-                                     for k in order], jobs,
+    cals = parallel_map(_mono_task, [(cams[k].found, *cams[k].size, chosen[k][0], None,
+                                      chosen[k][2]) for k in order], jobs,
                         preload=["circlecal.calibration.mono"])
     done = {}
     for k, cal in zip(order, cals):
@@ -437,6 +456,8 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
         notes.append(f"{name} camera calibrated from its {len(found.found)} images"
                      + (f"; model {selection.chosen} by held-out evidence: {selection.reason}"
                         if selection else ""))
+        if selection is not None:
+            notes.append(f"{name} camera's evidence:\n" + selection.table())
         notes += [f"{name} camera: {w}" for w in cal.warnings]
     return models, boards
 

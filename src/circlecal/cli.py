@@ -188,10 +188,14 @@ def cmd_calibrate(args) -> int:
         args.images, args.target, skip_missing=args.skip_missing, holdout=args.holdout,
         jobs=args.jobs, progress=progress, **options))
     _print_calibration(cal, seconds)
-    if cal.model_selection is not None:
-        print("model chosen by held-out evidence "
-              f"({cal.model_selection.folds}-fold over views): {cal.model_selection.reason}")
-        print("  " + cal.model_selection.table().replace("\n", "\n  "))
+    sel = cal.model_selection
+    if sel is not None:
+        if sel.requested == "auto":
+            print(f"model chosen by held-out evidence ({sel.folds}-fold over views): "
+                  f"{sel.reason}")
+        if sel.board:
+            print(f"board model by the same folds: {sel.board_reason}")
+        print("  " + sel.table().replace("\n", "\n  "))
     for w in cal.warnings:
         print(f"  warning: {w}")
     print(f"wrote {args.output} ({fmt})")

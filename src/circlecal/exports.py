@@ -255,7 +255,7 @@ def _selection_from(d):
     from .calibration.selection import ModelEvidence, ModelSelection
 
     def value(k, v):
-        if k == "model":
+        if k in ("model", "board", "error"):
             return str(v)
         if k == "failed_folds":
             return int(v)
@@ -263,9 +263,13 @@ def _selection_from(d):
             return bool(v)
         return np.nan if v is None else float(v)
 
-    return ModelSelection([ModelEvidence(**{k: value(k, v) for k, v in e.items()})
+    known = set(ModelEvidence.__dataclass_fields__)
+    return ModelSelection([ModelEvidence(**{k: value(k, v) for k, v in e.items() if k in known})
                            for e in d["candidates"]], str(d["chosen"]), str(d["reason"]),
-                          int(d["folds"]), [str(w) for w in d.get("warnings", [])])
+                          int(d["folds"]), [str(w) for w in d.get("warnings", [])],
+                          board=str(d.get("board", "")),
+                          board_reason=str(d.get("board_reason", "")),
+                          requested=str(d.get("requested", "auto")))
 
 
 def save_calibration(cal, path, format: str | None = None) -> str:

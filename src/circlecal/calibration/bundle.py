@@ -24,7 +24,9 @@ from scipy.optimize import least_squares
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
+from ..rotations import rotate_with_jacobian, rotation_matrix
 from .board import BoardBasis
+from .schur import levenberg_marquardt
 
 FX, FY = 0, 1
 
@@ -126,7 +128,8 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
                   free_names: tuple[str, ...], tie_fxfy: bool = False, loss: str = "linear",
                   f_scale: float = 1.0, max_nfev: int | None = None,
                   board: BoardBasis | None = None, board_index: list[np.ndarray] | None = None,
-                  board_start: np.ndarray | None = None) -> BundleResult:
+                  board_start: np.ndarray | None = None,
+                  prior: dict[str, tuple[float, float]] | None = None) -> BundleResult:
     """Refine the free intrinsics and all poses.
 
     Parameters
@@ -137,10 +140,16 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     image_points : per view (N_v, 2) observed pixels
     free_names : intrinsic names to estimate
     tie_fxfy : keep fy / fx at its starting ratio (fx = fy when they start equal)
-    loss, f_scale : robust loss of ``least_squares`` (scale in px)
+    loss, f_scale : robust loss of ``least_squares`` (scale in px); the plain sum of squares
+        (``linear``) is solved by :func:`~circlecal.calibration.schur.levenberg_marquardt`,
+        the poses eliminated
+    max_nfev : most steps
     board : optional shape model of the board; its heights are added to the points' z
     board_index : per view, each point's row in ``board.ids``
     board_start : (P,) starting shape parameters (default 0: flat)
+    prior : optional Gaussian priors ``{name: (mean, sigma)}`` on free intrinsics (in the
+        parameter's own units): rows ``(x - mean) / sigma`` beside the pixel residuals,
+        counted in the covariance (the rational model's denominator, see :mod:`.mono`)
 
     Returns
     -------
@@ -166,6 +175,16 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     if nb:
         # each point's row of d(height)/d(shape parameters)
         dz = [board.height[np.asarray(i, int)] for i in board_index]
+    names = tuple(INTRINSIC_NAMES[i] for i in free)
+    unknown = [k for k in (prior or {}) if k not in names]
+    if unknown:
+        raise InputError("priors on parameters that are not free: " + ", ".join(unknown))
+    p_idx = np.array([names.index(k) for k in (prior or {})], int)
+    p_mid = np.array([float(v[0]) for v in (prior or {}).values()])
+    p_sd = np.array([float(v[1]) for v in (prior or {}).values()])
+
+    # the unknowns in the solver's order: intrinsics, board (the globals), then the poses
+    ng = ni + nb
 
     def unpack(x):
         intr = base.copy()
@@ -173,77 +192,121 @@ def bundle_adjust(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
         if tie_fxfy:
             intr[FY] = ratio * intr[FX]
         cam = CameraModel.from_vector(intr, camera.width, camera.height, camera.model)
-        poses = x[ni:ni + 6 * V].reshape(V, 6)
-        return cam, poses
+        return cam, x[ng:].reshape(V, 6)
 
-    def points(x, v):
-        if not nb:
-            return obj[v]
-        lifted = obj[v].copy()
-        lifted[:, 2] += dz[v] @ x[ni + 6 * V:]
-        return lifted
+    obj_all = np.vstack(obj)
+    obs_all = np.vstack(obs).ravel()
+    dz_all = np.vstack(dz) if nb else None
+    point_view = np.repeat(np.arange(V), counts)
 
-    def fun(x):
+    def camera_points(x, poses, jacobians):
+        """Every view's points in its camera frame (and d/d rvec), all views at once: each
+        view's R and dR/d rvec (the rotation of the three unit vectors), applied per point."""
+        P = obj_all
+        if nb:
+            P = P.copy()
+            P[:, 2] += dz_all @ x[ni:ng]
+        Rs = np.empty((V, 3, 3))
+        dR = np.empty((V, 3, 3, 3)) if jacobians else None  # [v, :, j, k] = d R[:, j] / d r_k
+        for v in range(V):
+            if jacobians:
+                cols, d = rotate_with_jacobian(poses[v, :3], np.eye(3))
+                Rs[v], dR[v] = cols.T, np.transpose(d, (1, 0, 2))
+            else:
+                Rs[v] = rotation_matrix(poses[v, :3])
+        Rp = Rs[point_view]
+        Xc = np.einsum("nij,nj->ni", Rp, P) + poses[point_view, 3:]
+        dX = np.einsum("nijk,nj->nik", dR[point_view], P) if jacobians else None
+        return Xc, dX, Rp
+
+    def evaluate(x, jacobians):
         try:
             cam, poses = unpack(x)
         except InputError:  # e.g. a negative focal length during a trial step
-            return np.full(m, 1e6)
-        out = np.empty(m)
-        for v in range(V):
-            pred = project(cam, points(x, v), poses[v, :3], poses[v, 3:])
-            out[row0[v]:row0[v + 1]] = (pred - obs[v]).ravel()
-        return np.nan_to_num(out, nan=1e6)
+            if jacobians:
+                raise
+            return np.full(m, np.inf)
+        Xc, dX, Rp = camera_points(x, poses, jacobians)
+        if not jacobians:
+            return project(cam, Xc).ravel() - obs_all
+        pred, J = project(cam, Xc, jacobians=True)
+        out = pred.ravel() - obs_all
+        Jint = J["intrinsics"]
+        Jg = np.empty((m, ng))
+        blk = Jint[:, :, free]
+        if tie_fxfy and FX in free:
+            blk = blk.copy()
+            blk[:, :, free.index(FX)] += ratio * Jint[:, :, FY]
+        Jg[:, :ni] = blk.reshape(m, ni)
+        Jc = J["point"]  # d uv / d X_cam (no pose was given to project)
+        if nb:  # a height moves the point along the board's z: R's third column
+            dz_uv = np.einsum("nij,nj->ni", Jc, Rp[:, :, 2])
+            Jg[:, ni:] = (dz_uv[:, :, None] * dz_all[:, None, :]).reshape(m, nb)
+        Jp = np.concatenate([Jc @ dX, Jc], axis=2).reshape(-1, 6)
+        if not (np.all(np.isfinite(out)) and np.all(np.isfinite(Jg)) and
+                np.all(np.isfinite(Jp))):
+            raise InputError("a target point projects behind the camera or outside the lens "
+                             "model's domain during the adjustment")
+        return out, Jg, Jp
 
-    # sparsity pattern: fixed, so the index arrays are built once
-    rows_i = np.repeat(np.arange(m), ni)
-    cols_i = np.tile(np.arange(ni), m)
-    rows_p = np.concatenate([np.repeat(np.arange(row0[v], row0[v + 1]), 6) for v in range(V)])
-    cols_p = np.concatenate([np.tile(ni + 6 * v + np.arange(6), 2 * counts[v])
-                             for v in range(V)])
-    rows_b = np.repeat(np.arange(m), nb)
-    cols_b = np.tile(ni + 6 * V + np.arange(nb), m)
-    rows = np.concatenate([rows_i, rows_p, rows_b])
-    cols = np.concatenate([cols_i, cols_p, cols_b])
-
-    def jac(x):
-        try:
-            cam, poses = unpack(x)
-        except InputError:
-            return sparse.csr_matrix((np.zeros(len(rows)), (rows, cols)), shape=(m, n))
-        Ji, Jp, Jb = [], [], []
-        for v in range(V):
-            _, J = project(cam, points(x, v), poses[v, :3], poses[v, 3:], jacobians=True)
-            Jint = J["intrinsics"]
-            blk = Jint[:, :, free].copy()
-            if tie_fxfy and FX in free:
-                blk[:, :, free.index(FX)] += ratio * Jint[:, :, FY]
-            Ji.append(blk.reshape(2 * len(obj[v]), ni))
-            Jp.append(np.concatenate([J["rvec"], J["tvec"]], axis=2).reshape(-1, 6))
-            if nb:  # a height moves the point along the board's z
-                Jb.append((J["point"][:, :, 2, None] * dz[v][:, None, :]).reshape(-1, nb))
-        vals = [np.vstack(Ji).ravel(), np.concatenate([j.ravel() for j in Jp])]
-        if nb:
-            vals.append(np.vstack(Jb).ravel())
-        vals = np.concatenate(vals)
-        return sparse.csr_matrix((np.nan_to_num(vals), (rows, cols)), shape=(m, n))
-
-    x0 = np.concatenate([base[free], np.column_stack([rvecs, tvecs]).ravel(),
-                         np.zeros(nb) if board_start is None else np.asarray(board_start, float)])
-    step_jac, solver = trust_region_solver(jac, m, n)
-    sol = least_squares(fun, x0, jac=step_jac, method="trf", x_scale="jac", loss=loss,
-                        f_scale=f_scale, xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                        max_nfev=max_nfev or 200, **solver)
-    cam, poses = unpack(sol.x)
-    r = fun(sol.x)
-    J = jac(sol.x).toarray()
+    x0 = np.concatenate([base[free],
+                         np.zeros(nb) if board_start is None else np.asarray(board_start, float),
+                         np.column_stack([rvecs, tvecs]).ravel()])
+    if loss == "linear":
+        sol = levenberg_marquardt(evaluate, x0, ng, row0,
+                                  (p_idx, p_mid, p_sd) if len(p_idx) else None,
+                                  max_iterations=max_nfev or 200)
+        x = sol.x
+    else:
+        x = _robust_solution(evaluate, x0, row0, ng, loss, f_scale, max_nfev or 200,
+                             (p_idx, p_mid, p_sd))
+    r, Jg, Jp = evaluate(x, True)
+    cam, poses = unpack(x)
+    # the covariance in the documented order: intrinsics, the poses, then the board
+    J = np.zeros((m + len(p_idx), n))
+    J[:m, :ni] = Jg[:, :ni]
+    J[:m, ni + 6 * V:] = Jg[:, ni:]
+    for v in range(V):
+        J[row0[v]:row0[v + 1], ni + 6 * v:ni + 6 * v + 6] = Jp[row0[v]:row0[v + 1]]
+    J[m + np.arange(len(p_idx)), p_idx] = 1.0 / p_sd
     JtJ = J.T @ J
     sigma2 = float(r @ r) / (m - n)
     cov = parameter_covariance(JtJ) * sigma2
-    names = tuple(INTRINSIC_NAMES[i] for i in free)
     std = {nm: float(np.sqrt(cov[k, k])) for k, nm in enumerate(names)}
     if tie_fxfy and "fx" in std:
         std["fy"] = ratio * std["fx"]
     res = [r[row0[v]:row0[v + 1]].reshape(-1, 2) for v in range(V)]
     rms = float(np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1))))
     return BundleResult(cam, poses[:, :3].copy(), poses[:, 3:].copy(), res, rms,
-                        float(np.sqrt(sigma2)), names, cov, std, sol.x[ni + 6 * V:].copy())
+                        float(np.sqrt(sigma2)), names, cov, std, x[ni:ng].copy())
+
+
+def _robust_solution(evaluate, x0, row0, ng, loss, f_scale, max_nfev, prior):
+    """The optimum under a robust loss, by ``least_squares``' trust-region method on the
+    sparse Jacobian (the priors' rows appended to the residuals)."""
+    p_idx, p_mid, p_sd = prior
+    m, n, V = int(row0[-1]), len(x0), len(row0) - 1
+    # the pattern: every data row touches the globals and its own view's pose
+    view_of_row = np.repeat(np.arange(V), np.diff(row0))
+    rows = np.concatenate([np.repeat(np.arange(m), ng), np.repeat(np.arange(m), 6),
+                           m + np.arange(len(p_idx))])
+    cols = np.concatenate([np.tile(np.arange(ng), m),
+                           (ng + 6 * view_of_row[:, None] + np.arange(6)).ravel(), p_idx])
+
+    def fun(x):
+        r = evaluate(x, False)
+        return np.concatenate([np.where(np.isfinite(r), r, 1e6), (x[p_idx] - p_mid) / p_sd])
+
+    def jac(x):
+        try:
+            _, Jg, Jp = evaluate(x, True)
+        except InputError:
+            vals = np.zeros(len(rows))
+        else:
+            vals = np.concatenate([Jg.ravel(), Jp.ravel(), 1.0 / p_sd])
+        return sparse.csr_matrix((vals, (rows, cols)), shape=(m + len(p_idx), n))
+
+    step_jac, solver = trust_region_solver(jac, m + len(p_idx), n)
+    return least_squares(fun, x0, jac=step_jac, method="trf", x_scale="jac", loss=loss,
+                         f_scale=f_scale, xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                         max_nfev=max_nfev, **solver).x

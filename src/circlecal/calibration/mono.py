@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..camera import INTRINSIC_NAMES, MODELS, CameraModel, project, unproject
+from ..camera import DIST_NAMES, INTRINSIC_NAMES, MODELS, CameraModel, project, unproject
 from ..centers import pole_polar_centers
 from ..conics import conic_center
 from ..errors import InputError
@@ -170,6 +170,40 @@ class CalibrationOptions:
 
 
 @dataclass(frozen=True)
+class WarmStart:
+    """Where a calibration starts instead of its closed form: a fitted camera, its views'
+    poses and bias-free observations, and the board it found.
+
+    Model selection starts every fold fit from the fit to all views (the optimum of a fold
+    is near it, and its observations are bias-free for a camera near the fold's), and a
+    rational fit from the fitted polynomial one (:data:`RATIONAL_BASE`).
+
+    Attributes
+    ----------
+    camera : the fitted camera (its model may differ from the one to fit)
+    rvecs, tvecs : (V, 3) the views' poses (radians, mm)
+    observations : per view (N_v, 2) the observations of every circle, px
+    conics : per view, per circle, the ideal conics of the last bias-free round (the Sampson
+        fits' warm starts), or None
+    board : the fitted :class:`~circlecal.calibration.board.BoardShape`, or None
+    """
+
+    camera: CameraModel
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    observations: list[np.ndarray]
+    conics: list | None = None
+    board: BoardShape | None = None
+
+    def subset(self, keep) -> WarmStart:
+        """The start of the views ``keep`` (indices) only."""
+        keep = list(keep)
+        return replace(self, rvecs=self.rvecs[keep], tvecs=self.tvecs[keep],
+                       observations=[self.observations[k] for k in keep],
+                       conics=None if self.conics is None else [self.conics[k] for k in keep])
+
+
+@dataclass(frozen=True)
 class Holdout:
     """A refit without some views, compared with the full fit (:func:`holdout`).
 
@@ -300,6 +334,8 @@ class Calibration:
         run (:func:`circlecal.calibrate` with 6 views or more): the trusted uncertainty
     timings : seconds per stage of :func:`calibrate`: ``initialise``, ``adjustment``,
         ``bias-free rounds``
+    warm : the final state as a :class:`WarmStart` for fits that start here (not stored in
+        files)
     """
 
     camera: CameraModel
@@ -324,6 +360,7 @@ class Calibration:
     board: BoardShape | None = None
     jackknife: ProjectionJackknife | None = None
     timings: dict = field(default_factory=dict, compare=False, repr=False)
+    warm: WarmStart | None = field(default=None, compare=False, repr=False)
 
     @property
     def trusted_uncertainty(self) -> str:
@@ -492,10 +529,80 @@ def _robust_sigma(norms: np.ndarray) -> float:
     return float(np.median(norms) / np.sqrt(2 * np.log(2)))
 
 
+#: A rational model's fit starts from the fitted polynomial model of the same views: the
+#: ratio of two polynomials is nearly unchanged when both are multiplied by one factor
+#: (1 + a r^2), so from zero a fit can run along that valley to huge cancelling coefficients
+#: (k1 = 200 against k4 = 200) where the denominator vanishes, and where it ends depends on
+#: rounding (the CPU's BLAS kernel).
+RATIONAL_BASE = {"rational8": "brown5"}
+#: The denominator's terms k4, k5, k6 carry a Gaussian prior centred on 0 whose sigma is this
+#: many pixels of displacement at the largest radius the views reach (sigma_k4 =
+#: DENOMINATOR_PRIOR_PX / (f r^3), r^5 for k5, r^7 for k6): a real rational lens moves its
+#: outer circles by tens to a few hundred px through these terms, and the data pin that; the
+#: valley above is thousands of px of cancelling terms, which the prior closes. It makes the
+#: fit well posed (one optimum on any CPU) and keeps the denominator near 1.
+DENOMINATOR_PRIOR_PX = 100.0
+#: The denominator is brought in by damped continuation: fits with these tighter priors
+#: (px, as above) first, each starting from the one before.
+CONTINUATION_PX = (1.0, 10.0)
+DENOMINATOR = ("k4", "k5", "k6")
+
+
+def views_reach(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
+                views: list[CalibrationView]) -> float:
+    """The largest normalised radius |(x, y) / z| (ideal, camera frame) of any target point
+    of the views at their poses."""
+    r = 0.0
+    for v, rv, tv in zip(views, rvecs, tvecs):
+        X = v.object_points @ rotation_matrix(rv).T + tv
+        r = max(r, float(np.max(np.hypot(X[:, 0], X[:, 1]) / X[:, 2])))
+    return r
+
+
+def denominator_prior(camera: CameraModel, free: tuple[str, ...], reach: float,
+                      sigma_px: float) -> dict[str, tuple[float, float]]:
+    """The Gaussian prior ``{name: (0, sigma)}`` of a rational model's free denominator terms
+    (see :data:`DENOMINATOR_PRIOR_PX`)."""
+    f = float(np.sqrt(camera.fx * camera.fy))
+    r = max(float(reach), 0.05)
+    return {n: (0.0, sigma_px / (f * r ** (2 * j + 3)))
+            for j, n in enumerate(DENOMINATOR) if n in free}
+
+
+def check_denominator(camera: CameraModel, reach: float) -> None:
+    """Refuse a rational fit whose denominator 1 + k4 r^2 + k5 r^4 + k6 r^6 is not positive
+    out to the radius ``reach`` (the views' and the image corners')."""
+    if camera.model != "rational8":
+        return
+    k4, k5, k6 = camera.dist[5:8]
+    r2 = np.linspace(0.0, reach, 400) ** 2
+    den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    if not np.all(den > 0.05):
+        raise InputError("the rational model's denominator vanishes within the field the "
+                         f"views reach (k4..k6 = {k4:.3g}, {k5:.3g}, {k6:.3g}); use brown5")
+
+
+def _start_camera(start: WarmStart, width: int, height: int, model: str) -> CameraModel:
+    """The warm start's camera as a camera of ``model``: the coefficients it shares with the
+    start, the others 0 (the fisheye model shares none with the others)."""
+    c = start.camera
+    own = MODELS[model]
+    if (c.model == "fisheye") != (model == "fisheye"):
+        dist = np.zeros(8)
+    else:
+        dist = np.array([d if n in own else 0.0 for n, d in zip(DIST_NAMES, c.dist)])
+    return CameraModel(width, height, c.fx, c.fy, c.cx, c.cy, c.skew, dist, model)
+
+
 def calibrate(views: list[CalibrationView], width: int, height: int,
               options: CalibrationOptions | None = None,
-              progress: Callable[[str, float], None] | None = None) -> Calibration:
+              progress: Callable[[str, float], None] | None = None,
+              start: WarmStart | None = None) -> Calibration:
     """Calibrate one camera from detected views of a planar circle target.
+
+    ``start`` (a :class:`WarmStart` of these views) replaces the closed-form initialisation.
+    A rational model with no start is fitted from its polynomial base
+    (:data:`RATIONAL_BASE`) fitted first.
 
     Raises
     ------
@@ -528,21 +635,53 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     clock = {"initialise": 0.0, "adjustment": 0.0, "bias-free rounds": 0.0}
     tick = time.perf_counter()
     active = [np.ones(len(v.ids), bool) for v in views]
-    obs = [_start_centers(v, opt.centers) for v in views]
-    camera, rvecs, tvecs, how = initialise(views, width, height, opt, obs)
+    conics, shape0 = None, None
+    if start is None and opt.model in RATIONAL_BASE:
+        try:
+            start = calibrate(views, width, height, opt.for_model(RATIONAL_BASE[opt.model]),
+                              None).warm
+        except InputError:
+            start = None  # the rational model from the closed form, by continuation alone
+    if start is not None:
+        if len(start.rvecs) != len(views):
+            raise InputError("a warm start needs one pose per view")
+        camera = _start_camera(start, width, height, opt.model)
+        rvecs, tvecs = np.array(start.rvecs, float), np.array(start.tvecs, float)
+        obs = [np.array(o, float) for o in start.observations] if opt.centers == "exact" \
+            else [_start_centers(v, opt.centers) for v in views]
+        # the start's ideal conics warm-start the first round's ellipse fits only where
+        # they are ideal for this camera too (the same distortion to start from)
+        same_lens = np.array_equal(camera.dist, start.camera.dist) and \
+            (camera.model == "fisheye") == (start.camera.model == "fisheye")
+        conics = start.conics if opt.centers == "exact" and same_lens else None
+        how = f"started from a fitted {start.camera.model} camera"
+        if basis is not None and start.board is not None:
+            # the start's board seen through this fit's shape model (its circles may differ)
+            z = np.array([start.board.heights_mm[start.board.basis.ids.index(i)]
+                          if i in start.board.basis.ids else 0.0 for i in basis.ids])
+            shape0 = np.linalg.lstsq(basis.height, z, rcond=None)[0]
+    else:
+        obs = [_start_centers(v, opt.centers) for v in views]
+        camera, rvecs, tvecs, how = initialise(views, width, height, opt, obs)
     clock["initialise"] = time.perf_counter() - tick
     dropped: list[tuple[str, str, float]] = []
     moves: list[float] = []
-    conics = None
     rounds = 0
+    # the rational model's denominator: a prior in px at the views' reach (see
+    # DENOMINATOR_PRIOR_PX), brought in from the tightest of CONTINUATION_PX where it starts
+    # at zero
+    rational = [n for n in DENOMINATOR if n in free]
+    reach = views_reach(camera, rvecs, tvecs, views) if rational else 0.0
+    prior = denominator_prior(camera, free, reach, DENOMINATOR_PRIOR_PX) if rational else None
 
-    def adjust(cam, rv, tv, shape=None):
+    def adjust(cam, rv, tv, shape=None, with_prior=None):
         t0 = time.perf_counter()
         out = bundle_adjust(cam, rv, tv, [v.object_points[a] for v, a in zip(views, active)],
                             [o[a] for o, a in zip(obs, active)], free, opt.tie_fxfy,
                             opt.loss, opt.f_scale, board=basis,
                             board_index=None if basis is None else
-                            [i[a] for i, a in zip(index, active)], board_start=shape)
+                            [i[a] for i, a in zip(index, active)], board_start=shape,
+                            prior=with_prior or prior)
         clock["adjustment"] += time.perf_counter() - t0
         return out
 
@@ -551,7 +690,12 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
             return None
         return [basis.normals(shape, i) for i in index]
 
-    ba = adjust(camera, rvecs, tvecs)
+    if rational and not np.any(camera.dist[5:8]):
+        for px in CONTINUATION_PX:
+            ba = adjust(camera, rvecs, tvecs, shape0,
+                        denominator_prior(camera, free, reach, px))
+            camera, rvecs, tvecs, shape0 = ba.camera, ba.rvecs, ba.tvecs, ba.board_parameters
+    ba = adjust(camera, rvecs, tvecs, shape0)
     total = opt.max_rounds if opt.centers == "exact" else 1
     last = False
     for rnd in range(total + 1):
@@ -597,13 +741,26 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
         if last:
             break
     report("done", 1.0)
+    if rational:
+        check_denominator(ba.camera, max(reach, _corner_reach(ba.camera)))
     ids = [[i for i, keep in zip(v.ids, a) if keep] for v, a in zip(views, active)]
     shape = None if basis is None else BoardShape(basis, ba.board_parameters.copy(),
                                                   ba.board_covariance.copy())
+    warm = WarmStart(ba.camera, ba.rvecs, ba.tvecs, obs, conics, shape)
     return Calibration(ba.camera, [v.name for v in views], ba.rvecs, ba.tvecs, ba.residuals,
                        ids, dropped, ba, rounds, moves, how,
                        [o[a] for o, a in zip(obs, active)], options or CalibrationOptions(),
-                       board=shape, timings=clock)
+                       board=shape, timings=clock, warm=warm)
+
+
+def _corner_reach(camera: CameraModel) -> float:
+    """The largest ideal normalised radius of the image's corners under ``camera`` (0 where
+    none can be undistorted)."""
+    w, h = camera.width - 1, camera.height - 1
+    rays, ok = unproject(camera, np.array([[0.0, 0], [w, 0], [0, h], [w, h]]))
+    if not ok.any():
+        return 0.0
+    return float(np.max(np.hypot(rays[ok, 0], rays[ok, 1]) / rays[ok, 2]))
 
 
 # ---------------------------------------------------------------------- diagnostics

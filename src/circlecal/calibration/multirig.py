@@ -38,7 +38,13 @@ from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
 from ..rotations import chordal_mean, rotate_with_jacobian, rotation_matrix, rotation_vector
 from .bundle import parameter_covariance, trust_region_solver
-from .mono import CalibrationView, _start_centers
+from .mono import (
+    DENOMINATOR,
+    DENOMINATOR_PRIOR_PX,
+    CalibrationView,
+    _start_centers,
+    denominator_prior,
+)
 from .observations import bias_free_centers
 from .pose import solve_pose
 from .stereo import check_pairing, relative_pose_composition
@@ -299,12 +305,38 @@ def adjust_rig(cameras: list[CameraModel], names: list[str], R: np.ndarray, T: n
     x0 = np.concatenate([*(base[c][cols[c]] for c in range(N)),
                          *(np.r_[rotation_vector(R[c]), T[c]] for c in range(1, N)),
                          np.column_stack([rvecs, tvecs]).ravel()])
-    jac, solver = trust_region_solver(lambda x: evaluate(x, True)[1], m, n)
-    sol = least_squares(lambda x: evaluate(x, False), x0, jac=jac, method="trf",
+    # a rational camera's denominator carries the prior of its own calibration (see
+    # circlecal.calibration.mono.DENOMINATOR_PRIOR_PX), at the radius its observations reach
+    p_idx, p_mid, p_sd = [], [], []
+    for c in range(N):
+        if not any(nm in DENOMINATOR for nm in free[c]):
+            continue
+        reach = 0.0
+        for k in np.flatnonzero(np.asarray(obs_camera) == c):
+            mo = obs_moment[k]
+            X = (obj[k] @ rotation_matrix(rvecs[mo]).T + tvecs[mo]) @ R[c].T + T[c]
+            reach = max(reach, float(np.max(np.hypot(X[:, 0], X[:, 1]) / X[:, 2])))
+        for nm, (mid, sd) in denominator_prior(cameras[c], free[c], reach,
+                                               DENOMINATOR_PRIOR_PX).items():
+            p_idx.append(off_int[c] + list(free[c]).index(nm))
+            p_mid.append(mid)
+            p_sd.append(sd)
+    p_idx, p_mid, p_sd = np.array(p_idx, int), np.array(p_mid), np.array(p_sd)
+    n_p = len(p_idx)
+    prior_J = sparse.csr_matrix((1.0 / p_sd, (np.arange(n_p), p_idx)), shape=(n_p, n))
+
+    def fun(x):
+        return np.concatenate([evaluate(x, False), (x[p_idx] - p_mid) / p_sd])
+
+    def jacobian(x):
+        return sparse.vstack([evaluate(x, True)[1], prior_J]).tocsr()
+
+    jac, solver = trust_region_solver(jacobian, m + n_p, n)
+    sol = least_squares(fun, x0, jac=jac, method="trf",
                         x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
                         max_nfev=max_nfev, **solver)
     r, Jm = evaluate(sol.x, True)
-    J = Jm.toarray()
+    J = sparse.vstack([Jm, prior_J]).toarray()
     sigma2 = float(r @ r) / (m - n)
     cov = parameter_covariance(J.T @ J) * sigma2
     cams, ext, poses = unpack(sol.x)

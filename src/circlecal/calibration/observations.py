@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import CameraModel, distort_pixels, undistort_point_sets
-from ..conics import center_from_vanishing_line, conics_to_ellipses, normalize_conic
+from ..conics import conics_to_ellipses, dehomogenize, normalize_conics
 from ..errors import InputError
 from ..rotations import rotation_matrix
 from ..sampson import fit_ellipses_sampson
@@ -83,17 +83,19 @@ def bias_free_centers(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
     flat_w = None if views_weights is None else [w for view in views_weights for w in view]
     flat_prev = None if previous is None else [c for view in previous for c in view]
     conics = ideal_conics(camera, flat, flat_w, flat_prev)
-    centers, out_conics, k = [], [], 0
-    for v, view in enumerate(views_edges):
-        cs = conics[k:k + len(view)]
-        k += len(view)
-        # each circle's plane normal in the target frame (a flat board: +z for all); the
-        # image of its plane's line at infinity is K^-T R n
-        n = np.tile([0.0, 0.0, 1.0], (len(cs), 1)) if normals is None else \
+    # each circle's plane normal in the target frame (a flat board: +z for all); the image
+    # of its plane's line at infinity is K^-T R n, and the centre's ideal image is the pole
+    # C^-1 l of that line: all circles of all views in one batched solve
+    sizes = [len(view) for view in views_edges]
+    lines = []
+    for v, count in enumerate(sizes):
+        n = np.tile([0.0, 0.0, 1.0], (count, 1)) if normals is None else \
             np.asarray(normals[v], float)
-        lines = np.linalg.solve(camera.K.T, rotation_matrix(rvecs[v]) @ n.T).T
-        ideal = np.array([center_from_vanishing_line(normalize_conic(C), lv)
-                          for C, lv in zip(cs, lines)])
-        centers.append(distort_pixels(camera, ideal))
-        out_conics.append(cs)
+        lines.append(np.linalg.solve(camera.K.T, rotation_matrix(rvecs[v]) @ n.T).T)
+    C = normalize_conics(np.asarray(conics, float))
+    ideal = dehomogenize(np.linalg.solve(C, np.vstack(lines)[:, :, None])[:, :, 0])
+    distorted = distort_pixels(camera, ideal)
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    centers = [distorted[bounds[v]:bounds[v + 1]] for v in range(len(sizes))]
+    out_conics = [conics[bounds[v]:bounds[v + 1]] for v in range(len(sizes))]
     return centers, out_conics

@@ -1,0 +1,262 @@
+"""Model selection (issue 28): every candidate fits every fold, the same choice on every BLAS
+kernel, selection that never ends with nothing while a candidate can be fitted, and the
+board's shape chosen by the same held-out folds."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from circlecal.calibration import selection
+from circlecal.calibration.board import BoardShape, board_basis
+from circlecal.calibration.mono import CalibrationOptions, CalibrationView
+from circlecal.camera import CameraModel
+from circlecal.errors import InputError
+from circlecal.simulate.scenes import calibration_views, exact_edge_points
+from circlecal.targets import target_from_dict
+from helpers import GRID, TRUE, exact_views
+
+SETS = {"boofcv-circle-asym": {"rows": 5, "cols": 4, "spacing": 30, "radius": 10,
+                               "layout": "asymmetric"},
+        "boofcv-circle-hexagonal": {"rows": 24, "cols": 14, "spacing": 12, "radius": 5,
+                                    "layout": "hexagonal"}}
+
+
+def _photo_views(name):
+    from circlecal.datasets import image_set
+    from circlecal.detection.pipeline import detect_target
+    from circlecal.io import read_image
+
+    target = target_from_dict({"grid": SETS[name]})
+    views = []
+    for p in image_set(name):
+        det = detect_target(read_image(p), target)
+        views.append(CalibrationView.from_detection(p.name, det, target))
+    return views
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SETS))
+def test_every_candidate_fits_every_fold_of_the_boofcv_photos(name, monkeypatch):
+    """With nothing pruned, every lens model (rational8 included, which failed folds when it
+    started from zero) fits every fold of both real photo sets and predicts every left-out
+    view; its denominator stays positive over the image."""
+    monkeypatch.setattr(selection, "PRUNE_RATIO", float("inf"))
+    views = _photo_views(name)
+    sel = selection.select_model(views, 640, 480, CalibrationOptions(), jobs=2)
+    lens = [e for e in sel.candidates if e.board == sel.candidates[0].board]
+    assert [e.model for e in lens] == list(selection.CANDIDATES)
+    for e in sel.candidates:
+        assert e.judged and e.failed_folds == 0 and e.invertible, e
+        assert np.isfinite(e.heldout_rms_px) and np.isfinite(e.fit_rms_px)
+    full, folds = sel.fits[("rational8", sel.candidates[0].board)]
+    for cam in [full, *folds]:
+        r2 = np.linspace(0, 1.0, 200) ** 2
+        k4, k5, k6 = cam.dist[5:8]
+        assert np.all(1 + r2 * (k4 + r2 * (k5 + r2 * k6)) > 0.5)
+
+
+_KERNEL_SCRIPT = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from helpers import TRUE, exact_views
+from circlecal.calibration import selection
+from circlecal.calibration.mono import CalibrationOptions
+views, _ = exact_views(TRUE, n=8, noise=0.03, seed=2)
+sel = selection.select_model(views, TRUE.width, TRUE.height, CalibrationOptions(), jobs=1)
+print(json.dumps({"chosen": sel.chosen, "board": sel.board,
+                  "evidence": [[e.model, e.board, e.fit_rms_px, e.heldout_rms_px,
+                                e.failed_folds] for e in sel.candidates]}))
+"""
+
+
+def _kernels() -> list[str]:
+    """Two OpenBLAS kernels this CPU can run (by its instruction-set flags)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        flags = []
+    usable = [k for k, f in (("Haswell", "avx2"), ("Sandybridge", "avx"), ("Nehalem", "sse4_2"))
+              if f in flags]
+    return usable[:2]
+
+
+@pytest.mark.slow
+def test_the_choice_does_not_depend_on_the_blas_kernel_or_threads():
+    """Model selection in fresh processes under two OpenBLAS kernels and two thread counts:
+    the same choice and the same held-out numbers to 1e-6 px (a fold fit that converged on one
+    CPU and diverged on another made the answer depend on the machine)."""
+    kernels = _kernels()
+    if len(kernels) < 2:
+        pytest.skip("this CPU runs fewer than two of OpenBLAS's x86 kernels")
+    tests = str(Path(__file__).parent)
+    runs = []
+    for kernel, threads in [(kernels[0], "1"), (kernels[1], "2"), (kernels[0], "2")]:
+        env = {**os.environ, "OPENBLAS_CORETYPE": kernel, "OPENBLAS_NUM_THREADS": threads,
+               "OMP_NUM_THREADS": threads}
+        out = subprocess.run([sys.executable, "-c", _KERNEL_SCRIPT, tests], env=env,
+                             capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    first = runs[0]
+    assert all(e[4] == 0 for e in first["evidence"])  # no fold failed on any kernel
+    for other in runs[1:]:
+        assert (other["chosen"], other["board"]) == (first["chosen"], first["board"])
+        for a, b in zip(first["evidence"], other["evidence"]):
+            assert a[:2] == b[:2] and a[4] == b[4]
+            assert a[2] == pytest.approx(b[2], abs=1e-6)
+            assert a[3] == pytest.approx(b[3], abs=1e-6, nan_ok=True)
+
+
+def _failing(monkeypatch, models):
+    """Make every fit of these lens models fail, as a diverging fit does."""
+    real = selection._fold_task
+
+    def task(t):
+        if t[4].model in models:
+            return selection.FitResult(None, np.nan, [np.nan] * len(t[1]), None,
+                                       f"{t[4].model} forced to fail")
+        return real(t)
+
+    monkeypatch.setattr(selection, "_fold_task", task)
+
+
+@pytest.mark.slow
+def test_a_failing_judged_model_brings_the_pruned_ones_to_judgement(monkeypatch):
+    """The machine-dependent failure: every model but the best-fitting one pruned
+    (PRUNE_RATIO = 1), and that one failing its folds. The pruned models are judged after all,
+    and the choice is made among them; with every candidate failing, the error names each."""
+    views, _ = exact_views(TRUE, n=8, noise=0.03, seed=2)
+    opts = CalibrationOptions(board="flat")
+    monkeypatch.setattr(selection, "PRUNE_RATIO", 1.0)
+    _failing(monkeypatch, {"rational8"})
+    sel = selection.select_model(views, TRUE.width, TRUE.height, opts, jobs=1)
+    ev = {e.model: e for e in sel.candidates}
+    assert ev["rational8"].failed_folds or not np.isfinite(ev["rational8"].fit_rms_px)
+    assert "forced to fail" in ev["rational8"].error
+    assert all(ev[m].judged for m in ("pinhole", "radial2", "brown5"))
+    assert sel.chosen == "brown5"  # the truth's model, now judged
+    _failing(monkeypatch, set(selection.CANDIDATES))
+    with pytest.raises(InputError) as err:
+        selection.select_model(views, TRUE.width, TRUE.height, opts, jobs=1)
+    for m in selection.CANDIDATES:
+        assert f"{m} / flat: its fit to all views failed ({m} forced to fail)" in str(err.value)
+
+
+def _board_views(board, n=12, seed=5):
+    """Exact edge points (0.02 px noise) of a 6x7 grid on a board of this shape."""
+    rng = np.random.default_rng(seed)
+    poses = calibration_views(GRID, TRUE, n, (400, 700), (15, 45), rng)
+    views = []
+    for k, (R, t) in enumerate(poses):
+        edges = exact_edge_points(GRID, TRUE, R, t, noise_px=0.02, rng=rng, board=board)
+        from circlecal.conics import fit_ellipse_direct
+
+        views.append(CalibrationView(f"v{k}", list(GRID.ids), GRID.points3d, edges,
+                                     [np.ones(len(e)) for e in edges],
+                                     [fit_ellipse_direct(e) for e in edges], TRUE.size))
+    return views
+
+
+def _shape(kind, rng):
+    basis = board_basis("warp" if kind == "warp" else "free", GRID.ids, GRID.centers)
+    if kind == "warp":
+        p = np.array([0.4, -0.25])
+    else:  # per-circle print errors of 0.1 mm RMS, not a smooth warp
+        p = basis.height.T @ rng.normal(0, 0.1, len(GRID.ids))
+    return BoardShape(basis, p, np.zeros((len(p), len(p))))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["flat", "warp", "free"])
+def test_the_board_model_is_chosen_by_held_out_views(kind):
+    """Boards that are flat, warped (0.4 and -0.25 mm) and printed with per-circle errors of
+    0.1 mm RMS: --board auto picks the model that made them, and says why."""
+    rng = np.random.default_rng(11)
+    board = None if kind == "flat" else _shape(kind, rng)
+    views = _board_views(board)
+    sel = selection.select_model(views, TRUE.width, TRUE.height,
+                                 CalibrationOptions(model="brown5", board="auto"),
+                                 candidates=("brown5",), jobs=2)
+    assert sorted(e.board for e in sel.candidates) == ["flat", "free", "warp"]
+    assert sel.board == kind, sel.table()
+    assert sel.board in sel.board_reason
+    held = {e.board: e.heldout_rms_px for e in sel.candidates}
+    if kind == "free":  # the pattern repeats in every view: left out, it costs
+        assert held["warp"] > 1.5 * held["free"] and held["flat"] > 1.5 * held["free"]
+
+
+def test_too_few_views_leave_free_out_and_say_so():
+    """Below MIN_FREE_VIEWS the per-circle board is not judged; below MIN_WARP_VIEWS neither
+    is the warp, and the reason says flat was the only one."""
+    assert selection.board_candidates("auto", 9) == (("flat", "warp"), "warp")
+    assert selection.board_candidates("auto", 5) == (("flat",), "flat")
+    assert "too few views" in selection._only_board("flat", ("flat",))
+
+
+def test_a_rig_shares_a_model_its_cameras_do_not_separate():
+    """Two identical cameras whose evidence differs within a standard error use one model;
+    cameras whose evidence separates the models keep their own."""
+    def ev(m, h, se=0.01):
+        return selection.ModelEvidence(m, h, h, se, 0.01, board="free")
+
+    left = selection.ModelSelection([ev("radial2", 0.100), ev("brown5", 0.096)], "radial2", "",
+                                    5, board="free")
+    right = selection.ModelSelection([ev("radial2", 0.115), ev("brown5", 0.100)], "brown5", "",
+                                     5, board="free")
+    model, why = selection.shared_model([left, right])
+    assert model == "brown5" and "within one standard error" in why
+    apart = selection.ModelSelection([ev("radial2", 0.200, 0.005), ev("brown5", 0.100)],
+                                     "brown5", "", 5, board="free")
+    sure = selection.ModelSelection([ev("radial2", 0.100, 0.001), ev("brown5", 0.150, 0.001)],
+                                    "radial2", "", 5, board="free")
+    assert selection.shared_model([sure, apart]) == (None, "")
+
+
+def test_a_rational_fit_starts_from_brown5_and_keeps_its_denominator_near_one():
+    """rational8 on views of a brown5 lens, from the closed form: it starts from the fitted
+    brown5, so its denominator stays near 1 (no cancelling terms of hundreds) and its lens
+    map equals brown5's to a small fraction of a pixel over the views."""
+    from circlecal.calibration.mono import calibrate, model_difference, pixel_grid
+
+    views, _ = exact_views(TRUE, n=6, noise=0.02, seed=3)
+    r8 = calibrate(views, 1280, 960, CalibrationOptions(model="rational8", board="flat"))
+    b5 = calibrate(views, 1280, 960, CalibrationOptions(model="brown5", board="flat"))
+    assert r8.init.startswith("started from a fitted brown5")
+    assert np.all(np.abs(r8.camera.dist[5:]) < 1.0)
+    inner = pixel_grid(1280, 960, 8, 6, margin=0.2)
+    assert np.nanmax(model_difference(b5.camera, r8.camera, inner, True)) < 0.05
+    assert abs(r8.rms_px - b5.rms_px) < 0.1 * b5.rms_px
+
+
+def test_the_schur_solver_matches_a_dense_least_squares_fit():
+    """Bundle adjustment by the pose-eliminated Levenberg-Marquardt reaches the optimum of
+    scipy's dense trust-region solver on the same problem (a robust loss takes that path) to
+    1e-9 px, and the same parameters to a millionth of their sigma."""
+    from circlecal.calibration.bundle import bundle_adjust
+    from circlecal.camera import project
+    from circlecal.rotations import rotation_vector
+
+    rng = np.random.default_rng(4)
+    poses = calibration_views(GRID, TRUE, 5, (400, 700), (15, 45), rng)
+    obj = [GRID.points3d] * len(poses)
+    img = [project(TRUE, GRID.points3d, rotation_vector(R), t) + rng.normal(0, 0.05, (42, 2))
+           for R, t in poses]
+    start = CameraModel(1280, 960, 1180, 1180, 630, 470, 0, np.zeros(8), "brown5")
+    rv = np.array([rotation_vector(R) for R, _ in poses])
+    tv = np.array([t for _, t in poses])
+    free = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+    ours = bundle_adjust(start, rv, tv, obj, img, free)
+    # huber with a scale far above every residual is the plain sum of squares
+    theirs = bundle_adjust(start, rv, tv, obj, img, free, loss="huber", f_scale=1e6)
+    assert ours.rms_px == pytest.approx(theirs.rms_px, abs=1e-9)
+    # the same parameters to a millionth of their standard deviations
+    diff = np.abs(ours.camera.intrinsics - theirs.camera.intrinsics)
+    names = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+    for k, n in enumerate(names):
+        if n in ours.intrinsic_std:
+            assert diff[k] < 1e-6 * ours.intrinsic_std[n], n
