@@ -185,9 +185,14 @@ def test_the_board_model_is_chosen_by_held_out_views(kind):
     assert sorted(e.board for e in sel.candidates) == ["flat", "free", "warp"]
     assert sel.board == kind, sel.table()
     assert sel.board in sel.board_reason
-    held = {e.board: e.heldout_rms_px for e in sel.candidates}
+    ev = {e.board: e for e in sel.candidates}
     if kind == "free":  # the pattern repeats in every view: left out, it costs
-        assert held["warp"] > 1.5 * held["free"] and held["flat"] > 1.5 * held["free"]
+        for other in ("warp", "flat"):
+            if ev[other].judged:
+                assert ev[other].heldout_rms_px > 1.5 * ev["free"].heldout_rms_px
+            else:  # pruned by its fit alone, and said so
+                assert ev[other].fit_rms_px > 2 * ev["free"].fit_rms_px
+                assert other in sel.board_reason
 
 
 def test_too_few_views_leave_free_out_and_say_so():

@@ -605,8 +605,8 @@ def _parser_calibrate(sub) -> None:
 def _add_board(p) -> None:
     p.add_argument("--board", default="auto", choices=("auto", "flat", "warp", "free"),
                    help="the board's shape, estimated with the lens: warp (a paraboloid along "
-                        "x and y), free (one height per circle) or flat; auto: warp with 6 "
-                        "views or more")
+                        "x and y), free (one height per circle) or flat; auto: chosen by "
+                        "held-out views (free judged from 10 views, warp from 6; fewer: flat)")
 
 
 def _parser_stereo(sub) -> None:

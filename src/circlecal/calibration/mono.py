@@ -715,6 +715,19 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                     a[where[bad]] = False
                     changed = True
         dropped_now = changed  # so far only the outliers can have changed anything
+        if opt.centers == "exact" and rnd < total and start is not None and rounds == 0 \
+                and not dropped_now and conics is not None:
+            # a warm start's observations are bias-free for a camera near this one: the
+            # first round is measured on a sample of circles first (each view's outermost
+            # circle and every SAMPLE_EVERY-th), and where they moved by under
+            # SAMPLE_MARGIN of the tolerance the observations stand as they are
+            t0 = time.perf_counter()
+            move = _sampled_move(ba, views, obs, conics, normals(ba.board_parameters))
+            clock["bias-free rounds"] += time.perf_counter() - t0
+            if move < SAMPLE_MARGIN * opt.tol_px:
+                moves.append(move)
+                rounds += 1
+                break
         if opt.centers == "exact" and rnd < total:
             t0 = time.perf_counter()
             new, conics = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,
@@ -751,6 +764,30 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                        ids, dropped, ba, rounds, moves, how,
                        [o[a] for o, a in zip(obs, active)], options or CalibrationOptions(),
                        board=shape, timings=clock, warm=warm)
+
+
+#: The sampled first round of a warm-started fit (see :func:`calibrate`): every this many
+#: circles of each view, and its outermost one ...
+SAMPLE_EVERY = 8
+#: ... and the fraction of the tolerance below which their largest move ends the rounds.
+SAMPLE_MARGIN = 0.25
+
+
+def _sampled_move(ba, views, obs, conics, normals) -> float:
+    """The largest move of a bias-free round (px) over a sample of each view's circles: its
+    outermost one (farthest from the principal point, where a lens change moves the
+    observations most) and every :data:`SAMPLE_EVERY`-th."""
+    pick = []
+    for o in obs:
+        r = np.hypot(o[:, 0] - ba.camera.cx, o[:, 1] - ba.camera.cy)
+        pick.append(sorted({*range(0, len(o), SAMPLE_EVERY), int(np.argmax(r))}))
+    new, _ = bias_free_centers(ba.camera, ba.rvecs, ba.tvecs,
+                               [[v.edge_points[k] for k in ks] for v, ks in zip(views, pick)],
+                               [[v.edge_weights[k] for k in ks] for v, ks in zip(views, pick)],
+                               [[conics[v][k] for k in ks] for v, ks in enumerate(pick)],
+                               None if normals is None else
+                               [n[ks] for n, ks in zip(normals, pick)])
+    return max(float(np.abs(n - o[ks]).max()) for n, o, ks in zip(new, obs, pick))
 
 
 def _corner_reach(camera: CameraModel) -> float:

@@ -32,12 +32,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
-from scipy.optimize import least_squares
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
 from ..rotations import chordal_mean, rotate_with_jacobian, rotation_matrix, rotation_vector
-from .bundle import parameter_covariance, trust_region_solver
+from .bundle import parameter_covariance
 from .mono import (
     DENOMINATOR,
     DENOMINATOR_PRIOR_PX,
@@ -47,6 +46,7 @@ from .mono import (
 )
 from .observations import bias_free_centers
 from .pose import solve_pose
+from .schur import levenberg_marquardt
 from .stereo import check_pairing, relative_pose_composition
 
 MAX_CAMERAS = 16
@@ -325,17 +325,39 @@ def adjust_rig(cameras: list[CameraModel], names: list[str], R: np.ndarray, T: n
     n_p = len(p_idx)
     prior_J = sparse.csr_matrix((1.0 / p_sd, (np.arange(n_p), p_idx)), shape=(n_p, n))
 
-    def fun(x):
-        return np.concatenate([evaluate(x, False), (x[p_idx] - p_mid) / p_sd])
+    # the observations grouped by moment: each moment's pose is a block of the
+    # Levenberg-Marquardt solver, eliminated by the Schur complement (the intrinsics and
+    # extrinsics are the globals)
+    order = np.argsort(np.asarray(obs_moment), kind="stable")
+    ng = off_mom
+    counts_sorted = counts[order]
+    rows_sorted = np.concatenate([[0], np.cumsum(2 * counts_sorted)])
+    moments_sorted = np.asarray(obs_moment)[order]
+    # the first row of each moment's observations, and m
+    block_rows = np.append(rows_sorted[np.searchsorted(moments_sorted, np.arange(M))], m)
+    if not np.array_equal(np.unique(moments_sorted), np.arange(M)):
+        raise InputError("every board pose of a rig adjustment needs an observation")
 
-    def jacobian(x):
-        return sparse.vstack([evaluate(x, True)[1], prior_J]).tocsr()
+    def blocks(x, jacobians):
+        r, Jm = evaluate(x, jacobians) if jacobians else (evaluate(x, False), None)
+        idx = np.concatenate([np.arange(row0[k], row0[k + 1]) for k in order])
+        if not jacobians:
+            return r[idx] if np.all(r[idx] < 1e6) else np.full(m, np.inf)
+        J = Jm.tocsr()[idx]
+        Jg = J[:, :ng].toarray()
+        Jp = np.zeros((m, 6))
+        Jd = J[:, ng:].toarray()
+        for mo in range(M):
+            s_ = slice(block_rows[mo], block_rows[mo + 1])
+            Jp[s_] = Jd[s_, 6 * mo:6 * mo + 6]
+        return r[idx], Jg, Jp
 
-    jac, solver = trust_region_solver(jacobian, m + n_p, n)
-    sol = least_squares(fun, x0, jac=jac, method="trf",
-                        x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                        max_nfev=max_nfev, **solver)
+    sol = levenberg_marquardt(blocks, x0, ng, block_rows,
+                              (p_idx, p_mid, p_sd) if len(p_idx) else None,
+                              max_iterations=max_nfev)
     r, Jm = evaluate(sol.x, True)
+    n_p = len(p_idx)
+    prior_J = sparse.csr_matrix((1.0 / p_sd, (np.arange(n_p), p_idx)), shape=(n_p, n))
     J = sparse.vstack([Jm, prior_J]).toarray()
     sigma2 = float(r @ r) / (m - n)
     cov = parameter_covariance(J.T @ J) * sigma2

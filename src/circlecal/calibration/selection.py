@@ -305,9 +305,13 @@ def straining_warnings(camera: CameraModel, std: dict[str, float]) -> list[str]:
     if abs(k2) > 1 and abs(k3) > 1 and np.sign(k2) != np.sign(k3):
         out.append(f"k2 = {k2:.3g} and k3 = {k3:.3g} are large and of opposite signs: the "
                    "polynomial strains (a rational model may fit with less)")
+    # a rational model's denominator is held near zero by its prior where the views do not
+    # determine it (circlecal.calibration.mono.DENOMINATOR_PRIOR_PX): its sigma is then the
+    # prior's, by design, and says nothing about a strain
+    held = ("k4", "k5", "k6") if camera.model == "rational8" else ()
     for n in names:
         sd = std.get(n)
-        if sd is not None and values[n] != 0 and sd > abs(values[n]):
+        if n not in held and sd is not None and values[n] != 0 and sd > abs(values[n]):
             out.append(f"{n} = {values[n]:.3g} has a standard deviation of {sd:.3g}: the "
                        "views do not determine it (fix it, or use a simpler model)")
     return out
@@ -335,14 +339,15 @@ def board_candidates(requested: str, views: int) -> tuple[tuple[str, ...], str]:
     return ("flat",), "flat"
 
 
-def _heldout_rms(camera: CameraModel, view, exact: bool, board) -> float:
-    """Reprojection RMS (px) of a view not used in the fit: its pose from its own centres,
+def _heldout_rms(camera: CameraModel, view, exact: bool, board, pose=None) -> float:
+    """Reprojection RMS (px) of a view not used in the fit: its pose from its own centres
+    (or refined from ``pose``, ``(rvec, tvec)``, e.g. the fit to all views' pose of it),
     then its bias-free centres under this camera and board and the pose again. Circles the
     fit's board does not cover (never seen in its views) stay on the nominal plane."""
-    from ..rotations import rotation_vector
+    from ..rotations import rotation_matrix, rotation_vector
     from .mono import _start_centers
     from .observations import bias_free_centers
-    from .pose import solve_pose
+    from .pose import refine_pose, solve_pose
 
     points, normals = view.object_points, None
     if board is not None and board.basis.size:
@@ -353,6 +358,14 @@ def _heldout_rms(camera: CameraModel, view, exact: bool, board) -> float:
         normals = np.where(np.array(known)[:, None],
                            board.basis.normals(board.parameters, rows), [0.0, 0.0, 1.0])
     try:
+        if pose is not None and exact:
+            # the bias-free centres under this camera at the start pose, and the pose
+            # refined from them
+            R0, t0 = rotation_matrix(pose[0]), np.asarray(pose[1], float)
+            obs, _ = bias_free_centers(camera, np.asarray(pose[0], float)[None], t0[None],
+                                       [view.edge_points], [view.edge_weights], None,
+                                       None if normals is None else [normals])
+            return float(refine_pose(camera, points, obs[0], R0, t0).rms_px)
         est = solve_pose(camera, points, _start_centers(view, "exact"))
         if exact:
             obs, _ = bias_free_centers(camera, rotation_vector(est.R)[None], est.t[None],
@@ -369,14 +382,16 @@ def _fold_task(task) -> FitResult:
     RMS, the fitted camera, the fit's own RMS and its final state."""
     from .mono import calibrate
 
-    train, test, width, height, options, start = task
+    train, test, width, height, options, start, test_poses = task
     try:
         cal = calibrate(train, width, height, options, start=start)
     except (InputError, np.linalg.LinAlgError) as exc:
         return FitResult(None, np.nan, [np.nan] * len(test), None, str(exc))
     exact = options.centers == "exact"
+    poses = test_poses or [None] * len(test)
     return FitResult(cal.camera, cal.rms_px,
-                     [_heldout_rms(cal.camera, v, exact, cal.board) for v in test],
+                     [_heldout_rms(cal.camera, v, exact, cal.board, p)
+                      for v, p in zip(test, poses)],
                      cal.warm if not test else None)
 
 
@@ -440,12 +455,17 @@ class _Judge:
                 if k[1] is not None and r is not None and r.warm is not None and k != key:
                     start = r.warm
                     break
-            return [*views], [], width, height, opts, start
+            return [*views], [], width, height, opts, start, None
         out = self.groups[c][f]
         full = self.results.get((c, m, b, None))
         keep = [k for k in range(len(views)) if k not in out]
-        start = None if full is None or full.warm is None else full.warm.subset(keep)
-        return ([views[k] for k in keep], [views[k] for k in out], width, height, opts, start)
+        warm = None if full is None else full.warm
+        start = None if warm is None else warm.subset(keep)
+        # the left-out views' poses of the fit to all views start their own (a start only:
+        # each is solved again under the fold's camera)
+        poses = None if warm is None else [(warm.rvecs[k], warm.tvecs[k]) for k in out]
+        return ([views[k] for k in keep], [views[k] for k in out], width, height, opts, start,
+                poses)
 
     def run(self, keys, share=0.25):
         from ..parallel import parallel_map
@@ -565,9 +585,7 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
                not all((c, m, lens_board[c], f) in judge.results for f in range(judge.F[c]))]
               for c in C]
     judge.run([k for c in C for k in judge.folds_of(
-        c, [m for m in candidates if m not in pruned[c]], lens_board[c])] +
-        ([k for c in C for b in others[c] for k in judge.folds_of(c, candidates, b)]
-         if known else []), 0.25)
+        c, [m for m in candidates if m not in pruned[c]], lens_board[c])], 0.25)
 
     def lens_evidence(c, unjudged):
         return [judge.evidence(c, m, lens_board[c], m not in unjudged) for m in candidates]
@@ -609,15 +627,37 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
         reasons.append(reason)
         evidences.append(evidence)
 
-    # 3. the board models with the chosen lens
+    # 3. the board models with the chosen lens, pruned as the lens models are: a board whose
+    # fit to all views is over PRUNE_RATIO times the best board's cannot predict left-out
+    # views within a standard error of it (a per-circle print pattern that warp and flat
+    # leave out: their fits alone show it), unless its fit comes within PRUNE_CHECK times
+    # the limit
     judge.run([(c, chosen[c], b, None) for c in C for b in others[c]], 0.1)
-    judge.run([k for c in C for b in others[c] for k in judge.folds_of(c, [chosen[c]], b)],
-              0.15)
-    board_evidence = [[judge.evidence(c, chosen[c], b) for b in boards[c][0]] for c in C]
+
+    def board_fit(c, b):
+        return judge.results[c, chosen[c], b, None].rms_px
+
+    lost = []
+    for c in C:
+        best_fit = min((board_fit(c, b) for b in boards[c][0] if np.isfinite(board_fit(c, b))),
+                       default=np.nan)
+        best = judge.evidence(c, chosen[c], lens_board[c])
+        limit = best.heldout_rms_px + best.heldout_se_px if best.usable else np.inf
+        lost.append([b for b in others[c] if np.isfinite(best_fit) and
+                     board_fit(c, b) > PRUNE_RATIO * best_fit and
+                     board_fit(c, b) > PRUNE_CHECK * limit])
+    judge.run([k for c in C for b in others[c] if b not in lost[c]
+               for k in judge.folds_of(c, [chosen[c]], b)], 0.15)
+    board_evidence = [[judge.evidence(c, chosen[c], b, b not in lost[c])
+                       for b in boards[c][0]] for c in C]
     board_pick = _choose_boards(board_evidence, shared_board, boards, refuse)
     out = []
     for c in C:
         b, b_reason = board_pick[c]
+        if lost[c]:
+            b_reason += (f"; not judged on folds, their fits to all views over "
+                         f"{PRUNE_RATIO:g}x the best board's: " +
+                         ", ".join(f"{x} ({board_fit(c, x):.4f} px)" for x in lost[c]))
         warm = {(m, bb): judge.results[c, m, bb, None].warm for (cc, m, bb, f) in
                 judge.results if cc == c and f is None}
         fits = {(m, bb): judge.fits(c, m, bb) for (cc, m, bb, f) in judge.results

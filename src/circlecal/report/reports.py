@@ -79,11 +79,18 @@ def camera_section(page: Page, doc: dict) -> None:
                + (f"; expected RMS {exp}" if exp else "") + ".")
     sel = doc.get("model_selection")
     if sel:
-        page.h3("The lens model, chosen by held-out evidence")
-        page.p(f"{sel['folds']}-fold over views: {sel['reason']}.")
-        page.table(["model", "fit RMS px", "held-out RMS px", "standard error px",
+        page.h3("The lens model and the board, chosen by held-out evidence")
+        if sel.get("requested", "auto") == "auto":
+            page.p(f"{sel['folds']}-fold over views: {sel['reason']}.")
+        if sel.get("board"):
+            page.p(f"Board model by the same folds: {sel.get('board_reason', '')}.")
+
+        def chosen(e):
+            return e["model"] == sel["chosen"] and e.get("board", "") == sel.get("board", "")
+
+        page.table(["model", "board", "fit RMS px", "held-out RMS px", "standard error px",
                     "fold spread px"],
-                   [[("* " if e["model"] == sel["chosen"] else "") + e["model"],
+                   [[("* " if chosen(e) else "") + e["model"], e.get("board") or "-",
                      *[("not determined" if e.get(k) is None else e[k]) for k in
                        ("fit_rms_px", "heldout_rms_px", "heldout_se_px", "fold_spread_px")]]
                     for e in sel["candidates"]])
