@@ -200,7 +200,8 @@ def test_too_few_views_leave_free_out_and_say_so():
     is the warp, and the reason says flat was the only one."""
     assert selection.board_candidates("auto", 9) == (("flat", "warp"), "warp")
     assert selection.board_candidates("auto", 5) == (("flat",), "flat")
-    assert "too few views" in selection._only_board("flat", ("flat",))
+    assert "too few views" in selection._only_board("flat", "auto")
+    assert selection._only_board("flat", "flat") == "flat: as requested"
 
 
 def test_a_rig_shares_a_model_its_cameras_do_not_separate():
@@ -265,3 +266,48 @@ def test_the_schur_solver_matches_a_dense_least_squares_fit():
     for k, n in enumerate(names):
         if n in ours.intrinsic_std:
             assert diff[k] < 1e-6 * ours.intrinsic_std[n], n
+
+
+def test_a_far_warm_start_falls_back_to_the_direct_fit():
+    """An ideal conic warm-started from an ellipse far from its edge points (a camera that
+    changed much since the last round) is fitted again from its own direct fit, not
+    refused."""
+    from circlecal.calibration.observations import ideal_conics
+    from circlecal.conics import ellipse_to_conic
+
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    pts = np.c_[300 + 20 * np.cos(t), 200 + 12 * np.sin(t)]
+    far = ellipse_to_conic((900.0, 700.0), (3.0, 1.0), 1.2)
+    [C] = ideal_conics(None, [pts], None, [far])
+    x = np.c_[pts, np.ones(len(pts))]
+    assert np.abs(np.einsum("ni,ij,nj->n", x, C / np.linalg.norm(C), x)).max() < 1e-6
+
+
+@pytest.mark.parametrize("change", [
+    lambda d: d.update(candidates=[1, 2]), lambda d: d.update(candidates="x"),
+    lambda d: d.pop("chosen"), lambda d: d.update(folds="five"),
+    lambda d: d.update(folds=-3), lambda d: d["candidates"][0].update(heldout_rms_px=1e308),
+    lambda d: d["candidates"][0].update(fit_rms_px="0.1"),
+    lambda d: d["candidates"][0].update(judged="yes"), lambda d: d.update(board="banana"),
+    lambda d: d.update(chosen="zzz"), lambda d: d.update(warnings="boo")])
+def test_a_malformed_model_selection_is_refused_by_name(change, tmp_path):
+    """CAMERA.json's model_selection is checked where it is read: the file's reader and
+    `report` refuse a malformed one with one line (exit 1), and a sound one round-trips."""
+    import circlecal
+    from circlecal.cli import main
+
+    views, _ = exact_views(TRUE, n=6, noise=0.02, seed=3)
+    cal = circlecal.calibrate(views, GRID, model="brown5", board="auto", jobs=1)
+    assert cal.model_selection is not None and cal.model_selection.requested == "brown5"
+    good = tmp_path / "good.json"
+    cal.save(good)
+    back = circlecal.Calibration.load(good)
+    assert back.model_selection == cal.model_selection
+    doc = json.loads(good.read_text())
+    change(doc["model_selection"])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="model_selection has a malformed"):
+        circlecal.Calibration.load(bad)
+    assert main(["report", str(bad), "-o", str(tmp_path / "r.html")]) == 1
+    assert not (tmp_path / "r.html").exists()

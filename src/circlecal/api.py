@@ -218,6 +218,14 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
                    duplicates=duplicates)
 
 
+def _fix_names(fix) -> tuple[str, ...]:
+    """Parameter names to fix: a sequence of names, or one text ``"k3,p1"`` as on the
+    command line (not its characters)."""
+    if isinstance(fix, str):
+        return tuple(n.strip() for n in fix.split(",") if n.strip())
+    return tuple(fix)
+
+
 def _options(options: dict):
     """CalibrationOptions from keyword options, validated before any work; ``model="auto"``
     (the default) is validated with the richest model and chosen later."""
@@ -225,7 +233,7 @@ def _options(options: dict):
 
     options = dict(options)
     if "fix" in options:
-        options["fix"] = tuple(options["fix"])
+        options["fix"] = _fix_names(options["fix"])
     auto = options.get("model", "auto") == "auto"
     if auto:
         options["model"] = "rational8"
@@ -363,7 +371,7 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
                          "in pairs, in the same order")
     target = as_target(target)
     given = {"left": as_camera(left_camera), "right": as_camera(right_camera)}
-    fix = tuple(fix)
+    fix = _fix_names(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
     cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5),
                         ("left", "right"))
@@ -588,7 +596,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
                 raise InputError(f"no camera {key!r} to give a model to (cameras: "
                                  + ", ".join(names) + ")")
             given[k] = as_camera(cam)
-    fix = tuple(fix)
+    fix = _fix_names(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
     # None entries (no image of a moment) are not detected
     todo = [[img for img in row if img is not None] for row in table]

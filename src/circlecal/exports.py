@@ -249,27 +249,71 @@ def calibration_from_document(doc: dict):
 
 
 def _selection_from(d):
-    """A :class:`~circlecal.calibration.selection.ModelSelection` from its document."""
+    """A :class:`~circlecal.calibration.selection.ModelSelection` from its document, every
+    entry checked (an InputError names the first malformed one)."""
     if d is None:
         return None
-    from .calibration.selection import ModelEvidence, ModelSelection
+    from .calibration.selection import BOARD_CANDIDATES, ModelEvidence, ModelSelection
+    from .camera import MODELS
 
-    def value(k, v):
-        if k in ("model", "board", "error"):
-            return str(v)
-        if k == "failed_folds":
-            return int(v)
-        if k in ("judged", "invertible"):
-            return bool(v)
-        return np.nan if v is None else float(v)
+    def bad(what):
+        raise InputError(f"calibration file's model_selection has a malformed {what}")
 
-    known = set(ModelEvidence.__dataclass_fields__)
-    return ModelSelection([ModelEvidence(**{k: value(k, v) for k, v in e.items() if k in known})
-                           for e in d["candidates"]], str(d["chosen"]), str(d["reason"]),
-                          int(d["folds"]), [str(w) for w in d.get("warnings", [])],
-                          board=str(d.get("board", "")),
-                          board_reason=str(d.get("board_reason", "")),
-                          requested=str(d.get("requested", "auto")))
+    if not isinstance(d, dict):
+        bad("entry (not an object)")
+    names = {*MODELS}
+    boards = {"", *BOARD_CANDIDATES}
+
+    def text(v, what, allowed=None):
+        if not isinstance(v, str) or (allowed is not None and v not in allowed):
+            bad(what)
+        return v
+
+    def number(v, what):
+        if v is None:
+            return np.nan
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                not (np.isfinite(v) and 0 <= v <= 1e6):
+            bad(what)
+        return float(v)
+
+    def flag(v, what):
+        if not isinstance(v, bool):
+            bad(what)
+        return v
+
+    folds = d.get("folds")
+    if isinstance(folds, bool) or not isinstance(folds, int) or not 2 <= folds <= 1000:
+        bad("folds (a whole number of at least 2)")
+    candidates = d.get("candidates")
+    if not isinstance(candidates, list) or not candidates:
+        bad("candidates (a list)")
+    evidence = []
+    for e in candidates:
+        if not isinstance(e, dict) or not isinstance(e.get("model"), str):
+            bad("candidate")
+        failed = e.get("failed_folds", 0)
+        if isinstance(failed, bool) or not isinstance(failed, int) or not 0 <= failed <= folds:
+            bad("candidate's failed_folds")
+        evidence.append(ModelEvidence(
+            text(e["model"], "candidate's model", names),
+            *(number(e.get(k), f"candidate's {k}") for k in
+              ("fit_rms_px", "heldout_rms_px", "heldout_se_px", "fold_spread_px")),
+            failed, flag(e.get("judged", True), "candidate's judged"),
+            flag(e.get("invertible", True), "candidate's invertible"),
+            text(e.get("board", ""), "candidate's board", boards),
+            text(e.get("error", ""), "candidate's error")))
+    warnings = d.get("warnings", [])
+    if not isinstance(warnings, list) or not all(isinstance(w, str) for w in warnings):
+        bad("warnings (a list of texts)")
+    if d.get("chosen") not in {e.model for e in evidence}:
+        bad("chosen model (not one of its candidates)")
+    return ModelSelection(evidence, text(d.get("chosen"), "chosen model", names),
+                          text(d.get("reason"), "reason"), folds, list(warnings),
+                          board=text(d.get("board", ""), "board", boards),
+                          board_reason=text(d.get("board_reason", ""), "board_reason"),
+                          requested=text(d.get("requested", "auto"), "requested model",
+                                         {"auto", *names}))
 
 
 def save_calibration(cal, path, format: str | None = None) -> str:

@@ -48,6 +48,15 @@ def ideal_conics(camera: CameraModel, edge_sets: list[np.ndarray],
         starts = [p if np.all(np.isfinite(p)) else None for p in params]
     fits = fit_ellipses_sampson(sets, wts, starts, loss="soft_l1", f_scale=0.1,
                                 outlier_sigma=None)
+    # a warm start far from a set's ellipse (a camera that changed much since) can keep its
+    # fit from converging: those sets are fitted again from their own direct fit
+    lost = [k for k, f in enumerate(fits) if f is None and starts is not None and
+            starts[k] is not None]
+    if lost:
+        again = fit_ellipses_sampson([sets[k] for k in lost], [wts[k] for k in lost], None,
+                                     loss="soft_l1", f_scale=0.1, outlier_sigma=None)
+        for k, f in zip(lost, again):
+            fits[k] = f
     out = []
     for f in fits:
         if f is None:

@@ -184,7 +184,10 @@ class ModelSelection:
             chosen = e.model == self.chosen and (e.board == self.board or not self.board)
             mark = "  <- chosen" if chosen else ""
             head = f"{e.model:<10} {e.board or '-':<6} {e.fit_rms_px:11.4f}"
-            if not e.judged:
+            if not np.isfinite(e.fit_rms_px):
+                lines.append(f"{e.model:<10} {e.board or '-':<6}   its fit to all views failed"
+                             + (f" ({e.error})" if e.error else ""))
+            elif not e.judged:
                 lines.append(f"{head}   not judged on folds: its fit is over {PRUNE_RATIO:g}x "
                              "the best fit")
             elif e.failed_folds:
@@ -518,7 +521,7 @@ class _Judge:
         e = np.array(errs, float)
         ok = np.isfinite(e)
         held = float(np.mean(e)) if ok.all() else np.nan
-        se = float(np.std(e[ok], ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else np.nan
+        se = float(np.std(e, ddof=1) / np.sqrt(len(e))) if ok.all() and len(e) > 1 else np.nan
         return ModelEvidence(model, float(full.rms_px), held, se,
                              float(np.sqrt(np.mean(spread))) if spread else np.nan, failed,
                              invertible=_inverts(full.camera, views), board=board,
@@ -552,6 +555,18 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
         if len(views) < MIN_VIEWS:
             refuse(c, f"--model auto needs at least {MIN_VIEWS} views to judge models on views "
                       f"they were not fitted to ({len(views)} given); name a model")
+    # a candidate whose free parameters are an earlier one's (radial2 with k1, k2 fixed is
+    # the pinhole) is that candidate again: judged once
+    kept, same, seen = [], [], {}
+    for m in candidates:
+        names = options.for_model(m).free_names()
+        key = (names, m == "fisheye" and any(n.startswith("k") for n in names))
+        if key in seen:
+            same.append(f"{m} (with these fixed parameters, the {seen[key]} model)")
+        else:
+            seen[key] = m
+            kept.append(m)
+    candidates = tuple(kept)
     judge = _Judge(cameras, options, folds, jobs, progress)
     C = range(len(cameras))
     boards = [board_candidates(options.board, len(cameras[c][0])) for c in C]
@@ -619,6 +634,8 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
             reason += (f"; not judged on folds, their fits to all views over {PRUNE_RATIO:g}x "
                        "the best fit: " + ", ".join(f"{m} ({fit_rms[c][m]:.4f} px)"
                                                    for m in kept))
+        if same:
+            reason += "; not judged again: " + ", ".join(same)
         folded = [e.model for e in evidence if not e.invertible]
         if folded:
             reason += ("; not invertible at some of the views' edge points (the fit folds over "
@@ -650,7 +667,7 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
                for k in judge.folds_of(c, [chosen[c]], b)], 0.15)
     board_evidence = [[judge.evidence(c, chosen[c], b, b not in lost[c])
                        for b in boards[c][0]] for c in C]
-    board_pick = _choose_boards(board_evidence, shared_board, boards, refuse)
+    board_pick = _choose_boards(board_evidence, shared_board, boards, refuse, options.board)
     out = []
     for c in C:
         b, b_reason = board_pick[c]
@@ -668,14 +685,15 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     return out
 
 
-def _choose_boards(board_evidence, shared: bool, boards, refuse) -> list[tuple[str, str]]:
+def _choose_boards(board_evidence, shared: bool, boards, refuse, requested: str
+                   ) -> list[tuple[str, str]]:
     """Each camera's board model and why (one for all when ``shared``)."""
     C = range(len(board_evidence))
     if not shared or len(board_evidence) == 1:
         out = []
         for c in C:
             if len(boards[c][0]) == 1:
-                out.append((boards[c][0][0], _only_board(boards[c][0][0], boards[c][0])))
+                out.append((boards[c][0][0], _only_board(boards[c][0][0], requested)))
                 continue
             try:
                 pick, reason = one_standard_error_choice(board_evidence[c], "board model")
@@ -685,7 +703,7 @@ def _choose_boards(board_evidence, shared: bool, boards, refuse) -> list[tuple[s
         return out
     names = boards[0][0]
     if len(names) == 1:
-        return [(names[0], _only_board(names[0], names))] * len(board_evidence)
+        return [(names[0], _only_board(names[0], requested))] * len(board_evidence)
     # the cameras' mean held-out error per board, its standard error from theirs
     pooled = []
     for k, b in enumerate(names):
@@ -705,8 +723,9 @@ def _choose_boards(board_evidence, shared: bool, boards, refuse) -> list[tuple[s
     return [(pick.board, reason)] * len(board_evidence)
 
 
-def _only_board(board: str, names) -> str:
-    if board == "flat":
+def _only_board(board: str, requested: str) -> str:
+    """Why the one board model judged is the board: as requested, or too few views."""
+    if requested == "auto":
         return "flat: too few views to judge a board warp on folds"
     return f"{board}: as requested"
 

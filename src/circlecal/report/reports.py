@@ -78,9 +78,16 @@ def camera_section(page: Page, doc: dict) -> None:
                f"RMS {h['rms_px']:.4f} px, max {h['max_px']:.4f} px (rotation fitted)"
                + (f"; expected RMS {exp}" if exp else "") + ".")
     sel = doc.get("model_selection")
+    if sel is not None:  # checked as the file's reader checks it, then drawn from that
+        from ..exports import _selection_from
+
+        sel = _selection_from(sel).to_document()
     if sel:
-        page.h3("The lens model and the board, chosen by held-out evidence")
-        if sel.get("requested", "auto") == "auto":
+        auto = sel.get("requested", "auto") == "auto"
+        page.h3("The lens model and the board, chosen by held-out evidence" if auto else
+                f"The board, chosen by held-out evidence (lens model {sel['chosen']}, "
+                "named)")
+        if auto:
             page.p(f"{sel['folds']}-fold over views: {sel['reason']}.")
         if sel.get("board"):
             page.p(f"Board model by the same folds: {sel.get('board_reason', '')}.")
@@ -91,7 +98,9 @@ def camera_section(page: Page, doc: dict) -> None:
         page.table(["model", "board", "fit RMS px", "held-out RMS px", "standard error px",
                     "fold spread px"],
                    [[("* " if chosen(e) else "") + e["model"], e.get("board") or "-",
-                     *[("not determined" if e.get(k) is None else e[k]) for k in
+                     *[(("not judged on folds" if not e.get("judged", True) and
+                         k != "fit_rms_px" else "not determined") if e.get(k) is None
+                        else e[k]) for k in
                        ("fit_rms_px", "heldout_rms_px", "heldout_se_px", "fold_spread_px")]]
                     for e in sel["candidates"]])
     board = doc.get("board")
@@ -106,6 +115,8 @@ def camera_section(page: Page, doc: dict) -> None:
                         for n, v in board["parameters"].items()])
         page.image(plots.board_shape(board), "Each circle's estimated height off the "
                    "nominal board plane (mm; labels in micrometres).")
+    elif (sel or {}).get("board") == "flat":
+        page.p("The board was taken as flat: " + str(sel.get("board_reason", "")) + ".")
     else:
         page.p("The board was taken as flat (--board flat, or fewer than 6 views).")
     for w in doc.get("warnings", []):
