@@ -185,8 +185,8 @@ class ModelSelection:
             mark = "  <- chosen" if chosen else ""
             head = f"{e.model:<10} {e.board or '-':<6} {e.fit_rms_px:11.4f}"
             if not np.isfinite(e.fit_rms_px):
-                lines.append(f"{e.model:<10} {e.board or '-':<6}   its fit to all views failed"
-                             + (f" ({e.error})" if e.error else ""))
+                lines.append(f"{e.model:<10} {e.board or '-':<6}   not determined: its fit to "
+                             "all views failed" + (f" ({e.error})" if e.error else ""))
             elif not e.judged:
                 lines.append(f"{head}   not judged on folds: its fit is over {PRUNE_RATIO:g}x "
                              "the best fit")
@@ -671,6 +671,9 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     out = []
     for c in C:
         b, b_reason = board_pick[c]
+        if options.board == "auto" and "free" not in boards[c][0]:
+            b_reason += (f"; free (one height per circle) not judged: it needs {MIN_FREE_VIEWS} "
+                         f"views, {len(cameras[c][0])} given")
         if lost[c]:
             b_reason += (f"; not judged on folds, their fits to all views over "
                          f"{PRUNE_RATIO:g}x the best board's: " +
