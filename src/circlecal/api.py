@@ -255,7 +255,13 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
 
     opts, selection, folds, start = _chosen_model(views, width, height, opts, auto, jobs,
                                                   _scaled(progress, 0.0, 0.8), jackknife)
-    cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2), start=start)
+    # the selection's fit to all views of the chosen model and board is the calibration
+    # (it ran every bias-free round with these options); else it is fitted here
+    cal = None if selection is None else \
+        selection.calibrations.get((selection.chosen, selection.board))
+    if cal is None or cal.options != opts:
+        cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2),
+                             start=start)
     return _with_evidence(cal, len(views), selection, folds)
 
 

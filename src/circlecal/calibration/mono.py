@@ -690,6 +690,14 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
             return None
         return [basis.normals(shape, i) for i in index]
 
+    if start is None and basis is not None and basis.model == "free":
+        # from the closed form, the board flat first: its steps are cheaper (no per-circle
+        # columns), and the heights then start where only they remain to be found
+        t0 = time.perf_counter()
+        pre = bundle_adjust(camera, rvecs, tvecs, [v.object_points for v in views], obs, free,
+                            opt.tie_fxfy, opt.loss, opt.f_scale, prior=prior)
+        clock["adjustment"] += time.perf_counter() - t0
+        camera, rvecs, tvecs = pre.camera, pre.rvecs, pre.tvecs
     if rational and not np.any(camera.dist[5:8]):
         for px in CONTINUATION_PX:
             ba = adjust(camera, rvecs, tvecs, shape0,

@@ -128,14 +128,15 @@ class ModelEvidence:
 @dataclass(frozen=True)
 class FitResult:
     """One fit of :func:`_fold_task`: the camera (None where the fit failed), its RMS, the
-    reprojection RMS of each left-out view, the state later fits start from, and why it
-    failed."""
+    reprojection RMS of each left-out view, the state later fits start from, why it failed,
+    and (a fit to all views) the whole :class:`~circlecal.calibration.mono.Calibration`."""
 
     camera: CameraModel | None
     rms_px: float
     heldout_px: list[float]
     warm: object | None = None
     error: str = ""
+    calibration: object | None = None
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,8 @@ class ModelSelection:
         :class:`~circlecal.calibration.mono.WarmStart` (the final fit starts there); not
         stored in files
     requested : ``auto``, or the lens model named (its folds then judged the board only)
+    calibrations : per (model, board), the fit to every view (a whole calibration with every
+        bias-free round: the final one of the chosen pair); not stored in files
     """
 
     candidates: list[ModelEvidence]
@@ -171,6 +174,7 @@ class ModelSelection:
     board_reason: str = ""
     warm: dict = field(default_factory=dict, repr=False, compare=False)
     requested: str = "auto"
+    calibrations: dict = field(default_factory=dict, repr=False, compare=False)
 
     def chosen_fits(self):
         """(full fit, [fold fits]) cameras of the chosen model and board, or None."""
@@ -395,7 +399,7 @@ def _fold_task(task) -> FitResult:
     return FitResult(cal.camera, cal.rms_px,
                      [_heldout_rms(cal.camera, v, exact, cal.board, p)
                       for v, p in zip(test, poses)],
-                     cal.warm if not test else None)
+                     cal.warm if not test else None, calibration=None if test else cal)
 
 
 def select_model(views: list, width: int, height: int, options, candidates=CANDIDATES,
@@ -435,11 +439,16 @@ class _Judge:
         self.results: dict = {}
         self.done = 0.0
         self.base = None
+        self.candidates: tuple = ()
+        self.lens_board: list = []
 
-    def options_for(self, model, board):
-        # the evidence compares models, so each fit stops earlier than the final one: the
+    def options_for(self, model, board, full: bool = False):
+        # a fit to all views is the final calibration of its model and board (it runs every
+        # bias-free round); the fold fits compare models, so each stops earlier: the
         # bias-free rounds stop once the observations move by under FOLD_TOL_PX, far under
         # the held-out differences
+        if full:
+            return replace(self.options.for_model(model), board=board)
         return replace(self.options.for_model(model), board=board,
                        max_rounds=min(self.options.max_rounds, FOLD_ROUNDS),
                        tol_px=max(self.options.tol_px, FOLD_TOL_PX))
@@ -447,7 +456,10 @@ class _Judge:
     def task(self, key):
         c, m, b, f = key
         views, width, height = self.cameras[c]
-        opts = self.options_for(m, b)
+        # the first fit (the base model's, or the one model named) on the board the lenses
+        # are compared on is most often the final calibration: it runs every bias-free round
+        first = self.base or (self.candidates[0] if len(self.candidates) == 1 else None)
+        opts = self.options_for(m, b, full=f is None and m == first and b == self.lens_board[c])
         if f is None:
             # every lens model from the base model fitted to the same views on the same board
             # (its poses and bias-free centres; a rational model brings its denominator in
@@ -580,11 +592,13 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     # named, the other boards' fits to all views)
     known = len(candidates) == 1
     judge.base = BASE if BASE in candidates and not known else None
+    judge.candidates, judge.lens_board = candidates, lens_board
     others = [[b for b in boards[c][0] if b != lens_board[c]] for c in C]
     first = [judge.base] if judge.base else list(candidates)
     judge.run([(c, m, lens_board[c], None) for c in C for m in first], 0.15)
     judge.run([(c, m, lens_board[c], None) for c in C for m in candidates if m not in first] +
-              [k for c in C for k in judge.folds_of(c, [judge.base] if judge.base else [],
+              [k for c in C for k in judge.folds_of(c, [judge.base] if judge.base else
+                                                    list(candidates) if known else [],
                                                     lens_board[c])] +
               ([(c, candidates[0], b, None) for c in C for b in others[c]] if known else []),
               0.35)
@@ -683,8 +697,10 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
         fits = {(m, bb): judge.fits(c, m, bb) for (cc, m, bb, f) in judge.results
                 if cc == c and f is None}
         table = evidences[c] + [e for e in board_evidence[c] if e.board != lens_board[c]]
+        cals = {(m, bb): judge.results[c, m, bb, None].calibration for (cc, m, bb, f) in
+                judge.results if cc == c and f is None}
         out.append(ModelSelection(table, chosen[c], reasons[c], judge.F[c], fits=fits, board=b,
-                                  board_reason=b_reason, warm=warm))
+                                  board_reason=b_reason, warm=warm, calibrations=cals))
     return out
 
 
