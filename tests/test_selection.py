@@ -118,7 +118,7 @@ def _failing(monkeypatch, models):
 
     def task(t):
         if t[4].model in models:
-            return selection.FitResult(None, np.nan, [np.nan] * len(t[1]), None,
+            return selection.FitResult(None, np.nan, [np.nan] * len(t[1]),
                                        f"{t[4].model} forced to fail")
         return real(t)
 

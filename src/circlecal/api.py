@@ -287,7 +287,7 @@ def _chosen_model(views, width, height, opts, auto: bool, jobs, progress, jackkn
     if selection is not None:
         opts = replace(opts.for_model(selection.chosen), board=selection.board)
         folds = selection.chosen_fits()
-        start = selection.warm.get((selection.chosen, selection.board))
+        start = selection.warm_start(selection.chosen, selection.board)
         if not auto:
             selection = replace(selection, requested=selection.chosen)
     return opts, selection, folds, start
@@ -446,7 +446,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
         for k, sel in zip(todo, selections):
             model = common or sel.chosen
             chosen[k] = (replace(opts.for_model(model), board=sel.board),
-                         sel if auto else None, sel.warm.get((model, sel.board)))
+                         sel if auto else None, sel.warm_start(model, sel.board))
         notes.append(f"board model {selections[0].board} by held-out evidence: "
                      f"{selections[0].board_reason}")
     order = list(chosen)

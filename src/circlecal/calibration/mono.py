@@ -29,7 +29,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..camera import DIST_NAMES, INTRINSIC_NAMES, MODELS, CameraModel, project, unproject
+from ..camera import (
+    DIST_NAMES,
+    INTRINSIC_NAMES,
+    MODELS,
+    CameraModel,
+    _radial,
+    project,
+    unproject,
+)
 from ..centers import pole_polar_centers
 from ..conics import conic_center
 from ..errors import InputError
@@ -548,15 +556,19 @@ CONTINUATION_PX = (1.0, 10.0)
 DENOMINATOR = ("k4", "k5", "k6")
 
 
+def normalised_reach(points: np.ndarray) -> float:
+    """The largest normalised radius |(x, y) / z| of camera-frame points or rays ((N, 3);
+    0 for none)."""
+    P = np.asarray(points, float).reshape(-1, 3)
+    return float(np.max(np.hypot(P[:, 0], P[:, 1]) / P[:, 2], initial=0.0))
+
+
 def views_reach(camera: CameraModel, rvecs: np.ndarray, tvecs: np.ndarray,
                 views: list[CalibrationView]) -> float:
-    """The largest normalised radius |(x, y) / z| (ideal, camera frame) of any target point
-    of the views at their poses."""
-    r = 0.0
-    for v, rv, tv in zip(views, rvecs, tvecs):
-        X = v.object_points @ rotation_matrix(rv).T + tv
-        r = max(r, float(np.max(np.hypot(X[:, 0], X[:, 1]) / X[:, 2])))
-    return r
+    """The largest normalised radius (ideal, camera frame) of any target point of the views
+    at their poses."""
+    return max(normalised_reach(v.object_points @ rotation_matrix(rv).T + tv)
+               for v, rv, tv in zip(views, rvecs, tvecs))
 
 
 def denominator_prior(camera: CameraModel, free: tuple[str, ...], reach: float,
@@ -575,8 +587,7 @@ def check_denominator(camera: CameraModel, reach: float) -> None:
     if camera.model != "rational8":
         return
     k4, k5, k6 = camera.dist[5:8]
-    r2 = np.linspace(0.0, reach, 400) ** 2
-    den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    den = _radial(np.linspace(0.0, reach, 400) ** 2, camera.dist)[3]
     if not np.all(den > 0.05):
         raise InputError("the rational model's denominator vanishes within the field the "
                          f"views reach (k4..k6 = {k4:.3g}, {k5:.3g}, {k6:.3g}); use brown5")
@@ -803,9 +814,7 @@ def _corner_reach(camera: CameraModel) -> float:
     none can be undistorted)."""
     w, h = camera.width - 1, camera.height - 1
     rays, ok = unproject(camera, np.array([[0.0, 0], [w, 0], [0, h], [w, h]]))
-    if not ok.any():
-        return 0.0
-    return float(np.max(np.hypot(rays[ok, 0], rays[ok, 1]) / rays[ok, 2]))
+    return normalised_reach(rays[ok])
 
 
 # ---------------------------------------------------------------------- diagnostics

@@ -43,6 +43,7 @@ from .mono import (
     CalibrationView,
     _start_centers,
     denominator_prior,
+    normalised_reach,
 )
 from .observations import bias_free_centers
 from .pose import solve_pose
@@ -311,19 +312,15 @@ def adjust_rig(cameras: list[CameraModel], names: list[str], R: np.ndarray, T: n
     for c in range(N):
         if not any(nm in DENOMINATOR for nm in free[c]):
             continue
-        reach = 0.0
-        for k in np.flatnonzero(np.asarray(obs_camera) == c):
-            mo = obs_moment[k]
-            X = (obj[k] @ rotation_matrix(rvecs[mo]).T + tvecs[mo]) @ R[c].T + T[c]
-            reach = max(reach, float(np.max(np.hypot(X[:, 0], X[:, 1]) / X[:, 2])))
+        reach = max(normalised_reach((obj[k] @ rotation_matrix(rvecs[obs_moment[k]]).T +
+                                      tvecs[obs_moment[k]]) @ R[c].T + T[c])
+                    for k in np.flatnonzero(np.asarray(obs_camera) == c))
         for nm, (mid, sd) in denominator_prior(cameras[c], free[c], reach,
                                                DENOMINATOR_PRIOR_PX).items():
             p_idx.append(off_int[c] + list(free[c]).index(nm))
             p_mid.append(mid)
             p_sd.append(sd)
     p_idx, p_mid, p_sd = np.array(p_idx, int), np.array(p_mid), np.array(p_sd)
-    n_p = len(p_idx)
-    prior_J = sparse.csr_matrix((1.0 / p_sd, (np.arange(n_p), p_idx)), shape=(n_p, n))
 
     # the observations grouped by moment: each moment's pose is a block of the
     # Levenberg-Marquardt solver, eliminated by the Schur complement (the intrinsics and
@@ -337,10 +334,10 @@ def adjust_rig(cameras: list[CameraModel], names: list[str], R: np.ndarray, T: n
     block_rows = np.append(rows_sorted[np.searchsorted(moments_sorted, np.arange(M))], m)
     if not np.array_equal(np.unique(moments_sorted), np.arange(M)):
         raise InputError("every board pose of a rig adjustment needs an observation")
+    idx = np.concatenate([np.arange(row0[k], row0[k + 1]) for k in order])  # rows by moment
 
     def blocks(x, jacobians):
         r, Jm = evaluate(x, jacobians) if jacobians else (evaluate(x, False), None)
-        idx = np.concatenate([np.arange(row0[k], row0[k + 1]) for k in order])
         if not jacobians:
             return r[idx] if np.all(r[idx] < 1e6) else np.full(m, np.inf)
         J = Jm.tocsr()[idx]

@@ -128,15 +128,21 @@ class ModelEvidence:
 @dataclass(frozen=True)
 class FitResult:
     """One fit of :func:`_fold_task`: the camera (None where the fit failed), its RMS, the
-    reprojection RMS of each left-out view, the state later fits start from, why it failed,
-    and (a fit to all views) the whole :class:`~circlecal.calibration.mono.Calibration`."""
+    reprojection RMS of each left-out view, why it failed, and (a fit to all views) the
+    whole :class:`~circlecal.calibration.mono.Calibration`, whose final state later fits
+    start from."""
 
     camera: CameraModel | None
     rms_px: float
     heldout_px: list[float]
-    warm: object | None = None
     error: str = ""
     calibration: object | None = None
+
+    @property
+    def warm(self):
+        """The :class:`~circlecal.calibration.mono.WarmStart` later fits start from (a fit
+        to all views), or None."""
+        return None if self.calibration is None else self.calibration.warm
 
 
 @dataclass(frozen=True)
@@ -156,9 +162,6 @@ class ModelSelection:
         where a fit failed); not stored in files: the jackknife of the projection uses them
     board : the board model chosen (``""``: not chosen here)
     board_reason : why
-    warm : per (model, board), the fit to every view's
-        :class:`~circlecal.calibration.mono.WarmStart` (the final fit starts there); not
-        stored in files
     requested : ``auto``, or the lens model named (its folds then judged the board only)
     calibrations : per (model, board), the fit to every view (a whole calibration with every
         bias-free round: the final one of the chosen pair); not stored in files
@@ -172,9 +175,15 @@ class ModelSelection:
     fits: dict = field(default_factory=dict, repr=False, compare=False)
     board: str = ""
     board_reason: str = ""
-    warm: dict = field(default_factory=dict, repr=False, compare=False)
     requested: str = "auto"
     calibrations: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def warm_start(self, model: str, board: str):
+        """The fit to every view of ``model`` on ``board`` as a
+        :class:`~circlecal.calibration.mono.WarmStart` (a final fit starts there), or None
+        where it was not fitted or failed."""
+        cal = self.calibrations.get((model, board))
+        return None if cal is None else cal.warm
 
     def chosen_fits(self):
         """(full fit, [fold fits]) cameras of the chosen model and board, or None."""
@@ -393,13 +402,13 @@ def _fold_task(task) -> FitResult:
     try:
         cal = calibrate(train, width, height, options, start=start)
     except (InputError, np.linalg.LinAlgError) as exc:
-        return FitResult(None, np.nan, [np.nan] * len(test), None, str(exc))
+        return FitResult(None, np.nan, [np.nan] * len(test), str(exc))
     exact = options.centers == "exact"
     poses = test_poses or [None] * len(test)
     return FitResult(cal.camera, cal.rms_px,
                      [_heldout_rms(cal.camera, v, exact, cal.board, p)
                       for v, p in zip(test, poses)],
-                     cal.warm if not test else None, calibration=None if test else cal)
+                     calibration=None if test else cal)
 
 
 def select_model(views: list, width: int, height: int, options, candidates=CANDIDATES,
@@ -692,15 +701,13 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
             b_reason += (f"; not judged on folds, their fits to all views over "
                          f"{PRUNE_RATIO:g}x the best board's: " +
                          ", ".join(f"{x} ({board_fit(c, x):.4f} px)" for x in lost[c]))
-        warm = {(m, bb): judge.results[c, m, bb, None].warm for (cc, m, bb, f) in
-                judge.results if cc == c and f is None}
         fits = {(m, bb): judge.fits(c, m, bb) for (cc, m, bb, f) in judge.results
                 if cc == c and f is None}
         table = evidences[c] + [e for e in board_evidence[c] if e.board != lens_board[c]]
         cals = {(m, bb): judge.results[c, m, bb, None].calibration for (cc, m, bb, f) in
                 judge.results if cc == c and f is None}
         out.append(ModelSelection(table, chosen[c], reasons[c], judge.F[c], fits=fits, board=b,
-                                  board_reason=b_reason, warm=warm, calibrations=cals))
+                                  board_reason=b_reason, calibrations=cals))
     return out
 
 
