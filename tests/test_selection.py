@@ -311,3 +311,44 @@ def test_a_malformed_model_selection_is_refused_by_name(change, tmp_path):
         circlecal.Calibration.load(bad)
     assert main(["report", str(bad), "-o", str(tmp_path / "r.html")]) == 1
     assert not (tmp_path / "r.html").exists()
+
+
+def _render_view(job):
+    """One rendered view of a backlit board in a dark room (its bright rim, JPEG 90),
+    detected."""
+    from circlecal.detection.pipeline import detect_target
+    from circlecal.simulate.render import RenderSettings, render
+    from circlecal.simulate.surroundings import framed_board
+
+    camera, R, t, board, seed = job
+    r = render(GRID, camera, R, t, RenderSettings(supersample=4, psf_sigma=0.8, read_noise=1.5,
+                                                  paper=235, ink=25, seed=seed,
+                                                  jpeg_quality=90),
+               framed_board(GRID, margin_mm=12, rim_mm=4, surround=10), board)
+    return CalibrationView.from_detection(f"v{seed}", detect_target(r.image, GRID), GRID)
+
+
+@pytest.mark.slow
+def test_a_rendered_board_with_print_errors_in_a_dark_room_is_judged_free():
+    """Ten renders of a board printed with per-circle errors of 0.15 mm RMS, backlit in a dark
+    room with its bright rim, JPEG 90: detection finds every circle, and --board auto takes
+    one height per circle; warp and flat are left out by their fits (the print's pattern
+    repeats in every view), and the heights found follow the true ones."""
+    from circlecal.parallel import parallel_map
+
+    camera = CameraModel(800, 600, 750, 750, 400.5, 300.5, 0,
+                         np.array([-0.3, 0.12, 0.0005, -0.0003, 0.0]), "brown5")
+    rng = np.random.default_rng(3)
+    board = _shape("free", np.random.default_rng(7))
+    board = BoardShape(board.basis, 1.5 * board.parameters, board.covariance)
+    poses = calibration_views(GRID, camera, 10, (300, 450), (15, 45), rng)
+    views = parallel_map(_render_view, [(camera, R, t, board, k)
+                                        for k, (R, t) in enumerate(poses)], 2)
+    assert all(len(v.ids) == len(GRID.ids) for v in views)
+    sel = selection.select_model(views, 800, 600, CalibrationOptions(model="brown5"),
+                                 candidates=("brown5",), jobs=2)
+    assert sel.board == "free", sel.table()
+    cal = sel.calibrations[("brown5", "free")]
+    got = cal.board.heights_mm[[cal.board.basis.ids.index(i) for i in GRID.ids]]
+    true = board.heights_mm
+    assert np.corrcoef(got, true)[0, 1] > 0.9
