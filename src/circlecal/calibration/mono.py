@@ -717,7 +717,9 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
     ba = adjust(camera, rvecs, tvecs, shape0)
     total = opt.max_rounds if opt.centers == "exact" else 1
     last = False
-    for rnd in range(total + 1):
+    rnd, readjusted = -1, 0
+    while rnd < total:
+        rnd += 1
         report("bundle adjustment", min(1.0, (rnd + 1) / (total + 1)))
         changed = False
         if opt.outlier_sigma is not None:
@@ -734,8 +736,18 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                     a[where[bad]] = False
                     changed = True
         dropped_now = changed  # so far only the outliers can have changed anything
-        if opt.centers == "exact" and rnd < total and start is not None and rounds == 0 \
-                and not dropped_now and conics is not None:
+        warm_round = opt.centers == "exact" and rnd < total and start is not None and \
+            rounds == 0 and conics is not None
+        if warm_round and dropped_now and readjusted < MAX_READJUST:
+            # a warm start's observations are bias-free for a camera near this one: the
+            # outliers' removal moves the camera and poses, so the fit is adjusted again
+            # first, and the sampled move below is measured at the camera it gives (not a
+            # round: the round's count starts again)
+            ba = adjust(ba.camera, ba.rvecs, ba.tvecs, ba.board_parameters)
+            readjusted += 1
+            rnd -= 1
+            continue
+        if warm_round and not dropped_now:
             # a warm start's observations are bias-free for a camera near this one: the
             # first round is measured on a sample of circles first (each view's outermost
             # circle and every SAMPLE_EVERY-th), and where they moved by under
@@ -785,6 +797,8 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                        board=shape, timings=clock, warm=warm)
 
 
+#: Most adjustments of a warm-started fit after outliers are dropped, before its first round.
+MAX_READJUST = 3
 #: The sampled first round of a warm-started fit (see :func:`calibrate`): every this many
 #: circles of each view, and its outermost one ...
 SAMPLE_EVERY = 8

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from ..camera import CameraModel
@@ -96,9 +97,10 @@ class ModelEvidence:
     judged : False for a candidate not judged on folds because its fit to all views is over
         :data:`PRUNE_RATIO` times worse than the best fit (its held-out numbers are NaN)
     invertible : False where the fit to all views cannot be inverted at some of the views'
-        own edge points (a rational model whose numerator and denominator nearly cancel
-        folds over between them): no pixel there has one ray, so a pose, a bias-free centre
-        or a rig cannot be computed with it, and it is not chosen
+        own edge points (their outermost and a sample, :func:`_inverts`; a rational model
+        whose numerator and denominator nearly cancel folds over between them): no pixel
+        there has one ray, so a pose, a bias-free centre or a rig cannot be computed with
+        it, and it is not chosen
     board : the board model it was judged with (``""`` in files written before boards were
         judged)
     error : why a fit failed (the first failure), or ``""``
@@ -494,7 +496,9 @@ class _Judge:
     def run(self, keys, share=0.25):
         from ..parallel import parallel_map
 
-        keys = [k for k in keys if k not in self.results]
+        # the fits to all views first: they run longest (every bias-free round), and the
+        # folds then fill the cores to the end instead of waiting behind them
+        keys = sorted((k for k in keys if k not in self.results), key=lambda k: k[3] is not None)
         if not keys:
             return
         start, self.done = self.done, min(0.95, self.done + share)
@@ -798,4 +802,16 @@ def _inverts(camera: CameraModel | None, views) -> bool:
 
     if camera is None:
         return True
-    return bool(undistort(camera, np.vstack([p for v in views for p in v.edge_points]))[1].all())
+    # each view's outermost edge points (the vertices of their convex hull: where the lens
+    # map is stretched most, and past which a fold would first be met) and every
+    # INVERT_SAMPLE-th of the rest
+    picked = []
+    for v in views:
+        pts = np.vstack(v.edge_points).astype(float)
+        hull = cv2.convexHull(pts.astype(np.float32), returnPoints=False).ravel()
+        picked.append(pts[np.union1d(hull, np.arange(0, len(pts), INVERT_SAMPLE))])
+    return bool(undistort(camera, np.vstack(picked))[1].all())
+
+
+#: Every this many edge points (besides the outermost) are undistorted by :func:`_inverts`.
+INVERT_SAMPLE = 16
