@@ -108,15 +108,35 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     k = max(4, int(np.sqrt(img.size / 62_500)))  # the grey range needs no full resolution
     p1, p99 = _percentiles(grey.source[::k, ::k], (1.0, 99.0))
     spread = float(p99 - p1)
-    margin = max(4.0 * noise_sigma(grey.source), 0.04 * spread, 1e-6)
-    mask = _ink_mask(grey.source, mean, margin, dark)
+    noise = noise_sigma(grey.source)
+    margin = max(4.0 * noise, 0.04 * spread, 1e-6)
+    mask = _ink_mask(_denoised(grey.source, noise, spread), mean, margin, dark)
     local = mean if dark else -mean
     blobs, large = _blobs_of_mask(grey, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)
     if large is not None:
-        local, mask = _without_large_regions(grey.full(), local, large, margin, win)
+        local, mask = _without_large_regions(_denoised(grey.full(), noise, spread), local,
+                                             large, margin, win)
         blobs, _ = _blobs_of_mask(grey, mask, local, margin, cfg, None)
     blobs.sort(key=lambda b: -b.area)
     return blobs
+
+
+#: Where the noise margin (4 sigma) exceeds this share of the grey range, the image is
+#: smoothed before it is thresholded (see :func:`_denoised`).
+NOISY_MARGIN_SHARE = 0.1
+
+
+def _denoised(img: np.ndarray, noise: float, spread: float) -> np.ndarray:
+    """The image the ink mask is taken of: the image itself, or where its noise is large
+    against its grey range (a thermal camera's low contrast), the image smoothed by a
+    Gaussian of 1 px. Each pixel's noise then decides its side of the threshold: a small
+    circle's mask is ragged, fails the solidity and ellipse tests and is lost, where the
+    smoothed one is whole (the smoothing divides the noise by about 3.5 and moves an edge
+    of a circle of 2.5 px radius by under 0.2 px). Only the blobs come from it; the
+    ellipses are measured in the image itself."""
+    if 4.0 * noise <= NOISY_MARGIN_SHARE * spread:
+        return img
+    return cv2.GaussianBlur(img, (5, 5), 1.0)
 
 
 def _percentiles(values: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
@@ -331,12 +351,25 @@ def _without_large_regions(f, local, large, margin, win: int):
     ink.
     """
     region = cv2.dilate(large, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    keep = (1 - region).astype(np.float32)
+    # Only the band of such a region next to the board is ink by the first mask (where the
+    # window reaches enough paper to lift the mean above it); the dark beyond it still pulls
+    # the mean down within half a window of the board's edge. So every pixel within half a
+    # window of the region and as dark as it is left out of the mean too (the circles' ink
+    # there as well: the mean is then the paper's); the ink mask leaves out the region alone.
+    level = float(np.percentile(f[large > 0], 95)) + margin
+    reach = cv2.dilate(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                         (win // 2 | 1, win // 2 | 1)))
+    keep = (1 - (reach & (f < level).astype(np.uint8))).astype(np.float32)
     num = cv2.boxFilter(f * keep, -1, (win, win), borderType=cv2.BORDER_REFLECT,
                         normalize=False)
     den = cv2.boxFilter(keep, -1, (win, win), borderType=cv2.BORDER_REFLECT, normalize=False)
     masked = np.where(den > 0.05 * win * win, num / np.maximum(den, 1e-6), local)
-    return masked, ((f < masked - margin) & (region == 0)).astype(np.uint8)
+    mask = ((f < masked - margin) & (region == 0)).astype(np.uint8)
+    # the blurred step from the region to the paper is darker than the paper's mean: a line
+    # a pixel or two wide along the region's edge, which would join the circles beside it
+    # into one shape. An opening by 3x3 removes such lines and keeps every blob of the
+    # smallest radius (2.5 px)
+    return masked, cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
 
 
 #: Fewer contour points than this make no blob (the first test of :func:`_blob_from_contour`).

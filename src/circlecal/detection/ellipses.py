@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..sampson import fit_ellipses_sampson
-from .blobs import BlobConfig, find_blobs
+from .blobs import BlobConfig, find_blobs, noise_sigma
 from .edges import WIDTH_MIN_PX, crossing_points_many, edge_points_many, typical_contrast
 from .memory import keep_freed_memory
 
@@ -169,8 +169,22 @@ def _measure(img, ellipses, bands, contrast, cfg: EllipseConfig, model: bool):
     return edges, fits, won, contrast
 
 
+def noise_limited_rms(noise: float, width: float, contrast: float) -> float:
+    """The fit RMS (px) that pixel noise alone gives a blurred edge: a step of ``contrast``
+    grey levels blurred by a Gaussian of ``width`` px has the slope ``contrast / (sqrt(2 pi)
+    width)`` at its middle, so a grey level off by ``noise`` moves the edge by ``noise /
+    slope``. A low-contrast, blurred and noisy image (a thermal camera's) fits its true
+    ellipses at that level, above the fixed limit that clean photos need.
+
+    >>> round(noise_limited_rms(3.0, 2.4, 29.0), 3)
+    0.622
+    """
+    return float(noise * math.sqrt(2 * math.pi) * max(width, 1.0) / max(contrast, 1e-9))
+
+
 def refine_ellipses(img: np.ndarray, initial: list[tuple],
-                    config: EllipseConfig | None = None) -> list[DetectedEllipse | None]:
+                    config: EllipseConfig | None = None, noise: float = 0.0
+                    ) -> list[DetectedEllipse | None]:
     """Refine many ellipses from initial guesses (centre, semi-axes, angle), all at once.
 
     Each round extracts edge points around every pending ellipse and fits them in one batch
@@ -189,7 +203,9 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     normal turned by that much is off the edge by (w z) (delta / R)^2 / 2, along the edge by
     (w z) delta / R: the first is 1e-4 px for delta = 0.5, R = 25 px, the second slides the
     point along the ellipse and does not move the fit. Returns None where an ellipse does not
-    hold up.
+    hold up: its fit RMS above ``max_fit_rms``, or above the noise-limited RMS
+    (:func:`noise_limited_rms`, with ``noise`` the image's noise sigma in grey levels) where
+    that is higher, or too little of its outline covered.
     """
     cfg = config or EllipseConfig()
     n = len(initial)
@@ -257,11 +273,16 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     coverage = _arc_coverage(points, owner, np.array(
         [[*c, *ax, ang] for _, (_, _, (c, ax, ang)) in final]))
     cut = np.cumsum(count)[:-1]
+    # (an edge measured by crossings has no width of its own: the image's blur is its)
+    widths = [e.width for _, (e, _, _) in final if e.width > 0]
+    typical_width = float(np.median(widths)) if widths else 1.0
     for (k, (e, f, (c, ax, ang))), pts, w, covered in zip(
             final, np.split(points, cut), np.split(weights, cut), coverage.tolist()):
         # (a model fit whose width sits at its lower bound measured no blurred edge: under a
         # glare spot that saturates a circle's paper all round, its centre was 0.14 px off)
-        if f.rms > cfg.max_fit_rms or covered < cfg.min_coverage or \
+        limit = max(cfg.max_fit_rms, noise_limited_rms(noise, e.width or typical_width,
+                                                       e.contrast))
+        if f.rms > limit or covered < cfg.min_coverage or \
                 0.0 < e.width <= WIDTH_MIN_PX:
             continue
         result[k] = DetectedEllipse(f.conic, c, ax, ang, pts, w, f.rms, e.width, e.contrast)
@@ -286,7 +307,8 @@ def detect_ellipses(img: np.ndarray, dark: bool = True, config: EllipseConfig | 
     t0 = time.perf_counter()
     blobs = find_blobs(img, dark, cfg.blobs)
     t1 = time.perf_counter()
-    refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], cfg)
+    refined = refine_ellipses(img, [(b.center, b.axes, b.angle) for b in blobs], cfg,
+                              noise_sigma(img) if blobs else 0.0)
     if timings is not None:
         timings["blobs"] = t1 - t0
         timings["ellipses"] = time.perf_counter() - t1

@@ -50,8 +50,9 @@ MATCH_TOLERANCE = 0.3
 #: Neighbouring circles of one grid differ in apparent size by less than this factor.
 MAX_SIZE_RATIO = 1.6
 #: Neighbouring circles of one grid image with nearly the same shape (perspective changes
-#: slowly): the Frobenius distance of their unit-determinant shape matrices stays below this.
-#: An ellipse of aspect 1.1 against one of 1.6 differs by about 0.5.
+#: slowly): the distance of their unit-determinant shape matrices (:func:`shape_distance`)
+#: stays below this. An ellipse of aspect 1.1 against one of 1.6 differs by 0.53; aspect 4
+#: against 5 (a steep view at a fisheye's edge) by 0.32.
 MAX_SHAPE_CHANGE = 0.35
 #: Most seeds tried before giving up on a bigger lattice.
 MAX_SEEDS = 8
@@ -189,9 +190,10 @@ _WINDOW_KEYS = tuple((da * _KEY_STRIDE + db, _WINDOW_WEIGHTS.index(w)) for da, d
 _PREDICT_DET_MIN = 1e-8
 
 
-def _predict(q, members: list, seed_affine) -> tuple[float, float]:
+def _predict(q, members: list, seed_affine) -> tuple[float, ...]:
     """Image position (x, y) of lattice point q from the assigned points near it (local
-    affine).
+    affine), and the affine map's linear part ``(dx/da, dx/db, dy/da, dy/db)`` (px per
+    lattice step), from which a circle's image shape there follows.
 
     The affine map is fitted by weighted least squares to the assigned points of q's 5x5
     window, ``members`` as (a, b, w, x, y): lattice coordinates, weight, image position, the
@@ -237,10 +239,60 @@ def _predict(q, members: list, seed_affine) -> tuple[float, float]:
             v0 = (c00 * qa + c01 * qb + c02) / det
             v1 = (c01 * qa + c11 * qb + c12) / det
             v2 = (c02 * qa + c12 * qb + c22) / det
-            return (v0 * rax + v1 * rbx + v2 * rx, v0 * ray + v1 * rby + v2 * ry)
+            # the map's slopes: the first two rows of N^-1 r, per image axis
+            return (v0 * rax + v1 * rbx + v2 * rx, v0 * ray + v1 * rby + v2 * ry,
+                    (c00 * rax + c01 * rbx + c02 * rx) / det,
+                    (c01 * rax + c11 * rbx + c12 * rx) / det,
+                    (c00 * ray + c01 * rby + c02 * ry) / det,
+                    (c01 * ray + c11 * rby + c12 * ry) / det)
     e1, e2, origin = seed_affine
     return (float(origin[0] + q[0] * e1[0] + q[1] * e2[0]),
-            float(origin[1] + q[0] * e1[1] + q[1] * e2[1]))
+            float(origin[1] + q[0] * e1[1] + q[1] * e2[1]),
+            float(e1[0]), float(e2[0]), float(e1[1]), float(e2[1]))
+
+
+#: Fewest window points for :func:`_quadratic_slopes` (six coefficients per image axis, and
+#: two to spare).
+QUADRATIC_MIN_POINTS = 8
+
+
+def _quadratic_slopes(q, members: list) -> tuple[float, ...] | None:
+    """The slopes ``(dx/da, dx/db, dy/da, dy/db)`` at lattice point q of the second-order
+    map fitted to the window's assigned points (``members`` as in :func:`_predict`), or None
+    where they do not fix one.
+
+    In coordinates centred on q, ``x = c + A da + B db + C da^2 + D da db + E db^2``, so the
+    slopes at q are A and B: a lens that bends the grid strongly (a fisheye's edge) turns the
+    lattice's local map within a window, which an affine fit averages, worst at a window that
+    lies to one side of q (a grid's corner)."""
+    if len(members) < QUADRATIC_MIN_POINTS:
+        return None
+    m = np.array(members, float)
+    da, db, w = m[:, 0] - q[0], m[:, 1] - q[1], np.sqrt(m[:, 2])
+    X = np.column_stack([np.ones_like(da), da, db, da * da, da * db, db * db]) * w[:, None]
+    coef, _, rank, _ = np.linalg.lstsq(X, m[:, 3:5] * w[:, None], rcond=None)
+    if rank < 6:
+        return None
+    return (float(coef[1, 0]), float(coef[2, 0]), float(coef[1, 1]), float(coef[2, 1]))
+
+
+def _affine_shape(slopes, gram_inverse) -> list[float] | None:
+    """The unit-determinant shape (as :func:`ellipse_shapes`' 4 entries) of a circle's image
+    under a local affine map with linear part ``M`` (``slopes`` = dx/da, dx/db, dy/da,
+    dy/db): lattice coordinates are ``X = B^T (a, b)`` on the target (B: the basis rows, mm),
+    so the image of a circle of radius r is ``M B^-T r (cos t, sin t)``, whose matrix is
+    ``M (B B^T)^-1 M^T``. None where the map is degenerate."""
+    m00, m01, m10, m11 = slopes
+    g00, g01, g11 = gram_inverse
+    # E = M G M^T with G symmetric
+    a0, a1 = m00 * g00 + m01 * g01, m00 * g01 + m01 * g11
+    b0, b1 = m10 * g00 + m11 * g01, m10 * g01 + m11 * g11
+    e00, e01, e11 = a0 * m00 + a1 * m01, a0 * m10 + a1 * m11, b0 * m10 + b1 * m11
+    det = e00 * e11 - e01 * e01
+    if not det > 0:
+        return None
+    k = 1.0 / math.sqrt(det)
+    return [e00 * k, e01 * k, e01 * k, e11 * k]
 
 
 def _predict_projective(members: list):
@@ -274,6 +326,39 @@ def ellipse_shapes(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return out
 
 
+def shape_distance(u, v) -> float:
+    """The distance of two unit-determinant shapes (as the 4 entries of
+    :func:`ellipse_shapes`' matrices): the affine-invariant metric of positive definite
+    matrices, ``|| log(U^-1/2 V U^-1/2) ||_F``.
+
+    The eigenvalues of ``U^-1 V`` are ``l`` and ``1 / l`` (both determinants are 1) with
+    ``l + 1 / l = tr(adj(U) V)``, so the distance is ``sqrt(2) acosh(tr / 2)``: for shapes of
+    one orientation and aspects ``r1``, ``r2``, ``sqrt(2) |ln(r2 / r1)|``. It depends on the
+    ratio of the aspects, not their difference, so a steep view's elongated ellipses (aspect 4
+    and 5 beside each other) are as alike as a near-frontal view's (1.1 and 1.375); the
+    Frobenius distance would call the first pair three times as different.
+
+    >>> round(shape_distance([1.0, 0.0, 0.0, 1.0], [2.0, 0.0, 0.0, 0.5]), 4)  # sqrt(2) ln 2
+    0.9803
+    """
+    half = 0.5 * (u[3] * v[0] - u[1] * v[2] - u[2] * v[1] + u[0] * v[3])
+    return SQRT2 * math.acosh(half) if half > 1.0 else 0.0
+
+
+SQRT2 = math.sqrt(2.0)
+
+
+def _extrapolated_shape(ref, behind):
+    """The shape one step beyond ``ref`` along the trend from ``behind`` (``2 ref -
+    behind``, brought back to unit determinant), or None where that is no ellipse."""
+    w = [2 * a - b for a, b in zip(ref, behind)]
+    det = w[0] * w[3] - w[1] * w[2]
+    if det <= 0 or w[0] <= 0:
+        return None
+    k = 1.0 / math.sqrt(det)
+    return [x * k for x in w]
+
+
 def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, lattice: Lattice,
                  seed: int) -> dict[tuple[int, int], int]:
     """Grow a lattice from one seed ellipse.
@@ -296,6 +381,10 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     if basis is None:
         return {(0, 0): seed}
     seed_affine = (basis[0], basis[1], centers[seed])
+    # (B B^T)^-1 of the target's lattice basis (mm^-2), for the circles' predicted shapes
+    gram = lattice.basis @ lattice.basis.T
+    gi = np.linalg.inv(gram)
+    gram_inverse = (float(gi[0, 0]), float(gi[0, 1]), float(gi[1, 1]))
     size = np.sqrt(axes[:, 0] * axes[:, 1]).tolist()
     # each shape's four entries as floats: their Frobenius distance is math.dist
     shape = ellipse_shapes(axes, angles).reshape(-1, 4).tolist()
@@ -353,7 +442,8 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 tried[kq] = support
                 p = coords[kp]
                 q = (p[0] + off[0], p[1] + off[1])
-                xy = _predict(q, members, seed_affine)
+                pred = _predict(q, members, seed_affine)
+                xy = pred[:2]
                 if not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
                     continue
                 # local spacing: distance to the nearest assigned lattice neighbour's prediction
@@ -376,18 +466,30 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 # the neighbour's size and shape, or their trend along the step: from the
                 # point behind p, perspective changes them steadily (a steep view's near side)
                 ratio = size[j] / size[ref]
-                alike = 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and \
-                    math.dist(shape[j], shape[ref]) <= MAX_SHAPE_CHANGE
+                # (a lens that bends the grid strongly, a fisheye's edge, turns and
+                # flattens neighbouring ellipses faster than the neighbour's shape allows:
+                # the shape the local map of the lattice predicts there is theirs)
+                def looks_mapped(j, pred=pred, q=q, members=members):
+                    want = _affine_shape(pred[2:], gram_inverse)
+                    if want is not None and shape_distance(shape[j], want) <= MAX_SHAPE_CHANGE:
+                        return True
+                    slopes = _quadratic_slopes(q, members)
+                    want = None if slopes is None else _affine_shape(slopes, gram_inverse)
+                    return want is not None and shape_distance(shape[j], want) <= \
+                        MAX_SHAPE_CHANGE
+                alike = 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and (
+                    shape_distance(shape[j], shape[ref]) <= MAX_SHAPE_CHANGE or looks_mapped(j))
                 if not alike:
                     behind = index.get(kp - dk)
                     if behind is None or not (
                             1 / MAX_SIZE_RATIO < ratio * size[behind] / size[ref] <
                             MAX_SIZE_RATIO or 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO):
                         continue
-                    if math.dist(shape[j], shape[ref]) > MAX_SHAPE_CHANGE and math.dist(
-                            shape[j], [2 * u - v for u, v in zip(shape[ref], shape[behind])]
-                    ) > MAX_SHAPE_CHANGE:
-                        continue  # not the neighbour's shape: clutter, or a corrupted fit
+                    if shape_distance(shape[j], shape[ref]) > MAX_SHAPE_CHANGE:
+                        trend = _extrapolated_shape(shape[ref], shape[behind])
+                        if (trend is None or shape_distance(shape[j], trend) >
+                                MAX_SHAPE_CHANGE) and not looks_mapped(j):
+                            continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assign(q, kq, j)
                 frontier = True
             if filled < len(offsets):
