@@ -266,7 +266,7 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     out = tmp_path / "cam.json"
     cases = [
         ([*paths, str(small)], "120x100"),
-        ([*paths, str(blank)], "blank.png"),
+        ([*paths, str(blank), "--strict"], "blank.png: no target in view"),
         (paths[:1], "at least 4 views"),  # --model auto needs views to leave out
     ]
     for images, msg in cases:
@@ -279,10 +279,12 @@ def test_cli_calibrate_errors_write_nothing(rendered_set, tmp_path, capsys):
     assert main(["calibrate", paths[0], "--target", spec, "-o", str(out), "--model", "brown5",
                  "--quiet"]) == 1
     assert "too few views" in capsys.readouterr().err
-    # --skip-missing skips the blank image and says so
+    # the blank image is skipped and named with its reason (--skip-missing, the old switch of
+    # that default, is accepted and changes nothing)
     assert main(["calibrate", *paths, str(blank), "--target", spec, "-o", str(out),
                  "--model", "radial2", "--skip-missing", "--quiet"]) == 0
-    assert "skipped" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "skipped 1 image" in printed and "blank.png: no target in view" in printed
 
 
 @pytest.mark.slow

@@ -5,12 +5,12 @@ import doctest
 import pytest
 
 from circlecal import api, camera, conics, datasets, demo, exports, linalg, segments
-from circlecal.detection import edges
+from circlecal.detection import batch, edges
 from circlecal.simulate import studies, surroundings
 
 
 @pytest.mark.parametrize("module", [api, camera, conics, datasets, demo, exports, linalg,
-                                    segments, edges, studies, surroundings])
+                                    segments, batch, edges, studies, surroundings])
 def test_docstring_examples(module):
     result = doctest.testmod(module)
     assert result.attempted > 0 and result.failed == 0

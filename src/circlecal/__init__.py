@@ -41,6 +41,7 @@ _EXPORTS = {
     # errors
     "InputError": ("errors", "InputError"),  # bad input: a file, a parameter, a scene
     "TargetNotFound": ("errors", "TargetNotFound"),  # the image does not show the target
+    "ViewRefused": ("errors", "ViewRefused"),  # circles found, but which ones cannot be told
 }
 
 __all__ = sorted(_EXPORTS)

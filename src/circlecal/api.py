@@ -19,8 +19,9 @@ True
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -86,14 +87,18 @@ class CameraViews:
     Attributes
     ----------
     views : per image, a :class:`~circlecal.calibration.mono.CalibrationView`, or None where
-        the target is not in view
+        the target cannot be identified
     names : the images' names
     size : (width, height), px, common to all images
+    reasons : per image, why it has no view ("" where it has one)
+    camera : the camera's name, when it is one of several ("" otherwise)
     """
 
     views: list
     names: list[str]
     size: tuple[int, int]
+    reasons: list[str] = field(default_factory=list)
+    camera: str = ""
 
     @property
     def found(self) -> list:
@@ -103,33 +108,49 @@ class CameraViews:
     def missing(self) -> list[str]:
         return [n for n, v in zip(self.names, self.views) if v is None]
 
+    @property
+    def skipped(self) -> list:
+        """A :class:`~circlecal.detection.batch.SkippedImage` per image without a view, in
+        order."""
+        from .detection.batch import SkippedImage
+
+        reasons = self.reasons or [""] * len(self.views)
+        return [SkippedImage(n, r or "no target in view", self.camera)
+                for n, v, r in zip(self.names, self.views, reasons) if v is None]
+
 
 def _as_view(item, target: Target, k: int):
-    """An already detected input: a CalibrationView, an ImageDetection or a Detection."""
+    """An already detected input: a CalibrationView, an ImageDetection or a Detection, as
+    (name, view or None, size, reason)."""
     from .calibration.mono import CalibrationView
     from .detection.batch import ImageDetection
     from .detection.pipeline import Detection
 
     if isinstance(item, CalibrationView):
-        return item.name, item, item.size
+        return item.name, item, item.size, ""
     if isinstance(item, ImageDetection):
-        return item.name, item.view, item.size
+        return item.name, item.view, item.size, item.reason
     if isinstance(item, Detection):
         name = f"image {k}"
         return name, CalibrationView.from_detection(name, item, target), (item.width,
-                                                                          item.height)
+                                                                          item.height), ""
     return None
 
 
 def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
-                 progress: Progress | None = None,
-                 names: Sequence[str] | None = None) -> list[CameraViews]:
+                 progress: Progress | None = None, names: Sequence[str] | None = None,
+                 strict: bool = False) -> list[CameraViews]:
     """Detect the target in every image of every camera, all in one pool of worker
     processes (``jobs``, default all cores; the results do not depend on it).
 
     ``cameras`` holds one sequence per camera of image paths, arrays, or already detected
     views. One camera means one image size: another size is refused, naming the image and
     (given ``names``) the camera.
+
+    An image where the target cannot be identified (absent, or refused as ambiguous) has no
+    view and its reason (:attr:`CameraViews.skipped`); with ``strict`` it is an error
+    ``IMAGE: reason`` instead (the first such image, camera by camera). An image that cannot
+    be read, or of another size, is an error either way.
     """
     from .detection.batch import detect_images
 
@@ -140,22 +161,44 @@ def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
             if known[c, k] is None]
     found = detect_images([img for _, _, img in todo], target, jobs, progress)
     for (c, k, _), r in zip(todo, found):
-        known[c, k] = (r.name, r.view, r.size)
+        known[c, k] = (r.name, r.view, r.size, r.reason)
     out = []
     for c, group in enumerate(cameras):
         items = [known[c, k] for k in range(len(group))]
         who = f"camera {names[c]}: " if names is not None else ""
         if not items:
             raise InputError(f"{who}no images given")
-        sizes = [s for _, _, s in items if s is not None]
+        sizes = [s for _, _, s, _ in items if s is not None]
         # the size most images share is the camera's: the odd one out is named
         size = max(sizes, key=sizes.count) if sizes else None
-        for name, _, s in items:
+        for name, _, s, _ in items:
             if s is not None and s != size:
                 raise InputError(f"{who}{name} is {s[0]}x{s[1]} but the other images of this "
                                  f"camera are {size[0]}x{size[1]}; one camera, one image size")
-        out.append(CameraViews([v for _, v, _ in items], [n for n, _, _ in items], size))
+        out.append(CameraViews([v for _, v, _, _ in items], [n for n, _, _, _ in items], size,
+                               [r for _, _, _, r in items],
+                               names[c] if names is not None else ""))
+    if strict:
+        for cam in out:
+            if cam.skipped:
+                first = cam.skipped[0]
+                raise InputError(f"{first.label}: {first.reason}")
     return out
+
+
+@contextmanager
+def _naming_skipped(skipped: Sequence) -> Iterator[None]:
+    """Add the images left out to any refusal of the calibration that follows: with too few
+    views left, the images skipped are what the user must look at (named briefly, with
+    their reasons)."""
+    from .detection.batch import skipped_summary
+
+    try:
+        yield
+    except InputError as exc:
+        if not skipped:
+            raise
+        raise InputError(f"{exc}; {skipped_summary(skipped)}") from None
 
 
 def _scaled(progress: Progress | None, start: float, share: float) -> Progress:
@@ -164,8 +207,9 @@ def _scaled(progress: Progress | None, start: float, share: float) -> Progress:
     return lambda label, fraction: progress(label, start + share * fraction)
 
 
-def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: int = 0,
-              jobs: int | None = None, progress: Progress | None = None, **options):
+def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: bool = True,
+              holdout: int = 0, jobs: int | None = None, progress: Progress | None = None,
+              **options):
     """Calibrate one camera from images of the target.
 
     Parameters
@@ -173,7 +217,12 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     images : image paths or arrays (one camera, one size), or views already detected
         (:func:`detect` results, :class:`~circlecal.detection.batch.ImageDetection`)
     target : :class:`Target`, built-in name or target file
-    skip_missing : skip images without the target (else such an image is an error)
+    strict : an image where the target cannot be identified (absent, only partly visible
+        and ambiguous, or refused by the identification) is an error ``IMAGE: reason``; by
+        default it is left out and named with its reason in ``skipped`` and
+        ``skipped_reasons``, and the calibration goes on from the views that remain
+    skip_missing : the former switch of that default, kept for old callers: True (now the
+        default) changes nothing, False is ``strict=True``
     holdout : also refit without this many random views and record the model difference
     jobs : worker processes for detection (default all cores)
     progress : optional ``progress(label, fraction)``
@@ -187,35 +236,41 @@ def calibrate(images: Sequence, target, *, skip_missing: bool = False, holdout: 
     -------
     :class:`~circlecal.calibration.mono.Calibration`, with ``save``, ``projection_std`` and
     the covariance of every free parameter.
+
+    Raises
+    ------
+    InputError for an image that cannot be read or is of another size (always), an image
+    where the target cannot be identified (with ``strict``), and too few views to calibrate
+    from (naming the images left out and why).
     """
     from .calibration import mono
 
     target = as_target(target)
     opts, auto = _options(options)
-    [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5))
-    if cam.missing and not skip_missing:
-        raise InputError(f"{cam.missing[0]}: no target in view (skip_missing / "
-                         "--skip-missing skips such images)")
-    views = cam.found
-    if not views:
-        raise InputError("no image shows the target")
-    # a view repeated (the same file twice, a board that did not move) is counted once
-    dups = mono.duplicate_views(views)
-    repeated = {j for j, _ in dups}
-    duplicates = [(views[j].name, views[i].name) for j, i in dups]
-    views = [v for k, v in enumerate(views) if k not in repeated]
-    w, h = cam.size
-    cal = _calibrate_views(views, w, h, opts, auto, jobs, _scaled(progress, 0.5, 0.45))[0]
-    held = None
-    if holdout:
-        _scaled(progress, 0.95, 0.05)("leave-out refit", 0.0)
-        held = mono.holdout(views, w, h, holdout, cal.options, cal)
-        grid = mono.pixel_grid(w, h)
-        held = held.expect(len(views), cal.projection_std(grid), "covariance")
-        if cal.jackknife is not None:
-            held = held.expect(len(views), cal.jackknife.std_px, "jackknife")
-    return replace(cal, target=target.name, skipped=cam.missing, holdout=held,
-                   duplicates=duplicates)
+    [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5),
+                         strict=strict or not skip_missing)
+    skipped = cam.skipped
+    with _naming_skipped(skipped):
+        views = cam.found
+        if not views:
+            raise InputError("no image shows the target")
+        # a view repeated (the same file twice, a board that did not move) is counted once
+        dups = mono.duplicate_views(views)
+        repeated = {j for j, _ in dups}
+        duplicates = [(views[j].name, views[i].name) for j, i in dups]
+        views = [v for k, v in enumerate(views) if k not in repeated]
+        w, h = cam.size
+        cal = _calibrate_views(views, w, h, opts, auto, jobs, _scaled(progress, 0.5, 0.45))[0]
+        held = None
+        if holdout:
+            _scaled(progress, 0.95, 0.05)("leave-out refit", 0.0)
+            held = mono.holdout(views, w, h, holdout, cal.options, cal)
+            grid = mono.pixel_grid(w, h)
+            held = held.expect(len(views), cal.projection_std(grid), "covariance")
+            if cal.jackknife is not None:
+                held = held.expect(len(views), cal.jackknife.std_px, "jackknife")
+    return replace(cal, target=target.name, skipped=[s.image for s in skipped],
+                   skipped_reasons=skipped, holdout=held, duplicates=duplicates)
 
 
 def _fix_names(fix) -> tuple[str, ...]:
@@ -344,7 +399,7 @@ def calibrate_rig(cameras: Sequence, target=None, *args, **options):
 def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=None,
                      right_camera=None, method: str = "joint", hold_intrinsics: bool = False,
                      model: str = "auto", fix: Sequence[str] = (), centers: str = "exact",
-                     board: str = "auto", jobs: int | None = None,
+                     board: str = "auto", strict: bool = False, jobs: int | None = None,
                      progress: Progress | None = None):
     """Calibrate a two-camera rig (``X_right = R X_left + T``, mm) from image pairs.
 
@@ -362,6 +417,9 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     board : the board's shape model for the cameras calibrated here (``auto``, ``flat``,
         ``warp``, ``free``, see :mod:`circlecal.calibration.board`); the better determined
         of their estimates is held in the rig adjustment
+    strict : an image where the target cannot be identified is an error ``IMAGE (left
+        camera): reason``; by default its pair is left out and named in ``skipped`` (as
+        ``left|right``) with which camera's image failed and why (``skipped_reasons``)
     jobs, progress : as :func:`calibrate`
 
     Returns
@@ -370,6 +428,7 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     :class:`~circlecal.triangulate.Rig`; ``save`` writes RIG.json)
     """
     from .calibration.stereo import calibrate_rig as adjust_rig
+    from .detection.batch import SkippedImage
 
     left, right = list(left), list(right)
     if len(left) != len(right):
@@ -380,34 +439,67 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     fix = _fix_names(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
     cams = detect_views([left, right], target, jobs, _scaled(progress, 0.0, 0.5),
-                        ("left", "right"))
-    pairs, skipped, notes = [], [], []
-    for nl, nr, vl, vr in zip(cams[0].names, cams[1].names, cams[0].views, cams[1].views):
-        if vl is None or vr is None:
-            skipped.append(f"{nl}|{nr}")
-        else:
-            pairs.append((vl, vr))
-    if skipped:
-        notes.append("skipped (one camera misses the target): " + ", ".join(skipped))
-    if not pairs:
-        raise InputError("no pair of images shows the target in both cameras")
-    pairs, repeated = _distinct_pairs(pairs)
-    if repeated:
-        notes.append("counted once (a pair repeats an earlier one): " + ", ".join(repeated))
-    models, boards = _own_calibrations(["left", "right"], cams, [given["left"],
-                                       given["right"]], opts, auto, jobs, progress, notes)
-    models = dict(zip(("left", "right"), models))
-    if given["left"] is not None and given["right"] is not None:
-        _check_sides(models["left"], models["right"], pairs)
-    shape = _held_board(boards, notes)
-    _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
-    res = adjust_rig(models["left"], models["right"], pairs, method,
-                     _mono_free(models["left"], fix, hold_intrinsics),
-                     _mono_free(models["right"], fix, hold_intrinsics), centers, board=shape)
+                        ("left", "right"), strict=strict)
+    pairs, moments, skipped = _stereo_pairs(cams)
+    notes = [f"skipped the pair {m}: " + "; ".join(f"{s.label}: {s.reason}" for s in skipped
+                                                   if s.moment == m) for m in moments]
+    with _naming_skipped(skipped):
+        if not pairs:
+            raise InputError("no pair of images shows the target in both cameras")
+        pairs, repeated = _distinct_pairs(pairs)
+        if repeated:
+            notes.append("counted once (a pair repeats an earlier one): " + ", ".join(repeated))
+        models, boards = _own_calibrations(["left", "right"], cams, [given["left"],
+                                           given["right"]], opts, auto, jobs, progress, notes)
+        models = dict(zip(("left", "right"), models))
+        if given["left"] is not None and given["right"] is not None:
+            _check_sides(models["left"], models["right"], pairs)
+        shape = _held_board(boards, notes)
+        _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
+        res = adjust_rig(models["left"], models["right"], pairs, method,
+                         _mono_free(models["left"], fix, hold_intrinsics),
+                         _mono_free(models["right"], fix, hold_intrinsics), centers,
+                         board=shape)
     if res.mispaired:
         notes.append("left out, their relative pose disagrees with the other pairs' "
                      "(mis-paired images?): " + ", ".join(res.mispaired))
-    return replace(res, target=target.name, notes=notes)
+    # the adjustment's own skips (pairs without 4 circles common to both images) keep their
+    # names, the left image's, after the pairs left out here
+    few = [SkippedImage(n, "fewer than 4 circles seen in both images of its pair", moment=n)
+           for n in res.skipped]
+    return replace(res, target=target.name, notes=notes, skipped=[*moments, *res.skipped],
+                   skipped_reasons=[*skipped, *few])
+
+
+def _stereo_pairs(cams: Sequence[CameraViews]) -> tuple[list, list[str], list]:
+    """The pairs of a stereo batch whose two images both show the target, and the others.
+
+    Parameters
+    ----------
+    cams : the left and right cameras' :class:`CameraViews`, image k of each a pair
+
+    Returns
+    -------
+    pairs : (left view, right view) of the pairs kept
+    moments : the names ``left|right`` of the pairs left out
+    skipped : a :class:`~circlecal.detection.batch.SkippedImage` per image that failed
+        (both of a pair where both did), with its camera, its pair's name and the reason
+    """
+    from .detection.batch import SkippedImage
+
+    pairs, moments, skipped = [], [], []
+    sides = [(c.camera or side, c.names, c.views, c.reasons or [""] * len(c.views))
+             for side, c in zip(("left", "right"), cams)]
+    for k in range(len(cams[0].views)):
+        got = [(cam, names[k], views[k], why[k]) for cam, names, views, why in sides]
+        if all(v is not None for _, _, v, _ in got):
+            pairs.append((got[0][2], got[1][2]))
+            continue
+        moment = f"{got[0][1]}|{got[1][1]}"
+        moments.append(moment)
+        skipped += [SkippedImage(name, why or "no target in view", cam, moment)
+                    for cam, name, v, why in got if v is None]
+    return pairs, moments, skipped
 
 
 def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
@@ -554,8 +646,8 @@ def pair_moments(images: list[list], names: list[str]) -> tuple[list[str], list[
 def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None = None,
                       camera_models: Sequence | dict | None = None, model: str = "auto",
                       fix: Sequence[str] = (), centers: str = "exact", board: str = "auto",
-                      hold_intrinsics: bool = False, jobs: int | None = None,
-                      progress: Progress | None = None):
+                      hold_intrinsics: bool = False, strict: bool = False,
+                      jobs: int | None = None, progress: Progress | None = None):
     """Calibrate a rig of 2 to 16 cameras from images of the target.
 
     Parameters
@@ -570,6 +662,10 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         or CAMERA.json held as its start; cameras not given are calibrated from their own
         images first (``model``, ``fix``, ``centers``, ``board``)
     hold_intrinsics : hold every camera's intrinsics in the joint adjustment
+    strict : an image where the target cannot be identified is an error ``IMAGE (CAMERA
+        camera): reason``; by default that camera's observation of the moment is left out
+        (the other cameras' stay) and named in ``skipped`` (``camera@moment``) with its
+        reason (``skipped_reasons``)
     jobs, progress : as :func:`calibrate`
 
     Returns
@@ -606,27 +702,43 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
     # None entries (no image of a moment) are not detected
     todo = [[img for img in row if img is not None] for row in table]
-    cams = detect_views(todo, target, jobs, _scaled(progress, 0.0, 0.5), names)
+    cams = detect_views(todo, target, jobs, _scaled(progress, 0.0, 0.5), names, strict)
     views = []
     for row, cam in zip(table, cams):
         it = iter(cam.views)
         views.append([None if img is None else next(it) for img in row])
-    notes = []
-    for name, cam in zip(names, cams):
-        if cam.missing:
-            notes.append(f"{name}: no target in view in " + ", ".join(cam.missing))
-    # cameras the moments do not link are refused before the slow part
-    camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
-                                  for row in views]))
-    models, boards = _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes)
-    shape = _held_board(boards, notes)
-    _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
-    free = [_mono_free(m, fix, hold_intrinsics) for m in models]
-    res = adjust_cameras(models, names, views, moments, free, centers, board=shape)
+    skipped = _rig_skipped(table, cams, moments)
+    notes = [f"skipped {s.label}: {s.reason}" for s in skipped]
+    with _naming_skipped(skipped):
+        # cameras the moments do not link are refused before the slow part
+        camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
+                                      for row in views]))
+        models, boards = _own_calibrations(names, cams, given, opts, auto, jobs, progress,
+                                           notes)
+        shape = _held_board(boards, notes)
+        _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
+        free = [_mono_free(m, fix, hold_intrinsics) for m in models]
+        res = adjust_cameras(models, names, views, moments, free, centers, board=shape)
     if res.dropped:
         notes.append("left out, their pose disagrees with the rest of the rig (mis-paired "
                      "images?): " + ", ".join(res.dropped))
-    return replace(res, target=target.name, notes=notes)
+    return replace(res, target=target.name, notes=notes,
+                   skipped=[f"{s.camera}@{s.moment}" for s in skipped], skipped_reasons=skipped)
+
+
+def _rig_skipped(table: list[list], cams: Sequence[CameraViews], moments: list[str]) -> list:
+    """The images of a rig's cameras where the target cannot be identified, each a
+    :class:`~circlecal.detection.batch.SkippedImage` with its camera and moment, camera by
+    camera. ``table`` holds per camera and moment the image given (None: none), ``cams``
+    the detections of the images given, in the same order."""
+    out = []
+    for row, cam in zip(table, cams):
+        given = [m for m, img in enumerate(row) if img is not None]
+        lost = iter(cam.skipped)  # in the order of the views without one
+        for m, view in zip(given, cam.views):
+            if view is None:
+                out.append(replace(next(lost), moment=moments[m]))
+    return out
 
 
 def _distinct_pairs(pairs: list) -> tuple[list, list[str]]:

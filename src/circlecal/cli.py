@@ -185,8 +185,8 @@ def cmd_calibrate(args) -> int:
                "global_search": args.global_search, "board": args.board}
     _guard([args.output], [*args.images, args.target])
     cal, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate(
-        args.images, args.target, skip_missing=args.skip_missing, holdout=args.holdout,
-        jobs=args.jobs, progress=progress, **options))
+        args.images, args.target, strict=args.strict, holdout=args.holdout, jobs=args.jobs,
+        progress=progress, **options))
     _print_calibration(cal, seconds)
     sel = cal.model_selection
     if sel is not None:
@@ -229,8 +229,7 @@ def _print_calibration(cal, seconds: float) -> None:
     if cal.dropped:
         print("  outliers dropped: " + ", ".join(f"{i}:{c_}({e:.2f} px)"
                                                  for i, c_, e in cal.dropped))
-    if cal.skipped:
-        print("  skipped (no target): " + ", ".join(cal.skipped))
+    _print_skipped(cal.skipped, cal.skipped_reasons)
     if cal.duplicates:
         print("  counted once (the same view as an earlier image): "
               + ", ".join(f"{a} = {b}" for a, b in cal.duplicates))
@@ -243,6 +242,19 @@ def _print_calibration(cal, seconds: float) -> None:
               + ", ".join(f"{v:.4f} px from the {k}" for k, v in h.expected_px.items()))
 
 
+def _print_skipped(names: list[str], reasons: list) -> None:
+    """The images left out of a calibration, each with its reason (a file older than the
+    reasons names them only)."""
+    if reasons:
+        n = len(reasons)
+        print(f"  skipped {n} image{'s' if n != 1 else ''} (the target cannot be identified; "
+              "--strict refuses them):")
+        for s in reasons:
+            print(f"    {s.image}: {s.reason}")
+    elif names:
+        print("  skipped: " + ", ".join(names))
+
+
 # ---------------------------------------------------------------------- stereo
 def cmd_stereo(args) -> int:
     from .api import calibrate_rig
@@ -253,7 +265,8 @@ def cmd_stereo(args) -> int:
         args.left, args.right, args.target, left_camera=args.left_camera,
         right_camera=args.right_camera, method=args.method,
         hold_intrinsics=args.hold_intrinsics, model=args.model, fix=_names(args.fix),
-        centers=args.centers, board=args.board, jobs=args.jobs, progress=progress))
+        centers=args.centers, board=args.board, strict=args.strict, jobs=args.jobs,
+        progress=progress))
     _print_rig(res, seconds)
     print(f"wrote {args.output} ({fmt})")
     return 0
@@ -301,7 +314,8 @@ def cmd_rig(args) -> int:
     res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
         args.camera, args.target, names=names, camera_models=models or None,
         model=args.model, fix=_names(args.fix), centers=args.centers, board=args.board,
-        hold_intrinsics=args.hold_intrinsics, jobs=args.jobs, progress=progress))
+        hold_intrinsics=args.hold_intrinsics, strict=args.strict, jobs=args.jobs,
+        progress=progress))
     _print_multirig(res, seconds)
     print(f"wrote {args.output} ({fmt})")
     return 0
@@ -489,6 +503,15 @@ def _print_demo(run, out) -> None:
 
 
 # ---------------------------------------------------------------------- parsers
+def _add_strict(p) -> None:
+    p.add_argument("--strict", action="store_true",
+                   help="an image where the target cannot be identified (absent, only partly "
+                        "visible and ambiguous, or refused by the identification) is an error; "
+                        "by default it is left out and named with its reason, and the "
+                        "calibration goes on when enough views remain (an unreadable image "
+                        "is an error either way)")
+
+
 def _add_jobs_quiet(p) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes for detection (default: all cores)")
@@ -596,8 +619,10 @@ def _parser_calibrate(sub) -> None:
     c.add_argument("--global", dest="global_search", action="store_true",
                    help="initialise by differential evolution instead of the closed form")
     _add_board(c)
+    _add_strict(c)
     c.add_argument("--skip-missing", action="store_true",
-                   help="skip images without the target instead of failing")
+                   help="no effect, kept for old scripts: leaving out images where the target "
+                        "cannot be identified is now the default (see --strict)")
     _add_jobs_quiet(c)
     c.set_defaults(func=cmd_calibrate)
 
@@ -634,6 +659,7 @@ def _parser_stereo(sub) -> None:
     s.add_argument("--centers", default="exact", choices=("exact", "conic-center"),
                    help="circle observations, in the mono calibrations and the rig")
     _add_board(s)
+    _add_strict(s)
     _add_jobs_quiet(s)
     s.set_defaults(func=cmd_stereo)
 
@@ -690,6 +716,7 @@ def _parser_rig(sub) -> None:
     r.add_argument("--centers", default="exact", choices=("exact", "conic-center"),
                    help="circle observations")
     _add_board(r)
+    _add_strict(r)
     _add_jobs_quiet(r)
     r.set_defaults(func=cmd_rig)
 

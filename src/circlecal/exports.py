@@ -146,6 +146,7 @@ def calibration_document(cal) -> dict:
         doc["projection_std_px"] = {"pixels": grid.tolist(), "shape": [16, 12],
                                     "std_px": cal.projection_std(grid).tolist()}
     doc["skipped"] = list(cal.skipped)
+    doc["skipped_reasons"] = _skipped_document(cal.skipped_reasons)
     if cal.duplicates:
         doc["duplicates"] = [{"image": a, "same_as": b} for a, b in cal.duplicates]
     if cal.model_selection is not None:
@@ -169,6 +170,24 @@ def calibration_document(cal) -> dict:
                           "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px,
                           "expected_rms_px": dict(cal.holdout.expected_px)}
     return doc
+
+
+def _skipped_document(skipped) -> list[dict]:
+    """``skipped_reasons``: per image left out ``{image, reason}`` (a rig's also name its
+    ``camera`` and ``moment``). ``skipped`` beside it stays a list of names, as older readers
+    expect."""
+    return [s.to_document() for s in skipped]
+
+
+def _skipped_from(doc: dict) -> list:
+    """The :class:`~circlecal.detection.batch.SkippedImage` entries of a document's
+    ``skipped_reasons`` (none in files older than the key)."""
+    from .detection.batch import SkippedImage
+
+    entries = doc.get("skipped_reasons", [])
+    if not isinstance(entries, list):
+        raise InputError("skipped_reasons must be a list")
+    return [SkippedImage.from_document(e) for e in entries]
 
 
 def _get(doc: dict, key: str, what: str = "calibration file"):
@@ -245,7 +264,8 @@ def calibration_from_document(doc: dict):
                        list(doc.get("skipped", [])), hold,
                        [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])],
                        _selection_from(doc.get("model_selection")),
-                       [str(w) for w in doc.get("warnings", [])], board, jack)
+                       [str(w) for w in doc.get("warnings", [])], board, jack,
+                       _skipped_from(doc))
 
 
 def _selection_from(d):
@@ -346,7 +366,9 @@ def rig_document(res) -> dict:
            "rotation_std_deg": res.rotation_std_deg,
            "translation_std_mm": list(res.translation_std_mm),
            "baseline_mm": float(np.linalg.norm(rig.T)), "views": list(res.views),
-           "skipped": list(res.skipped), "bias_free_rounds": res.rounds}
+           "skipped": list(res.skipped),
+           "skipped_reasons": _skipped_document(res.skipped_reasons),
+           "bias_free_rounds": res.rounds}
     methods = {name: {"R": p.R.tolist(), "T": np.asarray(p.T).tolist()}
                for name, p in res.compared.items()}
     methods.update({name: {"error": why} for name, why in res.failed.items()})
@@ -466,7 +488,9 @@ def rig2_document(res) -> dict:
                             "tvecs": np.asarray(res.tvecs).tolist()},
             "covariance": {"parameters": list(res.parameters),
                            "matrix": np.asarray(res.covariance).tolist()},
-            "dropped": list(res.dropped), "target": res.target, "notes": list(res.notes)}
+            "dropped": list(res.dropped), "skipped": list(res.skipped),
+            "skipped_reasons": _skipped_document(res.skipped_reasons), "target": res.target,
+            "notes": list(res.notes)}
 
 
 def multirig_from_document(doc: dict):

@@ -328,7 +328,7 @@ class Calibration:
     observations : per view (N_v, 2) the final observed centres, px (inliers)
     options : the :class:`CalibrationOptions` used
     target : the target's name
-    skipped : names of images without the target that were skipped
+    skipped : names of the images left out because the target cannot be identified in them
     holdout : the leave-out comparison, when one was run
     duplicates : (image, the earlier image it repeats) for views counted once
         (:func:`duplicate_views`)
@@ -340,6 +340,9 @@ class Calibration:
         was taken as flat)
     jackknife : the :class:`ProjectionJackknife` when refits without groups of views were
         run (:func:`circlecal.calibrate` with 6 views or more): the trusted uncertainty
+    skipped_reasons : per image of ``skipped``, a
+        :class:`~circlecal.detection.batch.SkippedImage` with the reason (empty for files
+        older than this field)
     timings : seconds per stage of :func:`calibrate`: ``initialise``, ``adjustment``,
         ``bias-free rounds``
     warm : the final state as a :class:`WarmStart` for fits that start here (not stored in
@@ -367,6 +370,7 @@ class Calibration:
     warnings: list[str] = field(default_factory=list)
     board: BoardShape | None = None
     jackknife: ProjectionJackknife | None = None
+    skipped_reasons: list = field(default_factory=list)
     timings: dict = field(default_factory=dict, compare=False, repr=False)
     warm: WarmStart | None = field(default=None, compare=False, repr=False)
 

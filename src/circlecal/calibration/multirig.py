@@ -395,6 +395,9 @@ class RigCalibration:
     target, notes : the target's name; what was done beside the adjustment
     dropped : "camera@moment" observations left out (their pose disagrees with the rig)
     ids : per observation the circle ids, in the order of its points
+    skipped : "camera@moment" images left out because the target cannot be identified in them
+    skipped_reasons : a :class:`~circlecal.detection.batch.SkippedImage` per entry of
+        ``skipped`` (camera, moment, image, reason)
     """
 
     names: list[str]
@@ -417,6 +420,8 @@ class RigCalibration:
     notes: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)
     ids: list[list[str]] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    skipped_reasons: list = field(default_factory=list)
 
     @property
     def rig(self):

@@ -153,7 +153,8 @@ class StereoResult:
     rig : cameras, R, T
     method : how R, T were found
     views : the view names used (pairs seen by both cameras)
-    skipped : view names skipped because one camera missed the target
+    skipped : pairs left out: ``left|right`` where the target cannot be identified in one
+        camera's image (or both), then the left names of pairs without 4 common circles
     rvecs, tvecs : (V, 3) target poses in the left frame
     residuals_left, residuals_right : per view (N, 2) px
     rms_px : over both cameras
@@ -168,6 +169,8 @@ class StereoResult:
     target : the target's name; notes : what was done beside the adjustment
     mispaired : view names left out because their pair's relative pose disagrees with the
         others' (see :func:`check_pairing`)
+    skipped_reasons : a :class:`~circlecal.detection.batch.SkippedImage` per image that
+        failed (its camera, its pair's name in ``skipped``, the reason)
     """
 
     rig: Rig
@@ -191,6 +194,7 @@ class StereoResult:
     target: str = ""
     notes: list[str] = field(default_factory=list)
     mispaired: list[str] = field(default_factory=list)
+    skipped_reasons: list = field(default_factory=list)
 
     @property
     def rotation_deg(self) -> float:

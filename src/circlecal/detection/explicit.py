@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..conics import circle_conic, conics_to_ellipses, ellipse_signed_distances
-from ..errors import InputError
+from ..errors import InputError, ViewRefused
 from ..homography import apply_homography, fit_homography
 from ..targets import Target
 
@@ -190,8 +190,9 @@ def identify_explicit(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray,
 
     Raises
     ------
-    InputError when the target has fewer than 4 circles, its circles are collinear, or the
-    view is ambiguous (a symmetric layout that the ellipses cannot orient).
+    InputError when the target has fewer than 4 circles or its circles are collinear (the
+    spec is wrong); ViewRefused (a TargetNotFound) when the view is ambiguous (a symmetric
+    layout that the ellipses cannot orient).
     """
     N = len(target)
     if N < 4:
@@ -286,9 +287,9 @@ def identify_explicit(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray,
             break
         if r_o <= AMBIGUITY_FACTOR * r_best + AMBIGUITY_FLOOR and \
                 {cand[e] for e in f_o.values()} == {cand[e] for e in found.values()}:
-            raise InputError(f"{n_best} circles of {target.name!r} found, but the layout is "
-                             "symmetric and the view cannot tell its orientation (give the "
-                             "circles different radii, or add an asymmetric circle)")
+            raise ViewRefused(f"{n_best} circles of {target.name!r} found, but the layout is "
+                              "symmetric and the view cannot tell its orientation (give the "
+                              "circles different radii, or add an asymmetric circle)")
     # the ellipse centres are biased by up to a few px, far less than a circle's size
     pred = apply_homography(Hb, target.centers[list(found)])
     err = np.linalg.norm(pred - C[list(found.values())], axis=1)

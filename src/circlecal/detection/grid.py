@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ViewRefused
 from ..homography import apply_homography, fit_homography
 from ..targets import Target
 
@@ -499,17 +499,18 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
 
     Raises
     ------
-    InputError when the grown points fit the target nowhere, in several places that the image
-    cannot tell apart, or only where the image contradicts the placement (more than
-    ``MAX_CONTRADICTIONS``, or ``MAX_CONTRADICTION_SHARE`` of the grown points' number, of
-    the target's circles predicted well inside the image with no ellipse there), unless every
-    other placement is contradicted at ``CLEAR_WIN`` times as many places.
+    ViewRefused (a :class:`~circlecal.errors.TargetNotFound`) when the grown points fit the
+    target nowhere, in several places that the image cannot tell apart, or only where the
+    image contradicts the placement (more than ``MAX_CONTRADICTIONS``, or
+    ``MAX_CONTRADICTION_SHARE`` of the grown points' number, of the target's circles predicted
+    well inside the image with no ellipse there), unless every other placement is
+    contradicted at ``CLEAR_WIN`` times as many places.
     """
     cands = _fits(lattice, grown) or _fits(lattice, grown, max(1, len(grown) // 20))
     if not cands:
-        raise InputError(f"found a grid of {len(grown)} circles, but it does not fit the "
-                         f"{target.grid_shape[0]}x{target.grid_shape[1]} {target.layout} grid "
-                         f"of {target.name!r}")
+        raise ViewRefused(f"found a grid of {len(grown)} circles, but it does not fit the "
+                          f"{target.grid_shape[0]}x{target.grid_shape[1]} {target.layout} grid "
+                          f"of {target.name!r}")
     scored = []
     for c in cands:
         try:
@@ -523,9 +524,9 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
     # of the whole target onto itself: a symmetry, with nothing to test)
     whole = all(len(s[1].assignment) == len(target) for s in alive)
     if not whole and any(not _is_symmetry(lattice, alive[0][1], s[1]) for s in alive[1:]):
-        raise InputError(f"{len(grown)} circles of {target.name!r} found, but the grid is only "
-                         f"partly visible and its position on the target is ambiguous "
-                         f"({len(alive)} placements fit)")
+        raise ViewRefused(f"{len(grown)} circles of {target.name!r} found, but the grid is only "
+                          f"partly visible and its position on the target is ambiguous "
+                          f"({len(alive)} placements fit)")
     # (the others: placements that are no symmetry of the chosen one, which share its count)
     runner = min((s[0] for s in scored if s[0] > best), default=np.inf)
     if best > max(MAX_CONTRADICTIONS, MAX_CONTRADICTION_SHARE * len(grown)) and \
@@ -535,9 +536,9 @@ def place_lattice(target: Target, lattice: Lattice, grown: dict, centers: np.nda
         # spacing, or another pattern), and the least contradicted placement would be a
         # guess. (Circles hidden by glare or an occluder contradict only the true placement
         # little; any other, much more.)
-        raise InputError(f"found a grid of {len(grown)} circles, but every placement on "
-                         f"{target.name!r} predicts at least {best} more circles well inside "
-                         "the image where none was found")
+        raise ViewRefused(f"found a grid of {len(grown)} circles, but every placement on "
+                          f"{target.name!r} predicts at least {best} more circles well inside "
+                          "the image where none was found")
     if len(alive) > 1 and all(s[2] is not None for s in alive):
         alive.sort(key=lambda s: _upright_angle(s[2], target))
     chosen = alive[0][1]
@@ -590,7 +591,7 @@ SECOND_COPY_SEEDS = 2
 
 def _refuse_a_second_copy(found: dict[str, int], centers, axes, angles, target: Target,
                           lattice: Lattice, width: int, height: int) -> None:
-    """Raise InputError when the ellipses left over by an identification hold a second copy
+    """Raise ViewRefused when the ellipses left over by an identification hold a second copy
     of the grid of at least half its circles (two identical boards in view). Either copy is
     a view of "the" target, so a stereo pair or a rig could take one in one camera and the
     other in the next: a relative pose between two boards, not between the cameras."""
@@ -607,6 +608,6 @@ def _refuse_a_second_copy(found: dict[str, int], centers, axes, angles, target: 
             place_lattice(target, lattice, g, c, width, height)
         except InputError:
             continue
-        raise InputError(f"two copies of {target.name!r} are in view ({len(found)} and "
-                         f"{len(g)} of its circles found): which one is meant cannot be told; "
-                         "cover or remove one")
+        raise ViewRefused(f"two copies of {target.name!r} are in view ({len(found)} and "
+                          f"{len(g)} of its circles found): which one is meant cannot be told; "
+                          "cover or remove one")

@@ -14,7 +14,7 @@ from itertools import combinations
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ViewRefused
 from ..homography import apply_homography, fit_homography
 from ..targets import GRID_LAYOUTS, Target
 from .grid import identify_grid
@@ -156,7 +156,8 @@ def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes:
 
     Raises
     ------
-    InputError naming what contradicts the identification.
+    ViewRefused (a :class:`~circlecal.errors.TargetNotFound`) naming what contradicts the
+    identification.
     """
     ids = [i for i in target.ids if i in assignment]
     if len(ids) < 4:
@@ -170,8 +171,8 @@ def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes:
     plane, radius = _plane_radii(H, centers, axes)
     ratio = float(np.median(radius[used] / target.radii[idx]))
     if not SIZE_BAND[0] <= ratio <= SIZE_BAND[1]:
-        raise InputError(f"the circles that fit the layout of {target.name} are {ratio:.2f} "
-                         "times its radius: this is not the target (is the target spec right?)")
+        raise ViewRefused(f"the circles that fit the layout of {target.name} are {ratio:.2f} "
+                          "times its radius: this is not the target (is the target spec right?)")
     others = np.setdiff1d(np.arange(len(centers)), used)
     if not len(others):
         return
@@ -185,9 +186,9 @@ def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes:
         nn = float(target.spacing or 1.0)
         hits = int(np.sum(near < 0.25 * nn))
         if hits >= 3:
-            raise InputError(f"the grid continues beyond the target {target.name}: {hits} more "
-                             "circles of its size lie where its rows and columns would go on; "
-                             "the target spec is smaller than the printed grid")
+            raise ViewRefused(f"the grid continues beyond the target {target.name}: {hits} more "
+                              "circles of its size lie where its rows and columns would go on; "
+                              "the target spec is smaller than the printed grid")
         return
     import cv2
 
@@ -195,9 +196,9 @@ def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes:
     inside = [k for k in alike if cv2.pointPolygonTest(hull, tuple(map(float, plane[k])), True)
               > -float(target.radii.max())]
     if inside:
-        raise InputError(f"{len(inside)} more circle(s) of the size of {target.name} lie inside "
-                         f"its outline, where it has none: the {len(ids)} circles that fit its "
-                         "layout are part of another pattern")
+        raise ViewRefused(f"{len(inside)} more circle(s) of the size of {target.name} lie inside "
+                          f"its outline, where it has none: the {len(ids)} circles that fit its "
+                          "layout are part of another pattern")
 
 
 def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str, int]:
@@ -211,9 +212,10 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
 
     Raises
     ------
-    InputError for an ambiguous view (a partial grid, a symmetric explicit layout, a target
-    not distinguishable from the rest of the scene: :func:`check_distinguishable`), and for
-    an explicit target of fewer than 4 circles.
+    ViewRefused (a :class:`~circlecal.errors.TargetNotFound`) for an ambiguous view (a
+    partial grid, a symmetric explicit layout, a target not distinguishable from the rest of
+    the scene: :func:`check_distinguishable`); InputError for a target spec that cannot be
+    identified in any view (an explicit target of fewer than 4 circles, collinear circles).
     """
     centers = np.array([e.center for e in ellipses]).reshape(-1, 2)
     axes = np.array([e.axes for e in ellipses]).reshape(-1, 2)

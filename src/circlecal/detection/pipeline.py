@@ -51,8 +51,9 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
 
     Raises
     ------
-    TargetNotFound when no circle of the target can be identified; InputError for a camera
-    of another size.
+    TargetNotFound when no circle of the target can be identified (its subclass ViewRefused
+    when circles are found but which ones they are cannot be told); InputError for an image
+    that is not grey or too small, or a camera of another size.
     """
     if img.ndim != 2:
         raise InputError("detection needs a single-channel (grey) image")
