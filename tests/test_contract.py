@@ -132,7 +132,8 @@ def test_a_grid_is_not_taken_for_an_explicit_target(capsys):
     shot = circlecal.render(GRID, TRUE, {"distance": 500, "tilt": 25,
                                          "look_at": list(GRID.centers.mean(axis=0))},
                             blur=0.7, supersample=4)
-    with pytest.raises(circlecal.InputError, match=r"another pattern|times its radius"):
+    with pytest.raises(circlecal.InputError,
+                       match=r"another pattern|times its radius|not circles on the plane"):
         circlecal.detect(shot.image, "cumcm2008")
     assert len(circlecal.detect(shot.image, GRID).ids) == len(GRID)  # the right spec works
 

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from circlecal.camera import CameraModel
+from circlecal.conics import circle_conic, conic_to_ellipse, transform_conic
 from circlecal.cumcm import cumcm_camera
 from circlecal.detection.batch import detect_images
 from circlecal.detection.blobs import find_blobs
+from circlecal.detection.identify import check_distinguishable
 from circlecal.detection.pipeline import detect_target
 from circlecal.errors import InputError
 from circlecal.progress import Progress
@@ -23,6 +25,7 @@ from circlecal.simulate.surroundings import (
     Surroundings,
     framed_board,
     random_clutter,
+    scattered_disks,
     second_target,
     target_extent,
 )
@@ -290,6 +293,119 @@ def test_explicit_targets_below_four_circles_are_refused():
     r = _render(target, distance=300)
     with pytest.raises(InputError, match="at least 4"):
         detect_target(r.image, target)
+
+
+# ---------------------------------------------------------------------- disks of other sizes
+# (issue 29) Disks of other sizes printed inside or beside an explicit target are clutter: an
+# identification is refused only for circles of the target's size (on the plane, within a few
+# percent) where the target has none.
+CUMCM = load_target("cumcm2008")
+#: the square A-C-D-E less one circle radius and a clearance: disk centres inside the outline
+CUMCM_INSIDE = (-38.0, -38.0, 38.0, 38.0)
+#: the bounding box of the circles: disk centres beside the target lie beyond it
+CUMCM_BOX = target_extent(CUMCM)
+
+
+def _cumcm_among_disks(seed, inside_radii, beside_radii):
+    """cumcm2008 (radius 12 mm) on a board with dark disks of the given radii (mm) inside
+    its outline and beside it, 4 mm clear of every edge, seen 450-650 mm away at a tilt of
+    0-50 degrees by the origin problem's camera (1024 x 768).
+
+    Returns the rendering and the disks inside the outline."""
+    rng = np.random.default_rng([29, seed])
+    inside = scattered_disks(CUMCM, rng, inside_radii, CUMCM_INSIDE, 4.0)
+    beside = scattered_disks(CUMCM, rng, beside_radii, (-120.0, -100.0, 120.0, 100.0), 4.0,
+                             exclude=CUMCM_BOX, among=inside)
+    board = Surroundings((-150.0, -125.0, 150.0, 125.0), clutter=inside + beside)
+    R, t = look_at_pose(float(rng.uniform(450, 650)), float(rng.uniform(0, 50)),
+                        float(rng.uniform(0, 360)), float(rng.uniform(0, 360)))
+    settings = RenderSettings(psf_sigma=0.8, read_noise=1.0, supersample=4, seed=seed)
+    return render(CUMCM, cumcm_camera(), R, t, settings, surroundings=board), inside
+
+
+@pytest.mark.parametrize("seed", [0, 1] + [pytest.param(k, marks=pytest.mark.slow)
+                                     for k in range(2, 6)])
+def test_disks_of_other_sizes_inside_cumcm2008_are_clutter(seed):
+    """One disk of 1.5-1.9x the target's radius and two of 0.4-0.6x inside its outline, two
+    and three more beside it: identified, every id right (the loose size band of the last
+    release took a disk of 1.5x, 18 mm, inside the outline for a sixth circle: refused)."""
+    rng = np.random.default_rng(seed)
+    r_t = 12.0
+    big = [1.5 * r_t] if seed == 0 else list(rng.uniform(1.5, 1.9, 1) * r_t)  # the edge case
+    small = list(rng.uniform(0.4, 0.6, 2) * r_t)
+    beside = list(rng.uniform(1.5, 1.9, 2) * r_t) + list(rng.uniform(0.4, 0.6, 3) * r_t)
+    r, inside = _cumcm_among_disks(seed, big + small, beside)
+    assert len(inside) == 3  # the scene is what it claims: three disks inside the outline
+    det = detect_target(r.image, CUMCM)
+    assert det.ids == list("ABCDE")
+    assert np.linalg.norm(_errors(det, r, CUMCM), axis=1).max() < 1.0
+
+
+@pytest.mark.parametrize("seed", [0] + [pytest.param(k, marks=pytest.mark.slow)
+                                  for k in (1, 2)])
+def test_a_circle_of_the_targets_size_inside_cumcm2008_is_still_refused(seed):
+    """The same scenes with a 12 mm disk inside the outline (beside disks of other sizes): five
+    of six like circles are part of another pattern."""
+    r, inside = _cumcm_among_disks(seed, [12.0, 20.0, 6.0], [20.0, 6.0])
+    assert len(inside) == 3
+    with pytest.raises(InputError, match=r"^1 more circle\(s\) of the size of cumcm2008 lie "
+                                         "inside its outline"):
+        detect_target(r.image, CUMCM)
+
+
+def test_a_second_cumcm2008_overlapping_the_first_is_refused():
+    """A copy shifted by (30, -30) mm: two of its circles lie inside the first's outline, and
+    one of the first's inside the copy's, whichever the identification finds."""
+    board = Surroundings((-110.0, -130.0, 130.0, 110.0), clutter=second_target(CUMCM, (30, -30)))
+    R, t = look_at_pose(650, 25, 30, 10, look_at=(15.0, -15.0))
+    r = render(CUMCM, cumcm_camera(), R, t, RenderSettings(psf_sigma=0.8, read_noise=1.0,
+                                                            supersample=4), surroundings=board)
+    with pytest.raises(InputError, match="lie inside its outline"):
+        detect_target(r.image, CUMCM)
+
+
+@pytest.mark.slow
+def test_no_photo_of_a_grid_is_taken_for_cumcm2008():
+    """Every photo of both real grid sets (16): five dots of a lattice that fit cumcm2008's
+    layout are refused by their own sizes on the plane their centres imply (0.34x-4.2x the
+    target's radius, or no circles on it at all), not by a dot that happens to lie inside
+    the outline at the size of the five."""
+    from circlecal.datasets import image_set
+    from circlecal.io import read_image
+
+    for name in ("boofcv-circle-asym", "boofcv-circle-hexagonal"):
+        for p in image_set(name):
+            with pytest.raises(InputError, match=r"times its radius|not circles on the plane"):
+                detect_target(read_image(p), CUMCM)
+
+
+def test_the_size_on_the_plane_is_the_pulled_back_conic():
+    """Through the check itself, on exact image conics under a strong perspective: a circle's
+    image pulled back by the plane's homography is that circle, and only a disk within a few
+    percent of the target's radius inside its outline refuses the identification."""
+    from circlecal.detection.identify import _plane_circles
+
+    H = np.array([[2.6, 0.4, 510.0], [-0.2, 2.2, 380.0], [2e-3, -1.5e-3, 1.0]])
+    found = {cid: CUMCM.index_of(cid) for cid in CUMCM.ids}
+
+    def with_disk(radius_mm, at=(5.0, -8.0)):
+        """The exact image ellipses (centres, semi-axes, angles) of the target's circles and
+        one disk inside its outline."""
+        e = [conic_to_ellipse(transform_conic(circle_conic(c, r), H))
+             for c, r in [*zip(CUMCM.centers, CUMCM.radii), (at, radius_mm)]]
+        return tuple(np.array([x[k] for x in e]) for k in range(3))
+
+    centers, axes, angles = with_disk(21.0)
+    plane, radius = _plane_circles(H, centers, axes, angles)
+    assert np.allclose(plane, np.vstack([CUMCM.centers, [5.0, -8.0]]), atol=1e-9)
+    assert np.allclose(radius, [12.0] * 5 + [21.0], rtol=1e-9)
+    for r_mm in (4.8, 7.2, 18.0, 22.8, 13.5):  # 0.4x, 0.6x, 1.5x, 1.9x and even 1.125x
+        centers, axes, angles = with_disk(r_mm)
+        check_distinguishable(found, centers, axes, CUMCM, angles)
+    for r_mm in (12.0, 12.4):  # the target's size, and 3 % above it
+        centers, axes, angles = with_disk(r_mm)
+        with pytest.raises(InputError, match="lie inside its outline"):
+            check_distinguishable(found, centers, axes, CUMCM, angles)
 
 
 # ---------------------------------------------------------------------- renderer cases

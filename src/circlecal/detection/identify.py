@@ -105,20 +105,85 @@ def _is_cumcm(target: Target) -> bool:
                     for k, i in enumerate(ref.ids)))
 
 
-#: An ellipse "is like the target's circles" when its radius on the target plane (through the
-#: identification's homography) is within this factor of theirs.
+#: The identified circles' radius on the target plane (through the identification's
+#: homography), divided by the target's, must lie within this band: five dots of a grid, or a
+#: spec in the wrong units, are not the target. Loose on purpose: it tests the spec against
+#: the image, not one circle against another.
 SIZE_BAND = (0.6, 1.6)
+#: The smallest relative tolerance (on the logarithm of a radius on the plane) within which an
+#: ellipse is "of the size of" a target circle: a few percent, above the fit of a small
+#: ellipse (0.05 px on a radius of a few px) and a mild unmodelled lens distortion.
+RADIUS_TOL_FLOOR = 0.05
+#: The tolerance is this many times the identified circles' own largest deviation from their
+#: common scale: a candidate inside the outline (or one step beyond a lattice's border) sees
+#: the same mapping errors as they do, at most a little extrapolated.
+RADIUS_TOL_SCATTER = 3.0
+#: ... and at most this (0.70x-1.42x): a disk of 0.6x or 1.5x the target's radius (ln 1.5 =
+#: 0.41) is never of its size, however much the identified circles scatter (a fisheye's
+#: periphery, on a homography's plane: up to 0.12 measured on a 7x6 grid).
+RADIUS_TOL_CAP = 0.35
 
 
-def _plane_radii(H: np.ndarray, centers: np.ndarray, axes: np.ndarray):
-    """Target-plane positions and radii (target units) of image ellipses, through the
-    homography ``H`` (target -> image): the area of a small ellipse is pi a b = pi r^2 |det J|,
-    and the Jacobian of a plane homography at x has det J = det H / w(x)^3."""
-    Hinv = np.linalg.inv(H)
-    x = apply_homography(Hinv, centers)
-    w = x @ H[2, :2] + H[2, 2]
-    det_j = np.abs(np.linalg.det(H) / w**3)
-    return x, np.sqrt(axes[:, 0] * axes[:, 1] / np.maximum(det_j, 1e-300))
+def _ellipse_conics(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) conics of ellipses (centres px, semi-axes px, angles radians), vectorised
+    :func:`~circlecal.conics.ellipse_to_conic`: ``(x - c)^T A (x - c) = 1`` with
+    ``A = R diag(1/a^2, 1/b^2) R^T``."""
+    c, s = np.cos(angles), np.sin(angles)
+    Rm = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
+    A = Rm @ (Rm.transpose(0, 2, 1) / axes[:, :, None] ** 2)
+    Ac = np.einsum("nij,nj->ni", A, centers)
+    C = np.empty((len(centers), 3, 3))
+    C[:, :2, :2] = A
+    C[:, :2, 2] = C[:, 2, :2] = -Ac
+    C[:, 2, 2] = np.einsum("ni,ni->n", centers, Ac) - 1.0
+    return C
+
+
+def _plane_circles(H: np.ndarray, centers: np.ndarray, axes: np.ndarray,
+                   angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Target-plane centres and radii (target units) of image ellipses, through the
+    homography ``H`` (target -> image).
+
+    An image conic ``x^T C x = 0`` pulled back by ``x ~ H X`` is the plane conic
+    ``X^T (H^T C H) X = 0``: exactly the printed circle when ``H`` is the plane's mapping (no
+    first-order step across the ellipse, and its centre is the circle's centre, not the
+    biased back-projected ellipse centre). Its radius is the area-equivalent ``sqrt(a b)``:
+    an ``H`` a little off makes it slightly elliptic.
+
+    Returns
+    -------
+    plane : (N, 2) centres on the plane; radius : (N,); NaN for an ellipse whose pull-back is
+    no real ellipse (it crosses the plane's horizon: not a disk on the plane in view)
+    """
+    from ..conics import conics_to_ellipses
+
+    C = _ellipse_conics(centers, axes, angles)
+    params, _ = conics_to_ellipses(H.T[None] @ C @ H[None])
+    return params[:, :2], np.sqrt(params[:, 2] * params[:, 3])
+
+
+def _radius_tolerance(log_rel: np.ndarray) -> float:
+    """The tolerance on ``ln(radius on the plane / (scale x target radius))`` below which an
+    ellipse is of the size of a target circle.
+
+    ``log_rel`` are the identified circles' own logarithms of plane radius over target radius;
+    their median is the common scale (``H`` is fitted to centres, so it carries the radii
+    only up to blur and threshold effects), their largest deviation from it how well the
+    mapping and the fits measure a radius here. :data:`RADIUS_TOL_SCATTER` times that, between
+    :data:`RADIUS_TOL_FLOOR` and :data:`RADIUS_TOL_CAP`.
+    """
+    spread = float(np.max(np.abs(log_rel - np.median(log_rel))))
+    return float(np.clip(RADIUS_TOL_SCATTER * spread, RADIUS_TOL_FLOOR, RADIUS_TOL_CAP))
+
+
+def _of_target_size(radius: np.ndarray, scale: float, target_radii: np.ndarray,
+                    tol: float) -> np.ndarray:
+    """Which plane radii are, within ``tol`` in the logarithm, ``scale`` times one of the
+    target's radii (a target of several sizes: any of them). NaN radii are not."""
+    sizes = np.unique(target_radii)
+    with np.errstate(invalid="ignore"):
+        dev = np.abs(np.log(radius[:, None] / (scale * sizes[None])))
+        return np.any(dev <= tol, axis=1)
 
 
 def _continuation(target: Target) -> np.ndarray:
@@ -143,16 +208,31 @@ def _continuation(target: Target) -> np.ndarray:
 
 
 def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes: np.ndarray,
-                          target: Target) -> None:
+                          target: Target, angles: np.ndarray | None = None) -> None:
     """Test an identification against what else the image holds.
 
     The identification's homography predicts the whole target plane. It is refused when
     - the circles found are not the target's size on that plane (their radius, divided by
       the target's, is outside :data:`SIZE_BAND`): five dots of a grid are not ``cumcm2008``;
-    - ellipses like the target's circles lie where the target has none: inside the target's
-      own outline (an explicit target), or at three or more of the positions where a lattice
-      target's pattern would continue beyond its border (a 4x5 block of a 7x6 grid is not a
-      4x5 target).
+      for an explicit target, identified from a few centres, every circle found must be (and
+      must pull back to an ellipse at all);
+    - ellipses of the size of the target's circles lie where the target has none: inside the
+      target's own outline (an explicit target), or at three or more of the positions where a
+      lattice target's pattern would continue beyond its border (a 4x5 block of a 7x6 grid is
+      not a 4x5 target).
+
+    "Of the size" is measured on the plane, against the identified circles' own radii there
+    (:func:`_plane_circles`), within the tolerance their own scatter allows
+    (:func:`_radius_tolerance`, a few percent): disks of other sizes printed on the board
+    (0.6x, 1.5x its radius) are clutter, never a reason to refuse.
+
+    Parameters
+    ----------
+    assignment : id -> index into ``centers``
+    centers, axes : (N, 2) ellipse centres and semi-axes (a, b), px
+    target : the target
+    angles : (N,) ellipse angles (radians, of the a axis from the image x axis); None for
+        circles in the image (a == b, where the angle is moot)
 
     Raises
     ------
@@ -167,16 +247,39 @@ def check_distinguishable(assignment: dict[str, int], centers: np.ndarray, axes:
         H = fit_homography(target.centers[idx], centers[used])
     except InputError:
         return
-    plane, radius = _plane_radii(H, centers, axes)
-    ratio = float(np.median(radius[used] / target.radii[idx]))
+    angles = np.zeros(len(centers)) if angles is None else np.asarray(angles, float)
+    plane, radius = _plane_circles(H, np.asarray(centers, float), np.asarray(axes, float),
+                                   angles)
+    with np.errstate(invalid="ignore"):
+        log_rel = np.log(radius[used] / target.radii[idx])
+    explicit = target.layout not in GRID_LAYOUTS
+    finite = np.isfinite(log_rel)
+    if explicit and not finite.all():
+        # a circle of the target pulls back to a circle; an ellipse whose pull-back crosses
+        # the horizon of the plane the centres imply is no circle on that plane
+        raise InputError(f"the ellipses that fit the layout of {target.name} are not circles "
+                         "on the plane their centres imply: this is not the target")
+    if not finite.any():
+        return
+    log_rel = log_rel[finite]
+    ratio = float(np.exp(np.median(log_rel)))
     if not SIZE_BAND[0] <= ratio <= SIZE_BAND[1]:
         raise InputError(f"the circles that fit the layout of {target.name} are {ratio:.2f} "
                          "times its radius: this is not the target (is the target spec right?)")
+    lo, hi = float(np.exp(log_rel.min())), float(np.exp(log_rel.max()))
+    if explicit and not (SIZE_BAND[0] <= lo and hi <= SIZE_BAND[1]):
+        # an explicit target is identified from a few centres: the sizes are the evidence
+        # that the centres are its circles (a lattice's identification rests on the
+        # lattice itself, and a fisheye's periphery shrinks its circles on a homography's
+        # plane, so grids are not held to this)
+        raise InputError(f"the circles that fit the layout of {target.name} are {lo:.2f} to "
+                         f"{hi:.2f} times its radius on the plane their centres imply, not "
+                         "one size: this is not the target")
     others = np.setdiff1d(np.arange(len(centers)), used)
     if not len(others):
         return
-    r_t = float(np.median(target.radii))
-    alike = others[(radius[others] > SIZE_BAND[0] * r_t) & (radius[others] < SIZE_BAND[1] * r_t)]
+    tol = _radius_tolerance(log_rel)
+    alike = others[_of_target_size(radius[others], ratio, target.radii, tol)]
     if not len(alike):
         return
     if target.layout in GRID_LAYOUTS:
@@ -227,5 +330,5 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
 
         found = identify_explicit(centers, axes, angles, target)
     if found:
-        check_distinguishable(found, centers, axes, target)
+        check_distinguishable(found, centers, axes, target, angles)
     return found

@@ -119,12 +119,22 @@ class Surroundings:
 
         ``ground`` is the level under the circles (the paper of a dark-on-light target).
         """
-        xy = np.asarray(xy, float)
+        xy = np.asarray(xy, float).reshape(-1, 2)
         out = np.full(len(xy), float(ground))
-        ok = np.all(np.isfinite(xy), axis=1)
         x, y = xy[:, 0], xy[:, 1]
-        for shape in self.clutter:
-            out[ok & shape.contains(np.where(ok[:, None], xy, 0.0))] = shape.level
+        ok = np.isfinite(x) & np.isfinite(y)
+        if self.clutter and len(xy):
+            safe = np.where(ok[:, None], xy, 0.0)
+            # the layer is evaluated in bands of image rows: a shape whose circumcircle misses
+            # the bounding box of the band's points changes none of them, and is not tested
+            # (fmin/fmax skip NaN; an all-NaN band gives NaN bounds, and nothing is skipped)
+            lo = np.array([np.fmin.reduce(x), np.fmin.reduce(y)])
+            hi = np.array([np.fmax.reduce(x), np.fmax.reduce(y)])
+            for shape in self.clutter:
+                c, reach = np.asarray(shape.center), 0.5 * float(np.hypot(*shape.size))
+                if np.any(c + reach < lo) or np.any(c - reach > hi):
+                    continue
+                out[ok & shape.contains(safe)] = shape.level
         if self.board is not None:
             x0, y0, x1, y1 = self.board
             with np.errstate(invalid="ignore"):
@@ -263,3 +273,83 @@ def second_target(target: Target, offset_mm: tuple[float, float], scale: float =
                                    float(scale * y + offset_mm[1])),
                        (2 * scale * float(r), 2 * scale * float(r)), 0.0, level)
                  for (x, y), r in zip(target.centers, target.radii))
+
+
+def disks(centers_mm, radii_mm, level: float = 30.0) -> tuple[Shape, ...]:
+    """Dark disks of given radii at given places on the target plane, as clutter.
+
+    Parameters
+    ----------
+    centers_mm : (N, 2) disk centres, mm, target frame
+    radii_mm : (N,) or a scalar, disk radii, mm
+    level : grey level (8-bit scale) of every disk
+
+    Returns
+    -------
+    tuple of N ``Shape("ellipse", ...)`` with equal diameters: circles the renderer draws in
+    its background layer (no ground truth; they are what a detector must not take for the
+    target's circles, or must, when they are the target's size).
+
+    >>> [s.size for s in disks([[0.0, 0.0], [30.0, 0.0]], [5.0, 18.0])]
+    [(10.0, 10.0), (36.0, 36.0)]
+    """
+    c = np.asarray(centers_mm, float).reshape(-1, 2)
+    r = np.broadcast_to(np.asarray(radii_mm, float), (len(c),))
+    return tuple(Shape("ellipse", (float(x), float(y)), (2 * float(d), 2 * float(d)), 0.0,
+                       float(level)) for (x, y), d in zip(c, r))
+
+
+def scattered_disks(target: Target, rng: np.random.Generator, radii_mm,
+                    region: tuple[float, float, float, float], clearance_mm: float,
+                    level: float = 30.0, exclude: tuple[float, float, float, float] | None = None,
+                    among: tuple[Shape, ...] = (), tries: int = 400) -> tuple[Shape, ...]:
+    """Disks of the given radii placed at random in a region of the plane, each at least
+    ``clearance_mm`` from every circle's edge, from the shapes ``among`` and from every disk
+    placed before it.
+
+    Parameters
+    ----------
+    target : the target whose circles the disks keep clear of
+    rng : the random generator (the placement is reproducible from its seed)
+    radii_mm : (N,) the disks' radii, mm, placed in this order (largest first fits best)
+    region : (x0, y0, x1, y1), mm, target frame: where a disk's *centre* may go
+    clearance_mm : the smallest gap between two edges (a disk's and a circle's, or two
+        disks'), mm: below a few pixels the blobs of a detector join
+    level : grey level of the disks
+    exclude : (x0, y0, x1, y1), mm, or None: a box no disk's centre may fall in (disks
+        *beside* the target: its outline)
+    among : shapes already on the plane (e.g. disks placed by an earlier call), kept clear of
+        by their circumcircles
+    tries : random positions drawn per disk before it is left out
+
+    Returns
+    -------
+    The disks placed (:func:`disks`); a disk for which no clear position was drawn is left
+    out, so the count may be below N.
+    """
+    x0, y0, x1, y1 = region
+    # the target's circles, the shapes given and the disks already placed are obstacles
+    # alike: a new disk of radius r at c is clear of an obstacle (p, q) when
+    # |c - p| - r - q >= clearance (an ellipse's circumcircle: its major semi-axis; a
+    # rectangle's: half its diagonal)
+    obst_c = np.vstack([target.centers, np.array([s.center for s in among]).reshape(-1, 2)])
+    obst_r = np.concatenate([target.radii, [0.5 * (max(s.size) if s.kind == "ellipse"
+                                                   else float(np.hypot(*s.size)))
+                                            for s in among]])
+    placed_c: list[np.ndarray] = []
+    placed_r: list[float] = []
+    for r in np.asarray(radii_mm, float).ravel():
+        c = np.column_stack([rng.uniform(x0, x1, tries), rng.uniform(y0, y1, tries)])
+        gap = np.linalg.norm(c[:, None] - obst_c[None], axis=2) - r - obst_r[None]
+        ok = gap.min(axis=1) >= clearance_mm
+        if exclude is not None:
+            ok &= ~((c[:, 0] >= exclude[0]) & (c[:, 0] <= exclude[2])
+                    & (c[:, 1] >= exclude[1]) & (c[:, 1] <= exclude[3]))
+        hit = np.flatnonzero(ok)
+        if not len(hit):
+            continue
+        placed_c.append(c[hit[0]])
+        placed_r.append(float(r))
+        obst_c = np.vstack([obst_c, c[hit[0]]])
+        obst_r = np.append(obst_r, r)
+    return disks(np.array(placed_c).reshape(-1, 2), placed_r, level)
