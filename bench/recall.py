@@ -18,7 +18,21 @@ asymmetric grid at 300-650 mm, tilt up to 55 degrees unless said), under one str
 - ``glare``: a spot of reflected light (sigma 30-80 px, 60-200 grey levels) added to ink and
   paper alike somewhere over the grid, saturating the paper where it exceeds 255;
 - ``steep``: views at 62-76 degrees of tilt from 200-450 mm, where the spacing and the
-  ellipses' shapes change fast from the far side to the near one (often cut by the border).
+  ellipses' shapes change fast from the far side to the near one (often cut by the border);
+- ``fisheye 150``, ``fisheye 170``, ``fisheye 190``: 1280x960 Kannala-Brandt lenses of that
+  diagonal field (:func:`~circlecal.simulate.scenes.fisheye_camera`), the board towards the
+  image's edge at 40-80 % of the border's field angle, as close as it fits, tilted up to 60
+  degrees (:func:`~circlecal.simulate.scenes.edge_of_field_view`): its rows visibly curved,
+  its ellipses turning and flattening fast from one circle to the next (to a minor semi-axis
+  of 2.5 px, the detection's floor, at the least); blur 0.7-1.2 px;
+- ``thermal``: a 640x512 camera with strong barrel distortion (k1 = -0.45), a heated plate
+  with a 4x3 grid of large dots (90 mm pitch, radius 22 mm) in a dark surround, at 500-900
+  mm: 25-45 grey levels of contrast, blur 1.5-3 px, noise 1.5-3, vignetting 35 % and a
+  gradient; ``thermal unbent``: the same scenes through the same camera without distortion
+  (the reference for the centres' accuracy).
+
+The bent scenes (fisheye, thermal) are detected with their lens known (as ``detect --camera``
+does), so the centre error measures detection, not the lens's bias.
 
 Judged per image, against the truth:
 
@@ -30,7 +44,7 @@ Judged per image, against the truth:
 
 Usage::
 
-    python bench/recall.py [--per N] [--jobs J] [--csv FILE]
+    python bench/recall.py [--per N] [--jobs J] [--csv FILE] [--conditions A,B]
 """
 
 from __future__ import annotations
@@ -49,6 +63,12 @@ from circlecal.errors import InputError
 from circlecal.parallel import parallel_map
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, render
+from circlecal.simulate.scenes import (
+    edge_of_field_view,
+    exact_edge_points,
+    fisheye_camera,
+    random_view,
+)
 from circlecal.simulate.surroundings import (
     Surroundings,
     framed_board,
@@ -59,17 +79,59 @@ from circlecal.simulate.surroundings import (
 from circlecal.targets import target_from_dict
 
 CONDITIONS = ("plain", "dark room", "frame", "bright rim", "clutter", "jpeg", "motion",
-              "low contrast", "noise", "small", "partial", "light on dark", "glare", "steep")
+              "low contrast", "noise", "small", "partial", "light on dark", "glare", "steep",
+              "fisheye 150", "fisheye 170", "fisheye 190", "thermal", "thermal unbent")
 GRIDS = {
     "7x6": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8, "layout": "symmetric"},
     "4x11": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric"},
 }
 CAMERA = CameraModel(800, 600, 900, 900, 399.5, 299.5, 0, np.zeros(4))
+#: The smallest minor semi-axis (px) of a fisheye scene's circles.
+MIN_MINOR_PX = 2.5
+THERMAL_TARGET = {"rows": 3, "cols": 4, "spacing": 90, "radius": 22, "layout": "symmetric"}
+THERMAL_CAMERA = CameraModel(640, 512, 420, 420, 321.0, 255.0, 0,
+                             np.array([-0.45, 0.22, 0.0008, -0.0005, -0.06, 0, 0, 0]), "brown5")
+
+
+def _bent_scene(condition: str, seed: int, rng):
+    """The fisheye and thermal scenes: (name, target, camera, R, t, settings, surroundings)."""
+    if condition.startswith("fisheye"):
+        name = "7x6" if seed % 2 == 0 else "4x11"
+        target = target_from_dict({"grid": GRIDS[name]})
+        camera = fisheye_camera(float(condition.split()[1]))
+        for _ in range(20):
+            # every circle at least the detection's smallest size (a minor semi-axis of
+            # MIN_MINOR_PX): a 190-degree lens's edge flattens a tilted board's circles to
+            # slivers
+            R, t = edge_of_field_view(target, camera, rng)
+            if min(_outline_minor(p) for p in exact_edge_points(target, camera, R, t, 72)) \
+                    >= MIN_MINOR_PX:
+                break
+        kw = {"psf_sigma": float(rng.uniform(0.7, 1.2)), "read_noise": 1.0, "supersample": 4,
+              "seed": seed}
+        return name, target, camera, R, t, RenderSettings(**kw), None
+    target = target_from_dict({"grid": THERMAL_TARGET})
+    camera = THERMAL_CAMERA
+    if condition == "thermal unbent":  # the same scene through the lens without distortion
+        rng = np.random.default_rng([CONDITIONS.index("thermal"), seed])
+    R, t = random_view(target, camera, rng.uniform(500, 900), rng.uniform(0, 50), rng,
+                       max_roll_deg=40, max_pan_deg=25)
+    if condition == "thermal unbent":
+        camera = CameraModel(640, 512, 420, 420, 321.0, 255.0, 0, np.zeros(4))
+    paper = float(rng.uniform(90, 160))
+    kw = {"psf_sigma": float(rng.uniform(1.5, 3.0)), "paper": paper,
+          "ink": paper - float(rng.uniform(25, 45)), "read_noise": float(rng.uniform(1.5, 3)),
+          "vignetting": 0.35, "gradient": (0.2, -0.1), "supersample": 4, "seed": seed}
+    sur = framed_board(target, 40, surround=float(rng.uniform(30, 70)))
+    return "4x3", target, camera, R, t, RenderSettings(**kw), sur
 
 
 def scene(condition: str, seed: int):
-    """The target, pose, settings and surroundings of one stress scene."""
+    """The grid's name, target, camera, pose, settings and surroundings of one stress
+    scene."""
     rng = np.random.default_rng([CONDITIONS.index(condition), seed])
+    if condition.startswith(("fisheye", "thermal")):
+        return _bent_scene(condition, seed, rng)
     name = "7x6" if seed % 2 == 0 else "4x11"
     spec = GRIDS[name]
     target = target_from_dict({"grid": spec, "dark_on_light": condition != "light on dark"})
@@ -126,7 +188,7 @@ def scene(condition: str, seed: int):
         kw["glare"] = (float(rng.uniform(0.3, 0.7) * CAMERA.width),
                        float(rng.uniform(0.3, 0.7) * CAMERA.height),
                        float(rng.uniform(30, 80)), float(rng.uniform(60, 200)))
-    return name, target, R, t, RenderSettings(**kw), sur
+    return name, target, CAMERA, R, t, RenderSettings(**kw), sur
 
 
 def _cv_grid(img, target):
@@ -142,13 +204,26 @@ def _cv_grid(img, target):
     return found.reshape(-1, 2) if ok else None
 
 
-def _inside(ellipse: dict, margin: float) -> bool:
+def _inside(ellipse: dict, margin: float, camera: CameraModel = CAMERA) -> bool:
     (x, y), (a, b), ang = ellipse["center_px"], ellipse["axes_px"], np.radians(
         ellipse["angle_deg"])
     hx = np.hypot(a * np.cos(ang), b * np.sin(ang))
     hy = np.hypot(a * np.sin(ang), b * np.cos(ang))
     return bool(x - hx >= margin - 0.5 and y - hy >= margin - 0.5 and
-                x + hx <= CAMERA.width - 0.5 - margin and y + hy <= CAMERA.height - 0.5 - margin)
+                x + hx <= camera.width - 0.5 - margin and y + hy <= camera.height - 0.5 - margin)
+
+
+def _outline_inside(points: np.ndarray, margin: float, camera: CameraModel) -> bool:
+    """Whether a circle's outline through the lens lies ``margin`` px inside the image."""
+    return bool(np.all(points >= margin - 0.5) and
+                np.all(points[:, 0] <= camera.width - 0.5 - margin) and
+                np.all(points[:, 1] <= camera.height - 0.5 - margin))
+
+
+def _outline_minor(points: np.ndarray) -> float:
+    """The smaller semi-axis (px) of the ellipse fitted to an outline's points."""
+    (_, _), (a, b), _ = cv2.fitEllipse(points.astype(np.float32))
+    return 0.5 * min(a, b)
 
 
 def symmetries(target) -> list[np.ndarray]:
@@ -170,19 +245,28 @@ def symmetries(target) -> list[np.ndarray]:
 
 def run(task) -> dict:
     condition, seed = task
-    name, target, R, t, settings, sur = scene(condition, seed)
-    r = render(target, CAMERA, R, t, settings, surroundings=sur)
+    name, target, camera, R, t, settings, sur = scene(condition, seed)
+    r = render(target, camera, R, t, settings, surroundings=sur)
     # fully visible: the outline, and the blur around it, inside the image
-    full = [c for c in r.truth if c["visibility"] == "full" and
-            _inside(c["ellipse_ideal"], 2 * settings.psf_sigma + 1.0)]
+    margin = 2 * settings.psf_sigma + 1.0
+    if camera.has_distortion:  # the outline through the lens (no ellipse)
+        outline = dict(zip(target.ids, exact_edge_points(target, camera, R, t, 72)))
+        full = [c for c in r.truth if c["visibility"] == "full" and
+                _outline_inside(outline[c["id"]], margin, camera)]
+    else:
+        full = [c for c in r.truth if c["visibility"] == "full" and
+                _inside(c["ellipse_ideal"], margin, camera)]
     truth = {c["id"]: np.array(c["center_px"]) for c in full}
-    minor = np.array([c["ellipse_ideal"]["axes_px"][1] for c in full])
+    minor = np.array([c["ellipse_ideal"]["axes_px"][1] if not camera.has_distortion else
+                      _outline_minor(outline[c["id"]]) for c in full])
     true_px = np.array(list(truth.values()))
     out = {"condition": condition, "grid": name, "visible": len(full),
            "minor_px": float(minor.min()) if len(minor) else np.nan}
     t0 = time.perf_counter()
     try:
-        det = detect_target(r.image, target)
+        det = detect_target(r.image, target,
+                            camera=camera if condition.startswith(("fisheye", "thermal"))
+                            else None)
         ids, centers = det.ids, det.centers.centers
     except InputError:
         ids, centers = [], np.zeros((0, 2))
@@ -218,16 +302,22 @@ def main(argv=None) -> int:
     ap.add_argument("--per", type=int, default=17, help="scenes per condition (default 17)")
     ap.add_argument("--jobs", type=int, default=None, help="worker processes (all cores)")
     ap.add_argument("--csv", help="also write one row per scene")
+    ap.add_argument("--conditions", help="comma-separated conditions (default: all)")
     args = ap.parse_args(argv)
-    tasks = [(c, s) for c in CONDITIONS for s in range(args.per)]
+    chosen = CONDITIONS if not args.conditions else tuple(
+        c.strip() for c in args.conditions.split(","))
+    unknown = [c for c in chosen if c not in CONDITIONS]
+    if unknown:
+        ap.error(f"unknown condition(s): {', '.join(unknown)}")
+    tasks = [(c, s) for c in chosen for s in range(args.per)]
     t0 = time.perf_counter()
     rows = parallel_map(run, tasks, args.jobs)
-    print(f"{len(rows)} scenes in {time.perf_counter() - t0:.0f} s (800x600; "
+    print(f"{len(rows)} scenes in {time.perf_counter() - t0:.0f} s (800x600 unless said; "
           f"{sum(r['visible'] for r in rows)} fully visible circles)")
     print(f"{'condition':<14} {'scenes':>6} {'circlecal full':>14} {'cv2 grid full':>13} "
           f"{'cv-only':>7} {'wrong ids':>9} {'found':>7} {'RMS px':>8} {'cv2 RMS px':>10}")
     total = {"n": 0, "full": 0, "cv": 0, "cv_only": 0, "wrong": 0, "err": [], "cv_err": []}
-    for c in CONDITIONS:
+    for c in chosen:
         rs = [r for r in rows if r["condition"] == c]
         full = sum(r["full"] for r in rs)
         cvf = sum(r["cv_full"] for r in rs)

@@ -91,6 +91,76 @@ def calibration_views(target: Target, camera: CameraModel, count: int,
     return out
 
 
+def edge_of_field_view(target: Target, camera: CameraModel, rng: np.random.Generator,
+                       max_tilt_deg: float = 60.0, reach: tuple[float, float] = (0.45, 0.9),
+                       tries: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    """A view with the target far off the optical axis, towards the image's edge, where a
+    wide lens bends the grid most (every circle still fully in view).
+
+    A direction in the image is drawn, and the field angle of the image's border that way
+    (the ray of the border pixel); the target's centre is put at ``reach`` (a range of
+    fractions) of that angle, tilted by up to ``max_tilt_deg`` about a random axis and
+    rolled at random, as close as its angular size allows: its half-diagonal then subtends
+    the rest of the angle to the border, or less (within 2.5 half-diagonals); the tilt is
+    drawn from the upper half of its range.
+
+    Raises
+    ------
+    InputError when no such view keeps every circle in the image.
+    """
+    from ..camera import unproject
+
+    center = target.centers.mean(axis=0)
+    lo, hi = target.centers.min(axis=0), target.centers.max(axis=0)
+    half_diagonal = 0.5 * float(np.hypot(*(hi - lo))) + float(target.radii.max())
+    W, H = camera.size
+    for _ in range(tries):
+        phi = rng.uniform(0.0, 2 * np.pi)
+        # the border pixel in direction phi from the principal point, and its field angle
+        d = np.array([np.cos(phi), np.sin(phi)])
+        with np.errstate(divide="ignore"):
+            steps = [(W - 1 - camera.cx) / d[0] if d[0] > 0 else -camera.cx / d[0]
+                     if d[0] < 0 else np.inf,
+                     (H - 1 - camera.cy) / d[1] if d[1] > 0 else -camera.cy / d[1]
+                     if d[1] < 0 else np.inf]
+        border = np.array([camera.cx, camera.cy]) + min(steps) * d
+        ray, ok = unproject(camera, border[None])
+        if not ok[0]:
+            continue
+        edge = float(np.arccos(np.clip(ray[0, 2], -1, 1)))
+        alpha = rng.uniform(*reach) * edge
+        room = edge - alpha
+        if room <= 0.02:
+            continue
+        # as close as the angle left to the border allows (or closer: a tilted board and a
+        # fisheye's compression at the edge let it come nearer), and never so far that the
+        # board shrinks to a few pixels beside the border
+        distance = min(half_diagonal / np.tan(min(room, 1.4)) * rng.uniform(0.3, 1.0),
+                       half_diagonal * rng.uniform(0.5, 2.5))
+        R, t = look_at_pose(distance, rng.uniform(0.5, 1.0) * max_tilt_deg, rng.uniform(0, 360),
+                            rng.uniform(-180, 180), look_at=tuple(center))
+        # turn the camera so that the target's centre lies alpha off the axis towards phi
+        axis = np.array([-np.sin(phi), np.cos(phi), 0.0])
+        turn = axis_angle_matrix(axis, alpha)
+        R, t = turn @ R, turn @ t
+        if all_visible(target, camera, R, t):
+            return R, t
+    raise InputError("the target does not fit into the image off the axis")
+
+
+def fisheye_camera(fov_deg: float, width: int = 1280, height: int = 960,
+                   coefficients=(0.05, -0.02, 0.004, -0.001)) -> CameraModel:
+    """A Kannala-Brandt camera whose diagonal field is ``fov_deg``: the focal length puts
+    the angle ``fov / 2`` at the image's corner, ``f = r_corner / theta_d(fov / 2)``."""
+    k = np.asarray(coefficients, float)
+    theta = np.radians(fov_deg / 2)
+    f = 0.5 * float(np.hypot(width, height)) / (theta * (1 + k @ theta ** np.array([2, 4, 6, 8])))
+    dist = np.zeros(8)
+    dist[[0, 1, 4, 5]] = k
+    return CameraModel(width, height, f, f, (width - 1) / 2, (height - 1) / 2, 0, dist,
+                       "fisheye")
+
+
 def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
                       per_circle: int = 90, noise_px: float = 0.0,
                       rng: np.random.Generator | None = None, board=None) -> list[np.ndarray]:
