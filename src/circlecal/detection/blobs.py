@@ -357,8 +357,8 @@ def _without_large_regions(f, local, large, margin, win: int):
     # window of the region and as dark as it is left out of the mean too (the circles' ink
     # there as well: the mean is then the paper's); the ink mask leaves out the region alone.
     level = float(np.percentile(f[large > 0], 95)) + margin
-    reach = cv2.dilate(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
-                                                         (win // 2 | 1, win // 2 | 1)))
+    # (a square, as the mean's window is: OpenCV dilates by a rectangle in two 1-D passes)
+    reach = cv2.dilate(region, np.ones((win // 2 | 1, win // 2 | 1), np.uint8))
     keep = (1 - (reach & (f < level).astype(np.uint8))).astype(np.float32)
     num = cv2.boxFilter(f * keep, -1, (win, win), borderType=cv2.BORDER_REFLECT,
                         normalize=False)
