@@ -67,7 +67,7 @@ from circlecal.simulate.scenes import (
     edge_of_field_view,
     exact_edge_points,
     fisheye_camera,
-    random_view,
+    thermal_scene,
 )
 from circlecal.simulate.surroundings import (
     Surroundings,
@@ -88,9 +88,6 @@ GRIDS = {
 CAMERA = CameraModel(800, 600, 900, 900, 399.5, 299.5, 0, np.zeros(4))
 #: The smallest minor semi-axis (px) of a fisheye scene's circles.
 MIN_MINOR_PX = 2.5
-THERMAL_TARGET = {"rows": 3, "cols": 4, "spacing": 90, "radius": 22, "layout": "symmetric"}
-THERMAL_CAMERA = CameraModel(640, 512, 420, 420, 321.0, 255.0, 0,
-                             np.array([-0.45, 0.22, 0.0008, -0.0005, -0.06, 0, 0, 0]), "brown5")
 
 
 def _bent_scene(condition: str, seed: int, rng):
@@ -99,31 +96,15 @@ def _bent_scene(condition: str, seed: int, rng):
         name = "7x6" if seed % 2 == 0 else "4x11"
         target = target_from_dict({"grid": GRIDS[name]})
         camera = fisheye_camera(float(condition.split()[1]))
-        for _ in range(20):
-            # every circle at least the detection's smallest size (a minor semi-axis of
-            # MIN_MINOR_PX): a 190-degree lens's edge flattens a tilted board's circles to
-            # slivers
-            R, t = edge_of_field_view(target, camera, rng)
-            if min(_outline_minor(p) for p in exact_edge_points(target, camera, R, t, 72)) \
-                    >= MIN_MINOR_PX:
-                break
+        # every circle at least the detection's smallest size
+        R, t = edge_of_field_view(target, camera, rng, min_minor_px=MIN_MINOR_PX)
         kw = {"psf_sigma": float(rng.uniform(0.7, 1.2)), "read_noise": 1.0, "supersample": 4,
               "seed": seed}
         return name, target, camera, R, t, RenderSettings(**kw), None
-    target = target_from_dict({"grid": THERMAL_TARGET})
-    camera = THERMAL_CAMERA
     if condition == "thermal unbent":  # the same scene through the lens without distortion
         rng = np.random.default_rng([CONDITIONS.index("thermal"), seed])
-    R, t = random_view(target, camera, rng.uniform(500, 900), rng.uniform(0, 50), rng,
-                       max_roll_deg=40, max_pan_deg=25)
-    if condition == "thermal unbent":
-        camera = CameraModel(640, 512, 420, 420, 321.0, 255.0, 0, np.zeros(4))
-    paper = float(rng.uniform(90, 160))
-    kw = {"psf_sigma": float(rng.uniform(1.5, 3.0)), "paper": paper,
-          "ink": paper - float(rng.uniform(25, 45)), "read_noise": float(rng.uniform(1.5, 3)),
-          "vignetting": 0.35, "gradient": (0.2, -0.1), "supersample": 4, "seed": seed}
-    sur = framed_board(target, 40, surround=float(rng.uniform(30, 70)))
-    return "4x3", target, camera, R, t, RenderSettings(**kw), sur
+    target, camera, R, t, settings, sur = thermal_scene(rng, condition == "thermal unbent")
+    return "4x3", target, camera, R, t, settings, sur
 
 
 def scene(condition: str, seed: int):

@@ -93,7 +93,8 @@ def calibration_views(target: Target, camera: CameraModel, count: int,
 
 def edge_of_field_view(target: Target, camera: CameraModel, rng: np.random.Generator,
                        max_tilt_deg: float = 60.0, reach: tuple[float, float] = (0.45, 0.9),
-                       tries: int = 400) -> tuple[np.ndarray, np.ndarray]:
+                       tries: int = 400, min_minor_px: float = 0.0
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """A view with the target far off the optical axis, towards the image's edge, where a
     wide lens bends the grid most (every circle still fully in view).
 
@@ -102,7 +103,9 @@ def edge_of_field_view(target: Target, camera: CameraModel, rng: np.random.Gener
     fractions) of that angle, tilted by up to ``max_tilt_deg`` about a random axis and
     rolled at random, as close as its angular size allows: its half-diagonal then subtends
     the rest of the angle to the border, or less (within 2.5 half-diagonals); the tilt is
-    drawn from the upper half of its range.
+    drawn from the upper half of its range. ``min_minor_px``: every circle's image at least
+    this wide (its fitted ellipse's smaller semi-axis): a wide lens's edge flattens a tilted
+    board's circles to slivers.
 
     Raises
     ------
@@ -143,9 +146,19 @@ def edge_of_field_view(target: Target, camera: CameraModel, rng: np.random.Gener
         axis = np.array([-np.sin(phi), np.cos(phi), 0.0])
         turn = axis_angle_matrix(axis, alpha)
         R, t = turn @ R, turn @ t
-        if all_visible(target, camera, R, t):
+        if all_visible(target, camera, R, t) and (
+                min_minor_px <= 0 or _smallest_minor(target, camera, R, t) >= min_minor_px):
             return R, t
     raise InputError("the target does not fit into the image off the axis")
+
+
+def _smallest_minor(target: Target, camera: CameraModel, R, t) -> float:
+    """The smallest semi-axis (px) of the ellipses fitted to the circles' outlines through
+    the lens."""
+    import cv2
+
+    return min(0.5 * min(cv2.fitEllipse(p.astype(np.float32))[1])
+               for p in exact_edge_points(target, camera, R, t, 72))
 
 
 def fisheye_camera(fov_deg: float, width: int = 1280, height: int = 960,
@@ -159,6 +172,43 @@ def fisheye_camera(fov_deg: float, width: int = 1280, height: int = 960,
     dist[[0, 1, 4, 5]] = k
     return CameraModel(width, height, f, f, (width - 1) / 2, (height - 1) / 2, 0, dist,
                        "fisheye")
+
+
+#: A thermal camera (640x512) with a strong barrel lens, and the heated plate it sees: a 4x3
+#: grid of large dark dots of 90 mm pitch (see :func:`thermal_scene`).
+THERMAL_CAMERA = CameraModel(640, 512, 420, 420, 321.0, 255.0, 0,
+                             np.array([-0.45, 0.22, 0.0008, -0.0005, -0.06, 0, 0, 0]),
+                             "brown5")
+THERMAL_GRID = {"rows": 3, "cols": 4, "spacing": 90, "radius": 22, "layout": "symmetric"}
+
+
+def thermal_scene(rng: np.random.Generator, unbent: bool = False):
+    """A thermal-like view: the heated plate of :data:`THERMAL_GRID` at 500-900 mm, tilted
+    up to 50 degrees, through :data:`THERMAL_CAMERA` (``unbent``: the same camera without
+    its distortion), rendered as a thermal image is: 25-45 grey levels between plate and
+    dots, a blur of 1.5-3 px, noise of 1.5-3 levels, 35 % vignetting and a gradient, and the
+    cold room around the plate dark.
+
+    Returns
+    -------
+    target, camera, R, t, settings (:class:`~.render.RenderSettings`), surroundings
+    """
+    from ..targets import target_from_dict
+    from .render import RenderSettings
+    from .surroundings import framed_board
+
+    target = target_from_dict({"grid": THERMAL_GRID})
+    R, t = random_view(target, THERMAL_CAMERA, rng.uniform(500, 900), rng.uniform(0, 50), rng,
+                       max_roll_deg=40, max_pan_deg=25)
+    camera = THERMAL_CAMERA.without_distortion() if unbent else THERMAL_CAMERA
+    paper = float(rng.uniform(90, 160))
+    settings = RenderSettings(psf_sigma=float(rng.uniform(1.5, 3.0)), paper=paper,
+                              ink=paper - float(rng.uniform(25, 45)),
+                              read_noise=float(rng.uniform(1.5, 3)), vignetting=0.35,
+                              gradient=(0.2, -0.1), supersample=4,
+                              seed=int(rng.integers(0, 2**31)))
+    return target, camera, R, t, settings, framed_board(target, 40,
+                                                         surround=float(rng.uniform(30, 70)))
 
 
 def exact_edge_points(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
