@@ -356,7 +356,9 @@ def _without_large_regions(f, local, large, margin, win: int):
     # the mean down within half a window of the board's edge. So every pixel within half a
     # window of the region and as dark as it is left out of the mean too (the circles' ink
     # there as well: the mean is then the paper's); the ink mask leaves out the region alone.
-    level = float(np.percentile(f[large > 0], 95)) + margin
+    # (its grey level from every third row and column: a percentile needs no more)
+    sample = f[::3, ::3][large[::3, ::3] > 0]
+    level = float(np.percentile(sample if len(sample) else f[large > 0], 95)) + margin
     # (a square, as the mean's window is: OpenCV dilates by a rectangle in two 1-D passes)
     reach = cv2.dilate(region, np.ones((win // 2 | 1, win // 2 | 1), np.uint8))
     keep = (1 - (reach & (f < level).astype(np.uint8))).astype(np.float32)
