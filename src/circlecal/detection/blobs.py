@@ -34,6 +34,9 @@ class BlobConfig:
     border: int = 2  # blobs closer than this to the image border are clipped: rejected
     min_solidity: float = 0.9  # area / convex-hull area
     max_ellipse_misfit: float = 0.12  # |area / (pi a b) - 1| of the contour's own ellipse
+    # the second look at a noisy image (:func:`is_noisy`): the ink mask of the image smoothed
+    # by 1 px, and the blurred step along a dark surround opened away
+    smooth: bool = False
 
 
 @dataclass(frozen=True)
@@ -108,34 +111,43 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     k = max(4, int(np.sqrt(img.size / 62_500)))  # the grey range needs no full resolution
     p1, p99 = _percentiles(grey.source[::k, ::k], (1.0, 99.0))
     spread = float(p99 - p1)
-    noise = noise_sigma(grey.source)
+    noise = noise_sigma(grey.source)  # (once: the margin below)
     margin = max(4.0 * noise, 0.04 * spread, 1e-6)
-    mask = _ink_mask(_denoised(grey.source, noise, spread), mean, margin, dark)
+    mask = _ink_mask(_smoothed(grey.source) if cfg.smooth else grey.source, mean, margin,
+                     dark)
     local = mean if dark else -mean
     blobs, large = _blobs_of_mask(grey, mask, local, margin, cfg, np.pi * (win / 4.0) ** 2)
     if large is not None:
-        local, mask = _without_large_regions(_denoised(grey.full(), noise, spread), local,
-                                             large, margin, win)
+        full = grey.full()
+        local, mask = _without_large_regions(_smoothed(full) if cfg.smooth else full, local,
+                                             large, margin, win, cfg.smooth)
         blobs, _ = _blobs_of_mask(grey, mask, local, margin, cfg, None)
     blobs.sort(key=lambda b: -b.area)
     return blobs
 
 
-#: Where the noise margin (4 sigma) exceeds this share of the grey range, the image is
-#: smoothed before it is thresholded (see :func:`_denoised`).
+#: Where the noise margin (4 sigma) exceeds this share of the grey range, an image is noisy
+#: (:func:`is_noisy`).
 NOISY_MARGIN_SHARE = 0.1
 
 
-def _denoised(img: np.ndarray, noise: float, spread: float) -> np.ndarray:
-    """The image the ink mask is taken of: the image itself, or where its noise is large
-    against its grey range (a thermal camera's low contrast), the image smoothed by a
-    Gaussian of 1 px. Each pixel's noise then decides its side of the threshold: a small
-    circle's mask is ragged, fails the solidity and ellipse tests and is lost, where the
-    smoothed one is whole (the smoothing divides the noise by about 3.5 and moves an edge
-    of a circle of 2.5 px radius by under 0.2 px). Only the blobs come from it; the
-    ellipses are measured in the image itself."""
-    if 4.0 * noise <= NOISY_MARGIN_SHARE * spread:
-        return img
+def is_noisy(img: np.ndarray) -> bool:
+    """Whether an image's noise is large against its grey range (4 sigma over
+    :data:`NOISY_MARGIN_SHARE` of its 1st-99th percentile range): a thermal camera's low
+    contrast, where a second look with :attr:`BlobConfig.smooth` may find circles whose
+    masks the noise tore."""
+    k = max(4, int(np.sqrt(img.size / 62_500)))
+    p1, p99 = _percentiles(img[::k, ::k], (1.0, 99.0))
+    return 4.0 * noise_sigma(img) > NOISY_MARGIN_SHARE * float(p99 - p1)
+
+
+def _smoothed(img: np.ndarray) -> np.ndarray:
+    """The image smoothed by a Gaussian of 1 px for the ink mask (:attr:`BlobConfig.smooth`).
+
+    Where each pixel's noise decides its side of the threshold, a circle's mask is ragged,
+    fails the solidity and ellipse tests and is lost, where the smoothed one is whole (white
+    noise divided by 2 sqrt(pi), 3.5). Only the blobs come from it; the ellipses are measured
+    in the image itself."""
     return cv2.GaussianBlur(img, (5, 5), 1.0)
 
 
@@ -340,7 +352,7 @@ def _large_regions(contours, hierarchy, outer, own: set, large_area: float, H: i
     return large
 
 
-def _without_large_regions(f, local, large, margin, win: int):
+def _without_large_regions(f, local, large, margin, win: int, second_look: bool = False):
     """The local mean and the ink mask again, with large dark regions left out of the mean.
 
     A dark room around the board, a printed frame or a dark table pulls the local mean down
@@ -351,26 +363,31 @@ def _without_large_regions(f, local, large, margin, win: int):
     ink.
     """
     region = cv2.dilate(large, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    # Only the band of such a region next to the board is ink by the first mask (where the
-    # window reaches enough paper to lift the mean above it); the dark beyond it still pulls
-    # the mean down within half a window of the board's edge. So every pixel within half a
-    # window of the region and as dark as it is left out of the mean too (the circles' ink
-    # there as well: the mean is then the paper's); the ink mask leaves out the region alone.
-    # (its grey level from every third row and column: a percentile needs no more)
-    sample = f[::3, ::3][large[::3, ::3] > 0]
-    level = float(np.percentile(sample if len(sample) else f[large > 0], 95)) + margin
-    # (a square, as the mean's window is: OpenCV dilates by a rectangle in two 1-D passes)
-    reach = cv2.dilate(region, np.ones((win // 2 | 1, win // 2 | 1), np.uint8))
-    keep = (1 - (reach & (f < level).astype(np.uint8))).astype(np.float32)
+    keep = (1 - region).astype(np.float32)
+    if second_look:
+        # Only the band of such a region next to the board is ink by the first mask (where
+        # the window reaches enough paper to lift the mean above it); the dark beyond it
+        # still pulls the mean down within half a window of the board's edge. So every pixel
+        # within half a window of the region and as dark as it is left out of the mean too
+        # (the circles' ink there as well: the mean is then the paper's). The blurred step
+        # from the region to the paper is then ink too, and is opened away below: both only
+        # on the second look at a noisy image, since the opening can notch a circle close to
+        # a printed frame
+        sample = f[::3, ::3][large[::3, ::3] > 0]  # (its grey level: a third of its pixels)
+        level = float(np.percentile(sample if len(sample) else f[large > 0], 95)) + margin
+        # (a square, as the mean's window is: OpenCV dilates by a rectangle in 1-D passes)
+        reach = cv2.dilate(region, np.ones((win // 2 | 1, win // 2 | 1), np.uint8))
+        keep = (1 - (reach & (f < level).astype(np.uint8))).astype(np.float32)
     num = cv2.boxFilter(f * keep, -1, (win, win), borderType=cv2.BORDER_REFLECT,
                         normalize=False)
     den = cv2.boxFilter(keep, -1, (win, win), borderType=cv2.BORDER_REFLECT, normalize=False)
     masked = np.where(den > 0.05 * win * win, num / np.maximum(den, 1e-6), local)
     mask = ((f < masked - margin) & (region == 0)).astype(np.uint8)
-    # the blurred step from the region to the paper is darker than the paper's mean: a line
-    # a pixel or two wide along the region's edge, which would join the circles beside it
-    # into one shape. An opening by 3x3 removes such lines and keeps every blob of the
-    # smallest radius (2.5 px)
+    if not second_look:
+        return masked, mask
+    # the blurred step from the region to the paper, darker than the paper's mean, is a line
+    # a pixel or two wide along the region's edge that joins the circles beside it into one
+    # shape: an opening by 3x3 removes such lines
     return masked, cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
 
 

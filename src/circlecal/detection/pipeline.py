@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -11,6 +11,7 @@ from ..camera import CameraModel
 from ..centers import CenterEstimate, estimate_centers
 from ..errors import InputError, TargetNotFound
 from ..targets import Target
+from .blobs import is_noisy
 from .ellipses import DetectedEllipse, EllipseConfig, detect_ellipses
 from .identify import identify
 
@@ -66,15 +67,27 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
                          f"{W}x{H}")
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    ellipses = detect_ellipses(img, target.dark_on_light, config, timings)
-    if not ellipses:
-        raise TargetNotFound("no target in view: no elliptic blob was found")
-    t1 = time.perf_counter()
-    assignment = identify(ellipses, target, (W, H))
-    timings["identify"] = time.perf_counter() - t1
-    if not assignment:
-        raise TargetNotFound(f"no target in view: {len(ellipses)} ellipses found, but none "
-                         f"could be identified as circles of {target.name!r}")
+    cfg = config or EllipseConfig()
+    try:
+        ellipses, assignment = _identified(img, target, cfg, timings)
+        whole = len(assignment) == len(target)
+    except TargetNotFound:
+        if cfg.blobs.smooth or not is_noisy(img):
+            raise
+        ellipses, assignment, whole = [], {}, False
+    if not whole and not cfg.blobs.smooth and is_noisy(img):
+        # a second look at a noisy image (a thermal camera's): its circles' masks torn by
+        # the noise are whole in the image smoothed by a pixel; the look that identifies
+        # more of the target stands (the first, where neither fails)
+        second = replace(cfg, blobs=replace(cfg.blobs, smooth=True))
+        try:
+            more = _identified(img, target, second, timings)
+        except TargetNotFound:
+            if not assignment:
+                raise
+        else:
+            if len(more[1]) > len(assignment):
+                ellipses, assignment = more
     ids = [i for i in target.ids if i in assignment]
     chosen = [ellipses[assignment[i]] for i in ids]
     t2 = time.perf_counter()
@@ -83,6 +96,26 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
     timings["centers"] = t3 - t2
     timings["total"] = t3 - t0
     return Detection(ids, chosen, centers, W, H, timings)
+
+
+def _identified(img, target: Target, config: EllipseConfig, timings: dict):
+    """The ellipses of an image and the target's ids among them (id -> ellipse index).
+
+    Raises
+    ------
+    TargetNotFound where there are none.
+    """
+    H, W = img.shape
+    ellipses = detect_ellipses(img, target.dark_on_light, config, timings)
+    if not ellipses:
+        raise TargetNotFound("no target in view: no elliptic blob was found")
+    t1 = time.perf_counter()
+    assignment = identify(ellipses, target, (W, H))
+    timings["identify"] = time.perf_counter() - t1
+    if not assignment:
+        raise TargetNotFound(f"no target in view: {len(ellipses)} ellipses found, but none "
+                             f"could be identified as circles of {target.name!r}")
+    return ellipses, assignment
 
 
 def _estimate(ids, ellipses, target, method, camera):
