@@ -15,7 +15,7 @@ from circlecal.detection.batch import detect_images
 from circlecal.detection.blobs import find_blobs
 from circlecal.detection.identify import check_distinguishable
 from circlecal.detection.pipeline import detect_target
-from circlecal.errors import InputError
+from circlecal.errors import InputError, ViewRefused
 from circlecal.progress import Progress
 from circlecal.simulate.poses import look_at_pose
 from circlecal.simulate.render import RenderSettings, motion_kernel, render
@@ -485,3 +485,35 @@ def test_progress_draws_nothing_off_a_terminal():
     p = Progress(quiet=True, stream=quiet)
     p("detecting", 0.5)
     assert quiet.getvalue() == ""
+
+
+@pytest.mark.parametrize("offset", [(160.0, 0.0), (0.0, 160.0), (160.0, 160.0)])
+def test_a_second_copy_of_cumcm2008_beside_it_is_refused(offset):
+    """Two copies side by side: an identification could take A, B, C of one and D, E of the
+    other (an affine image of the layout when the copies are shifted along A-C), and the
+    leftover circles are then a copy too: refused, never reported with ids of either."""
+    ox, oy = offset
+    board = Surroundings((-80.0, -80.0, 80.0 + ox, 80.0 + oy),
+                         clutter=second_target(CUMCM, offset))
+    R, t = look_at_pose(1000, 15, 30, 0, look_at=(ox / 2, oy / 2))
+    r = render(CUMCM, cumcm_camera(), R, t, RenderSettings(psf_sigma=0.8, read_noise=1.0,
+                                                            supersample=4), surroundings=board)
+    with pytest.raises(ViewRefused):
+        detect_target(r.image, CUMCM)
+
+
+def test_cumcm2008_calibrates_at_the_defaults_from_six_views():
+    """Its circles sit on the square's corners and edge, where the warp's 1 - v^2 vanishes:
+    with six views or more (where ``--board auto`` would judge a warp) the board is judged
+    flat alone, and the calibration is not refused as degenerate."""
+    from circlecal import calibrate
+    from circlecal.simulate.scenes import calibration_views
+
+    cam = cumcm_camera()
+    poses = calibration_views(CUMCM, cam, 6, (500, 700), (15, 40), np.random.default_rng(8))
+    images = [render(CUMCM, cam, R, t, RenderSettings(psf_sigma=0.8, read_noise=1.0,
+                                                      supersample=4, seed=k)).image
+              for k, (R, t) in enumerate(poses)]
+    cal = calibrate(images, CUMCM, model="radial2", jobs=1)
+    assert cal.options.board == "flat"
+    assert abs(cal.camera.fx - cam.fx) < 0.02 * cam.fx

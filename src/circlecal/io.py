@@ -138,6 +138,35 @@ def _opencv_quiet():
             log.setLogLevel(before)
 
 
+def header_size(data: np.ndarray) -> tuple[int, int] | None:
+    """(width, height) from a PNG's or a JPEG's header (None for other formats or a header
+    that cannot be read): the size an image claims before a byte of it is decoded.
+
+    >>> import cv2
+    >>> img = np.zeros((3, 5), np.uint8)
+    >>> [header_size(cv2.imencode(ext, img)[1].ravel()) for ext in (".png", ".jpg")]
+    [(5, 3), (5, 3)]
+    """
+    b = data[:1 << 16].tobytes()
+    if b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) >= 24 and b[12:16] == b"IHDR":
+        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
+    if b[:2] != b"\xff\xd8":
+        return None
+    k = 2
+    while k + 9 < len(b):  # JPEG markers: FF xx, then a 2-byte length
+        if b[k] != 0xFF:
+            return None
+        marker = b[k + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            k += 2
+            continue
+        length = int.from_bytes(b[k + 2:k + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # a start of frame
+            return int.from_bytes(b[k + 7:k + 9], "big"), int.from_bytes(b[k + 5:k + 7], "big")
+        k += 2 + length
+    return None
+
+
 def read_image(path: str | os.PathLike, grey: bool = True) -> np.ndarray:
     """Read an image (8 or 16 bit) as a 2-D array, with size checks and one-line errors.
 
@@ -149,8 +178,15 @@ def read_image(path: str | os.PathLike, grey: bool = True) -> np.ndarray:
     if data.size == 0:
         raise InputError(f"image {p} is empty")
     # refuse decompression bombs before decoding: the header tells the size
-    with _opencv_quiet():
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    size = header_size(data)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise InputError(f"image {p} is {size[0]}x{size[1]} by its header: over the limit of "
+                         f"{MAX_IMAGE_PIXELS} pixels")
+    try:
+        with _opencv_quiet():
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error:  # OpenCV's own limits (a header it refuses to allocate for)
+        img = None
     if img is None:
         raise InputError(f"image {p} cannot be decoded (unreadable, truncated or not an image)")
     if img.size > MAX_IMAGE_PIXELS:

@@ -139,6 +139,27 @@ def board_basis(model: str, ids, xy: np.ndarray) -> BoardBasis:
     raise InputError(f"unknown board model {model!r}; expected flat, warp or free")
 
 
+def heights_determined(basis: BoardBasis) -> bool:
+    """Whether the circles' heights tell every parameter of a shape model apart from the
+    plane's own tilt and offset (``1, x, y``, which the pose absorbs): ``[1, x, y, H]`` of
+    full column rank. The warp of a target whose circles all sit on its corners and edges
+    (cumcm2008's, where ``1 - v^2`` vanishes at every circle) is not: its fit is degenerate.
+
+    >>> import numpy as np
+    >>> corners = np.array([[-50, 50], [-20, 50], [50, 50], [50, -50], [-50, -50]], float)
+    >>> heights_determined(board_basis("warp", "ABCDE", corners))
+    False
+    >>> grid = np.array([[x, y] for y in range(0, 60, 20) for x in range(0, 80, 20)], float)
+    >>> heights_determined(board_basis("warp", range(12), grid))
+    True
+    """
+    n, p = basis.height.shape
+    if p == 0:
+        return True
+    A = np.column_stack([np.ones(n), basis.xy, basis.height])
+    return bool(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, float(np.abs(A).max()))) == 3 + p)
+
+
 @dataclass(frozen=True)
 class BoardShape:
     """The estimated shape of the board.

@@ -43,7 +43,7 @@ from ..conics import conic_center
 from ..errors import InputError
 from ..homography import fit_homography, pose_from_homography
 from ..rotations import rotation_matrix, rotation_vector
-from .board import BoardShape, basis_for_views, circle_index, resolve_board
+from .board import BoardShape, basis_for_views, circle_index, heights_determined, resolve_board
 from .bundle import BundleResult, bundle_adjust
 from .observations import bias_free_centers
 from .pose import refine_pose
@@ -644,6 +644,8 @@ def calibrate(views: list[CalibrationView], width: int, height: int,
                          "--model pinhole (with --focal if known) or add views")
     board_model = resolve_board(opt.board, len(views))
     basis = basis_for_views(board_model, views) if board_model != "flat" else None
+    if opt.board == "auto" and basis is not None and not heights_determined(basis):
+        board_model, basis = "flat", None  # (the target's circles cannot show a warp)
     index = None if basis is None else [circle_index(basis, v.ids) for v in views]
     report = progress or (lambda stage, frac: None)
     report("initialising", 0.0)

@@ -335,9 +335,11 @@ def straining_warnings(camera: CameraModel, std: dict[str, float]) -> list[str]:
     return out
 
 
-def board_candidates(requested: str, views: int) -> tuple[tuple[str, ...], str]:
+def board_candidates(requested: str, views: int, seen=None) -> tuple[tuple[str, ...], str]:
     """The board models to judge for ``requested`` (``auto``: flat, warp and free as the
-    views allow) with this many views, and the one the lens models are compared on.
+    views allow) with this many views, and the one the lens models are compared on. Given
+    the views themselves (``seen``), ``auto`` leaves out a model whose heights the target's
+    circles cannot determine (:func:`~circlecal.calibration.board.heights_determined`).
 
     >>> board_candidates("auto", 12)
     (('flat', 'warp', 'free'), 'free')
@@ -351,10 +353,17 @@ def board_candidates(requested: str, views: int) -> tuple[tuple[str, ...], str]:
     if requested != "auto":
         return (resolve_board(requested, views),), resolve_board(requested, views)
     if views >= MIN_FREE_VIEWS:
-        return BOARD_CANDIDATES, "free"
-    if views >= MIN_WARP_VIEWS:
-        return ("flat", "warp"), "warp"
-    return ("flat",), "flat"
+        models = BOARD_CANDIDATES
+    elif views >= MIN_WARP_VIEWS:
+        models = ("flat", "warp")
+    else:
+        models = ("flat",)
+    if seen is not None:
+        from .board import basis_for_views, heights_determined
+
+        models = tuple(m for m in models if m == "flat" or
+                       heights_determined(basis_for_views(m, seen)))
+    return models, models[-1]
 
 
 def _heldout_rms(camera: CameraModel, view, exact: bool, board, pose=None) -> float:
@@ -594,7 +603,7 @@ def select_models(cameras: list[tuple], options, candidates=CANDIDATES, folds: i
     candidates = tuple(kept)
     judge = _Judge(cameras, options, folds, jobs, progress)
     C = range(len(cameras))
-    boards = [board_candidates(options.board, len(cameras[c][0])) for c in C]
+    boards = [board_candidates(options.board, len(cameras[c][0]), cameras[c][0]) for c in C]
     if shared_board:  # the cameras' common choices: those the fewest views allow
         fewest = min(C, key=lambda c: len(boards[c][0]))
         boards = [boards[fewest]] * len(cameras)

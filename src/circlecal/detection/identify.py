@@ -14,7 +14,7 @@ from itertools import combinations
 
 import numpy as np
 
-from ..errors import InputError, ViewRefused
+from ..errors import InputError, TargetNotFound, ViewRefused
 from ..homography import apply_homography, fit_homography
 from ..targets import GRID_LAYOUTS, Target
 from .grid import identify_grid
@@ -325,12 +325,42 @@ def identify(ellipses, target: Target, image_size: tuple[int, int]) -> dict[str,
     angles = np.array([e.angle for e in ellipses])
     if target.layout in GRID_LAYOUTS:
         found = identify_grid(centers, axes, angles, target, *image_size)
-    elif _is_cumcm(target):
-        found = identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
-    else:
-        from .explicit import identify_explicit
-
-        found = identify_explicit(centers, axes, angles, target)
+        if found:
+            check_distinguishable(found, centers, axes, target, angles)
+        return found
+    found = _identify_explicit(centers, axes, angles, target)
     if found:
         check_distinguishable(found, centers, axes, target, angles)
+        _refuse_a_second_copy(found, centers, axes, angles, target)
     return found
+
+
+def _identify_explicit(centers, axes, angles, target: Target) -> dict[str, int]:
+    """The explicit (or cumcm2008) identification of these ellipses."""
+    if _is_cumcm(target):
+        return identify_cumcm(centers, np.sqrt(axes[:, 0] * axes[:, 1]), target)
+    from .explicit import identify_explicit
+
+    return identify_explicit(centers, axes, angles, target)
+
+
+def _refuse_a_second_copy(found: dict[str, int], centers, axes, angles, target: Target) -> None:
+    """Raise ViewRefused when the ellipses an explicit target's identification left over
+    are a second copy of it (two boards in view, or one beside a print of it). An explicit
+    target is identified from its few centres' layout, so with two copies in view it may take
+    some circles of each: the layout of A, B, C of one copy and D, E of the other, shifted
+    along the line A-C, is an affine image of the target's. Either way, what is left over
+    then fits the layout too."""
+    rest = np.setdiff1d(np.arange(len(centers)), list(found.values()))
+    if len(rest) < min(4, len(target)):
+        return
+    try:
+        again = _identify_explicit(centers[rest], axes[rest], angles[rest], target)
+        if again:
+            check_distinguishable(again, centers[rest], axes[rest], target, angles[rest])
+    except TargetNotFound:
+        return
+    if len(again) >= min(4, len(target)):
+        raise ViewRefused(f"two copies of {target.name!r} are in view ({len(found)} and "
+                          f"{len(again)} of its circles found): which one is meant cannot be "
+                          "told; cover or remove one")
