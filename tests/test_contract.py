@@ -372,3 +372,36 @@ def test_a_rig_report_shows_the_jointly_refined_sigmas(tmp_path, capsys):
     # the parameter table's fx row carries a number, not "fixed"
     row = html[html.index("<td>fx</td>"):][:200]
     assert "fixed" not in row
+
+
+def test_images_whose_header_claims_too_many_pixels_are_refused_before_decoding(tmp_path,
+                                                                                capsys):
+    """A PNG and a JPEG header that claim 100000x100000 (a decompression bomb): one line,
+    exit 1, from the header alone (OpenCV's own refusal was an internal error)."""
+    import struct
+    import zlib
+
+    from circlecal.cli import main
+
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0)
+    png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr +
+           struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+    jpg = (b"\xff\xd8\xff\xc0" + struct.pack(">HBHHB", 11, 8, 100000 % 65536, 60000, 1) +
+           b"\x01\x11\x00" + b"\xff\xd9")
+    for name, data in (("huge.png", png), ("huge.jpg", jpg)):
+        (tmp_path / name).write_bytes(data)
+        assert main(["detect", str(tmp_path / name), "--target", "cumcm2008"]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "by its header: over the limit" in err[0]
+
+
+def test_demo_refuses_an_output_folder_that_is_a_file(tmp_path, capsys):
+    from circlecal.cli import main
+
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for out in (f, f / "sub"):
+        assert main(["demo", "--out", str(out)]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("circlecal: error: ")
+    assert f.read_text() == "x"

@@ -463,12 +463,11 @@ def cmd_report(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from pathlib import Path
 
     from .demo import run_demo
+    from .io import output_folder
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args.out)
     progress = _progress(args)
     try:
         run = run_demo(out, args.seed, args.full, progress)

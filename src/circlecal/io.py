@@ -138,6 +138,21 @@ def _opencv_quiet():
             log.setLogLevel(before)
 
 
+def output_folder(path: str | os.PathLike) -> Path:
+    """Make (or keep) a folder for outputs, with a one-line error where a file stands in
+    its way (the path itself, or one of its parents)."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise InputError(f"{p} is a file, not a folder for the outputs") from None
+    except NotADirectoryError:
+        raise InputError(f"{p}: a parent of the output folder is a file") from None
+    except OSError as exc:
+        raise InputError(f"cannot make the output folder {p}: {exc.strerror}") from None
+    return p
+
+
 def header_size(data: np.ndarray) -> tuple[int, int] | None:
     """(width, height) from a PNG's or a JPEG's header (None for other formats or a header
     that cannot be read): the size an image claims before a byte of it is decoded.
