@@ -67,6 +67,7 @@ from circlecal.simulate.scenes import (
     edge_of_field_view,
     exact_edge_points,
     fisheye_camera,
+    outline_minor,
     thermal_scene,
 )
 from circlecal.simulate.surroundings import (
@@ -201,12 +202,6 @@ def _outline_inside(points: np.ndarray, margin: float, camera: CameraModel) -> b
                 np.all(points[:, 1] <= camera.height - 0.5 - margin))
 
 
-def _outline_minor(points: np.ndarray) -> float:
-    """The smaller semi-axis (px) of the ellipse fitted to an outline's points."""
-    (_, _), (a, b), _ = cv2.fitEllipse(points.astype(np.float32))
-    return 0.5 * min(a, b)
-
-
 def symmetries(target) -> list[np.ndarray]:
     """Permutations of the target's circles by the rotations that map it onto itself (the
     identity, and 180 (or 90) degrees about its centre where the layout allows): a view of a
@@ -239,7 +234,7 @@ def run(task) -> dict:
                 _inside(c["ellipse_ideal"], margin, camera)]
     truth = {c["id"]: np.array(c["center_px"]) for c in full}
     minor = np.array([c["ellipse_ideal"]["axes_px"][1] if not camera.has_distortion else
-                      _outline_minor(outline[c["id"]]) for c in full])
+                      outline_minor(outline[c["id"]]) for c in full])
     true_px = np.array(list(truth.values()))
     out = {"condition": condition, "grid": name, "visible": len(full),
            "minor_px": float(minor.min()) if len(minor) else np.nan}

@@ -463,7 +463,6 @@ def cmd_report(args) -> int:
 
 
 def cmd_demo(args) -> int:
-
     from .demo import run_demo
     from .io import output_folder
 

@@ -108,10 +108,7 @@ def find_blobs(img: np.ndarray, dark: bool = True, config: BlobConfig | None = N
     # the local mean straight from the input's type: OpenCV sums integer images exactly, and
     # no float copy of the whole image is made; ``local`` is that of the signed image
     mean = cv2.boxFilter(grey.source, cv2.CV_32F, (win, win), borderType=cv2.BORDER_REFLECT)
-    k = max(4, int(np.sqrt(img.size / 62_500)))  # the grey range needs no full resolution
-    p1, p99 = _percentiles(grey.source[::k, ::k], (1.0, 99.0))
-    spread = float(p99 - p1)
-    noise = noise_sigma(grey.source)  # (once: the margin below)
+    noise, spread = _noise_and_range(grey.source)
     margin = max(4.0 * noise, 0.04 * spread, 1e-6)
     mask = _ink_mask(_smoothed(grey.source) if cfg.smooth else grey.source, mean, margin,
                      dark)
@@ -136,9 +133,16 @@ def is_noisy(img: np.ndarray) -> bool:
     :data:`NOISY_MARGIN_SHARE` of its 1st-99th percentile range): a thermal camera's low
     contrast, where a second look with :attr:`BlobConfig.smooth` may find circles whose
     masks the noise tore."""
+    noise, spread = _noise_and_range(img)
+    return 4.0 * noise > NOISY_MARGIN_SHARE * spread
+
+
+def _noise_and_range(img: np.ndarray) -> tuple[float, float]:
+    """The image's noise sigma (:func:`noise_sigma`) and its grey range, the 1st to 99th
+    percentile, from a subsample (the range needs no full resolution)."""
     k = max(4, int(np.sqrt(img.size / 62_500)))
     p1, p99 = _percentiles(img[::k, ::k], (1.0, 99.0))
-    return 4.0 * noise_sigma(img) > NOISY_MARGIN_SHARE * float(p99 - p1)
+    return noise_sigma(img), float(p99 - p1)
 
 
 def _smoothed(img: np.ndarray) -> np.ndarray:

@@ -287,12 +287,32 @@ def _affine_shape(slopes, gram_inverse) -> list[float] | None:
     # E = M G M^T with G symmetric
     a0, a1 = m00 * g00 + m01 * g01, m00 * g01 + m01 * g11
     b0, b1 = m10 * g00 + m11 * g01, m10 * g01 + m11 * g11
-    e00, e01, e11 = a0 * m00 + a1 * m01, a0 * m10 + a1 * m11, b0 * m10 + b1 * m11
+    return _unit_shape(a0 * m00 + a1 * m01, a0 * m10 + a1 * m11, b0 * m10 + b1 * m11)
+
+
+def _unit_shape(e00: float, e01: float, e11: float) -> list[float] | None:
+    """The symmetric matrix ``[[e00, e01], [e01, e11]]`` scaled to unit determinant, as
+    :func:`ellipse_shapes`' 4 entries, or None where it is no ellipse's (not positive
+    definite)."""
     det = e00 * e11 - e01 * e01
-    if not det > 0:
+    if not (det > 0 and e00 > 0):
         return None
     k = 1.0 / math.sqrt(det)
     return [e00 * k, e01 * k, e01 * k, e11 * k]
+
+
+def _looks_mapped(shape_j, q, members: list, slopes, gram_inverse) -> bool:
+    """Whether an ellipse's shape is the one the local map of the grown lattice predicts
+    at lattice point q: from the affine map's ``slopes`` (:func:`_predict`), else from the
+    window's second-order map (:func:`_quadratic_slopes`). A lens that bends the grid
+    strongly (a fisheye's edge) turns and flattens neighbouring ellipses faster than the
+    neighbour's shape allows; the map's prediction follows them."""
+    want = _affine_shape(slopes, gram_inverse)
+    if want is not None and shape_distance(shape_j, want) <= MAX_SHAPE_CHANGE:
+        return True
+    slopes = _quadratic_slopes(q, members)
+    want = None if slopes is None else _affine_shape(slopes, gram_inverse)
+    return want is not None and shape_distance(shape_j, want) <= MAX_SHAPE_CHANGE
 
 
 def _predict_projective(members: list):
@@ -326,6 +346,9 @@ def ellipse_shapes(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return out
 
 
+_SQRT2 = math.sqrt(2.0)
+
+
 def shape_distance(u, v) -> float:
     """The distance of two unit-determinant shapes (as the 4 entries of
     :func:`ellipse_shapes`' matrices): the affine-invariant metric of positive definite
@@ -342,21 +365,14 @@ def shape_distance(u, v) -> float:
     0.9803
     """
     half = 0.5 * (u[3] * v[0] - u[1] * v[2] - u[2] * v[1] + u[0] * v[3])
-    return SQRT2 * math.acosh(half) if half > 1.0 else 0.0
-
-
-SQRT2 = math.sqrt(2.0)
+    return _SQRT2 * math.acosh(half) if half > 1.0 else 0.0
 
 
 def _extrapolated_shape(ref, behind):
     """The shape one step beyond ``ref`` along the trend from ``behind`` (``2 ref -
     behind``, brought back to unit determinant), or None where that is no ellipse."""
-    w = [2 * a - b for a, b in zip(ref, behind)]
-    det = w[0] * w[3] - w[1] * w[2]
-    if det <= 0 or w[0] <= 0:
-        return None
-    k = 1.0 / math.sqrt(det)
-    return [x * k for x in w]
+    return _unit_shape(2 * ref[0] - behind[0], 2 * ref[1] - behind[1],
+                       2 * ref[3] - behind[3])
 
 
 def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, lattice: Lattice,
@@ -386,7 +402,7 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
     gi = np.linalg.inv(gram)
     gram_inverse = (float(gi[0, 0]), float(gi[0, 1]), float(gi[1, 1]))
     size = np.sqrt(axes[:, 0] * axes[:, 1]).tolist()
-    # each shape's four entries as floats: their Frobenius distance is math.dist
+    # each shape's four entries as plain floats (:func:`shape_distance` runs per grid step)
     shape = ellipse_shapes(axes, angles).reshape(-1, 4).tolist()
     # Lattice points are keyed by one integer, a * _KEY_STRIDE + b (a neighbour's key is the
     # point's plus its offset's): the growth looks points up thousands of times, and an
@@ -466,19 +482,11 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                 # the neighbour's size and shape, or their trend along the step: from the
                 # point behind p, perspective changes them steadily (a steep view's near side)
                 ratio = size[j] / size[ref]
-                # (a lens that bends the grid strongly, a fisheye's edge, turns and
-                # flattens neighbouring ellipses faster than the neighbour's shape allows:
-                # the shape the local map of the lattice predicts there is theirs)
-                def looks_mapped(j, pred=pred, q=q, members=members):
-                    want = _affine_shape(pred[2:], gram_inverse)
-                    if want is not None and shape_distance(shape[j], want) <= MAX_SHAPE_CHANGE:
-                        return True
-                    slopes = _quadratic_slopes(q, members)
-                    want = None if slopes is None else _affine_shape(slopes, gram_inverse)
-                    return want is not None and shape_distance(shape[j], want) <= \
-                        MAX_SHAPE_CHANGE
+                # (or the shape the local map of the lattice predicts there: a strongly
+                # bending lens's, :func:`_looks_mapped`)
                 alike = 1 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO and (
-                    shape_distance(shape[j], shape[ref]) <= MAX_SHAPE_CHANGE or looks_mapped(j))
+                    shape_distance(shape[j], shape[ref]) <= MAX_SHAPE_CHANGE or
+                    _looks_mapped(shape[j], q, members, pred[2:], gram_inverse))
                 if not alike:
                     behind = index.get(kp - dk)
                     if behind is None or not (
@@ -488,7 +496,8 @@ def grow_lattice(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, latt
                     if shape_distance(shape[j], shape[ref]) > MAX_SHAPE_CHANGE:
                         trend = _extrapolated_shape(shape[ref], shape[behind])
                         if (trend is None or shape_distance(shape[j], trend) >
-                                MAX_SHAPE_CHANGE) and not looks_mapped(j):
+                                MAX_SHAPE_CHANGE) and not _looks_mapped(
+                                    shape[j], q, members, pred[2:], gram_inverse):
                             continue  # not the neighbour's shape: clutter, or a corrupted fit
                 assign(q, kq, j)
                 frontier = True

@@ -70,24 +70,22 @@ def detect_target(img: np.ndarray, target: Target, method: str = "exact",
     cfg = config or EllipseConfig()
     try:
         ellipses, assignment = _identified(img, target, cfg, timings)
-        whole = len(assignment) == len(target)
-    except TargetNotFound:
-        if cfg.blobs.smooth or not is_noisy(img):
-            raise
-        ellipses, assignment, whole = [], {}, False
-    if not whole and not cfg.blobs.smooth and is_noisy(img):
+    except TargetNotFound as exc:
+        ellipses, assignment, failure = [], {}, exc
+    if len(assignment) < len(target) and not cfg.blobs.smooth and is_noisy(img):
         # a second look at a noisy image (a thermal camera's): its circles' masks torn by
         # the noise are whole in the image smoothed by a pixel; the look that identifies
-        # more of the target stands (the first, where neither fails)
+        # more of the target stands (the first, where both identify as many)
         second = replace(cfg, blobs=replace(cfg.blobs, smooth=True))
         try:
             more = _identified(img, target, second, timings)
-        except TargetNotFound:
-            if not assignment:
-                raise
+        except TargetNotFound as exc:
+            failure = exc if not assignment else None
         else:
             if len(more[1]) > len(assignment):
                 ellipses, assignment = more
+    if not assignment:
+        raise failure
     ids = [i for i in target.ids if i in assignment]
     chosen = [ellipses[assignment[i]] for i in ids]
     t2 = time.perf_counter()

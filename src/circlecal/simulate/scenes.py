@@ -152,13 +152,17 @@ def edge_of_field_view(target: Target, camera: CameraModel, rng: np.random.Gener
     raise InputError("the target does not fit into the image off the axis")
 
 
-def _smallest_minor(target: Target, camera: CameraModel, R, t) -> float:
-    """The smallest semi-axis (px) of the ellipses fitted to the circles' outlines through
-    the lens."""
+def outline_minor(points: np.ndarray) -> float:
+    """The smaller semi-axis (px) of the ellipse fitted to a circle's outline points through
+    the lens (e.g. one set of :func:`exact_edge_points`)."""
     import cv2
 
-    return min(0.5 * min(cv2.fitEllipse(p.astype(np.float32))[1])
-               for p in exact_edge_points(target, camera, R, t, 72))
+    return 0.5 * min(cv2.fitEllipse(np.asarray(points, np.float32))[1])
+
+
+def _smallest_minor(target: Target, camera: CameraModel, R, t) -> float:
+    """The smallest :func:`outline_minor` of the target's circles at this pose."""
+    return min(outline_minor(p) for p in exact_edge_points(target, camera, R, t, 72))
 
 
 def fisheye_camera(fov_deg: float, width: int = 1280, height: int = 960,
