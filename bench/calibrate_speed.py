@@ -11,14 +11,25 @@ Timed, alternately and ``--repeats`` times (the median reported; these machines 
 
 - OpenCV: ``cv2.findCirclesGrid`` (10x10, symmetric, its blob detector's area limits
   widened) on every image in this process, then ``cv2.calibrateCamera``;
-- ``circlecal.calibrate(images, target, model=...)`` from the image files, for a named model
-  (brown5; the board model ``auto`` and the jackknife's fold fits included) and for the
-  defaults (``model="auto"``), with ``jobs`` worker processes.
+- ``circlecal.calibrate(images, target, model=...)`` from the image files (in the command
+  line's process settings: one BLAS thread), for a named model (brown5; the board model
+  ``auto`` and the jackknife's fold fits included) and for the defaults (``model="auto"``),
+  with ``jobs`` worker processes.
 
 Usage: python bench/calibrate_speed.py [--repeats 3] [--jobs 2] [--dir DIR]
 """
 
 from __future__ import annotations
+
+# ruff: noqa: E402
+import os
+
+# the command line's own process settings (circlecal.cli._process_environment), made before
+# numpy loads: one BLAS thread in this process as in its workers. With BLAS's default threads
+# the in-process fit to all views spun against any other load (1.2-1.3 s against 3.7-4.2 s
+# with another process on one of the two cores)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import argparse
 import tempfile

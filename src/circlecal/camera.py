@@ -545,6 +545,12 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
     for _ in range(max_iter):
         if not active.any():
             break
+        if np.count_nonzero(active) > 0.5 * n:
+            # most points still moving (the first steps): the whole arrays, not gathered
+            # copies (each point's arithmetic is its own, so the values are the same)
+            xy, res, err, active = _newton_step_all(camera, xd, xy, res, err, active, scale,
+                                                    tol_px)
+            continue
         idx = np.nonzero(active)[0]
         _, J, _ = distort(xy[idx], camera.dist, jacobians=True, coefficient_jacobian=False,
                           model=camera.model)
@@ -582,6 +588,39 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
     xy[~valid] = np.nan
     assert xy.shape == (n, 2)
     return xy, valid
+
+
+def _newton_step_all(camera: CameraModel, xd, xy, res, err, active, scale: float,
+                     tol_px: float):
+    """One step of :func:`undistort`'s damped Newton iteration computed for all points at
+    once and kept for the ``active`` ones, as its gathered branch makes it for each: the new
+    ``xy, res, err, active``."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        _, J, _ = distort(xy, camera.dist, jacobians=True, coefficient_jacobian=False,
+                          model=camera.model)
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        step = np.stack([(J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det,
+                         (-J[:, 1, 0] * res[:, 0] + J[:, 0, 0] * res[:, 1]) / det], axis=1)
+        lam = np.ones(len(xy))
+        new_xy = xy - step
+        new_res = distort(new_xy, camera.dist, model=camera.model) - xd
+        new_err = np.linalg.norm(new_res, axis=1) * scale
+    for _ in range(20):  # halve the steps that did not reduce the residual
+        worse = np.flatnonzero(~((new_err < err) | (new_err <= tol_px)) & (lam > 1e-6) &
+                               active)
+        if not len(worse):
+            break
+        lam[worse] *= 0.5
+        new_xy[worse] = xy[worse] - lam[worse, None] * step[worse]
+        new_res[worse] = distort(new_xy[worse], camera.dist, model=camera.model) - xd[worse]
+        new_err[worse] = np.linalg.norm(new_res[worse], axis=1) * scale
+    improved = ((new_err < err) | (new_err <= tol_px)) & active
+    keep = improved[:, None]
+    xy = np.where(keep, new_xy, xy)
+    res = np.where(keep, new_res, res)
+    err = np.where(improved, new_err, err)
+    return xy, res, err, improved & np.isfinite(err) & (err > tol_px)
 
 
 def _undistort_fisheye(dist: np.ndarray, xd: np.ndarray, tol: float, max_iter: int

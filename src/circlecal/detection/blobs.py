@@ -280,8 +280,7 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
             meet = ((x - w / 2 <= reach[:, 2]) & (x + 1.5 * w >= reach[:, 0]) &
                     (y - h / 2 <= reach[:, 3]) & (y + 1.5 * h >= reach[:, 1]))
             near = [i for i, m in zip(rest, meet.any(axis=1).tolist()) if m]
-        found.update(found_in(near))
-        own = set(unheld(big + near)[1])
+        own = _unheld_contours(found, big, near, found_in)
         large = _large_regions(contours, hierarchy, big, own, large_area, H, W)
         if large is not None:
             return [], large
@@ -290,6 +289,37 @@ def _blobs_of_mask(f, mask, local, margin, cfg: BlobConfig, large_area: float | 
     if large_area is None:
         return blobs, None
     return blobs, _large_regions(contours, hierarchy, outer, set(origin), large_area, H, W)
+
+
+def _unheld_contours(found: dict, big: list[int], near: list[int], found_in) -> set[int]:
+    """The long outlines among ``big`` (contour indices, their blobs in ``found``) that gave a
+    blob holding no other blob's centre, measuring the ``near`` shapes (``found_in``; their
+    blobs added to ``found``) one at a time, only until every big blob is held: one blob inside is
+    enough to hold it, and a dark room's band around the board is an elliptic outline whose
+    box holds all the board's shapes (measuring all of them cost 4 ms per image there, only
+    to find the board's circles again from the next mask)."""
+    blobs = [b for i in big for b in found[i]]
+    origin = [i for i in big for _ in found[i]]
+    held = np.logical_not(_unheld(blobs))
+    for i in near:
+        if held.all():
+            break
+        found[i] = found_in([i])[i]
+        centers = [b.center for b in found[i]]
+        for k in np.flatnonzero(~held).tolist():
+            held[k] = _holds_any(blobs[k], centers)
+    return {o for o, h in zip(origin, held.tolist()) if not h}
+
+
+def _holds_any(blob: Blob, centers: list[np.ndarray]) -> bool:
+    """Whether any of the points ``centers`` (pixels) lies inside ``blob``'s ellipse."""
+    if not centers:
+        return False
+    d = np.asarray(centers, float) - blob.center
+    c, s = math.cos(blob.angle), math.sin(blob.angle)
+    u = (c * d[:, 0] + s * d[:, 1]) / blob.axes[0]
+    v = (-s * d[:, 0] + c * d[:, 1]) / blob.axes[1]
+    return bool(np.any(u * u + v * v < 1.0))
 
 
 def _ellipse_box(blob: Blob) -> tuple[float, float, float, float]:
@@ -367,7 +397,7 @@ def _without_large_regions(f, local, large, margin, win: int, second_look: bool 
     ink.
     """
     region = cv2.dilate(large, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    keep = (1 - region).astype(np.float32)
+    keep = cv2.compare(region, 0, cv2.CMP_EQ)  # 255 where a pixel counts in the mean
     if second_look:
         # Only the band of such a region next to the board is ink by the first mask (where
         # the window reaches enough paper to lift the mean above it); the dark beyond it
@@ -381,12 +411,18 @@ def _without_large_regions(f, local, large, margin, win: int, second_look: bool 
         level = float(np.percentile(sample if len(sample) else f[large > 0], 95)) + margin
         # (a square, as the mean's window is: OpenCV dilates by a rectangle in 1-D passes)
         reach = cv2.dilate(region, np.ones((win // 2 | 1, win // 2 | 1), np.uint8))
-        keep = (1 - (reach & (f < level).astype(np.uint8))).astype(np.float32)
-    num = cv2.boxFilter(f * keep, -1, (win, win), borderType=cv2.BORDER_REFLECT,
+        keep = cv2.compare(cv2.bitwise_and(reach, cv2.compare(f, level, cv2.CMP_LT)), 0,
+                           cv2.CMP_EQ)
+    # (OpenCV's arithmetic throughout: numpy's temporaries of the whole image cost twice as
+    # much; the box sums of the 0/255 mask and of the kept grey levels are exact in float32)
+    num = cv2.boxFilter(cv2.bitwise_and(f, f, mask=keep), -1, (win, win),
+                        borderType=cv2.BORDER_REFLECT, normalize=False)
+    den = cv2.boxFilter(keep, cv2.CV_32F, (win, win), borderType=cv2.BORDER_REFLECT,
                         normalize=False)
-    den = cv2.boxFilter(keep, -1, (win, win), borderType=cv2.BORDER_REFLECT, normalize=False)
-    masked = np.where(den > 0.05 * win * win, num / np.maximum(den, 1e-6), local)
-    mask = ((f < masked - margin) & (region == 0)).astype(np.uint8)
+    masked = cv2.divide(num, den, scale=255.0)
+    np.copyto(masked, local, where=den <= 255.0 * 0.05 * win * win)
+    mask = cv2.bitwise_and(cv2.compare(f, cv2.subtract(masked, margin), cv2.CMP_LT),
+                           cv2.compare(region, 0, cv2.CMP_EQ)) & np.uint8(1)
     if not second_look:
         return masked, mask
     # the blurred step from the region to the paper, darker than the paper's mean, is a line

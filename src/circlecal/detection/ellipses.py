@@ -137,13 +137,29 @@ def _arc_coverage(pts: np.ndarray, owner: np.ndarray, params: np.ndarray) -> np.
     return np.count_nonzero(cells, axis=1) / COVERAGE_SECTORS
 
 
-#: Blobs of the first round measured both ways before the rest of an image's are ...
+#: Blobs of the first round measured before the rest of an image's are, in an image of at
+#: least twice as many: the sample's edge width sets the others' first band (a band as wide as
+#: the edge needs settles them in one round, where the default band needs a second) ...
 _PROBE_BLOBS = 24
-#: ... in an image of at least this many blobs: the sample's own passes cost about 3 ms
-#: (7 % of a 100-circle detection at 0.3 MP), which a few hundred blobs repay
+#: ... and, in an image of at least this many blobs, whether the others skip the edge model:
+#: the sample's own passes cost about 3 ms (7 % of a 100-circle detection at 0.3 MP), which
+#: a few hundred blobs repay ...
 _PROBE_MIN_BLOBS = 160
-#: ... and the share of them on which the crossings must win for the rest to skip the model.
+#: ... where the crossings won on at least this share of the sample.
 _CROSSINGS_WIN = 0.9
+#: The percentile of the sample's edge widths that sets the others' first band.
+_PROBE_WIDTH_PERCENTILE = 90.0
+
+
+def matched_band(width: float) -> float:
+    """The half-width (px) of the band of pixels that an edge of blur ``width`` (px, the edge
+    model's sigma; 0 for crossings) needs on each side: 3 sigma of blur and 1.5 px beyond it
+    for the paper's and the ink's levels, and at least 3 px.
+
+    >>> matched_band(1.0), matched_band(0.0)
+    (4.5, 3.0)
+    """
+    return max(3.0, 3.0 * width + 1.5)
 
 
 def _measure(img, ellipses, bands, contrast, cfg: EllipseConfig, model: bool):
@@ -196,7 +212,11 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     crossings win on nearly all of a first sample of a crowded image's blobs
     (``_PROBE_BLOBS`` of at least ``_PROBE_MIN_BLOBS``; at least ``_CROSSINGS_WIN`` of them),
     the image's other blobs are measured by crossings alone, which spares real photos the
-    model's edge pass and fit. An ellipse whose fit
+    model's edge pass and fit. In an image of at least ``2 * _PROBE_BLOBS`` blobs, the others
+    are measured first with a band as wide as the sample's edges need (its 90th percentile of
+    width) and together with the sample's second round: most then settle in one round, where
+    the default 4 px band left them a second (each call costs about 5 ms of its own, besides
+    0.2 ms per blob). An ellipse whose fit
     moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
     through its normal and its angular bin. An ellipse off by delta px turns the normals by
     about delta / R (R its radius of curvature), and a point moved by w z <= 2 px along a
@@ -214,28 +234,31 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     result: list[DetectedEllipse | None] = [None] * n
     done: dict[int, tuple] = {}
     pending = list(range(n))
-    contrast = None  # the first round's typical contrast, for clipped paper in later rounds
+    deferred: list[int] = []  # measured from the second call on, with the sample's band
+    if n >= 2 * _PROBE_BLOBS:
+        # a sample of the blobs first: its edges' width sets the others' band (they are then
+        # measured with the sample's own second round), and where the crossings win on
+        # nearly all of it (real JPEG photos), the others skip the model's edge points and fit
+        probe = set(np.linspace(0, n - 1, _PROBE_BLOBS).astype(int).tolist())
+        deferred = [k for k in pending if k not in probe]
+        pending = [k for k in pending if k in probe]
+    rounds = [0] * n
+    contrast = None  # the first call's typical contrast, for clipped paper in later rounds
     model = True  # the blurred-edge model is tried (else: the image's edges are crossings')
-    for it in range(cfg.iterations):
-        if not pending:
-            break
-        if it == 0 and len(pending) >= _PROBE_MIN_BLOBS:
-            # a sample of the blobs first: where the crossings win on nearly all of them (real
-            # JPEG photos), the others skip the model's edge points and fit
-            probe = set(np.linspace(0, len(pending) - 1, _PROBE_BLOBS).astype(int).tolist())
-            first = [k for i, k in enumerate(pending) if i in probe]
-            rest = [k for i, k in enumerate(pending) if i not in probe]
-            e1, f1, won, contrast = _measure(img, [ell[k] for k in first],
-                                             [band[k] for k in first], None, cfg, True)
-            model = won < _CROSSINGS_WIN * len(first)
-            e2, f2, _, contrast = _measure(img, [ell[k] for k in rest],
-                                           [band[k] for k in rest], contrast, cfg, model)
-            pending = first + rest
-            edges, fits = e1 + e2, f1 + f2
-        else:
-            edges, fits, _, c = _measure(img, [ell[k] for k in pending],
-                                         [band[k] for k in pending], contrast, cfg, model)
-            contrast = c if it == 0 else contrast
+    first_call = True
+    while pending:
+        edges, fits, won, c = _measure(img, [ell[k] for k in pending],
+                                       [band[k] for k in pending], contrast, cfg, model)
+        if first_call:
+            contrast = c
+            if deferred and n >= _PROBE_MIN_BLOBS:
+                model = won < _CROSSINGS_WIN * len(pending)
+            widths = [e.width for e, f in zip(edges, fits) if f is not None and e.width > 0]
+            if deferred and widths:
+                wide = matched_band(float(np.percentile(widths, _PROBE_WIDTH_PERCENTILE)))
+                for k in deferred:
+                    band[k] = max(band[k], wide)
+            first_call = False
         still = []
         for k, e, f in zip(pending, edges, fits):
             if f is None:
@@ -244,7 +267,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             (c0x, c0y), (a0, b0) = ell[k][0], ell[k][1]
             shifted = math.hypot(c[0] - c0x, c[1] - c0y)
             grown = max(abs(ax[0] - a0), abs(ax[1] - b0))
-            used, matched = band[k], max(3.0, 3.0 * e.width + 1.5)
+            used, matched = band[k], matched_band(e.width)
             ell[k] = (c, ax, ang)
             band[k] = matched
             # final when the ellipse barely moved, or when it only grew or shrank a little
@@ -254,11 +277,12 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
             settled = shifted + grown < cfg.settled_px or (
                 shifted < cfg.settled_px and grown < cfg.settled_axes_px and
                 used >= matched - BAND_SLACK_PX)
-            if settled or it == cfg.iterations - 1:
+            rounds[k] += 1
+            if settled or rounds[k] == cfg.iterations:
                 done[k] = (e, f, (c, ax, ang))
             else:
                 still.append(k)
-        pending = still
+        pending, deferred = still + deferred, []
     final = list(done.items())
     if not final:
         return result
