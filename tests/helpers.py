@@ -25,3 +25,25 @@ def exact_views(camera, n=8, seed=0, noise=0.0, target=GRID, tilt=(15, 45)):
                                      [np.ones(len(e)) for e in edges],
                                      [fit_ellipse_direct(e) for e in edges], camera.size))
     return views, poses
+
+
+def exact_rig_views(scene, target, noise=0.02, seed=0):
+    """Per camera per moment of a :class:`~circlecal.simulate.rigs.RigScene` a view from the
+    exact (analytic) edge points with ``noise`` px, None where the camera does not see the
+    board: a rig's images rendered without the renderer's cost, with known truth."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for c in range(len(scene.names)):
+        row = []
+        for m in range(len(scene.poses)):
+            if not scene.seen[c, m]:
+                row.append(None)
+                continue
+            e = exact_edge_points(target, scene.cameras[c], *scene.camera_pose(c, m),
+                                  noise_px=noise, rng=rng)
+            row.append(CalibrationView(f"m{m}", list(target.ids), target.points3d, e,
+                                       [np.ones(len(x)) for x in e],
+                                       [fit_ellipse_direct(x) for x in e],
+                                       scene.cameras[c].size))
+        out.append(row)
+    return out

@@ -164,25 +164,57 @@ def _rig2(cameras, extrinsics, extra):
     return {"schema": "circlecal.rig/2", "cameras": cameras, "extrinsics": extrinsics, **extra}
 
 
+# camera names: safe ones, and what a user or a broken tool might write instead (paths,
+# dots, quotes, newlines, positions, a case twin, the board poses' reserved names)
+camera_name = st.one_of(
+    st.sampled_from(["a", "b", "c", "A", "cam.0", "../escape", "/abs", "a b", 'q"', "x\ny",
+                     "0", "1", "12", "view0", "viewer", "_u", "-d", "x" * 33, ""]),
+    st.text(max_size=6), value)
 named_camera = st.one_of(st.just(dict(SMALL_CAMERA, name="a")),
                          st.just(dict(SMALL_CAMERA, name="b")),
-                         camera_doc.map(lambda d: dict(d, name="c")), value)
+                         camera_doc.map(lambda d: dict(d, name="c")),
+                         camera_name.map(lambda n: dict(SMALL_CAMERA, name=n)), value)
 extrinsic = st.one_of(
     st.just({"name": "a", "R": np.eye(3).tolist(), "T": [0.0, 0, 0]}),
     st.fixed_dictionaries({}, optional={
-        "name": st.sampled_from(["a", "b", "c"]),
+        "name": st.one_of(st.sampled_from(["a", "b", "c"]), camera_name),
         "R": st.one_of(st.just(np.eye(3).tolist()),
                        st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=3,
                                 max_size=3), value),
         "T": st.one_of(st.just([-60.0, 0, 0]), st.lists(numbers, min_size=3, max_size=3),
                        value)}), value)
+# the rig/2 structure beside the cameras: the graph's links and tree, and covariance
+# parameter names (of cameras, of board poses, dotted, unknown) with matrices of any shape
+graph_name = st.one_of(st.sampled_from(["a", "b", "c", "d"]), camera_name)
+graph = st.fixed_dictionaries({}, optional={
+    "links": st.one_of(st.lists(st.fixed_dictionaries(
+        {"cameras": st.one_of(st.lists(graph_name, max_size=3), value),
+         "shared": st.one_of(st.integers(-2, 30), value)}), max_size=3), value),
+    "tree": st.one_of(st.dictionaries(graph_name.filter(lambda v: isinstance(v, str)),
+                                      graph_name, max_size=3), value)})
+parameter_name = st.one_of(
+    st.sampled_from(["a.fx", "b.fx", "b.rx", "b.tz", "c.k1", "a.rx", "view0.rx", "cam.0.fx",
+                     "b.shoe", "rig.rx", "b.fx"]),
+    st.tuples(camera_name, st.sampled_from(["fx", "rx", "k2"])).map(
+        lambda t: f"{t[0]}.{t[1]}"), value)
+covariance = st.one_of(
+    st.fixed_dictionaries({"parameters": st.just(["b.rx"]), "matrix": st.just([[1e-6]])}),
+    st.lists(parameter_name, max_size=3).flatmap(lambda names: st.fixed_dictionaries(
+        {"parameters": st.just(names),
+         "matrix": st.one_of(st.just(np.eye(len(names)).tolist()),
+                             st.just((-np.eye(len(names))).tolist()),
+                             st.lists(st.lists(numbers, min_size=len(names),
+                                               max_size=len(names)),
+                                      min_size=len(names), max_size=len(names)), value)})),
+    value)
 rig2_doc = st.builds(_rig2, st.one_of(st.lists(named_camera, max_size=4), value),
                      st.one_of(st.lists(extrinsic, max_size=4), value),
-                     st.fixed_dictionaries({}, optional={"covariance": st.one_of(
-                         st.fixed_dictionaries({"parameters": st.one_of(
-                             st.just(["b.rx"]), value), "matrix": st.one_of(
-                             st.just([[1e-6]]), value)}), value)}))
-view_option = st.tuples(st.sampled_from(["a", "b", "c", "1", "2", "9", "", "x"]), pixel).map(
+                     st.fixed_dictionaries({}, optional={
+                         "covariance": covariance, "graph": st.one_of(graph, value),
+                         "reference": st.one_of(graph_name, value)}))
+view_option = st.tuples(st.one_of(st.sampled_from(["a", "b", "c", "1", "2", "9", "", "x",
+                                                   "0", "-1", "1" * 30, "a.b", "A"]),
+                                  st.text(max_size=4)), pixel).map(
     lambda p: f"{p[0]}={p[1]}")
 
 
@@ -190,6 +222,113 @@ view_option = st.tuples(st.sampled_from(["a", "b", "c", "1", "2", "9", "", "x"])
 def test_rig2_files_and_views(workdir, doc, views):
     path = _write(workdir / "rig2_fuzz.json", doc)
     contract(["locate", path, *[a for v in views for a in ("--view", v)]], [path], [])
+
+
+@pytest.fixture(scope="module")
+def rig2_file(workdir):
+    """A rig/2 document as `circlecal rig` writes it: three cameras calibrated from exact
+    views of a grid (its graph, observations, board poses and covariance all present)."""
+    from circlecal.calibration.multirig import calibrate_cameras
+    from circlecal.simulate.rigs import rig_scene
+    from circlecal.targets import target_from_dict
+    from helpers import exact_rig_views
+
+    grid = target_from_dict({"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6,
+                                      "layout": "asymmetric"}})
+    scene = rig_scene("line", grid, 5, np.random.default_rng(4))
+    res = calibrate_cameras(scene.cameras, scene.names, exact_rig_views(scene, grid),
+                            [f"m{m}" for m in range(5)],
+                            [("fx", "fy", "cx", "cy", "k1", "k2")] * 3)
+    return res.to_document()
+
+
+# changes to a sound rig/2 document: a camera renamed, dropped or left in the graph alone, a
+# link or tree entry pointed elsewhere, a covariance parameter or an observation's camera
+# renamed, the reference changed
+rig2_change = st.tuples(
+    st.sampled_from(["rename", "drop", "drop_camera_only", "link", "tree", "parameter",
+                     "observation", "reference"]),
+    st.integers(0, 40), st.one_of(st.sampled_from(["cam0", "cam1", "cam2"]), graph_name))
+
+
+def _changed(doc, changes):
+    doc = json.loads(json.dumps(doc))
+    for kind, k, v in changes:
+        cams, ext, g = doc["cameras"], doc["extrinsics"], doc["graph"]
+        if kind == "rename" and cams:
+            cams[k % len(cams)]["name"] = v
+        elif kind == "drop" and cams and ext:
+            cams.pop(k % len(cams))
+            ext.pop(k % len(ext))
+        elif kind == "drop_camera_only" and cams:
+            cams.pop(k % len(cams))
+        elif kind == "link" and g["links"]:
+            g["links"][k % len(g["links"])]["cameras"][k % 2] = v
+        elif kind == "tree" and g["tree"]:
+            key = sorted(g["tree"])[k % len(g["tree"])]
+            g["tree"][key] = v
+        elif kind == "parameter":
+            names = doc["covariance"]["parameters"]
+            p = names[k % len(names)].rpartition(".")[2]
+            names[k % len(names)] = f"{v}.{p}"
+        elif kind == "observation" and doc["observations"]:
+            doc["observations"][k % len(doc["observations"])]["camera"] = v
+        elif kind == "reference":
+            doc["reference"] = v
+    return doc
+
+
+@settings(max_examples=int(os.environ.get("FUZZ_REPORT_EXAMPLES", "40")))
+@given(changes=st.lists(rig2_change, min_size=1, max_size=3),
+       views=st.lists(view_option, min_size=2, max_size=3))
+def test_rig2_structure_through_locate_and_report(workdir, rig2_file, changes, views):
+    """A sound rig/2 document with its names, graph, covariance names and observations
+    changed: `locate --view` and `report` give a result or one error line, never a crash;
+    a document whose graph, observations or covariance name a camera it lacks is refused
+    by both."""
+    doc = _changed(rig2_file, changes)
+    path = _write(workdir / "rig2_changed.json", doc)
+    out = workdir / "rig2_report.html"
+    rc_report = contract(["report", path, "-o", out], [path], [out])
+    rc_locate = contract(["locate", path, *[a for v in views for a in ("--view", v)]],
+                         [path], [])
+    names = [c.get("name") for c in doc["cameras"]]
+    named = [n for lk in doc["graph"]["links"] for n in lk["cameras"]] + \
+        list(doc["graph"]["tree"]) + list(doc["graph"]["tree"].values()) + \
+        [o["camera"] for o in doc["observations"]]
+    if any(n not in names for n in named) or len(doc["cameras"]) != len(doc["extrinsics"]):
+        assert rc_report != 0 and rc_locate != 0, (names, named)
+
+
+names_option = st.one_of(
+    st.lists(camera_name.filter(lambda v: isinstance(v, str)), min_size=0, max_size=3).map(
+        ",".join), st.text(max_size=12))
+camera_file_key = st.one_of(st.sampled_from(["1", "2", "3", "0", "cam0", "cam1", "b", "",
+                                             "1" * 30, "-1", "a.b"]), st.text(max_size=4))
+
+
+@given(names=st.one_of(st.none(), names_option),
+       keys=st.lists(camera_file_key, max_size=3), mrcal=st.booleans())
+def test_rig_names_and_camera_files(workdir, names, keys, mrcal):
+    """`rig --names` and `--camera-file KEY=` through the contract, on camera folders with no
+    images: every run ends in one error line (names and keys first, then the empty folders),
+    and nothing is written anywhere, not even by a name that is a path."""
+    for n in ("cam0", "cam1"):
+        (workdir / "empty" / n).mkdir(parents=True, exist_ok=True)
+    (workdir / "models").mkdir(exist_ok=True)
+    out = workdir / "rig_out.json"
+    args = ["rig", "--camera", workdir / "empty" / "cam0", "--camera",
+            workdir / "empty" / "cam1", "--target", "cumcm2008", "--quiet", "--jobs", "1"]
+    args += ["-o", workdir / "models", "--format", "mrcal"] if mrcal else ["-o", out]
+    if names is not None:
+        args.append(f"--names={names}")
+    for k in keys:
+        args.append(f"--camera-file={k}={workdir / 'camera.json'}")
+    before = sorted(p.name for p in workdir.parent.iterdir())
+    rc = contract(args, [workdir / "camera.json"], [out])
+    assert rc != 0  # no images: never a rig
+    assert sorted(p.name for p in workdir.parent.iterdir()) == before
+    assert not list((workdir / "models").iterdir())
 
 
 pose_doc = st.one_of(

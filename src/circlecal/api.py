@@ -581,8 +581,10 @@ def _held_board(boards: dict, notes: list):
 
 
 def camera_names(cameras: Sequence) -> list[str]:
-    """Names of cameras given as folders or globs: the folder's name where those differ,
-    else cam0, cam1, ..."""
+    """Names of cameras given as folders or globs: the folders' names where they are distinct
+    names of the safe set (:mod:`circlecal.names`), else cam0, cam1, ..."""
+    from .names import check_camera_names
+
     out = []
     for k, spec in enumerate(cameras):
         if isinstance(spec, (str, os.PathLike)):
@@ -593,8 +595,28 @@ def camera_names(cameras: Sequence) -> list[str]:
             out.append(folder.name or f"cam{k}")
         else:
             out.append(f"cam{k}")
-    return out if len(set(out)) == len(out) and all(out) else [f"cam{k}"
-                                                               for k in range(len(cameras))]
+    try:
+        return check_camera_names(out)
+    except InputError:  # folders named 0, 1, ... or with dots: the names by position
+        return [f"cam{k}" for k in range(len(cameras))]
+
+
+def camera_position(key, names: Sequence[str]) -> int:
+    """The 0-based position of a camera given by name or by 0-based position (an int).
+
+    Raises
+    ------
+    InputError naming the key and the rig's cameras.
+    """
+    if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+        if 0 <= key < len(names):
+            return int(key)
+        raise InputError(f"there is no camera at position {key} (0-based; the cameras: "
+                         + ", ".join(names) + ")")
+    if isinstance(key, str) and key in names:
+        return list(names).index(key)
+    raise InputError(f"no camera {str(key)[:40]!r} to give a model to (cameras: "
+                     + ", ".join(names) + ")")
 
 
 def image_files(spec) -> list[str]:
@@ -657,10 +679,12 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         reference. Images of the same file name across cameras are one moment; lists whose
         names pair nothing are paired by position.
     target : :class:`Target`, built-in name or target file
-    names : camera names (default: the folders' names, else cam0, cam1, ...)
-    camera_models : per camera (a list, or a dict by name or number) a :class:`CameraModel`
-        or CAMERA.json held as its start; cameras not given are calibrated from their own
-        images first (``model``, ``fix``, ``centers``, ``board``)
+    names : camera names, each of the safe set of :mod:`circlecal.names` (1 to 32 letters,
+        digits, ``_`` or ``-``, starting with a letter or ``_``; distinct ignoring case;
+        default: the folders' names where they are such, else cam0, cam1, ...)
+    camera_models : per camera (a list, or a dict by name or 0-based position) a
+        :class:`CameraModel` or CAMERA.json held as its start; cameras not given are
+        calibrated from their own images first (``model``, ``fix``, ``centers``, ``board``)
     hold_intrinsics : hold every camera's intrinsics in the joint adjustment
     strict : an image where the target cannot be identified is an error ``IMAGE (CAMERA
         camera): reason``; by default that camera's observation of the moment is left out
@@ -675,13 +699,14 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
     """
     from .calibration.multirig import MAX_CAMERAS, camera_graph
     from .calibration.multirig import calibrate_cameras as adjust_cameras
+    from .names import check_camera_names
 
     specs = list(cameras)
     if not 2 <= len(specs) <= MAX_CAMERAS:
         raise InputError(f"a rig has 2 to {MAX_CAMERAS} cameras, not {len(specs)}")
-    names = list(names) if names is not None else camera_names(specs)
-    if len(names) != len(specs) or len(set(names)) != len(names) or not all(names):
-        raise InputError("give one distinct, non-empty name per camera")
+    names = check_camera_names(names) if names is not None else camera_names(specs)
+    if len(names) != len(specs):
+        raise InputError(f"{len(specs)} cameras need {len(specs)} names, not {len(names)}")
     target = as_target(target)
     images = [image_files(s) for s in specs]
     for name, imgs in zip(names, images):
@@ -693,10 +718,9 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         items = camera_models.items() if isinstance(camera_models, dict) else \
             enumerate(camera_models)
         for key, cam in items:
-            k = names.index(key) if key in names else key
-            if not isinstance(k, int) or not 0 <= k < len(names):
-                raise InputError(f"no camera {key!r} to give a model to (cameras: "
-                                 + ", ".join(names) + ")")
+            k = camera_position(key, names)
+            if given[k] is not None:
+                raise InputError(f"camera {names[k]} is given two camera files")
             given[k] = as_camera(cam)
     fix = _fix_names(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})

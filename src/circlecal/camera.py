@@ -119,7 +119,8 @@ class CameraModel:
         vals = np.array([self.fx, self.fy, self.cx, self.cy, self.skew, *d])
         if not np.all(np.isfinite(vals)):
             raise InputError("camera parameters must be finite numbers")
-        if int(self.width) != self.width or int(self.height) != self.height or \
+        if isinstance(self.width, (bool, np.bool_)) or isinstance(self.height, (bool, np.bool_)) \
+                or int(self.width) != self.width or int(self.height) != self.height or \
                 not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE):
             raise InputError(f"camera width and height must be integers in 1..{MAX_IMAGE_SIDE}")
         # physical ranges: a focal length of a thousandth of the image to a thousand images,
@@ -174,7 +175,13 @@ class CameraModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CameraModel:
-        """Build from a ``circlecal.camera/1`` dictionary (keys width, height, K, dist, model)."""
+        """Build from a ``circlecal.camera/1`` dictionary (keys width, height, K, dist, model),
+        its values typed strictly (:mod:`circlecal.documents`): ``width`` and ``height``
+        whole numbers in 1..:data:`MAX_IMAGE_SIDE` (``true`` is not a width), ``K`` a 3x3
+        and ``dist`` a list of numbers (``"500"`` is not a number), ``model`` a model's
+        name."""
+        from .documents import array, integer, text
+
         if not isinstance(d, dict):
             raise InputError("a camera file must hold a JSON object")
         schema = d.get("schema", "circlecal.camera/1")
@@ -184,17 +191,16 @@ class CameraModel:
         missing = [k for k in ("width", "height", "K") if k not in d]
         if missing:
             raise InputError("camera file lacks " + ", ".join(missing))
-        try:
-            K = np.asarray(d["K"], dtype=float)
-            dist = np.asarray(d.get("dist", []), dtype=float).ravel()
-            w, h = d["width"], d["height"]
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"camera file has a malformed value: {exc}") from None
-        if not isinstance(w, int) or not isinstance(h, int):
-            raise InputError("camera width and height must be integers")
+        w = integer(d["width"], "camera width", 1, MAX_IMAGE_SIDE)
+        h = integer(d["height"], "camera height", 1, MAX_IMAGE_SIDE)
+        K = array(d["K"], "camera K", (3, 3))
+        dist = array(d.get("dist", []), "camera dist", (None,))
+        model = d.get("model")
+        if model is not None:
+            model = text(model, "camera model", 40)
         if dist.size not in (0, 4, 5, 8):
             raise InputError(f"camera dist must have 0, 4, 5 or 8 coefficients, not {dist.size}")
-        return cls.from_K(K, dist, w, h, d.get("model"))
+        return cls.from_K(K, dist, w, h, model)
 
     # ------------------------------------------------------------------ views
     @property

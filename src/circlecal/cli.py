@@ -295,12 +295,17 @@ def cmd_rig(args) -> int:
     from pathlib import Path
 
     from .api import calibrate_rig, camera_names, image_files
-    from .exports import rig_format_for
+    from .exports import mrcal_file, rig_format_for
+    from .names import camera_reference, check_camera_names
 
-    names = list(_names(args.names)) if args.names else camera_names(args.camera)
+    # names and references are checked here, before any image is read
+    names = check_camera_names(_names(args.names)) if args.names is not None else \
+        camera_names(args.camera)
+    if len(names) != len(args.camera):
+        raise InputError(f"--names gives {len(names)} names for {len(args.camera)} cameras")
     fmt = rig_format_for(args.output, args.format)
     out = Path(args.output)
-    outputs = ([out / f"{n}.cameramodel" for n in names] if fmt == "mrcal" and out.is_dir()
+    outputs = ([mrcal_file(out, n) for n in names] if fmt == "mrcal" and out.is_dir()
                else [args.output])
     models = {}
     for item in args.camera_file or []:
@@ -308,7 +313,10 @@ def cmd_rig(args) -> int:
         if not path:
             raise InputError(f"--camera-file takes CAMERA=FILE (a camera's name or number), "
                              f"not {item!r}")
-        models[int(key) - 1 if key.isdigit() else key] = path
+        k = camera_reference(key, names)
+        if k in models:
+            raise InputError(f"camera {names[k]} is given two --camera-file files")
+        models[k] = path
     inputs = [f for spec in args.camera for f in image_files(spec)]
     _guard(outputs, [*inputs, args.target, *models.values()])
     res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
@@ -344,6 +352,7 @@ def _locate_views(args) -> int:
     """locate with a pixel per camera (``--view NAME=X,Y``), any rig file."""
     from .api import load_multirig
     from .io import json_dumps
+    from .names import camera_reference
 
     rig = load_multirig(args.rig)
     pixels = {}
@@ -351,8 +360,7 @@ def _locate_views(args) -> int:
         name, _, xy = item.partition("=")
         if not xy:
             raise InputError(f"--view takes CAMERA=X,Y, not {item!r}")
-        key = int(name) - 1 if name.isdigit() and name not in rig.names else name
-        c = rig.index(key)
+        c = camera_reference(name, rig.names)
         if c in pixels:
             raise InputError(f"camera {rig.names[c]} is given twice")
         pixels[c] = [_floats(xy, 2, f"--view {name}")]
@@ -365,7 +373,7 @@ def _locate_views(args) -> int:
     x, sd = res.points[0], res.std[0]
     print(f"point ({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) mm, sd ({sd[0]:.4f}, {sd[1]:.4f}, "
           f"{sd[2]:.4f}) mm ({rig.names[0]} camera frame, sigma {args.sigma_px} px), from "
-          f"{res.views[0]} views")
+          f"{res.views[0]} views; sd from {res.uncertainty}")
     for c in sorted(pixels):
         flag = "  outlier, left out" if res.outlier[0] == rig.names[c] else ""
         print(f"  {rig.names[c]:<10} residual {res.residuals_px[0, c]:.4f} px{flag}")
@@ -400,7 +408,8 @@ def cmd_locate(args) -> int:
         sys.stdout.write(json_dumps(res.to_document(left, right, args.sigma_px)))
         return 0
     print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
-          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {args.sigma_px} px)")
+          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {args.sigma_px} px; sd "
+          f"from {res.uncertainty})")
     for row, x, sd, el, er in zip(rows, res.points, res.std, res.reprojection_left,
                                   res.reprojection_right):
         print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
@@ -701,7 +710,10 @@ def _parser_rig(sub) -> None:
                         "folder with --format mrcal")
     r.add_argument("--format", choices=("json", "opencv", "kalibr", "mrcal"),
                    help="output format (default by extension)")
-    r.add_argument("--names", help="comma-separated camera names (default: the folders' names)")
+    r.add_argument("--names", help="comma-separated camera names, each 1 to 32 letters, "
+                                   "digits, _ or -, starting with a letter or _, distinct "
+                                   "(default: the folders' names where they are such, else "
+                                   "cam0, cam1, ...)")
     r.add_argument("--camera-file", action="append", metavar="CAMERA=FILE",
                    help="a camera's CAMERA.json (by name or number from 1) instead of its own "
                         "calibration, repeated")

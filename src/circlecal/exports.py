@@ -202,31 +202,34 @@ def calibration_from_document(doc: dict):
     from .calibration.board import BoardShape
     from .calibration.bundle import BundleResult
     from .calibration.mono import Calibration, CalibrationOptions, Holdout, ProjectionJackknife
+    from .documents import array, integer, listing, number
 
     if not isinstance(doc, dict) or doc.get("schema") != "circlecal.camera/1":
         raise InputError("not a circlecal.camera/1 file")
     camera = CameraModel.from_dict(doc)
     try:
-        views = _get(doc, "views")
-        rvecs = np.array([v["rvec"] for v in views], float).reshape(-1, 3)
-        tvecs = np.array([v["t"] for v in views], float).reshape(-1, 3)
-        residuals = [np.array(v["residuals_px"], float).reshape(-1, 2) for v in views]
-        observations = [np.array(v.get("points_px", []), float).reshape(-1, 2) for v in views]
+        # the numbers typed strictly (circlecal.documents): "1" and true are not numbers
+        views = listing(_get(doc, "views"), "calibration file's views")
+        rvecs = array([v["rvec"] for v in views], "a view's rvec", (None, 3), 1e3
+                      ).reshape(-1, 3)
+        tvecs = array([v["t"] for v in views], "a view's t", (None, 3), 1e7).reshape(-1, 3)
+        residuals = [array(v["residuals_px"], "a view's residuals_px", (None, 2))
+                     for v in views]
+        observations = [array(v.get("points_px", []), "a view's points_px", (None, 2))
+                        for v in views]
         ids = [list(v["ids"]) for v in views]
         names = [str(v["image"]) for v in views]
         free = tuple(str(n) for n in _get(doc, "free"))
-        std = {str(k): float(x) for k, x in _get(doc, "std").items()}
+        std = {str(k): number(x, f"calibration file's std of {str(k)[:20]}", 0)
+               for k, x in _get(doc, "std").items()}
         cov, board = None, None
         nb = 0
         if doc.get("board") is not None:
             board = BoardShape.from_document(doc["board"])
             nb = board.basis.size
         if "covariance" in doc:
-            cov = np.array(doc["covariance"]["matrix"], float)
             n = len(free) + 6 * len(views) + nb
-            if cov.shape != (n, n) or not np.all(np.isfinite(cov)):
-                raise InputError(f"calibration file's covariance is not {n}x{n} finite "
-                                 "numbers")
+            cov = array(doc["covariance"]["matrix"], "calibration file's covariance", (n, n))
         o = doc.get("options", {})
         known = CalibrationOptions.__dataclass_fields__
         opts = {k: v for k, v in o.items() if k in known}
@@ -236,22 +239,30 @@ def calibration_from_document(doc: dict):
         if opts.get("principal_point") is not None:
             opts["principal_point"] = tuple(opts["principal_point"])
         options = CalibrationOptions(**opts)
-        dropped = [(str(d["image"]), str(d["id"]), float(d["residual_px"]))
+        dropped = [(str(d["image"]), str(d["id"]), number(d["residual_px"],
+                                                          "a dropped residual_px", 0))
                    for d in doc.get("dropped", [])]
         h = doc.get("holdout")
         hold = None if h is None else Holdout(
-            list(h["left_out"]), float(h["rms_px"]), float(h["max_px"]),
-            {str(k): float(v) for k, v in h.get("expected_rms_px", {}).items()})
+            list(h["left_out"]), number(h["rms_px"], "holdout rms_px", 0),
+            number(h["max_px"], "holdout max_px", 0),
+            {str(k): number(v, "holdout expected_rms_px", 0)
+             for k, v in h.get("expected_rms_px", {}).items()})
         jack = None
         if doc.get("projection_std_jackknife_px") is not None:
             jd, ju = doc["projection_std_jackknife_px"], doc["uncertainty"]["jackknife"]
-            jack = ProjectionJackknife(np.array(jd["pixels"], float).reshape(-1, 2),
-                                       np.array(jd["std_px"], float), int(jd["groups"]),
-                                       float(ju["center_px"]), float(ju["worst_corner_px"]))
+            jack = ProjectionJackknife(
+                array(jd["pixels"], "jackknife pixels", (None, 2)),
+                array(jd["std_px"], "jackknife std_px", (None,)),
+                integer(jd["groups"], "jackknife groups", 1, 10**6),
+                number(ju["center_px"], "jackknife center_px", 0),
+                number(ju["worst_corner_px"], "jackknife worst_corner_px", 0))
         if board is not None and cov is not None:
             board = BoardShape(board.basis, board.parameters, cov[n - nb:, n - nb:])
-        bundle = BundleResult(camera, rvecs, tvecs, residuals, float(_get(doc, "rms_px")),
-                              float(_get(doc, "sigma_px")), free, cov, std,
+        bundle = BundleResult(camera, rvecs, tvecs, residuals,
+                              number(_get(doc, "rms_px"), "calibration file's rms_px", 0),
+                              number(_get(doc, "sigma_px"), "calibration file's sigma_px", 0),
+                              free, cov, std,
                               np.zeros(0) if board is None else board.parameters)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         if isinstance(exc, InputError):
@@ -403,7 +414,10 @@ def save_rig(res, path, format: str | None = None) -> str:
 
 
 def rig_from_document(doc: dict):
-    """A :class:`~circlecal.triangulate.Rig` from a ``circlecal.rig/1`` document."""
+    """A :class:`~circlecal.triangulate.Rig` from a ``circlecal.rig/1`` document, with the
+    cameras' block of its ``covariance`` (``left.*``, ``right.*``, ``rig.rx..tz``) where it
+    has one; values typed strictly (:mod:`circlecal.documents`)."""
+    from .documents import array
     from .simulate.poses import check_rotation
     from .triangulate import Rig
 
@@ -412,19 +426,51 @@ def rig_from_document(doc: dict):
     for key in ("left", "right", "R", "T"):
         if key not in doc:
             raise InputError(f"rig file lacks {key!r}")
-    try:
-        R = np.asarray(doc["R"], dtype=float)
-        T = np.asarray(doc["T"], dtype=float).reshape(3)
-    except (TypeError, ValueError):
-        raise InputError("rig R must be a 3x3 matrix and T 3 numbers") from None
-    R = check_rotation(R, "rig R")
-    if not np.all(np.isfinite(T)):
-        raise InputError("rig T must be finite")
+    R = check_rotation(array(doc["R"], "rig R", (3, 3)), "rig R")
+    T = array(doc["T"], "rig T", (3,))
     baseline = float(np.linalg.norm(T)) if np.abs(T).max() <= 1e7 else np.inf
     if not 1e-6 < baseline <= 1e7:
         raise InputError(f"the rig's baseline |T| = {baseline:g} mm is not a rig: the cameras "
                          "must stand apart (and within 10 km)")
-    return Rig(CameraModel.from_dict(doc["left"]), CameraModel.from_dict(doc["right"]), R, T)
+    cameras = [_named_camera(doc[side], f"the rig file's {side} camera")
+               for side in ("left", "right")]
+    # the right camera's extrinsics are the rig's: its covariance names them rig.rx..tz
+    cov, keys = _camera_covariance(doc.get("covariance"), ["left", "right"], {"rig": 1})
+    return Rig(*cameras, R, T, cov, keys)
+
+
+def _named_camera(doc, what: str) -> CameraModel:
+    """A camera document's core keys as a :class:`CameraModel`, its errors naming ``what``."""
+    try:
+        return CameraModel.from_dict({k: v for k, v in doc.items()
+                                      if k in ("schema", "width", "height", "model", "K",
+                                               "dist")} if isinstance(doc, dict) else doc)
+    except InputError as exc:
+        raise InputError(f"{what}: {exc}") from None
+
+
+#: The most parameters a rig file's covariance may name (16 cameras of 19 parameters and
+#: the board poses of 3000 moments).
+MAX_COVARIANCE_PARAMETERS = 18_304
+
+
+def _camera_covariance(section, names: list[str], aliases: dict[str, int] | None = None
+                       ) -> tuple[np.ndarray | None, tuple]:
+    """The cameras' block of a rig file's ``covariance`` section (``parameters``, ``matrix``)
+    and its keys ``(camera position, parameter)``, each parameter matched whole against the
+    cameras' names (:func:`circlecal.names.covariance_keys`); (None, ()) without one. The
+    board poses' rows are left out."""
+    from .documents import array, listing, mapping
+    from .triangulate import camera_covariance
+
+    if section is None:
+        return None, ()
+    mapping(section, "the rig file's covariance")
+    params = listing(section.get("parameters"), "the rig file's covariance parameters",
+                     MAX_COVARIANCE_PARAMETERS)
+    M = array(section.get("matrix"), "the rig file's covariance matrix",
+              (len(params), len(params)))
+    return camera_covariance(M, params, names, aliases)
 
 
 def rig_opencv_yaml(rig, rms_px: float | None = None) -> str:
@@ -450,18 +496,19 @@ def rig2_document(res) -> dict:
     with its ``name``), every camera's ``extrinsics`` (``X_cam = R X_ref + T``, mm; the
     reference first, the identity) with their covariance, the camera graph, each
     observation's residuals, and the covariance of the joint adjustment."""
+    from .names import EXTRINSIC_NAMES, covariance_keys
     from .rotations import rotation_vector
 
     sd = np.sqrt(np.clip(np.diag(res.covariance), 0, None))
+    keys = covariance_keys(res.parameters, res.names)  # by position, not by the name's text
     rms = res.camera_rms_px()
     cams = []
     for c, (name, cam) in enumerate(zip(res.names, res.cameras)):
         d = cam.to_dict()
         d.update(name=name, rms_px=float(rms[c]),
                  views=int(sum(1 for cc, _ in res.observations if cc == c)),
-                 std={p.split(".", 1)[1]: float(v) for p, v in zip(res.parameters, sd)
-                      if p.split(".", 1)[0] == name and p.split(".", 1)[1]
-                      not in ("rx", "ry", "rz", "tx", "ty", "tz")})
+                 std={key[1]: float(v) for key, v in zip(keys, sd)
+                      if key is not None and key[0] == c and key[1] not in EXTRINSIC_NAMES})
         cams.append(d)
     ext = []
     for c, name in enumerate(res.names):
@@ -495,37 +542,80 @@ def rig2_document(res) -> dict:
 
 def multirig_from_document(doc: dict):
     """A :class:`~circlecal.triangulate.MultiRig` from a ``circlecal.rig/2`` document, or
-    from a ``circlecal.rig/1`` document (cameras ``left`` and ``right``)."""
-    from .simulate.poses import check_rotation
+    from a ``circlecal.rig/1`` document (cameras ``left`` and ``right``, with the covariance
+    of its cameras' parameters).
+
+    A rig/2 document is checked whole first (:func:`check_rig2_document`): a file
+    inconsistent within itself is refused, never read in part.
+    """
     from .triangulate import MultiRig
 
     if isinstance(doc, dict) and doc.get("schema") == "circlecal.rig/1":
         return MultiRig.from_rig(rig_from_document(doc))
+    names, models, Rs, Ts = check_rig2_document(doc)
+    cov, keys = _camera_covariance(doc.get("covariance"), names)
+    return MultiRig(names, models, np.array(Rs), np.array(Ts), cov, keys)
+
+
+def check_rig2_document(doc) -> tuple[list[str], list[CameraModel], list, list]:
+    """Check a ``circlecal.rig/2`` document whole: every value typed strictly
+    (:mod:`circlecal.documents`), the camera names of the safe set (:mod:`circlecal.names`),
+    and every cross-reference: ``extrinsics`` in the order of ``cameras``, ``reference`` the
+    first camera, the ``graph``'s links and tree between cameras of the file (each camera
+    linked to the reference), ``observations`` of its cameras and moments with one residual
+    per point, ``board_poses`` of one length.
+
+    Returns
+    -------
+    names, cameras (:class:`CameraModel`), R (3, 3) and T (3,) per camera
+
+    Raises
+    ------
+    InputError naming the first inconsistency.
+    """
+    from .calibration.multirig import MAX_CAMERAS
+    from .documents import array, integer, listing, mapping, number, text
+    from .names import check_camera_names
+    from .simulate.poses import check_rotation
+
     if not isinstance(doc, dict) or doc.get("schema") != "circlecal.rig/2":
         raise InputError("not a circlecal.rig/1 or circlecal.rig/2 file")
-    cams, ext = doc.get("cameras"), doc.get("extrinsics")
-    if not isinstance(cams, list) or not isinstance(ext, list) or len(cams) != len(ext) or \
-            not 2 <= len(cams) <= 16:
-        raise InputError("a rig/2 file needs 2 to 16 cameras and one extrinsics entry each")
-    names = [str(c.get("name", "")) if isinstance(c, dict) else "" for c in cams]
-    if "" in names or len(set(names)) != len(names):
-        raise InputError("every camera of a rig/2 file needs its own name")
+    cams = listing(doc.get("cameras"), "a rig/2 file's cameras")
+    ext = listing(doc.get("extrinsics"), "a rig/2 file's extrinsics")
+    if len(cams) != len(ext) or not 2 <= len(cams) <= MAX_CAMERAS:
+        raise InputError(f"a rig/2 file needs 2 to {MAX_CAMERAS} cameras and one extrinsics "
+                         "entry each")
+    raw = []
+    for k, c in enumerate(cams):
+        if not isinstance(c, dict) or "name" not in c:
+            raise InputError(f"camera {k + 1} of the rig file has no name")
+        raw.append(c["name"])
+    names = check_camera_names(raw)
     models, Rs, Ts = [], [], []
     for name, cam, e in zip(names, cams, ext):
         if not isinstance(e, dict) or e.get("name", name) != name:
             raise InputError(f"the extrinsics of camera {name} are missing or out of order")
-        models.append(CameraModel.from_dict({k: v for k, v in cam.items()
-                                             if k in ("schema", "width", "height", "model",
-                                                      "K", "dist")}))
-        try:
-            R = np.asarray(e["R"], float)
-            T = np.asarray(e["T"], float).reshape(3)
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"camera {name}'s extrinsics need R (3x3) and T (3)") from None
-        Rs.append(check_rotation(R, f"camera {name}'s R"))
-        if not np.all(np.isfinite(T)) or np.abs(T).max() > 1e7:
+        models.append(_named_camera(cam, f"camera {name}"))
+        for key in ("R", "T"):
+            if key not in e:
+                raise InputError(f"camera {name}'s extrinsics need R (3x3) and T (3)")
+        Rs.append(check_rotation(array(e["R"], f"camera {name}'s R", (3, 3)),
+                                 f"camera {name}'s R"))
+        T = array(e["T"], f"camera {name}'s T", (3,))
+        if np.abs(T).max() > 1e7:
             raise InputError(f"camera {name}'s T must be finite (and within 10 km)")
         Ts.append(T)
+        for key in ("position_mm", "position_std_mm"):
+            if key in e:
+                array(e[key], f"camera {name}'s {key}", (3,))
+        if "rotation_std_deg" in e:
+            number(e["rotation_std_deg"], f"camera {name}'s rotation_std_deg", 0)
+        if "rms_px" in cam:
+            number(cam["rms_px"], f"camera {name}'s rms_px", 0)
+        if "views" in cam:
+            integer(cam["views"], f"camera {name}'s views", 0, 10**9)
+        for p, v in mapping(cam.get("std", {}), f"camera {name}'s std").items():
+            number(v, f"camera {name}'s std of {p[:20]}", 0)
     if not (np.allclose(Rs[0], np.eye(3), atol=1e-12) and np.allclose(Ts[0], 0, atol=1e-12)):
         raise InputError("the first camera of a rig/2 file is the reference: its extrinsics "
                          "must be the identity")
@@ -535,19 +625,109 @@ def multirig_from_document(doc: dict):
             if np.linalg.norm(C[i] - C[j]) <= 1e-6:
                 raise InputError(f"cameras {names[j]} and {names[i]} stand at one place: not "
                                  "a rig")
-    # the calibration's covariance of the camera parameters, for the points' uncertainty
-    cov, params = None, ()
-    full = doc.get("covariance")
-    if isinstance(full, dict):
-        try:
-            p = [str(x) for x in full["parameters"]]
-            M = np.asarray(full["matrix"], float)
-            keep = [k for k, n in enumerate(p) if n.partition(".")[0] in names]
-            if M.shape == (len(p), len(p)) and np.all(np.isfinite(M)) and keep:
-                cov, params = M[np.ix_(keep, keep)], tuple(p[k] for k in keep)
-        except (KeyError, TypeError, ValueError):
-            raise InputError("the rig file's covariance is malformed") from None
-    return MultiRig(names, models, np.array(Rs), np.array(Ts), cov, params)
+    if "reference" in doc and doc["reference"] != names[0]:
+        raise InputError(f"the rig file's reference {_quoted(doc['reference'])} is not its "
+                         f"first camera {names[0]}")
+    for key in ("rms_px", "sigma_px"):
+        if key in doc:
+            number(doc[key], f"the rig file's {key}", 0)
+    if "bias_free_rounds" in doc:
+        integer(doc["bias_free_rounds"], "the rig file's bias_free_rounds", 0, 10**6)
+    if "target" in doc:
+        text(doc["target"], "the rig file's target")
+    for key in ("notes", "dropped", "skipped"):
+        for v in listing(doc.get(key, []), f"the rig file's {key}"):
+            text(v, f"an entry of the rig file's {key}")
+    _skipped_from(doc)
+    moments = [text(m, "a moment of the rig file")
+               for m in listing(doc.get("moments", []), "the rig file's moments")]
+    _check_graph(doc.get("graph"), names)
+    _check_observations(doc.get("observations", []), names, moments if "moments" in doc
+                        else None)
+    poses = mapping(doc.get("board_poses", {}), "the rig file's board_poses")
+    rv = array(poses.get("rvecs", []), "the rig file's board_poses rvecs", (None, 3), 1e3)
+    tv = array(poses.get("tvecs", []), "the rig file's board_poses tvecs", (None, 3), 1e7)
+    if len(rv) != len(tv):
+        raise InputError("the rig file's board_poses need as many rvecs as tvecs")
+    return names, models, Rs, Ts
+
+
+def _quoted(value) -> str:
+    return repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+
+
+def _check_graph(graph, names: list[str]) -> None:
+    """A rig/2 file's ``graph``: ``links`` between two of its cameras with a count of shared
+    moments, and a ``tree`` that links every camera but the reference to it through cameras
+    of the file (a camera left in the graph but removed from ``cameras`` is refused)."""
+    from .documents import integer, listing, mapping
+
+    if graph is None:
+        return
+    mapping(graph, "the rig file's graph")
+
+    def camera(v, where):
+        if not isinstance(v, str) or v not in names:
+            raise InputError(f"the rig file's graph {where} names {_quoted(v)}, which is not "
+                             "one of its cameras (" + ", ".join(names) + ")")
+        return v
+
+    for link in listing(graph.get("links", []), "the rig file's graph links"):
+        mapping(link, "a link of the rig file's graph")
+        pair = listing(link.get("cameras"), "a graph link's cameras")
+        if len(pair) != 2:
+            raise InputError("a link of the rig file's graph joins two cameras")
+        a, b = (camera(v, "link") for v in pair)
+        if a == b:
+            raise InputError(f"a link of the rig file's graph joins camera {a} to itself")
+        integer(link.get("shared"), "a graph link's shared moments", 0, 10**9)
+    tree = mapping(graph.get("tree", {}), "the rig file's graph tree")
+    parent = {camera(k, "tree"): camera(v, "tree") for k, v in tree.items()}
+    if "tree" not in graph:
+        return
+    for name in names[1:]:  # every camera reaches the reference, without a loop
+        seen, at = {name}, name
+        while at != names[0]:
+            if at not in parent or parent[at] in seen:
+                raise InputError(f"the rig file's graph tree does not link camera {name} to "
+                                 f"the reference {names[0]}")
+            at = parent[at]
+            seen.add(at)
+
+
+def _check_observations(observations, names: list[str], moments: list[str] | None) -> None:
+    """A rig/2 file's ``observations``: each of one of its cameras and moments, with texts
+    for ids and one (x, y) point and residual per id."""
+    from .documents import array, listing, mapping, text
+
+    for k, o in enumerate(listing(observations, "the rig file's observations")):
+        where = f"observation {k + 1} of the rig file"
+        mapping(o, where)
+        if o.get("camera") not in names:
+            raise InputError(f"{where} is of camera {_quoted(o.get('camera'))}, which is not "
+                             "one of its cameras")
+        moment = text(o.get("moment"), f"{where}'s moment")
+        if moments is not None and moment not in moments:
+            raise InputError(f"{where} is of moment {_quoted(moment)}, which is not one of "
+                             "its moments")
+        ids = [text(i, f"{where}'s ids") for i in listing(o.get("ids"), f"{where}'s ids")]
+        pts = array(o.get("points_px"), f"{where}'s points_px", (None, 2), 1e9)
+        res = array(o.get("residuals_px"), f"{where}'s residuals_px", (None, 2), 1e9)
+        if not len(ids) == len(pts) == len(res):
+            raise InputError(f"{where} needs one point and one residual per id")
+
+
+def yaml_quoted(value: str) -> str:
+    r"""A text as a double-quoted YAML scalar that OpenCV's FileStorage reads back as it was:
+    backslashes, quotes, newlines, tabs and carriage returns escaped, other control
+    characters (which no escape of OpenCV's reader holds) as ``?``.
+
+    >>> print(yaml_quoted('say "hi"\nto C:\\'))
+    "say \"hi\"\nto C:\\"
+    """
+    out = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    out = out.replace("\t", "\\t").replace("\r", "\\r")
+    return '"' + "".join("?" if ord(ch) < 32 or ord(ch) == 127 else ch for ch in out) + '"'
 
 
 def multirig_opencv_yaml(rig, rms_px: float | None = None) -> str:
@@ -556,7 +736,7 @@ def multirig_opencv_yaml(rig, rms_px: float | None = None) -> str:
     ``dist_k`` and the extrinsics ``R_k``, ``T_k`` (``X_k = R_k X_0 + T_k``, mm)."""
     out = f"%YAML:1.0\n---\nnb_cameras: {len(rig.names)}\n"
     for k, (name, cam) in enumerate(zip(rig.names, rig.cameras)):
-        out += f'camera_name_{k}: "{name}"\n'
+        out += f"camera_name_{k}: {yaml_quoted(name)}\n"
         out += f"image_size_{k}: [ {int(cam.width)}, {int(cam.height)} ]\n"
         if cam.model == "fisheye":
             out += f"distortion_model_{k}: fisheye\n"
@@ -659,7 +839,6 @@ def rig_format_for(path: str, explicit: str | None = None) -> str:
 def multirig_outputs(res, path, format: str | None = None) -> tuple[str, dict]:
     """The files a rig export writes: (format, {path: content}). ``mrcal`` writes one
     ``<camera>.cameramodel`` per camera into the folder ``path``."""
-    from pathlib import Path
 
     from .io import json_dumps
 
@@ -671,8 +850,22 @@ def multirig_outputs(res, path, format: str | None = None) -> tuple[str, dict]:
         return fmt, {path: multirig_opencv_yaml(rig, res.rms_px)}
     if fmt == "kalibr":
         return fmt, {path: kalibr_camchain(rig)}
-    return fmt, {Path(path) / f"{name}.cameramodel": mrcal_cameramodel(rig, k)
+    return fmt, {mrcal_file(path, name): mrcal_cameramodel(rig, k)
                  for k, name in enumerate(rig.names)}
+
+
+def mrcal_file(folder, name: str):
+    """The path of camera ``name``'s ``.cameramodel`` in ``folder``: the name is checked
+    against the safe set again (:mod:`circlecal.names`), so no name makes a path outside
+    the folder."""
+    from pathlib import Path
+
+    from .names import check_camera_name
+
+    file = Path(folder) / f"{check_camera_name(name)}.cameramodel"
+    if file.parent != Path(folder):  # cannot happen for a safe name; checked all the same
+        raise InputError(f"camera name {name!r} would write outside {folder}")
+    return file
 
 
 def save_multirig(res, path, format: str | None = None) -> str:

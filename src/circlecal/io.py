@@ -43,22 +43,20 @@ def _check_size(path: Path, limit: int, what: str) -> None:
 
 
 def read_json(path: str | os.PathLike, what: str = "file") -> Any:
-    """Parse a JSON file, with a size limit and one-line errors. NaN and Infinity are refused."""
+    """Parse a JSON file, with a size limit and one-line errors, under the strict rules of
+    :func:`circlecal.documents.parse_json` (no repeated keys, bounded nesting and numbers,
+    no NaN or Infinity)."""
+    from .documents import parse_json
+
     p = Path(path)
     _check_size(p, MAX_JSON_BYTES, what)
-
-    def bad_constant(name):
-        raise InputError(f"{what} {p} contains {name}, which is not a number")
-
     try:
-        return json.loads(p.read_bytes().decode("utf-8"), parse_constant=bad_constant)
+        text = p.read_bytes().decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(f"{what} {p} is not UTF-8 text") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{what} {p} is not valid JSON: {exc.msg} at line {exc.lineno}") \
-            from None
     except OSError as exc:
         raise InputError(f"cannot read {what} {p}: {exc.strerror}") from None
+    return parse_json(text, f"{what} {p}")
 
 
 def json_dumps(doc: Any) -> str:

@@ -27,7 +27,6 @@ Optional keys ``dark_on_light`` (default true) and ``name``. Grid circles have i
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .documents import parse_json
 from .errors import InputError
 
 #: Largest target file read, in bytes, and largest number of circles accepted.
@@ -140,22 +140,32 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         keys = set()
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
-            if key in keys:
+            try:
+                repeated = key in keys
+            except TypeError:  # an unhashable key: the safe loader's own error names it
+                break
+            if repeated:
                 raise InputError(f"duplicate key {key!r} in the target file (line "
                                  f"{key_node.start_mark.line + 1})")
             keys.add(key)
         return super().construct_mapping(node, deep)
 
 
-def _load_json(text: str):
-    def unique(pairs):
-        keys = [k for k, _ in pairs]
-        dup = next((k for k in keys if keys.count(k) > 1), None)
-        if dup is not None:
-            raise InputError(f"duplicate key {dup!r} in the target file")
-        return dict(pairs)
-
-    return json.loads(text, object_pairs_hook=unique)
+def _load_yaml(text: str, what: str):
+    """A YAML document under the rules JSON documents follow (see
+    :mod:`circlecal.documents`): no repeated key, nesting and integers bounded."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{what} is not valid YAML: {first}") from None
+    except RecursionError:  # the composer recurses once per level of nesting
+        raise InputError(f"{what} nests too deeply to be read") from None
+    except ValueError as exc:  # an integer beyond Python's conversion limit, and the like
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"{what} holds a value that cannot be read: "
+                         f"{str(exc).split(';')[0]}") from None
 
 
 def load_target(spec: str | os.PathLike) -> Target:
@@ -185,13 +195,10 @@ def load_target(spec: str | os.PathLike) -> Target:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(f"target file {key} is not UTF-8 text (YAML or JSON)") from None
-    try:
-        data = _load_json(text) if path.suffix.lower() == ".json" else \
-            yaml.load(text, Loader=_UniqueKeyLoader)
-    except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        kind = "JSON" if path.suffix.lower() == ".json" else "YAML"
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"target file {key} is not valid {kind}: {first}") from None
+    if path.suffix.lower() == ".json":
+        data = parse_json(text, f"target file {key}")
+    else:
+        data = _load_yaml(text, f"target file {key}")
     default_name = path.stem
     return target_from_dict(data, default_name=default_name)
 

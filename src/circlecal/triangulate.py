@@ -31,12 +31,25 @@ from .rotations import rotation_matrix, rotation_vector, skew
 
 @dataclass(frozen=True)
 class Rig:
-    """Two cameras and their relative pose ``X_right = R X_left + T`` (mm)."""
+    """Two cameras and their relative pose ``X_right = R X_left + T`` (mm).
+
+    ``covariance`` (optional) is the calibration's covariance of the camera parameters keyed
+    by ``parameters``, each ``(camera, name)`` with camera 0 the left and 1 the right (the
+    right's extrinsics are the rig's ``R``, ``T``): triangulated points then carry the
+    calibration's uncertainty beside the pixels', as a :class:`MultiRig`'s do.
+    """
 
     left: CameraModel
     right: CameraModel
     R: np.ndarray
     T: np.ndarray
+    covariance: np.ndarray | None = None
+    parameters: tuple[tuple[int, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        cov, keys = check_covariance(self.covariance, self.parameters, ["left", "right"])
+        object.__setattr__(self, "covariance", cov)
+        object.__setattr__(self, "parameters", keys)
 
     @property
     def E(self) -> np.ndarray:
@@ -66,10 +79,11 @@ class Rig:
         return Pl, Pr
 
     def triangulate(self, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float = 0.05,
-                    method: str = "optimal") -> Located:
+                    method: str = "optimal", calibration: bool = True) -> Located:
         """3-D points (left camera frame, mm) from raw (distorted) pixel pairs ((N, 2) each),
-        with their covariance for ``sigma_px`` of pixel noise: see :func:`locate`."""
-        return locate(self, left_px, right_px, sigma_px, method)
+        with their covariance for ``sigma_px`` of pixel noise (and the calibration's, where
+        the rig carries it and ``calibration`` is true): see :func:`locate`."""
+        return locate(self, left_px, right_px, sigma_px, method, calibration)
 
     @classmethod
     def load(cls, path) -> Rig:
@@ -78,6 +92,80 @@ class Rig:
         from .io import read_json
 
         return rig_from_document(read_json(path, "rig file"))
+
+
+def check_covariance(covariance, parameters, names: list[str]
+                     ) -> tuple[np.ndarray | None, tuple[tuple[int, str], ...]]:
+    """A rig's calibration covariance and its keys, checked: ``parameters`` are
+    ``(camera, name)`` keys (or texts ``<camera>.<name>``, matched whole, see
+    :func:`~circlecal.names.covariance_keys`), one per row of a finite, symmetric (K, K)
+    matrix with a non-negative diagonal (mm, radians, px).
+
+    Returns
+    -------
+    (covariance or None, keys as a tuple of (camera position, parameter name))
+
+    Raises
+    ------
+    InputError for a matrix of another shape, keys of no camera or named twice, or a matrix
+    that is not a covariance.
+    """
+    from .camera import INTRINSIC_NAMES
+    from .names import EXTRINSIC_NAMES, covariance_keys
+
+    if covariance is None:
+        if len(parameters):
+            raise InputError("covariance parameters are given without a covariance")
+        return None, ()
+    keys = list(parameters)
+    if keys and all(isinstance(k, str) for k in keys):
+        keys = covariance_keys(keys, names)
+    known = (*INTRINSIC_NAMES, *EXTRINSIC_NAMES)
+    checked = []
+    for k in keys:
+        if not (isinstance(k, tuple) and len(k) == 2 and isinstance(k[0], (int, np.integer))
+                and not isinstance(k[0], bool) and 0 <= k[0] < len(names) and k[1] in known):
+            raise InputError(f"covariance key {k!r} is not (camera 0..{len(names) - 1}, "
+                             "parameter name)")
+        if k[0] == 0 and k[1] in EXTRINSIC_NAMES:
+            raise InputError("the reference camera's extrinsics are fixed: the covariance "
+                             "cannot hold them")
+        checked.append((int(k[0]), str(k[1])))
+    if len(set(checked)) != len(checked):
+        raise InputError("the covariance holds a camera's parameter twice")
+    M = np.asarray(covariance, dtype=float)
+    n = len(checked)
+    if M.shape != (n, n) or not np.all(np.isfinite(M)):
+        raise InputError(f"the covariance must be {n}x{n} finite numbers, one row per "
+                         "parameter")
+    scale = float(np.abs(M).max()) if n else 0.0
+    if np.any(np.diag(M) < 0) or np.abs(M - M.T).max(initial=0.0) > 1e-9 * scale:
+        raise InputError("the covariance is not one: it must be symmetric with a "
+                         "non-negative diagonal")
+    return M, tuple(checked)
+
+
+def camera_covariance(covariance: np.ndarray, parameters, names: list[str],
+                      aliases: dict[str, int] | None = None
+                      ) -> tuple[np.ndarray | None, tuple[tuple[int, str], ...]]:
+    """The cameras' block of a calibration's covariance (its board poses' rows left out) and
+    its keys ``(camera position, parameter)``, each parameter text matched whole against the
+    cameras' names (:func:`~circlecal.names.covariance_keys`); (None, ()) where no camera
+    parameter is free.
+
+    >>> cov, keys = camera_covariance(np.diag([1.0, 2.0, 3.0]), ["a.fx", "view0.rx", "b.tz"],
+    ...                               ["a", "b"])
+    >>> np.diag(cov).tolist(), keys
+    ([1.0, 3.0], ((0, 'fx'), (1, 'tz')))
+    """
+    from .names import covariance_keys
+
+    keys = covariance_keys(parameters, names, aliases)
+    keep = [k for k, key in enumerate(keys) if key is not None]
+    if not keep:
+        return None, ()
+    M = np.asarray(covariance, dtype=float)
+    return M[np.ix_(keep, keep)], tuple(keys[k] for k in keep)
 
 
 def right_poses(R: np.ndarray, T: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray
@@ -235,8 +323,11 @@ class Located:
     ----------
     points : (N, 3) mm, left camera frame
     reprojection_left, reprojection_right : (N,) px, in the raw (distorted) images
-    covariance : (N, 3, 3) mm^2 for the given pixel sigma
+    covariance : (N, 3, 3) mm^2 for the given pixel sigma (and the calibration's covariance,
+        see ``uncertainty``)
     method : "optimal" or "linear"
+    uncertainty : what the covariance holds: ``pixel noise and the calibration's
+        covariance``, or ``pixel noise only`` (with the reason)
     """
 
     points: np.ndarray
@@ -244,6 +335,7 @@ class Located:
     reprojection_right: np.ndarray
     covariance: np.ndarray
     method: str
+    uncertainty: str = "pixel noise only"
 
     @property
     def std(self) -> np.ndarray:
@@ -263,12 +355,18 @@ class Located:
                         "std_mm": self.std[k].tolist(),
                         "covariance_mm2": self.covariance[k].tolist()})
         return {"schema": "circlecal.points/1", "frame": "left camera, mm",
-                "sigma_px": sigma_px, "method": self.method, "points": pts}
+                "sigma_px": sigma_px, "method": self.method, "uncertainty": self.uncertainty,
+                "points": pts}
 
 
 def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float = 0.05,
-           method: str = "optimal") -> Located:
+           method: str = "optimal", calibration: bool = True) -> Located:
     """3-D points from raw (distorted) pixel pairs.
+
+    The covariance is ``sigma^2 (J^T J)^-1`` of both projections' Jacobian J at the point,
+    plus, where the rig carries its calibration's covariance and ``calibration`` is true,
+    that of the cameras' parameters (as :func:`locate_views` adds it, so the two paths give
+    one sigma).
 
     Raises
     ------
@@ -311,9 +409,32 @@ def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float 
     pl, Jl = project(rig.left, X, jacobians=True)
     pr, Jr = project(rig.right, X, rotation_vector(rig.R), rig.T, jacobians=True)
     J = np.concatenate([Jl["point"], Jr["point"]], axis=1)  # (N, 4, 3)
-    cov = sigma_px**2 * np.linalg.inv(np.einsum("nki,nkj->nij", J, J))
+    Hinv = np.linalg.inv(np.einsum("nki,nkj->nij", J, J))
+    cov = sigma_px**2 * Hinv
+    with_calibration = calibration and rig.covariance is not None and len(rig.parameters) > 0
+    if with_calibration:
+        cov = cov + _calibration_covariance(MultiRig.from_rig(rig), X, Hinv,
+                                            np.ones((2, len(X)), bool))
     return Located(X, np.linalg.norm(pl - left_px, axis=1), np.linalg.norm(pr - right_px, axis=1),
-                   cov, method)
+                   cov, method, _uncertainty(rig.covariance is not None and
+                                             len(rig.parameters) > 0, calibration))
+
+
+def _uncertainty(has_covariance: bool, calibration: bool) -> str:
+    """What a located point's covariance holds, as its outputs say it."""
+    if has_covariance and calibration:
+        return "pixel noise and the calibration's covariance"
+    if not calibration:
+        return "pixel noise only"
+    return "pixel noise only (the rig carries no calibration covariance)"
+
+
+def _calibration_covariance(rig: MultiRig, X: np.ndarray, Hinv: np.ndarray,
+                            use: np.ndarray) -> np.ndarray:
+    """(P, 3, 3) the points' covariance from the calibration's, mm^2: with
+    ``D = H^-1 G`` (see :func:`locate_views`), ``D Sigma_theta D^T``."""
+    D = Hinv @ _calibration_jacobian(rig, X, use)
+    return np.einsum("nik,kl,njl->nij", D, rig.covariance, D)
 
 
 # ---------------------------------------------------------------------- N cameras
@@ -322,9 +443,11 @@ class MultiRig:
     """N cameras and their extrinsics ``X_c = R_c X_ref + T_c`` (mm), the reference first
     (identity). A two-camera :class:`Rig` is the case ``names = ["left", "right"]``.
 
-    ``covariance`` (optional) is the calibration's covariance of the camera parameters named
-    by ``parameters`` (``<camera>.<intrinsic>``, ``<camera>.rx..tz``): triangulated points
-    then carry the calibration's uncertainty beside the pixels'.
+    ``names`` are of the safe set of :mod:`circlecal.names` (checked here). ``covariance``
+    (optional) is the calibration's covariance of the camera parameters keyed by
+    ``parameters``: each ``(camera position, parameter)``, an intrinsic's name or
+    ``rx..tz`` (texts ``<camera>.<parameter>`` are taken too, matched whole): triangulated
+    points then carry the calibration's uncertainty beside the pixels'.
 
     >>> cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5)
     >>> R = np.stack([np.eye(3)] * 3)
@@ -341,7 +464,29 @@ class MultiRig:
     R: np.ndarray
     T: np.ndarray
     covariance: np.ndarray | None = None
-    parameters: tuple[str, ...] = ()
+    parameters: tuple[tuple[int, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        from .calibration.multirig import MAX_CAMERAS
+        from .names import check_camera_names
+
+        names = check_camera_names(self.names)
+        if not 2 <= len(names) <= MAX_CAMERAS:
+            raise InputError(f"a rig has 2 to {MAX_CAMERAS} cameras, not {len(names)}")
+        if len(self.cameras) != len(names) or not all(isinstance(c, CameraModel)
+                                                      for c in self.cameras):
+            raise InputError(f"a rig of {len(names)} names needs {len(names)} cameras")
+        R, T = np.asarray(self.R, dtype=float), np.asarray(self.T, dtype=float)
+        if R.shape != (len(names), 3, 3) or T.shape != (len(names), 3):
+            raise InputError(f"a rig of {len(names)} cameras needs R ({len(names)}, 3, 3) and "
+                             f"T ({len(names)}, 3)")
+        cov, keys = check_covariance(self.covariance, self.parameters, names)
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "cameras", list(self.cameras))
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "T", T)
+        object.__setattr__(self, "covariance", cov)
+        object.__setattr__(self, "parameters", keys)
 
     def index(self, camera) -> int:
         """The position of a camera given by name or number (0-based)."""
@@ -372,9 +517,11 @@ class MultiRig:
 
     @classmethod
     def from_rig(cls, rig: Rig) -> MultiRig:
-        """The two cameras of a :class:`Rig`, named ``left`` and ``right``."""
+        """The two cameras of a :class:`Rig`, named ``left`` and ``right``, with its
+        calibration covariance where it carries one."""
         return cls(["left", "right"], [rig.left, rig.right], np.stack([np.eye(3), rig.R]),
-                   np.stack([np.zeros(3), np.asarray(rig.T, float)]))
+                   np.stack([np.zeros(3), np.asarray(rig.T, float)]), rig.covariance,
+                   rig.parameters)
 
     @classmethod
     def load(cls, path) -> MultiRig:
@@ -405,6 +552,8 @@ class LocatedViews:
     outlier : (P,) the name of the view left out as an outlier, or None
     consistent : (P,) the views used agree within the noise (chi2 below its 99.9 % point;
         always True with sigma 0)
+    uncertainty : what the covariance holds: ``pixel noise and the calibration's
+        covariance``, or ``pixel noise only`` (with the reason)
     """
 
     names: list[str]
@@ -415,6 +564,7 @@ class LocatedViews:
     chi2: np.ndarray
     outlier: list
     consistent: np.ndarray
+    uncertainty: str = "pixel noise only"
 
     @property
     def std(self) -> np.ndarray:
@@ -437,7 +587,7 @@ class LocatedViews:
                         "consistent": bool(self.consistent[k]), "outlier": self.outlier[k]})
         return {"schema": "circlecal.points/2", "frame": f"{self.names[0]} camera, mm",
                 "sigma_px": sigma_px, "method": "maximum likelihood (Gauss-Newton)",
-                "points": pts}
+                "uncertainty": self.uncertainty, "points": pts}
 
 
 def view_pixels(rig: MultiRig, pixels) -> np.ndarray:
@@ -518,9 +668,8 @@ def _calibration_jacobian(rig: MultiRig, X: np.ndarray, use: np.ndarray) -> np.n
             continue
         _, J = project(cam, X[k], rotation_vector(rig.R[c]), rig.T[c], jacobians=True)
         Jx = np.concatenate([J["rvec"], J["tvec"]], axis=2)
-        for j, name in enumerate(rig.parameters):
-            cam_name, _, p = name.partition(".")
-            if cam_name != rig.names[c]:
+        for j, (camera, p) in enumerate(rig.parameters):  # keyed by position, not by name
+            if camera != c:
                 continue
             col = J["intrinsics"][:, :, INTRINSIC_NAMES.index(p)] if p in INTRINSIC_NAMES \
                 else Jx[:, :, ext.index(p)]
@@ -640,7 +789,8 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
         raise InputError("a point's position is not determined by its views (the rays "
                          "coincide)") from None
     cov = sigma_px**2 * Hinv
-    if calibration and rig.covariance is not None and len(rig.parameters):
-        D = Hinv @ _calibration_jacobian(rig, X, use)
-        cov = cov + np.einsum("nik,kl,njl->nij", D, rig.covariance, D)
-    return LocatedViews(list(rig.names), X, cov, full, views, chi2, outlier, consistent)
+    has = rig.covariance is not None and len(rig.parameters) > 0
+    if calibration and has:
+        cov = cov + _calibration_covariance(rig, X, Hinv, use)
+    return LocatedViews(list(rig.names), X, cov, full, views, chi2, outlier, consistent,
+                        _uncertainty(has, calibration))

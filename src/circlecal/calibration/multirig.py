@@ -427,12 +427,12 @@ class RigCalibration:
     def rig(self):
         """The :class:`~circlecal.triangulate.MultiRig` (cameras and extrinsics) for
         positioning."""
-        from ..triangulate import MultiRig
+        from ..triangulate import MultiRig, camera_covariance
 
-        keep = [k for k, p in enumerate(self.parameters) if not p.startswith("view")]
+        # the cameras' entries by their keys (matched whole, never by a prefix of the text)
+        cov, keys = camera_covariance(self.covariance, self.parameters, self.names)
         return MultiRig(list(self.names), list(self.cameras), self.R.copy(), self.T.copy(),
-                        self.covariance[np.ix_(keep, keep)],
-                        tuple(self.parameters[k] for k in keep))
+                        cov, keys)
 
     def camera_rms_px(self) -> np.ndarray:
         """(N,) each camera's reprojection RMS, px."""
@@ -556,7 +556,7 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
     Parameters
     ----------
     cameras : each camera's model (from its own calibration; the starting values)
-    names : camera names, the reference first
+    names : camera names, the reference first (of the safe set of :mod:`circlecal.names`)
     views : (N, M) per camera per moment a :class:`CalibrationView`, or None where the
         camera missed the board
     moment_names : (M,) names of the moments
@@ -566,12 +566,17 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
 
     Raises
     ------
-    InputError for cameras the views do not link, too few views, or a camera that stands at
-    another's place (the same images given twice).
+    InputError for a name outside the safe set or repeated, cameras the views do not link,
+    too few views, or a camera that stands at another's place (the same images given twice).
     """
+    from ..names import check_camera_names
+
     N = len(cameras)
     if not 2 <= N <= MAX_CAMERAS:
         raise InputError(f"a rig has 2 to {MAX_CAMERAS} cameras, not {N}")
+    names = check_camera_names(names)
+    if len(names) != N:
+        raise InputError(f"{N} cameras need {N} names, not {len(names)}")
     mode = "conic-center" if centers == "conic-center" else "exact"
     obs: list[_Observation] = []
     for c in range(N):

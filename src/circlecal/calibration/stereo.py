@@ -26,7 +26,7 @@ from ..camera import CameraModel, project, undistort
 from ..errors import InputError
 from ..linalg import normalizing_similarity, null_vector
 from ..rotations import chordal_mean, rotation_matrix, rotation_vector
-from ..triangulate import Rig, right_poses, triangulate_linear
+from ..triangulate import Rig, camera_covariance, right_poses, triangulate_linear
 from .mono import CalibrationView, _start_centers
 from .observations import bias_free_centers
 from .pose import solve_pose
@@ -497,7 +497,11 @@ def calibrate_rig(left: CameraModel, right: CameraModel, pairs: list[tuple[Calib
                          f"{t_sigma:.4f} mm, the board at {distance:.0f} mm): the left and right "
                          "images show the same camera's views, or the cameras stand at one "
                          "place")
-    return StereoResult(Rig(left, right, R, T), method, names,
+    # the rig carries its cameras' covariance, as its file does, so that points located in
+    # memory and from RIG.json carry one sigma
+    cov, keys = camera_covariance(adj.covariance, adj.parameters, ["left", "right"],
+                                  {"rig": 1})
+    return StereoResult(Rig(left, right, R, T, cov, keys), method, names,
                         [vl.name for vl, _ in pairs
                          if vl.name not in names and vl.name not in mispaired], rvecs, tvecs,
                         res_l, res_r, rms, rot_std, t_std, compared, failed, rounds, obs_l,

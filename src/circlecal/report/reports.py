@@ -297,19 +297,36 @@ def write_report(input_path, output=None, left=None, right=None) -> str:
     if schema == "circlecal.camera/1":
         if left or right:
             raise InputError("--left/--right images belong to a rig report")
-        text = camera_report(doc)
+        text = _drawn(camera_report, input_path, doc)
     elif schema == "circlecal.rig/1":
         if bool(left) != bool(right):
             raise InputError("give both --left and --right images, or neither")
         imgs = (read_image(left), read_image(right)) if left else (None, None)
-        text = rig_report(doc, *imgs)
+        text = _drawn(rig_report, input_path, doc, *imgs)
     elif schema == "circlecal.rig/2":
         if left or right:
             raise InputError("--left/--right images belong to a two-camera rig report")
-        text = multirig_report(doc)
+        text = multirig_report(doc)  # its reader checks the document whole first
     else:
         raise InputError(f"{input_path} is neither circlecal.camera/1 nor a circlecal.rig "
                          "file")
     output = str(output or Path(input_path).with_suffix(".html"))
     write_files({output: text})
     return output
+
+
+def _drawn(report, path, doc: dict, *args) -> str:
+    """The report of a camera/1 or rig/1 document, whose optional sections (views, methods,
+    residuals, holdout, ...) are read as they are drawn: a section of the wrong type or shape
+    is one error naming the file, not a crash. (A rig/2 document's reader checks it whole
+    before drawing.)"""
+    from ..errors import InputError
+
+    try:
+        return report(doc, *args)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise InputError(f"{path} has a malformed section the report reads: "
+                         f"{detail[:120]}") from None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..documents import array, number
 from ..errors import InputError
 from ..rotations import axis_angle_matrix
 
@@ -65,7 +66,8 @@ _LOOK_AT_KEYS = {"distance", "tilt", "tilt_axis", "roll", "look_at"}
 
 
 def pose_from_dict(d) -> tuple[np.ndarray, np.ndarray]:
-    """A pose from a POSE.json object: ``{"R", "t"}`` or a look-at description.
+    """A pose from a POSE.json object: ``{"R", "t"}`` or a look-at description, its values
+    typed strictly (:mod:`circlecal.documents`: numbers, not bools or texts).
 
     Look-at keys: ``distance`` (mm, required), ``tilt``, ``tilt_axis``, ``roll`` (degrees) and
     ``look_at`` ([x, y] mm on the target).
@@ -79,13 +81,8 @@ def pose_from_dict(d) -> tuple[np.ndarray, np.ndarray]:
             raise InputError("unknown pose keys: " + ", ".join(sorted(extra)))
         if not {"R", "t"} <= keys:
             raise InputError("a pose needs both R and t")
-        try:
-            R = np.asarray(d["R"], dtype=float)
-            t = np.asarray(d["t"], dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            raise InputError("pose R and t must be numeric") from None
-        if t.shape != (3,) or not np.all(np.isfinite(t)):
-            raise InputError("pose t must be 3 finite numbers")
+        R = array(d["R"], "pose R", (3, 3))
+        t = array(d["t"], "pose t", (3,))
         if np.abs(t).max() > MAX_DISTANCE_MM:
             raise InputError(f"pose t must be within {MAX_DISTANCE_MM:g} mm (10 km)")
         return check_rotation(R), t
@@ -94,12 +91,9 @@ def pose_from_dict(d) -> tuple[np.ndarray, np.ndarray]:
     extra = keys - _LOOK_AT_KEYS
     if extra:
         raise InputError("unknown pose keys: " + ", ".join(sorted(extra)))
-    try:
-        args = {k: float(d[k]) for k in ("distance", "tilt", "tilt_axis", "roll") if k in d}
-        la = [float(v) for v in d.get("look_at", (0.0, 0.0))]
-    except (TypeError, ValueError):
-        raise InputError("look-at values must be numbers") from None
-    if len(la) != 2:
-        raise InputError("look_at must be [x, y] in mm")
+    # typed strictly: a bool or a text is not a distance or an angle
+    args = {k: number(d[k], f"pose {k}") for k in ("distance", "tilt", "tilt_axis", "roll")
+            if k in d}
+    la = array(d.get("look_at", [0.0, 0.0]), "pose look_at ([x, y] in mm)", (2,)).tolist()
     return look_at_pose(args["distance"], args.get("tilt", 0.0), args.get("tilt_axis", 0.0),
                         args.get("roll", 0.0), la)
