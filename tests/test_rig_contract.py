@@ -370,10 +370,31 @@ def test_the_strict_parser():
                            ("[" * 100_000 + "]" * 100_000, "100000 deep"),
                            ("[" * (MAX_DEPTH + 1) + "]" * (MAX_DEPTH + 1), "deep"),
                            ("1" * 5000, "5000 digits"), ("-" + "9" * 21, "21 digits"),
-                           ("[1e999]", "beyond a double"), ('{"x": NaN}', "NaN"),
+                           ('{"x": NaN}', "NaN"),
                            ("[-Infinity]", "Infinity"), ('{"a": }', "not valid JSON")):
         with pytest.raises(InputError, match=fragment):
             parse_json(text, "f")
+
+
+def test_a_number_beyond_a_double_is_refused_where_it_is_read(tmp_path, capsys):
+    """1e999 parses as infinity (no hook per float, which would double the parsing time of
+    a covariance); every field that reads it refuses it."""
+    assert parse_json("[1e999]", "f") == [float("inf")]
+    K = [[400, 0, 159.5], [0, 400, 119.5], [0, 0, 1]]
+    text = json.dumps({**CAMERA, "K": K}).replace("159.5", "1e999", 1)
+    (tmp_path / "c.json").write_text(text)
+    (tmp_path / "p.json").write_text('{"distance": 1e999}')
+    (tmp_path / "r.json").write_text(json.dumps(_rig1()).replace("-100", "-1e999"))
+    (tmp_path / "img.png").write_bytes(cv2.imencode(".png", np.full((240, 320), 200,
+                                                                    np.uint8))[1].tobytes())
+    (tmp_path / "cam.json").write_text(json.dumps(CAMERA))
+    refused(capsys, ["detect", tmp_path / "img.png", "--target", "cumcm2008", "--camera",
+                     tmp_path / "c.json"], "camera K must hold finite numbers")
+    refused(capsys, ["render", "--target", "cumcm2008", "--camera", tmp_path / "cam.json",
+                     "--pose", tmp_path / "p.json", "-o", tmp_path / "o.png"],
+            "pose distance must be a finite number", [tmp_path / "o.png"])
+    refused(capsys, ["locate", tmp_path / "r.json", "--left", "1,2", "--right", "3,4"],
+            "rig T must hold finite numbers")
 
 
 def _rig1(**change):

@@ -9,8 +9,10 @@ accessors here, so that one set of rules holds everywhere:
   typo'd duplicate would change the file's meaning without a word);
 - arrays and objects nested deeper than :data:`MAX_DEPTH` are refused before parsing (the
   parser recurses, and a file nested 100,000 deep would exhaust the interpreter's stack);
-- an integer literal of more than :data:`MAX_INT_DIGITS` digits, a literal beyond a double's
-  range (``1e999``), ``NaN`` and ``Infinity`` are refused (no field holds such a number);
+- an integer literal of more than :data:`MAX_INT_DIGITS` digits, ``NaN`` and ``Infinity``
+  are refused by the parser; a float literal beyond a double's range (``1e999``) parses as
+  infinity, which every accessor here refuses (checked at the field, not by a parser hook:
+  a hook per float doubles the parsing time of a rig's covariance);
 - a bool is not a number and a text is not a number: ``true`` is not a width and ``"500"``
   not a focal length (``numpy.asarray`` would take both);
 - an array has the shape its field needs, and a number lies in its field's range.
@@ -45,6 +47,7 @@ MAX_INT_DIGITS = 20
 # the depth check skips
 _STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)
 _NOT_BRACKET = re.compile(r"[^\[\]{}]+")
+_JSON_NUMBERS = {int, float}  # bool is a type of its own: type(True) is bool
 
 
 def nesting_depth(text: str) -> int:
@@ -73,8 +76,8 @@ def parse_json(text: str, what: str) -> Any:
     Raises
     ------
     InputError for text that is not JSON, a repeated key, nesting beyond :data:`MAX_DEPTH`,
-    an integer of more than :data:`MAX_INT_DIGITS` digits, a number beyond a double's range,
-    NaN or Infinity.
+    an integer of more than :data:`MAX_INT_DIGITS` digits, NaN or Infinity. (A float beyond
+    a double's range is infinity here, refused by the accessor that reads it.)
     """
     depth = nesting_depth(text)
     if depth > MAX_DEPTH:
@@ -96,18 +99,12 @@ def parse_json(text: str, what: str) -> Any:
                              f"{MAX_INT_DIGITS}")
         return int(literal)
 
-    def real(literal: str) -> float:
-        v = float(literal)
-        if not math.isfinite(v):
-            raise InputError(f"{what} holds the number {literal[:24]}, beyond a double's range")
-        return v
-
     def constant(name: str):
         raise InputError(f"{what} contains {name}, which is not a number")
 
     try:
         return json.loads(text, object_pairs_hook=unique, parse_int=integer,
-                          parse_float=real, parse_constant=constant)
+                          parse_constant=constant)
     except json.JSONDecodeError as exc:
         raise InputError(f"{what} is not valid JSON: {exc.msg} at line {exc.lineno}") \
             from None
@@ -208,8 +205,8 @@ def array(value, what: str, shape: tuple[int | None, ...], bound: float = math.i
                 d is None or d == n for d, n in zip(dims, v.shape))
         if not isinstance(v, (list, tuple)) or (dims[0] is not None and len(v) != dims[0]):
             return False
-        if len(dims) == 1:
-            return all(is_number(x) for x in v)
+        if len(dims) == 1:  # the common case first, at C speed: JSON's own ints and floats
+            return set(map(type, v)) <= _JSON_NUMBERS or all(is_number(x) for x in v)
         return all(check(x, dims[1:]) for x in v)
 
     if not check(value, shape):

@@ -573,9 +573,8 @@ def check_rig2_document(doc) -> tuple[list[str], list[CameraModel], list, list]:
     ------
     InputError naming the first inconsistency.
     """
-    from .calibration.multirig import MAX_CAMERAS
     from .documents import array, integer, listing, mapping, number, text
-    from .names import check_camera_names
+    from .names import MAX_CAMERAS, check_camera_names
     from .simulate.poses import check_rotation
 
     if not isinstance(doc, dict) or doc.get("schema") != "circlecal.rig/2":

@@ -27,8 +27,10 @@ from collections.abc import Sequence
 
 from .errors import InputError
 
-#: The longest camera name, characters.
+#: The longest camera name, characters; the most cameras a rig may have (here, where every
+#: reader of a rig can take it without loading the calibration's modules).
 MAX_NAME_LENGTH = 32
+MAX_CAMERAS = 16
 NAME_RULE = (f"1 to {MAX_NAME_LENGTH} letters, digits, '_' or '-', starting with a letter or "
              "'_'")
 _NAME = re.compile(rf"[A-Za-z_][A-Za-z0-9_-]{{0,{MAX_NAME_LENGTH - 1}}}")

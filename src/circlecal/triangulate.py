@@ -467,8 +467,7 @@ class MultiRig:
     parameters: tuple[tuple[int, str], ...] = ()
 
     def __post_init__(self) -> None:
-        from .calibration.multirig import MAX_CAMERAS
-        from .names import check_camera_names
+        from .names import MAX_CAMERAS, check_camera_names
 
         names = check_camera_names(self.names)
         if not 2 <= len(names) <= MAX_CAMERAS:

@@ -35,6 +35,7 @@ from scipy import sparse
 
 from ..camera import INTRINSIC_NAMES, CameraModel, project
 from ..errors import InputError
+from ..names import MAX_CAMERAS
 from ..rotations import chordal_mean, rotate_with_jacobian, rotation_matrix, rotation_vector
 from .bundle import parameter_covariance
 from .mono import (
@@ -50,7 +51,6 @@ from .pose import solve_pose
 from .schur import levenberg_marquardt
 from .stereo import check_pairing, relative_pose_composition
 
-MAX_CAMERAS = 16
 MIN_COMMON = 4  # circles a view needs to give a pose
 POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
