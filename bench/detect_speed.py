@@ -22,6 +22,13 @@ target, which is no grid, ``SimpleBlobDetector.detect`` alone.
 The growth exponents are least-squares slopes of log time against log circles (at 1.2 MP)
 and log pixels (at 100 circles). ``--plot FILE`` writes the log-log plot.
 
+Dark surround (issue 29; held-out real photos of a backlit panel were 4-39x findCirclesGrid
+where the rendered scenes above were under 2x): 6 renders of a 10x10 grid of dark dots of
+8-14 px radius on a light panel with its bright rim in a dark room, JPEG 90, 1280x964
+(:func:`dark_surround_scenes`); in-process as the photos below, and end to end: a
+``circlecal detect`` process against a Python process that reads the image and calls
+findCirclesGrid, alternated.
+
 Real photos: the shipped BoofCV sets (640x480 JPEG): 9 photos of a 4x5 asymmetric grid
 (OpenCV: ``findCirclesGrid``) and 7 of a 336-circle hexagonal grid (OpenCV has no hexagonal
 grid finder: ``SimpleBlobDetector.detect`` alone, a lower bound). Per set, the median over the
@@ -175,6 +182,89 @@ def measure_photos(name: str, repeats: int) -> dict:
             **{s: float(np.median([r[2][s] for r in runs])) for s in STAGES}}
 
 
+#: The dark-surround scenes (issue 29): what held-out real photos of a backlit panel showed.
+DARK_TARGET = {"rows": 10, "cols": 10, "spacing": 30, "radius": 8, "layout": "symmetric"}
+DARK_CAMERA = CameraModel(1280, 964, 1150, 1150, 641.3, 479.2, 0,
+                          np.array([-0.9, 0.3, 0.0005, -0.0003, 0.0, -0.55, 0.1, 0.0]),
+                          "rational8")
+
+
+def dark_surround_scenes(count: int = 6) -> list[np.ndarray]:
+    """``count`` 1280x964 renders of a backlit panel in a dark room: 100 dark dots of 8-14 px
+    radius (a 10x10 grid of 30 mm pitch at 650-1100 mm, tilted 10-45 degrees) on a light
+    panel with its bright rim (6 mm) and a dark surround, a strong barrel lens, PSF 0.9 px,
+    noise 2 grey levels, JPEG 90."""
+    from circlecal.simulate.scenes import calibration_views
+    from circlecal.simulate.surroundings import framed_board
+
+    target = target_from_dict({"grid": DARK_TARGET})
+    poses = calibration_views(target, DARK_CAMERA, count, (650, 1100), (10, 45),
+                              np.random.default_rng(29), max_pan_deg=20)
+    return [render(target, DARK_CAMERA, R, t,
+                   RenderSettings(supersample=4, psf_sigma=0.9, read_noise=2.0, paper=235,
+                                  ink=25, seed=k, jpeg_quality=90),
+                   framed_board(target, margin_mm=20, rim_mm=6, surround=10)).image
+            for k, (R, t) in enumerate(poses)]
+
+
+#: A user's own script beside ``circlecal detect``: read the image, find the grid, print.
+_CV_SCRIPT = """import sys, cv2
+p = cv2.SimpleBlobDetector_Params(); p.maxArea = 1e5; p.minArea = 20
+img = cv2.imread(sys.argv[1], cv2.IMREAD_GRAYSCALE)
+ok, c = cv2.findCirclesGrid(img, (10, 10), flags=cv2.CALIB_CB_SYMMETRIC_GRID,
+                            blobDetector=cv2.SimpleBlobDetector_create(p))
+print(ok, None if c is None else c.reshape(-1, 2).tolist())
+"""
+
+
+def measure_dark_surround(repeats: int, process_repeats: int) -> dict:
+    """In-process detection (``detect_target``) beside findCirclesGrid on the dark-surround
+    scenes, photo by photo, and a ``circlecal detect`` process beside a Python process
+    running :data:`_CV_SCRIPT` on the same image files (alternated, medians)."""
+    import json
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    target = target_from_dict({"grid": DARK_TARGET})
+    params = cv2.SimpleBlobDetector_Params()
+    params.maxArea = 1e5
+    params.minArea = 20
+    blob = cv2.SimpleBlobDetector_create(params)
+
+    def opencv(img):
+        return cv2.findCirclesGrid(img, (10, 10), flags=cv2.CALIB_CB_SYMMETRIC_GRID,
+                                   blobDetector=blob)
+
+    images = dark_surround_scenes()
+    runs = [_photo_times(img, target, opencv, repeats) for img in images]
+    ratio = np.array([r[0] / r[1] for r in runs])
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        (folder / "target.json").write_text(json.dumps({"grid": DARK_TARGET}))
+        (folder / "findcircles.py").write_text(_CV_SCRIPT)
+        paths = []
+        for k, img in enumerate(images):
+            paths.append(folder / f"view{k}.png")
+            cv2.imwrite(str(paths[-1]), img)
+        ours_cmd = [sys.executable, "-m", "circlecal", "detect", "--target",
+                    str(folder / "target.json")]
+        cv_cmd = [sys.executable, str(folder / "findcircles.py")]
+        proc_ours, proc_cv = [], []
+        for _ in range(process_repeats):
+            for p in paths:
+                for cmd, times in ((ours_cmd, proc_ours), (cv_cmd, proc_cv)):
+                    t0 = time.perf_counter()
+                    subprocess.run([*cmd, str(p)], check=True, capture_output=True)
+                    times.append(time.perf_counter() - t0)
+    return {"photos": len(runs), "found": sum(r[3] for r in runs),
+            "ours": float(np.median([r[0] for r in runs])),
+            "cv": float(np.median([r[1] for r in runs])), "ratio": float(np.median(ratio)),
+            "lo": float(ratio.min()), "hi": float(ratio.max()),
+            "proc_ours": float(np.median(proc_ours)), "proc_cv": float(np.median(proc_cv)),
+            **{s: float(np.median([r[2][s] for r in runs])) for s in STAGES}}
+
+
 def _slope(x, y) -> float:
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
@@ -214,6 +304,12 @@ def main(argv=None) -> int:
         print(f"{name:<24} {r['found']:>3}/{r['photos']:<3} {r['ours']:12.1f} {r['cv']:10.1f} "
               f"{r['ratio']:6.1f} {r['lo']:4.1f}-{r['hi']:<5.1f}   "
               + " ".join(f"{r[s]:9.1f}" for s in STAGES) + f"   {r['cv_what']}", flush=True)
+    r = measure_dark_surround(3 if args.quick else 7, 2 if args.quick else 3)
+    print(f"{'dark surround (renders)':<24} {r['found']:>3}/{r['photos']:<3} {r['ours']:12.1f} "
+          f"{r['cv']:10.1f} {r['ratio']:6.1f} {r['lo']:4.1f}-{r['hi']:<5.1f}   "
+          + " ".join(f"{r[s]:9.1f}" for s in STAGES) + "   findCirclesGrid", flush=True)
+    print(f"a `circlecal detect` process on them: {r['proc_ours']:.3f} s, a findCirclesGrid "
+          f"script process {r['proc_cv']:.3f} s: {r['proc_ours'] / r['proc_cv']:.2f}x (medians)")
     if args.plot:
         import matplotlib
 

@@ -475,7 +475,7 @@ def test_types_and_ranges_are_strict(tmp_path, capsys):
         (render_with({"distance": 600, "tilt": True}), "pose tilt must be a number, not true"),
         (render_with({"distance": 600, "look_at": [0, "1"]}), "pose look_at"),
         (render_with({"R": np.eye(3).tolist(), "t": ["0", 0, 500]}), "pose t must be 3"),
-        (locate_with(_rig1(T=["-100", 0, 0])), "rig T must be 3 numbers"),
+        (locate_with(_rig1(T=["-100", 0, 0])), "rig T must be 3 finite numbers"),
         (locate_with(_rig1(R=[[True, 0, 0], [0, 1, 0], [0, 0, 1]])), "rig R"),
         (locate_with(_rig1(left={**CAMERA, "width": True})), "left camera: camera width"),
         (locate_with(_rig1(covariance={"parameters": ["left.fx"], "matrix": [["1"]]})),

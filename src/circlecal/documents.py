@@ -192,12 +192,13 @@ def array(value, what: str, shape: tuple[int | None, ...], bound: float = math.i
     >>> array([1, "2", 3], "T", (3,))
     Traceback (most recent call last):
     ...
-    circlecal.errors.InputError: T must be 3 numbers
+    circlecal.errors.InputError: T must be 3 finite numbers
     """
     def describe() -> str:
         if len(shape) == 1:
-            return f"{shape[0] if shape[0] is not None else 'a list of'} numbers"
-        return "a " + "x".join("N" if n is None else str(n) for n in shape) + " array of numbers"
+            return f"{shape[0] if shape[0] is not None else 'a list of'} finite numbers"
+        return "a " + "x".join("N" if n is None else str(n) for n in shape) + \
+            " array of finite numbers"
 
     def check(v, dims) -> bool:
         if isinstance(v, np.ndarray):  # from Python callers: a real array of the shape
