@@ -137,15 +137,17 @@ def _arc_coverage(pts: np.ndarray, owner: np.ndarray, params: np.ndarray) -> np.
     return np.count_nonzero(cells, axis=1) / COVERAGE_SECTORS
 
 
-#: Blobs of the first round measured before the rest of an image's are, in an image of at
-#: least twice as many: the sample's edge width sets the others' first band (a band as wide as
-#: the edge needs settles them in one round, where the default band needs a second) ...
+#: Blobs of the first round measured before the rest of an image's are ...
 _PROBE_BLOBS = 24
-#: ... and, in an image of at least this many blobs, whether the others skip the edge model:
-#: the sample's own passes cost about 3 ms (7 % of a 100-circle detection at 0.3 MP), which
-#: a few hundred blobs repay ...
+#: ... in an image of at least this many blobs: the sample decides whether the others skip
+#: the edge model, and its edge width sets their first band (a band as wide as the edge needs
+#: settles them in one round, where the default band can need a second). A call costs 5-9 ms
+#: of its own besides 0.2-0.3 ms per blob, which a few hundred blobs repay: at 100 blobs the
+#: sample's call cost as much as it saved (+9 ms on sharp 0.3 MP renders, whose blobs all
+#: settle in one round anyway; -10 ms on blurred 1.2 MP ones) ...
 _PROBE_MIN_BLOBS = 160
-#: ... where the crossings won on at least this share of the sample.
+#: ... and the crossings must win on at least this share of the sample for the others to
+#: skip the model.
 _CROSSINGS_WIN = 0.9
 #: The percentile of the sample's edge widths that sets the others' first band.
 _PROBE_WIDTH_PERCENTILE = 90.0
@@ -212,11 +214,10 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     crossings win on nearly all of a first sample of a crowded image's blobs
     (``_PROBE_BLOBS`` of at least ``_PROBE_MIN_BLOBS``; at least ``_CROSSINGS_WIN`` of them),
     the image's other blobs are measured by crossings alone, which spares real photos the
-    model's edge pass and fit. In an image of at least ``2 * _PROBE_BLOBS`` blobs, the others
-    are measured first with a band as wide as the sample's edges need (its 90th percentile of
-    width) and together with the sample's second round: most then settle in one round, where
-    the default 4 px band left them a second (each call costs about 5 ms of its own, besides
-    0.2 ms per blob). An ellipse whose fit
+    model's edge pass and fit; they are measured with a band as wide as the sample's edges
+    need (its 90th percentile of width), together with the sample's second round, and most
+    then settle in one round, where the default 4 px band can leave them a second. An
+    ellipse whose fit
     moved by less than ``settled_px`` is final: an edge point depends on the ellipse only
     through its normal and its angular bin. An ellipse off by delta px turns the normals by
     about delta / R (R its radius of curvature), and a point moved by w z <= 2 px along a
@@ -235,7 +236,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
     done: dict[int, tuple] = {}
     pending = list(range(n))
     deferred: list[int] = []  # measured from the second call on, with the sample's band
-    if n >= 2 * _PROBE_BLOBS:
+    if n >= _PROBE_MIN_BLOBS:
         # a sample of the blobs first: its edges' width sets the others' band (they are then
         # measured with the sample's own second round), and where the crossings win on
         # nearly all of it (real JPEG photos), the others skip the model's edge points and fit
@@ -251,7 +252,7 @@ def refine_ellipses(img: np.ndarray, initial: list[tuple],
                                        [band[k] for k in pending], contrast, cfg, model)
         if first_call:
             contrast = c
-            if deferred and n >= _PROBE_MIN_BLOBS:
+            if deferred:
                 model = won < _CROSSINGS_WIN * len(pending)
             widths = [e.width for e, f in zip(edges, fits) if f is not None and e.width > 0]
             if deferred and widths:
