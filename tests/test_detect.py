@@ -478,3 +478,42 @@ def test_detection_keeps_its_temporaries_pages():
     if not kept_set:
         pytest.skip("the C library is not glibc")
     assert default > 10_000 and kept < 0.01 * default, (kept, default)
+
+
+@pytest.mark.parametrize("light_on_dark", [False, True])
+def test_a_dark_rooms_band_is_held_as_soon_as_one_blob_lies_inside(monkeypatch, light_on_dark):
+    """A dark room's band around a backlit board is one long elliptic outline whose box holds
+    every shape of the board. The blob stage stops measuring those shapes at the first blob
+    inside it; the blobs are then the same as when every shape is measured (the old way)."""
+    from circlecal.detection import blobs
+    from circlecal.simulate.surroundings import framed_board
+
+    grid = target_from_dict({"grid": {"rows": 6, "cols": 7, "spacing": 25, "radius": 8,
+                                      "layout": "symmetric"}})
+    cam = CameraModel(1024, 768, 1000, 1000, 511.5, 383.5, 0, np.array([-0.2, 0.05, 0, 0]))
+    R, t = look_at_pose(520, 30, 60, 5, look_at=tuple(grid.centers.mean(axis=0)))
+    img = render(grid, cam, R, t, RenderSettings(psf_sigma=0.9, read_noise=2.0, supersample=4,
+                                                 paper=235, ink=25, jpeg_quality=90),
+                 framed_board(grid, margin_mm=15, rim_mm=5, surround=10)).image
+    if light_on_dark:
+        img = 255 - img
+    measured = []
+    real = blobs._blob_from_contour
+    monkeypatch.setattr(blobs, "_blob_from_contour",
+                        lambda *a, **k: measured.append(1) or real(*a, **k))
+    fast = blobs.find_blobs(img, dark=not light_on_dark)
+    calls = len(measured)
+
+    def every_shape(found, big, near, found_in):  # the old way: all near shapes measured
+        found.update(found_in(near))
+        kept = blobs._unheld([b for i in big + near for b in found[i]])
+        origin = [i for i in big + near for _ in found[i]]
+        return {o for o, k in zip(origin, kept) if k}
+
+    monkeypatch.setattr(blobs, "_unheld_contours", every_shape)
+    measured.clear()
+    full = blobs.find_blobs(img, dark=not light_on_dark)
+    assert len(fast) == len(grid)
+    assert [(b.center.tolist(), b.axes.tolist()) for b in fast] == \
+        [(b.center.tolist(), b.axes.tolist()) for b in full]
+    assert calls < len(measured)  # (the band was held early: fewer shapes measured)
