@@ -208,8 +208,8 @@ def _scaled(progress: Progress | None, start: float, share: float) -> Progress:
 
 
 def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: bool = True,
-              holdout: int = 0, jobs: int | None = None, progress: Progress | None = None,
-              **options):
+              holdout: int = 0, cross_validate: bool = False, jobs: int | None = None,
+              progress: Progress | None = None, **options):
     """Calibrate one camera from images of the target.
 
     Parameters
@@ -224,6 +224,10 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
     skip_missing : the former switch of that default, kept for old callers: True (now the
         default) changes nothing, False is ``strict=True``
     holdout : also refit without this many random views and record the model difference
+    cross_validate : also calibrate two disjoint halves of the views (balanced in pose) with
+        the chosen model and board, and compare their lens maps with the difference each
+        projection sigma predicts (``cross_validation``, a
+        :class:`~circlecal.calibration.crossval.CrossValidation`; at least 8 views)
     jobs : worker processes for detection (default all cores)
     progress : optional ``progress(label, fraction)``
     **options : :class:`~circlecal.calibration.mono.CalibrationOptions` fields: ``model``
@@ -243,10 +247,12 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
     where the target cannot be identified (with ``strict``), and too few views to calibrate
     from (naming the images left out and why).
     """
-    from .calibration import mono
+    from .calibration import crossval, mono
 
     target = as_target(target)
     opts, auto = _options(options)
+    if not isinstance(cross_validate, bool):
+        raise InputError("cross_validate must be True or False")
     [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5),
                          strict=strict or not skip_missing)
     skipped = cam.skipped
@@ -260,6 +266,8 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
         duplicates = [(views[j].name, views[i].name) for j, i in dups]
         views = [v for k, v in enumerate(views) if k not in repeated]
         w, h = cam.size
+        if cross_validate:
+            crossval.check_view_count(len(views))  # (before the calibration, not after it)
         cal = _calibrate_views(views, w, h, opts, auto, jobs, _scaled(progress, 0.5, 0.45))[0]
         held = None
         if holdout:
@@ -269,8 +277,16 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
             held = held.expect(len(views), cal.projection_std(grid), "covariance")
             if cal.jackknife is not None:
                 held = held.expect(len(views), cal.jackknife.std_px, "jackknife")
+        checked = None
+        if cross_validate:
+            # each half with the model and board chosen on all views, and its own jackknife
+            _scaled(progress, 0.95, 0.05)("cross-validation", 0.0)
+            checked = crossval.cross_validate(
+                cal, views, lambda half: _calibrate_views(half, w, h, cal.options, False, jobs,
+                                                          None)[0])
     return replace(cal, target=target.name, skipped=[s.image for s in skipped],
-                   skipped_reasons=skipped, holdout=held, duplicates=duplicates)
+                   skipped_reasons=skipped, holdout=held, duplicates=duplicates,
+                   cross_validation=checked)
 
 
 def _fix_names(fix) -> tuple[str, ...]:

@@ -185,8 +185,8 @@ def cmd_calibrate(args) -> int:
                "global_search": args.global_search, "board": args.board}
     _guard([args.output], [*args.images, args.target])
     cal, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate(
-        args.images, args.target, strict=args.strict, holdout=args.holdout, jobs=args.jobs,
-        progress=progress, **options))
+        args.images, args.target, strict=args.strict, holdout=args.holdout,
+        cross_validate=args.cross_validate, jobs=args.jobs, progress=progress, **options))
     _print_calibration(cal, seconds)
     sel = cal.model_selection
     if sel is not None:
@@ -240,6 +240,8 @@ def _print_calibration(cal, seconds: float) -> None:
         print(f"  leave-{len(h.left_out)}-out ({', '.join(h.left_out)}): model difference "
               f"RMS {h.rms_px:.4f} px, max {h.max_px:.4f} px; expected RMS "
               + ", ".join(f"{v:.4f} px from the {k}" for k, v in h.expected_px.items()))
+    if cal.cross_validation is not None:
+        print("  " + cal.cross_validation.table().replace("\n", "\n  "))
 
 
 def _print_skipped(names: list[str], reasons: list) -> None:
@@ -623,6 +625,11 @@ def _parser_calibrate(sub) -> None:
     c.add_argument("--keep-outliers", action="store_true", help="drop nothing")
     c.add_argument("--holdout", type=int, default=0,
                    help="also refit without K random views and report the model difference")
+    c.add_argument("--cross-validate", action="store_true",
+                   help="also calibrate two halves of the views (balanced in pose) with the "
+                        "chosen model and board, and print how far their lens maps differ "
+                        "against the difference each projection sigma predicts (8 views or "
+                        "more)")
     c.add_argument("--global", dest="global_search", action="store_true",
                    help="initialise by differential evolution instead of the closed form")
     _add_board(c)

@@ -169,6 +169,8 @@ def calibration_document(cal) -> dict:
         doc["holdout"] = {"left_out": list(cal.holdout.left_out),
                           "rms_px": cal.holdout.rms_px, "max_px": cal.holdout.max_px,
                           "expected_rms_px": dict(cal.holdout.expected_px)}
+    if cal.cross_validation is not None:
+        doc["cross_validation"] = cal.cross_validation.to_document()
     return doc
 
 

@@ -347,6 +347,9 @@ class Calibration:
         ``bias-free rounds``
     warm : the final state as a :class:`WarmStart` for fits that start here (not stored in
         files)
+    cross_validation : the :class:`~circlecal.calibration.crossval.CrossValidation` of two
+        halves of the views, when one was run (:func:`circlecal.calibrate` with
+        ``cross_validate=True``; not stored in files)
     """
 
     camera: CameraModel
@@ -373,6 +376,7 @@ class Calibration:
     skipped_reasons: list = field(default_factory=list)
     timings: dict = field(default_factory=dict, compare=False, repr=False)
     warm: WarmStart | None = field(default=None, compare=False, repr=False)
+    cross_validation: object | None = field(default=None, compare=False, repr=False)
 
     @property
     def trusted_uncertainty(self) -> str:
