@@ -54,8 +54,9 @@ def test_halves_of_noise_free_views_agree():
 
 def test_cross_validation_compares_the_halves_own_fits():
     """With noise: the observed difference is that of the two halves calibrated alone, and
-    each prediction is sqrt(s_a^2 + s_b^2) of their own sigma maps (the jackknife's too,
-    each half having 6 views or more)."""
+    the predictions are the halves' own: the covariances propagated to the lens-map
+    difference, and sqrt(s_a^2 + s_b^2) of their jackknife maps (each half having 6 views or
+    more)."""
     views, _ = exact_views(TRUE, n=14, seed=4, noise=0.05)
     full = _full(views)
     cv = crossval.cross_validate(full, views, _halves_fit(full))
@@ -66,8 +67,7 @@ def test_cross_validation_compares_the_halves_own_fits():
                                                                   fit_rotation=True),
                                atol=1e-9)
     np.testing.assert_allclose(cv.predicted_px["covariance"],
-                               np.hypot(a.projection_std(grid), b.projection_std(grid)),
-                               rtol=1e-9)
+                               crossval.lens_map_std(a, b, grid), rtol=1e-9)
     np.testing.assert_allclose(cv.predicted_px["jackknife"],
                                np.hypot(a.jackknife.std_px, b.jackknife.std_px), rtol=1e-9)
     assert cv.observed_rms("inner") > 1e-4  # the noise shows
@@ -77,6 +77,55 @@ def test_cross_validation_compares_the_halves_own_fits():
     assert doc["observed_rms_px"]["inner"] == pytest.approx(cv.observed_rms("inner"))
     assert set(doc["predicted_rms_px"]) == {"covariance", "jackknife"}
     json.dumps(doc, allow_nan=False)  # (finite or null: strict JSON)
+
+
+def test_lens_map_std_is_the_spread_of_maps_drawn_from_the_covariances():
+    """Cameras drawn from the two halves' intrinsics covariances differ from the first by
+    the spread lens_map_std predicts (rotation fitted), pixel by pixel: its linearisation and
+    its projection of the rotation hold."""
+    from dataclasses import replace
+
+    from circlecal.camera import INTRINSIC_NAMES
+
+    views, _ = exact_views(TRUE, n=12, seed=5, noise=0.1)
+    full = _full(views)
+    grid = pixel_grid(*TRUE.size)
+    predicted = crossval.lens_map_std(full, full, grid)
+    names = list(full.bundle.free)
+    S = 2 * full.bundle.covariance[:len(names), :len(names)]  # (a and b alike: twice one)
+    rng = np.random.default_rng(0)
+    squares = []
+    for delta in rng.multivariate_normal(np.zeros(len(names)), S, 300):
+        p = dict(zip(INTRINSIC_NAMES, [full.camera.fx, full.camera.fy, full.camera.cx,
+                                       full.camera.cy, full.camera.skew,
+                                       *full.camera.dist]))
+        for n, d in zip(names, delta):
+            p[n] += d
+        if "fy" not in names:
+            p["fy"] += delta[names.index("fx")] * full.camera.fy / full.camera.fx
+        cam = replace(full.camera, fx=p["fx"], fy=p["fy"], cx=p["cx"], cy=p["cy"],
+                      skew=p["skew"], dist=np.array([p[n] for n in INTRINSIC_NAMES[5:]
+                                                     ][:len(full.camera.dist)]))
+        squares.append(model_difference(full.camera, cam, grid, fit_rotation=True) ** 2)
+    observed = np.sqrt(np.mean(squares, axis=0))
+    inner = (np.abs(grid[:, 0] - 639.5) <= 384) & (np.abs(grid[:, 1] - 479.5) <= 288)
+    ratio = predicted / observed
+    assert np.median(ratio[inner]) == pytest.approx(1.0, abs=0.1)
+    assert np.median(ratio) == pytest.approx(1.0, abs=0.15)
+
+
+@pytest.mark.slow
+def test_the_covariance_predicts_the_halves_difference_on_white_noise():
+    """On views with white edge noise only, the halves' covariances predict how far their
+    lens maps differ in the inner 60 % (predicted / observed, median over 6 seeds, within
+    0.67-1.5; 10 seeds of bench/cross_validation.py gave 1.21, 0.78-2.15)."""
+    ratios = []
+    for seed in range(6):
+        views, _ = exact_views(TRUE, n=16, seed=seed, noise=0.05)
+        full = _full(views)
+        ratios.append(crossval.cross_validate(full, views, _halves_fit(full))
+                      .ratio("covariance", "inner"))
+    assert 0.67 <= np.median(ratios) <= 1.5
 
 
 def test_too_few_views_are_refused():

@@ -7,8 +7,13 @@ each with the same model and board, and compare the two lens maps over the image
 rotation between their frames fitted (:func:`~circlecal.calibration.mono.model_difference`;
 a principal-point shift is almost a rotation, and only what no rotation explains is a
 difference of the lens maps). The observed difference is the user's own evidence on their
-own data; the predicted one is each sigma the halves report (the covariance's, and the
-jackknife's where both halves ran one).
+own data; the predicted one is each sigma the halves report, for the same quantity: their
+intrinsics' covariances propagated to the rotation-fitted difference of the maps
+(:func:`lens_map_std`), and their jackknife maps (already of that kind) where both ran one.
+
+What it cannot see: an error common to both halves. A board's own print errors are the same
+in every view, so they bias both halves alike and leave their difference; a sigma that
+includes them (larger residuals) then predicts more than the halves show.
 
 >>> import numpy as np
 >>> normals = np.array([[0.3, 0], [0.31, 0], [-0.3, 0], [-0.29, 0]])
@@ -86,8 +91,9 @@ class CrossValidation:
     inner : (N,) which of them lie in the inner :data:`INNER_SHARE` of the image
     difference_px : (N,) how far the two halves' lens maps differ there after fitting the
         rotation between their frames, px
-    predicted_px : per sigma kind ("covariance", and "jackknife" where both halves ran
-        one), (N,) the difference it predicts, ``sqrt(s_a^2 + s_b^2)``, px
+    predicted_px : per sigma kind, (N,) the difference it predicts, px: "covariance"
+        (:func:`lens_map_std`), and "jackknife" (``sqrt(s_a^2 + s_b^2)`` of the halves'
+        jackknife maps) where both halves ran one
     """
 
     halves: tuple[list[str], list[str]]
@@ -150,6 +156,50 @@ def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(v * v))) if v.size else float("nan")
 
 
+def lens_map_std(a, b, pixels: np.ndarray) -> np.ndarray:
+    """The 1-sigma radius (px) of the difference of two independent calibrations' lens maps
+    at ``pixels`` ((N, 2)) after the rotation between their frames is fitted: what
+    :func:`~circlecal.calibration.mono.model_difference` (``fit_rotation=True``) between
+    them should show, from their intrinsics' covariances.
+
+    Linearised at ``a``'s camera: a ray r seen at pixel q projects to q + G (theta_b -
+    theta_a) under the other intrinsics, G the projection's Jacobian in the intrinsics; the
+    fitted rotation takes out the part in the span of Q, the Jacobian in a rotation of the
+    rays, so the difference is M G delta with M = I - Q (Q'Q)^-1 Q' over all the pixels at
+    once, and its covariance M G (S_a + S_b) G' M'. Each half's S is its covariance block of
+    the intrinsics, the poses (and the board) marginalised. (:meth:`Calibration.projection_std`
+    is another quantity: a point at a distance, fixed in the views' target frames, whose
+    poses absorb part of an intrinsics error.)
+    """
+    from ..camera import INTRINSIC_NAMES, project, unproject
+
+    cam = a.camera
+    px = np.asarray(pixels, float).reshape(-1, 2)
+    rays, ok = unproject(cam, px)
+    _, J = project(cam, rays[ok], np.zeros(3), np.zeros(3), jacobians=True)
+    total = np.zeros((len(INTRINSIC_NAMES), len(INTRINSIC_NAMES)))
+    for cal in (a, b):
+        if cal.bundle.covariance is None:
+            raise InputError("cross-validation needs the halves' covariances")
+        names = list(cal.bundle.free)
+        ni = len(names)
+        # the free parameters to the 13 intrinsics (fy follows fx where the two are tied)
+        T = np.zeros((len(INTRINSIC_NAMES), ni))
+        for j, n in enumerate(names):
+            T[INTRINSIC_NAMES.index(n), j] = 1.0
+        if "fy" not in names and "fx" in names and "fy" in cal.std:
+            T[1, names.index("fx")] = cal.camera.fy / cal.camera.fx
+        total += T @ cal.bundle.covariance[:ni, :ni] @ T.T
+    G = J["intrinsics"].reshape(-1, len(INTRINSIC_NAMES))
+    Q = J["rvec"].reshape(-1, 3)
+    M = np.eye(len(G)) - Q @ np.linalg.solve(Q.T @ Q, Q.T)
+    MG = M @ G
+    var = np.einsum("ij,jk,ik->i", MG, total, MG).reshape(-1, 2).sum(axis=1)
+    out = np.full(len(px), np.nan)
+    out[ok] = np.sqrt(np.clip(var, 0, None))
+    return out
+
+
 def check_view_count(views: int) -> None:
     """Refuse a cross-validation of fewer than ``2 * MIN_HALF_VIEWS`` views (InputError)."""
     if views < 2 * MIN_HALF_VIEWS:
@@ -195,7 +245,7 @@ def cross_validate(full, views: list, calibrate_views: Callable[[list], object]
     grid = pixel_grid(W, H)
     inner = (np.abs(grid[:, 0] - (W - 1) / 2) <= INNER_SHARE * W / 2) & \
         (np.abs(grid[:, 1] - (H - 1) / 2) <= INNER_SHARE * H / 2)
-    predicted = {"covariance": np.hypot(a.projection_std(grid), b.projection_std(grid))}
+    predicted = {"covariance": lens_map_std(a, b, grid)}
     if a.jackknife is not None and b.jackknife is not None:
         # (the jackknife is evaluated on the same grid)
         predicted["jackknife"] = np.hypot(a.jackknife.std_px, b.jackknife.std_px)
