@@ -244,6 +244,17 @@ def _print_calibration(cal, seconds: float) -> None:
         print("  " + cal.cross_validation.table().replace("\n", "\n  "))
 
 
+def _add_checks(c) -> None:
+    """calibrate's checks of its own result: --holdout and --cross-validate."""
+    c.add_argument("--holdout", type=int, default=0,
+                   help="also refit without K random views and report the model difference")
+    c.add_argument("--cross-validate", action="store_true",
+                   help="also calibrate two halves of the views (balanced in pose) with the "
+                        "chosen model and board, and print how far their lens maps differ "
+                        "against the difference each projection sigma predicts (8 views or "
+                        "more)")
+
+
 def _print_skipped(names: list[str], reasons: list) -> None:
     """The images left out of a calibration, each with its reason (a file older than the
     reasons names them only)."""
@@ -623,13 +634,7 @@ def _parser_calibrate(sub) -> None:
     c.add_argument("--outlier-sigma", type=float, default=5.0,
                    help="drop centres beyond this many robust sigmas (default 5)")
     c.add_argument("--keep-outliers", action="store_true", help="drop nothing")
-    c.add_argument("--holdout", type=int, default=0,
-                   help="also refit without K random views and report the model difference")
-    c.add_argument("--cross-validate", action="store_true",
-                   help="also calibrate two halves of the views (balanced in pose) with the "
-                        "chosen model and board, and print how far their lens maps differ "
-                        "against the difference each projection sigma predicts (8 views or "
-                        "more)")
+    _add_checks(c)
     c.add_argument("--global", dest="global_search", action="store_true",
                    help="initialise by differential evolution instead of the closed form")
     _add_board(c)
