@@ -308,8 +308,8 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
     board model ``auto`` is chosen by the same folds where there are enough views."""
     from .calibration import mono
 
-    opts, selection, folds, start = _chosen_model(views, width, height, opts, auto, jobs,
-                                                  _scaled(progress, 0.0, 0.8), jackknife)
+    opts, selection, folds, start, why = _chosen_model(views, width, height, opts, auto, jobs,
+                                                       _scaled(progress, 0.0, 0.8), jackknife)
     # the selection's fit to all views of the chosen model and board is the calibration
     # (it ran every bias-free round with these options); else it is fitted here
     cal = None if selection is None else \
@@ -317,51 +317,97 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
     if cal is None or cal.options != opts:
         cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2),
                              start=start)
-    return _with_evidence(cal, len(views), selection, folds)
+    return _with_evidence(cal, views, selection, folds, why if jackknife else None)
 
 
 def _chosen_model(views, width, height, opts, auto: bool, jobs, progress, jackknife: bool):
     """The options of the model to fit (chosen by held-out evidence when ``auto``, its board
     too when the board is ``auto``), the selection (or None), the fold fits for the
-    jackknife (or None) and the fit to all views the final fit starts from (or None)."""
+    jackknife (or None), the fit to all views the final fit starts from (or None), and why
+    there are no fold fits for the jackknife ("" where there are, or may be)."""
     from .calibration import mono
     from .calibration.selection import select_model
 
-    selection, folds, start = None, None, None
+    selection, folds, start, why = None, None, None, ""
     if auto:
         selection = select_model(views, width, height, opts, jobs=jobs, progress=progress)
-    elif jackknife and len(views) >= mono.MIN_JACKKNIFE_VIEWS:
+    elif jackknife and len(views) < mono.MIN_JACKKNIFE_VIEWS:
+        why = f"{len(views)} views; it needs {mono.MIN_JACKKNIFE_VIEWS} or more"
+    elif jackknife:
         # the named model's refits without each fold, for the jackknife of the projection
         # (and the board's choice); where the folds cannot be fitted (a model the fewer
-        # views do not determine), the calibration stands without them
+        # views do not determine), the calibration stands without them, and says so
         try:
             selection = select_model(views, width, height, opts, candidates=(opts.model,),
                                      jobs=jobs, progress=progress)
-        except InputError:
+        except InputError as exc:
             selection = None
+            why = (f"{opts.model} could not be refitted without each fold of views: "
+                   + " ".join(str(exc).split())[:200])
     if selection is not None:
         opts = replace(opts.for_model(selection.chosen), board=selection.board)
         folds = selection.chosen_fits()
         start = selection.warm_start(selection.chosen, selection.board)
         if not auto:
             selection = replace(selection, requested=selection.chosen)
-    return opts, selection, folds, start
+    return opts, selection, folds, start, why
 
 
-def _with_evidence(cal, n_views: int, selection, folds):
-    """A calibration from ``n_views`` views with its model selection, the warnings of its
-    straining coefficients and the jackknife of the fold fits (where there are enough)."""
+def _with_evidence(cal, views, selection, folds, why: str | None = None):
+    """A calibration from ``views`` with its model selection, the warnings a user
+    needs (:func:`_calibration_warnings`) and the jackknife of the fold fits (where there
+    are enough). ``why`` is None where no jackknife is wanted (a rig's own calibrations:
+    the rig's adjustment gives the uncertainty), else why the folds are missing ("" where
+    they are not); a jackknife wanted but not run is recorded with its reason."""
     from .calibration import mono
-    from .calibration.selection import straining_warnings
+    from .calibration.diagnostics import jackknife_warning
 
-    jack = None
-    if folds is not None and n_views >= mono.MIN_JACKKNIFE_VIEWS and \
-            folds[0] is not None and all(c is not None for c in folds[1]):
+    jack, missing = None, ""
+    if why is not None:
+        missing = why or _jackknife_missing(len(views), folds)
+    if why is not None and not missing:
         jack = mono.jackknife_projection(folds[0], folds[1])
-    warnings = straining_warnings(cal.camera, cal.std)
+    # a model named by the user is checked for the tangential pattern it may leave (one
+    # chosen by held-out evidence was already compared with brown5)
+    named = selection is None or selection.requested != "auto"
+    warnings = _calibration_warnings(cal, views if named else None)
+    if missing:
+        warnings.append(jackknife_warning(missing))
     if selection is not None:
         selection = replace(selection, warnings=warnings)
-    return replace(cal, model_selection=selection, warnings=warnings, jackknife=jack), selection
+    return replace(cal, model_selection=selection, warnings=warnings, jackknife=jack,
+                   jackknife_missing=missing), selection
+
+
+def _jackknife_missing(n_views: int, folds) -> str:
+    """Why the fold fits ``folds`` ((full fit, [fit without each fold]) or None) give no
+    jackknife ("" where they give one)."""
+    from .calibration import mono
+
+    if n_views < mono.MIN_JACKKNIFE_VIEWS:
+        return f"{n_views} views; it needs {mono.MIN_JACKKNIFE_VIEWS} or more"
+    if folds is None or folds[0] is None:
+        return "the chosen model's fits of the folds are not available"
+    failed = sum(c is None for c in folds[1])
+    if failed:
+        return f"the refit without {failed} of the {len(folds[1])} folds of views failed"
+    return ""
+
+
+def _calibration_warnings(cal, views=None) -> list[str]:
+    """What a user needs to know of a fit beside its numbers: coefficients that strain
+    (:func:`~circlecal.calibration.selection.straining_warnings`), rational coefficients
+    that cancel over the views' reach, and (given the ``views`` it was fitted to) a
+    tangential pattern a model without tangential terms left in its residuals
+    (:mod:`circlecal.calibration.diagnostics`)."""
+    from .calibration.diagnostics import observed_reach, rational_cancellation, tangential_warning
+    from .calibration.selection import straining_warnings
+
+    out = straining_warnings(cal.camera, cal.std)
+    found = [rational_cancellation(cal.camera, observed_reach(cal.camera, cal.observations))]
+    if views is not None:
+        found.append(tangential_warning(views, *cal.camera.size, cal))
+    return out + [w for w in found if w]
 
 
 def _mono_task(task):
@@ -463,12 +509,28 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     if res.mispaired:
         notes.append("left out, their relative pose disagrees with the other pairs' "
                      "(mis-paired images?): " + ", ".join(res.mispaired))
+    notes += _rms_warnings(["left", "right"], [_rms(res.residuals_left),
+                                               _rms(res.residuals_right)])
     # the adjustment's own skips (pairs without 4 circles common to both images) keep their
     # names, the left image's, after the pairs left out here
     few = [SkippedImage(n, "fewer than 4 circles seen in both images of its pair", moment=n)
            for n in res.skipped]
     return replace(res, target=target.name, notes=notes, skipped=[*moments, *res.skipped],
                    skipped_reasons=[*skipped, *few])
+
+
+def _rms(residuals: list) -> float:
+    """The RMS (px) of per-view (N, 2) residuals (NaN for none)."""
+    r = [np.asarray(x, float).reshape(-1, 2) for x in residuals if len(x)]
+    return float(np.sqrt(np.mean(np.sum(np.vstack(r) ** 2, axis=1)))) if r else float("nan")
+
+
+def _rms_warnings(names: Sequence[str], rms_px) -> list[str]:
+    """The rig notes naming a camera whose fit RMS stands out from the others'
+    (:func:`~circlecal.calibration.diagnostics.rms_outliers`), each marked a warning."""
+    from .calibration.diagnostics import rms_outliers
+
+    return [f"warning: {w}" for w in rms_outliers(list(names), np.asarray(rms_px, float))]
 
 
 def _stereo_pairs(cams: Sequence[CameraViews]) -> tuple[list, list[str], list]:
@@ -549,7 +611,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
     for k, cal in zip(order, cals):
         if isinstance(cal, InputError):
             raise InputError(f"the {names[k]} camera's own calibration: {cal}") from None
-        done[k] = _with_evidence(cal, len(cams[k].found), chosen[k][1], None)
+        done[k] = _with_evidence(cal, cams[k].found, chosen[k][1], None)
     models, boards = [], {}
     for k, (name, found, cam) in enumerate(zip(names, cams, given)):
         if cam is not None:
@@ -564,7 +626,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
                         if selection else ""))
         if selection is not None:
             notes.append(f"{name} camera's evidence:\n" + selection.table())
-        notes += [f"{name} camera: {w}" for w in cal.warnings]
+        notes += [f"warning: {name} camera: {w}" for w in cal.warnings]
     return models, boards
 
 
@@ -733,6 +795,15 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         views.append([None if img is None else next(it) for img in row])
     skipped = _rig_skipped(table, cams, moments)
     notes = [f"skipped {s.label}: {s.reason}" for s in skipped]
+    # a camera's view repeating its own earlier one (the same file twice) is counted once,
+    # in its own calibration and in the rig, as calibrate does
+    views, repeated = _distinct_moments(views, names, moments)
+    if repeated:
+        notes.append("counted once (the same view as an earlier image of the camera): "
+                     + ", ".join(f"{a} = {b}" for a, b in repeated))
+        # each camera's own calibration sees its views as the rig does
+        cams = [replace(cam, views=[kept[m] for m in _given_moments(row)])
+                for row, cam, kept in zip(table, cams, views)]
     with _naming_skipped(skipped):
         # cameras the moments do not link are refused before the slow part
         camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
@@ -746,8 +817,35 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
     if res.dropped:
         notes.append("left out, their pose disagrees with the rest of the rig (mis-paired "
                      "images?): " + ", ".join(res.dropped))
+    notes += _rms_warnings(res.names, res.camera_rms_px())
     return replace(res, target=target.name, notes=notes,
                    skipped=[f"{s.camera}@{s.moment}" for s in skipped], skipped_reasons=skipped)
+
+
+def _given_moments(row: list) -> list[int]:
+    """The moments (indices) a camera has an image of, in order: ``row`` holds per moment
+    its image or None."""
+    return [m for m, img in enumerate(row) if img is not None]
+
+
+def _distinct_moments(views: list[list], names: Sequence[str], moments: Sequence[str]
+                      ) -> tuple[list[list], list[tuple[str, str]]]:
+    """Per camera, its views without those that repeat one of its earlier views (the same
+    image twice, a board that did not move: :func:`~circlecal.calibration.mono.
+    duplicate_views`), and the pairs ``(camera@moment, camera@earlier moment)`` left out.
+
+    ``views`` holds per camera per moment a view or None."""
+    from .calibration.mono import duplicate_views
+
+    out, repeated = [], []
+    for name, row in zip(names, views):
+        seen = [m for m, v in enumerate(row) if v is not None]
+        dups = dict(duplicate_views([row[m] for m in seen]))
+        left_out = {seen[j] for j in dups}
+        out.append([None if m in left_out else v for m, v in enumerate(row)])
+        repeated += [(f"{name}@{moments[seen[j]]}", f"{name}@{moments[seen[i]]}")
+                     for j, i in sorted(dups.items())]
+    return out, repeated
 
 
 def _rig_skipped(table: list[list], cams: Sequence[CameraViews], moments: list[str]) -> list:

@@ -226,6 +226,9 @@ def _print_calibration(cal, seconds: float) -> None:
         print(f"  projection 1-sigma at the centre {j.center_px:.4f} px, worst corner "
               f"{j.worst_corner_px:.4f} px (jackknife over {j.groups} groups of views: holds "
               "under residuals correlated within views; trusted)")
+    elif cal.jackknife_missing:
+        print(f"  jackknife not run: {cal.jackknife_missing} (the covariance's sigma is the "
+              "only one)")
     if cal.dropped:
         print("  outliers dropped: " + ", ".join(f"{i}:{c_}({e:.2f} px)"
                                                  for i, c_, e in cal.dropped))

@@ -155,6 +155,8 @@ def calibration_document(cal) -> dict:
         doc["warnings"] = list(cal.warnings)
     unc = cal.uncertainty_summary() if cal.bundle.covariance is not None else None
     doc["uncertainty"] = {"trusted": cal.trusted_uncertainty}
+    if cal.jackknife_missing:
+        doc["uncertainty"]["jackknife_not_run"] = cal.jackknife_missing
     if unc is not None:
         doc["uncertainty"]["covariance"] = {"center_px": unc.center_px,
                                             "worst_corner_px": unc.worst_corner_px}
@@ -276,7 +278,17 @@ def calibration_from_document(doc: dict):
                        [(str(d["image"]), str(d["same_as"])) for d in doc.get("duplicates", [])],
                        _selection_from(doc.get("model_selection")),
                        [str(w) for w in doc.get("warnings", [])], board, jack,
-                       _skipped_from(doc))
+                       _skipped_from(doc), jackknife_missing=_jackknife_missing_from(doc))
+
+
+def _jackknife_missing_from(doc: dict) -> str:
+    """``uncertainty.jackknife_not_run``: why the calibration has no jackknife ("": it has
+    one, or the file is older than this entry)."""
+    u = doc.get("uncertainty", {})
+    why = u.get("jackknife_not_run", "") if isinstance(u, dict) else ""
+    if not isinstance(why, str):
+        raise InputError("calibration file's uncertainty.jackknife_not_run must be a text")
+    return why
 
 
 def _selection_from(d):

@@ -347,6 +347,9 @@ class Calibration:
         ``bias-free rounds``
     warm : the final state as a :class:`WarmStart` for fits that start here (not stored in
         files)
+    jackknife_missing : why the jackknife was not run where one was wanted ("" where it ran,
+        or was not wanted): :func:`circlecal.calibrate` then trusts the covariance, and says
+        so in ``warnings``
     """
 
     camera: CameraModel
@@ -373,6 +376,7 @@ class Calibration:
     skipped_reasons: list = field(default_factory=list)
     timings: dict = field(default_factory=dict, compare=False, repr=False)
     warm: WarmStart | None = field(default=None, compare=False, repr=False)
+    jackknife_missing: str = ""
 
     @property
     def trusted_uncertainty(self) -> str:

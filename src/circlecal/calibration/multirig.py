@@ -547,6 +547,32 @@ class _Observation:
     normals: np.ndarray
 
 
+#: Relative poses of one rig that differ by less than this (degrees) at every moment are
+#: not mis-ordered lists (which differ by the boards' own motion, tens of degrees): their
+#: cause is a model that bends each pose a little, or a board that moved.
+SLIGHT_DEG = 3.0
+
+
+def _disagreement(camera: str, parent: str, pairing, rms_c: list[float],
+                  rms_p: list[float]) -> str:
+    """The refusal of two cameras whose relative pose disagrees at every moment, naming its
+    likelier cause: lists in different orders (the poses differ by degrees; the typical
+    board motion), or, where they differ only slightly, a camera whose own pose fits are
+    poor (its lens model cannot fit its images: the pose fits' median RMS, px)."""
+    a = float(np.median(pairing.rotation_deg))
+    t = float(np.median(pairing.translation_mm))
+    head = (f"the images of {camera} and {parent} disagree on their relative pose at every "
+            f"moment (median {a:.2f} deg and {t:.1f} mm from the most central moment's)")
+    if a >= SLIGHT_DEG:
+        return head + ": are the image lists in the same order?"
+    mc, mp = float(np.median(rms_c)), float(np.median(rms_p))
+    worse, rms, other = (camera, mc, mp) if mc >= mp else (parent, mp, mc)
+    return (head + f"; slightly, as a lens model that cannot fit a camera bends each pose "
+            f"(the {worse} camera's pose fits have a median RMS of {rms:.3f} px against "
+            f"{other:.3f} px): try a richer --model (brown5, auto), or check that the board "
+            "did not move between the cameras' exposures")
+
+
 def calibrate_cameras(cameras: list[CameraModel], names: list[str],
                       views: list[list[CalibrationView | None]], moment_names: list[str],
                       free: list[tuple[str, ...]], centers: str = "exact",
@@ -593,7 +619,7 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
     graph = camera_graph(names, seen)
 
     # each camera's own poses of the moments it sees, from bias-free centres under its model
-    centres, poses = {}, {}
+    centres, poses, pose_rms = {}, {}, {}
     for c in range(N):
         mine = [o for o in obs if o.camera == c]
         start = [_start_centers(o.view, mode) for o in mine]
@@ -608,6 +634,7 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
                 centres[c, o.moment] = s
                 e = solve_pose(cameras[c], o.object_points, s)
                 poses[c, o.moment] = (e.R, e.t)
+                pose_rms[c, o.moment] = e.rms_px
         except InputError as exc:  # e.g. a lens model that folds over at its own points
             raise InputError(f"camera {names[c]} ({cameras[c].model} model): {exc}") from None
     # pairs whose relative pose disagrees with their link's others (a wrong file, a board
@@ -624,9 +651,9 @@ def calibrate_cameras(cameras: list[CameraModel], names: list[str],
               np.array([poses[c, mo][1] for mo in common]))
         pairing = check_pairing(lp, cp)
         if pairing.disagree.all():
-            raise InputError(f"the images of {names[c]} and {names[p]} disagree on their "
-                             "relative pose at every moment: are the image lists in the same "
-                             "order?")
+            raise InputError(_disagreement(names[c], names[p], pairing,
+                                           [pose_rms[c, mo] for mo in common],
+                                           [pose_rms[p, mo] for mo in common]))
         for k in np.flatnonzero(pairing.disagree):
             dropped.append(f"{names[c]}@{moment_names[common[k]]}")
             del poses[c, common[k]]
