@@ -245,9 +245,12 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
     """
     from .calibration import mono
 
+    images = list(images)
+    _check_holdout(holdout, len(images))
+    _check_jobs(jobs)
     target = as_target(target)
     opts, auto = _options(options)
-    [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5),
+    [cam] = detect_views([images], target, jobs, _scaled(progress, 0.0, 0.5),
                          strict=strict or not skip_missing)
     skipped = cam.skipped
     with _naming_skipped(skipped):
@@ -273,12 +276,83 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
                    skipped_reasons=skipped, holdout=held, duplicates=duplicates)
 
 
+def _check_holdout(holdout, images: int) -> None:
+    """Refuse, before any image is read, a ``holdout`` that is not a whole number of views
+    from 0 (none) to one fewer than the images given."""
+    if isinstance(holdout, bool) or not isinstance(holdout, (int, np.integer)):
+        raise InputError(f"holdout must be a whole number of views, not "
+                         f"{type(holdout).__name__} {str(holdout)[:20]!r}")
+    if not 0 <= holdout < max(images, 1):
+        raise InputError(f"--holdout needs 0 <= K < {images} (the images given), not "
+                         f"{holdout}")
+
+
+def _check_jobs(jobs) -> None:
+    """``jobs``: None (all cores) or a whole number of worker processes, at least 1."""
+    if jobs is None:
+        return
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise InputError(f"jobs must be a whole number of worker processes (1 or more), not "
+                         f"{str(jobs)[:20]!r}")
+
+
 def _fix_names(fix) -> tuple[str, ...]:
     """Parameter names to fix: a sequence of names, or one text ``"k3,p1"`` as on the
-    command line (not its characters)."""
+    command line (one name or several, never its characters).
+
+    >>> _fix_names("k2"), _fix_names("k3, p1"), _fix_names(["k1"])
+    (('k2',), ('k3', 'p1'), ('k1',))
+    """
     if isinstance(fix, str):
         return tuple(n.strip() for n in fix.split(",") if n.strip())
-    return tuple(fix)
+    if fix is None:
+        return ()
+    try:
+        names = tuple(fix)
+    except TypeError:
+        raise InputError(f"fix takes parameter names (a text or a list of texts), not "
+                         f"{type(fix).__name__}") from None
+    if not all(isinstance(n, str) for n in names):
+        raise InputError("fix takes parameter names as texts, e.g. fix=\"k3\" or "
+                         "fix=[\"k3\", \"p1\"]")
+    return names
+
+
+#: The types of calibration options a caller gives (others are refused in one line, not
+#: carried into the arithmetic as a raw TypeError): numbers are int or float (not bool, not
+#: text), switches bool, names text.
+_NUMBER_OPTIONS = ("focal", "f_scale", "outlier_sigma", "tol_px")
+_SWITCH_OPTIONS = ("free_skew", "tie_fxfy", "global_search")
+_TEXT_OPTIONS = ("model", "centers", "loss", "board")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def _check_option_types(options: dict) -> None:
+    """Refuse an option of the wrong type, naming it: ``focal="700"``, ``max_rounds=2.5``,
+    ``principal_point="320,240"``, ``free_skew="no"``."""
+    for k in _NUMBER_OPTIONS:
+        v = options.get(k)
+        if v is not None and not _is_number(v):
+            raise InputError(f"{k} must be a number, not {type(v).__name__} {str(v)[:20]!r}")
+    for k in _SWITCH_OPTIONS:
+        if k in options and not isinstance(options[k], (bool, np.bool_)):
+            raise InputError(f"{k} must be True or False, not {str(options[k])[:20]!r}")
+    for k in _TEXT_OPTIONS:
+        if k in options and not isinstance(options[k], str):
+            raise InputError(f"{k} must be a name (a text), not {str(options[k])[:20]!r}")
+    mr = options.get("max_rounds")
+    if mr is not None and (isinstance(mr, bool) or not isinstance(mr, (int, np.integer))):
+        raise InputError(f"max_rounds must be a whole number, not {str(mr)[:20]!r}")
+    pp = options.get("principal_point")
+    if pp is not None:
+        if isinstance(pp, str) or not hasattr(pp, "__len__") or len(pp) != 2 or \
+                not all(_is_number(v) for v in pp):
+            raise InputError(f"principal_point must be two numbers (cx, cy), not "
+                             f"{str(pp)[:30]!r}")
+        options["principal_point"] = (float(pp[0]), float(pp[1]))
 
 
 def _options(options: dict):
@@ -287,6 +361,7 @@ def _options(options: dict):
     from .calibration.mono import CalibrationOptions
 
     options = dict(options)
+    _check_option_types(options)
     if "fix" in options:
         options["fix"] = _fix_names(options["fix"])
     auto = options.get("model", "auto") == "auto"
@@ -564,14 +639,15 @@ def _stereo_pairs(cams: Sequence[CameraViews]) -> tuple[list, list[str], list]:
     return pairs, moments, skipped
 
 
-def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
+def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes,
+                      candidates=None):
     """Each camera's model: given (its size checked against its images), or calibrated from
     its own images. Returns the models and {name: BoardShape} of the calibrated ones.
 
     The lens models of all cameras are chosen together (their fold fits share the worker
     processes), then the cameras' own calibrations run side by side."""
     from .calibration.board import MIN_WARP_VIEWS
-    from .calibration.selection import CANDIDATES, select_models, shared_model
+    from .calibration.selection import select_models, shared_model
     from .parallel import parallel_map
 
     for name, found, cam in zip(names, cams, given):
@@ -590,7 +666,8 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
         # one board for all the cameras (they see one board), chosen from all their folds;
         # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
         selections = select_models([(cams[k].found, *cams[k].size) for k in todo], opts,
-                                   candidates=CANDIDATES if auto else (opts.model,),
+                                   candidates=_candidates(candidates) if auto else
+                                   (opts.model,),
                                    jobs=jobs, progress=_scaled(progress, 0.5, 0.3),
                                    labels=[f"the {names[k]} camera's own calibration"
                                            for k in todo], shared_board=True)
@@ -628,6 +705,21 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
             notes.append(f"{name} camera's evidence:\n" + selection.table())
         notes += [f"warning: {name} camera: {w}" for w in cal.warnings]
     return models, boards
+
+
+def _candidates(models) -> tuple[str, ...]:
+    """The lens models ``auto`` chooses among: ``models`` (checked, in the selection's
+    simplest-first order) or all of them."""
+    from .calibration.selection import CANDIDATES
+
+    if models is None:
+        return CANDIDATES
+    models = (models,) if isinstance(models, str) else tuple(models)
+    unknown = [m for m in models if m not in CANDIDATES]
+    if unknown or not models:
+        raise InputError("candidates must be lens models among " + ", ".join(CANDIDATES)
+                         + (f", not {unknown[0]!r}" if unknown else ""))
+    return tuple(m for m in CANDIDATES if m in models)
 
 
 def _held_board(boards: dict, notes: list):
@@ -731,7 +823,8 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
                       camera_models: Sequence | dict | None = None, model: str = "auto",
                       fix: Sequence[str] = (), centers: str = "exact", board: str = "auto",
                       hold_intrinsics: bool = False, strict: bool = False,
-                      jobs: int | None = None, progress: Progress | None = None):
+                      jobs: int | None = None, progress: Progress | None = None,
+                      candidates: Sequence[str] | None = None):
     """Calibrate a rig of 2 to 16 cameras from images of the target.
 
     Parameters
@@ -748,6 +841,9 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         :class:`CameraModel` or CAMERA.json held as its start; cameras not given are
         calibrated from their own images first (``model``, ``fix``, ``centers``, ``board``)
     hold_intrinsics : hold every camera's intrinsics in the joint adjustment
+    candidates : the lens models ``model="auto"`` chooses among (default all of
+        :data:`~circlecal.calibration.selection.CANDIDATES`; an export's own, e.g.
+        :data:`~circlecal.exports.EXPORT_MODELS`)
     strict : an image where the target cannot be identified is an error ``IMAGE (CAMERA
         camera): reason``; by default that camera's observation of the moment is left out
         (the other cameras' stay) and named in ``skipped`` (``camera@moment``) with its
@@ -786,6 +882,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
             given[k] = as_camera(cam)
     fix = _fix_names(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
+    candidates = _candidates(candidates)
     # None entries (no image of a moment) are not detected
     todo = [[img for img in row if img is not None] for row in table]
     cams = detect_views(todo, target, jobs, _scaled(progress, 0.0, 0.5), names, strict)
@@ -809,7 +906,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
                                       for row in views]))
         models, boards = _own_calibrations(names, cams, given, opts, auto, jobs, progress,
-                                           notes)
+                                           notes, candidates)
         shape = _held_board(boards, notes)
         _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
         free = [_mono_free(m, fix, hold_intrinsics) for m in models]

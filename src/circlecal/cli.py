@@ -94,7 +94,9 @@ def _calibrate_and_save(args, work) -> tuple:
 # ---------------------------------------------------------------------- target, render
 def cmd_target(args) -> int:
     from .api import as_target
+    from .io import check_suffix
 
+    check_suffix(args.output, (".svg", ".pdf"), "a printable target")
     _guard([args.output], [args.target])
     target = as_target(args.target)
     target.save(args.output)
@@ -104,8 +106,10 @@ def cmd_target(args) -> int:
 
 def cmd_render(args) -> int:
     from .api import as_camera, as_target, render
+    from .simulate.render import check_render_outputs
     from .simulate.surroundings import framed_board
 
+    check_render_outputs(args.output, args.truth)
     _guard([args.output, args.truth], [args.target, args.camera, args.pose])
     target, camera = as_target(args.target), as_camera(args.camera)
     surroundings = None
@@ -183,6 +187,10 @@ def cmd_calibrate(args) -> int:
                "loss": args.loss, "f_scale": args.f_scale,
                "outlier_sigma": None if args.keep_outliers else args.outlier_sigma,
                "global_search": args.global_search, "board": args.board}
+    from .exports import format_for
+
+    # the output's format and every option that needs no image, before the slow part
+    format_for(args.output, args.format)
     _guard([args.output], [*args.images, args.target])
     cal, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate(
         args.images, args.target, strict=args.strict, holdout=args.holdout, jobs=args.jobs,
@@ -261,7 +269,9 @@ def _print_skipped(names: list[str], reasons: list) -> None:
 # ---------------------------------------------------------------------- stereo
 def cmd_stereo(args) -> int:
     from .api import calibrate_rig
+    from .exports import stereo_format_for
 
+    stereo_format_for(args.output, args.format)
     _guard([args.output], [*args.left, *args.right, args.target, args.left_camera,
                            args.right_camera])
     res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
@@ -297,8 +307,14 @@ def _print_rig(res, seconds: float) -> None:
 def cmd_rig(args) -> int:
     from pathlib import Path
 
-    from .api import calibrate_rig, camera_names, image_files
-    from .exports import mrcal_file, rig_format_for
+    from .api import as_camera, calibrate_rig, camera_names, image_files
+    from .exports import (
+        EXPORT_MODELS,
+        check_export_camera,
+        check_export_options,
+        mrcal_file,
+        rig_format_for,
+    )
     from .names import camera_reference, check_camera_names
 
     # names and references are checked here, before any image is read
@@ -320,13 +336,18 @@ def cmd_rig(args) -> int:
         if k in models:
             raise InputError(f"camera {names[k]} is given two --camera-file files")
         models[k] = path
+    # what the export cannot hold is refused before any image is read; auto chooses among
+    # the models it can
+    check_export_options(fmt, args.model, _names(args.fix))
+    for k, path in models.items():
+        check_export_camera(fmt, names[k], as_camera(path))
     inputs = [f for spec in args.camera for f in image_files(spec)]
     _guard(outputs, [*inputs, args.target, *models.values()])
     res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
         args.camera, args.target, names=names, camera_models=models or None,
         model=args.model, fix=_names(args.fix), centers=args.centers, board=args.board,
         hold_intrinsics=args.hold_intrinsics, strict=args.strict, jobs=args.jobs,
-        progress=progress))
+        progress=progress, candidates=EXPORT_MODELS.get(fmt)))
     _print_multirig(res, seconds)
     print(f"wrote {args.output} ({fmt})")
     return 0
@@ -466,9 +487,11 @@ def cmd_study(args) -> int:
 def cmd_report(args) -> int:
     from pathlib import Path
 
-    from .report.reports import write_report
+    from .io import check_suffix
+    from .report.reports import REPORT_EXTENSIONS, write_report
 
     output = args.output or str(Path(args.input).with_suffix(".html"))
+    check_suffix(output, REPORT_EXTENSIONS, "the report (HTML)")
     _guard([output], [args.input, args.left, args.right])
     print(f"wrote {write_report(args.input, output, args.left, args.right)}")
     return 0

@@ -25,13 +25,36 @@ def format_for(path: str, explicit: str | None = None) -> str:
         if explicit not in FORMATS:
             raise InputError(f"unknown format {explicit!r}; expected one of "
                              + ", ".join(FORMATS))
-        return explicit
+        return check_extension(path, explicit)
     low = path.lower()
     if low.endswith(".json"):
         return "json"
     if low.endswith((".yaml", ".yml")):
         return "opencv"
     raise InputError(f"cannot tell the format of {path!r}: use .json, .yaml or --format")
+
+
+#: The extensions a file of each output format is written under: a format given by
+#: ``--format`` must agree with the path's extension, so that no file's extension lies
+#: about its content (YAML in a .json, JSON in a .png).
+EXTENSIONS = {"json": (".json",), "opencv": (".yaml", ".yml"), "ros": (".yaml", ".yml"),
+              "kalibr": (".yaml", ".yml")}
+
+
+def check_extension(path, fmt: str) -> str:
+    """``fmt`` when ``path`` ends in one of its :data:`EXTENSIONS` (any case; a format
+    without a listed extension, a folder's, passes); else an InputError naming both.
+
+    >>> check_extension("cam.YAML", "ros")
+    'ros'
+    """
+    from pathlib import Path
+
+    allowed = EXTENSIONS.get(fmt)
+    if allowed and Path(str(path)).suffix.lower() not in allowed:
+        raise InputError(f"output {Path(str(path)).name!r} does not end in "
+                         f"{' or '.join(allowed)}, the extension of the {fmt} format")
+    return fmt
 
 
 def _num(v: float) -> str:
@@ -412,13 +435,20 @@ def rig_document(res) -> dict:
     return doc
 
 
+def stereo_format_for(path, format: str | None = None) -> str:
+    """The format of a two-camera rig output (``json`` or ``opencv``, see
+    :func:`format_for`): checked before any work and again when writing."""
+    fmt = format_for(str(path), format)
+    if fmt == "ros":
+        raise InputError("a rig has no ROS camera_info format; use .json or .yaml")
+    return fmt
+
+
 def save_rig(res, path, format: str | None = None) -> str:
     """Write a rig calibration as RIG.json or OpenCV's stereo YAML; returns the format."""
     from .io import json_dumps, write_files
 
-    fmt = format_for(str(path), format)
-    if fmt == "ros":
-        raise InputError("a rig has no ROS camera_info format; use .json or .yaml")
+    fmt = stereo_format_for(path, format)
     content = json_dumps(rig_document(res)) if fmt == "json" else \
         rig_opencv_yaml(res.rig, res.rms_px)
     write_files({path: content})
@@ -763,6 +793,45 @@ def _plain_distortion(cam: CameraModel, name: str, tool: str) -> None:
         raise InputError(f"camera {name} has a skew, which {tool} cannot hold")
 
 
+#: The lens models each rig export can hold, for the check before a calibration and for
+#: ``--model auto``'s candidates: Kalibr's radtan has k1, k2, p1, p2 only (brown5 with k3
+#: held at 0 is radtan too, when named), mrcal has no Kannala-Brandt (fisheye) model.
+EXPORT_MODELS = {"kalibr": ("pinhole", "radial2", "fisheye"),
+                 "mrcal": ("pinhole", "radial2", "brown5", "rational8")}
+
+
+def check_export_options(fmt: str, model: str, fix=(), free_skew: bool = False) -> None:
+    """Refuse, before any image is read, a rig export that the models to be fitted cannot
+    be written in: ``kalibr`` with rational8, or brown5 without ``k3`` fixed; ``mrcal``
+    with fisheye. ``auto`` is not refused: its candidates are the format's
+    (:data:`EXPORT_MODELS`)."""
+    if fmt not in EXPORT_MODELS or model == "auto":
+        return
+    if fmt == "kalibr" and model == "brown5" and "k3" in fix:
+        return
+    if model not in EXPORT_MODELS[fmt]:
+        hint = " (or brown5 with --fix k3)" if fmt == "kalibr" else ""
+        raise InputError(f"--format {fmt} cannot hold the {model} model"
+                         + (" (its k3 or rational terms)" if fmt == "kalibr" else "")
+                         + f": use --model {', '.join(EXPORT_MODELS[fmt])}{hint}, or auto")
+
+
+def check_export_camera(fmt: str, name: str, cam: CameraModel) -> None:
+    """Refuse a camera file given to a rig that ``fmt`` cannot write (a skew, Kalibr's k3 or
+    rational terms, mrcal's fisheye), before any image is read."""
+    if fmt not in EXPORT_MODELS:
+        return
+    tool = "Kalibr" if fmt == "kalibr" else "mrcal"
+    _plain_distortion(cam, name, tool)
+    if fmt == "kalibr" and cam.model != "fisheye" and np.any(cam.dist[4:] != 0):
+        raise InputError(f"camera {name}'s {cam.model} model has k3 or rational terms, "
+                         "which Kalibr's radtan (k1, k2, p1, p2) cannot hold; calibrate with "
+                         "--model radial2, or export to OpenCV or mrcal")
+    if fmt == "mrcal" and cam.model not in MRCAL_MODELS:
+        raise InputError(f"camera {name}'s {cam.model} model has no mrcal lens model; export "
+                         "to OpenCV or Kalibr instead")
+
+
 def kalibr_camchain(rig) -> str:
     """Kalibr's camchain YAML: per camera ``camera_model: pinhole``, ``intrinsics``
     [fu, fv, pu, pv], ``distortion_model`` (``radtan`` k1, k2, p1, p2; ``equidistant`` for
@@ -839,7 +908,12 @@ def rig_format_for(path: str, explicit: str | None = None) -> str:
         if explicit not in RIG_FORMATS:
             raise InputError(f"unknown rig format {explicit!r}; expected one of "
                              + ", ".join(RIG_FORMATS))
-        return explicit
+        from pathlib import Path
+
+        if explicit == "mrcal" and Path(str(path)).is_file():
+            raise InputError(f"output {path} is a file; --format mrcal writes a folder of "
+                             "camera models")
+        return check_extension(path, explicit)
     fmt = format_for(path)
     if fmt not in ("json", "opencv"):
         raise InputError(f"cannot tell the rig format of {path!r}: use .json, .yaml or "

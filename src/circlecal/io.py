@@ -93,9 +93,22 @@ def as_grey(img: np.ndarray) -> np.ndarray:
 
     Raises
     ------
-    InputError for an empty array or one of another shape.
+    InputError for an empty array or one of another shape, of a type that is not a number
+    of grey levels (bool, complex, text, objects), or holding NaN or infinities (a grey
+    level is a finite number: NaN would only surface later as "no target in view").
     """
+    img = np.asarray(img)
+    if img.dtype.kind not in "uif":
+        raise InputError(f"an image must hold grey levels as integers or floats, not "
+                         f"{img.dtype.name} values")
+    if img.dtype.kind == "f":
+        bad = int(np.count_nonzero(~np.isfinite(img)))
+        if bad:
+            raise InputError(f"an image's grey levels must be finite numbers; {bad} of its "
+                             f"{img.size} values are NaN or infinite")
     if img.ndim == 3 and img.shape[2] in (3, 4):
+        if img.dtype not in (np.uint8, np.uint16, np.float32):
+            img = img.astype(np.float32)  # the types OpenCV's conversion takes
         img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2GRAY)
     elif img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
@@ -242,6 +255,15 @@ def _identity(path: Path):
         return resolved, (st.st_dev, st.st_ino)
     except OSError:
         return resolved, None
+
+
+def check_suffix(path, allowed: tuple[str, ...], what: str) -> None:
+    """Refuse an output whose extension is not one of ``allowed`` (lower case, with the
+    dot; compared ignoring case): a file is written in the format its name says or not at
+    all. ``what`` names the output in the message."""
+    if path is not None and Path(str(path)).suffix.lower() not in allowed:
+        raise InputError(f"{what} must end in {', '.join(allowed)}, not "
+                         f"{Path(str(path)).name!r}")
 
 
 def check_outputs(outputs, inputs=()) -> None:

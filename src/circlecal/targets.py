@@ -78,15 +78,11 @@ class Target:
 
     def save(self, path) -> None:
         """Write the printable target at 1:1 scale: ``.svg`` or ``.pdf`` by extension."""
-        from .io import write_files
+        from .io import check_suffix, write_files
 
+        check_suffix(path, (".svg", ".pdf"), "a printable target")
         ext = Path(path).suffix.lower()
-        if ext == ".svg":
-            content: bytes | str = target_svg(self)
-        elif ext == ".pdf":
-            content = target_pdf(self)
-        else:
-            raise InputError(f"output must end in .svg or .pdf, not {Path(path).name!r}")
+        content: bytes | str = target_svg(self) if ext == ".svg" else target_pdf(self)
         write_files({path: content})
 
     @property

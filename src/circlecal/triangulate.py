@@ -20,7 +20,7 @@ both (distorted) projections w.r.t. the point.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -576,6 +576,12 @@ class LocatedViews:
         pts = []
         for k in range(len(self.points)):
             seen = [c for c in range(len(self.names)) if np.isfinite(pixels[c, k]).all()]
+            if self.views[k] == 0:  # not supported: seen by fewer than two cameras
+                pts.append({"pixels": {self.names[c]: pixels[c, k].tolist() for c in seen},
+                            "point_mm": None, "std_mm": None, "covariance_mm2": None,
+                            "residuals_px": {}, "views": 0, "chi2": None,
+                            "consistent": False, "outlier": None})
+                continue
             pts.append({"pixels": {self.names[c]: pixels[c, k].tolist() for c in seen},
                         "point_mm": self.points[k].tolist(),
                         "std_mm": self.std[k].tolist(),
@@ -587,6 +593,29 @@ class LocatedViews:
         return {"schema": "circlecal.points/2", "frame": f"{self.names[0]} camera, mm",
                 "sigma_px": sigma_px, "method": "maximum likelihood (Gauss-Newton)",
                 "uncertainty": self.uncertainty, "points": pts}
+
+
+def _unsupported_rows(res: LocatedViews, supported: np.ndarray) -> LocatedViews:
+    """``res`` (the points ``supported``) spread back to every point: NaN points,
+    covariances, residuals and chi2, 0 views, not consistent, where a point is not
+    supported (seen by fewer than two cameras)."""
+    P, N = len(supported), len(res.names)
+    idx = np.flatnonzero(supported)
+
+    def spread(a, fill):
+        out = np.full((P, *np.shape(a)[1:]), fill, dtype=np.asarray(a).dtype
+                      if fill is not np.nan else float)
+        out[idx] = a
+        return out
+
+    outlier = [None] * P
+    for k, o in zip(idx, res.outlier):
+        outlier[k] = o
+    return replace(res, points=spread(res.points, np.nan),
+                   covariance=spread(res.covariance, np.nan),
+                   residuals_px=spread(res.residuals_px.reshape(-1, N), np.nan),
+                   views=spread(res.views, 0), chi2=spread(res.chi2, np.nan),
+                   outlier=outlier, consistent=spread(res.consistent, False))
 
 
 def view_pixels(rig: MultiRig, pixels) -> np.ndarray:
@@ -701,10 +730,14 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     sigma_px : pixel noise, px
     calibration : include the calibration's uncertainty (where the rig has it)
 
+    A point seen by fewer than two cameras is not supported by the data: its row is NaN
+    (point, covariance, residuals, chi2) with 0 views, and the batch's other points are
+    located as they would be alone.
+
     Raises
     ------
-    InputError for a point in fewer than two views, pixels outside an image or a lens
-    model's domain, or a point behind a camera.
+    InputError for a batch of which no point is seen by two cameras, pixels outside an image
+    or a lens model's domain, or a point behind a camera.
     """
     from scipy.stats import chi2 as chi2_dist
 
@@ -717,10 +750,15 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     if np.any(np.abs(px[seen]) > 1e12):
         raise InputError("pixel coordinates must be finite numbers of sensible size")
     count = seen.sum(axis=0)
-    if np.any(count < 2):
+    if np.all(count < 2):
         k = int(np.argmax(count < 2))
         raise InputError(f"point {k + 1} is seen by {count[k]} camera(s); triangulation needs "
                          "two or more")
+    if np.any(count < 2):
+        # a point seen once is not supported by the data: its row is NaN (0 views), and the
+        # other points of the batch are located as they would be alone
+        return _unsupported_rows(locate_views(rig, px[:, count >= 2], sigma_px, calibration),
+                                 count >= 2)
     rays = np.full((*px.shape[:2], 2), np.nan)
     for c, cam in enumerate(rig.cameras):
         k = np.flatnonzero(seen[c])

@@ -124,11 +124,15 @@ def detect_one(path: str | os.PathLike | np.ndarray, target: Target, name: str |
     other error than the target's absence or refusal (named by the image).
     """
     from ..calibration.mono import CalibrationView
-    from ..io import read_image
+    from ..io import as_grey, read_image
     from .pipeline import detect_target
 
     if isinstance(path, np.ndarray):
-        img, name = path, name or "image"
+        name = name or "image"
+        try:
+            img = as_grey(path)
+        except InputError as exc:
+            raise InputError(f"{name}: {exc}") from None
     else:
         img, name = read_image(path), name or Path(path).name
     size = (int(img.shape[1]), int(img.shape[0]))

@@ -284,14 +284,20 @@ def multirig_report(doc: dict) -> str:
     return page.render()
 
 
+#: A report is HTML, and its file says so.
+REPORT_EXTENSIONS = (".html", ".htm")
+
+
 def write_report(input_path, output=None, left=None, right=None) -> str:
     """Write the HTML report of a CAMERA.json or RIG.json (default: beside it, .html); a rig
     report may show a rectified pair of ``left`` and ``right`` images. Returns the path."""
     from pathlib import Path
 
     from ..errors import InputError
-    from ..io import read_image, read_json, write_files
+    from ..io import check_suffix, read_image, read_json, write_files
 
+    output = str(output or Path(input_path).with_suffix(".html"))
+    check_suffix(output, REPORT_EXTENSIONS, "the report (HTML)")
     doc = read_json(input_path, "calibration file")
     schema = doc.get("schema") if isinstance(doc, dict) else None
     if schema == "circlecal.camera/1":
@@ -310,7 +316,6 @@ def write_report(input_path, output=None, left=None, right=None) -> str:
     else:
         raise InputError(f"{input_path} is neither circlecal.camera/1 nor a circlecal.rig "
                          "file")
-    output = str(output or Path(input_path).with_suffix(".html"))
     write_files({output: text})
     return output
 

@@ -703,13 +703,10 @@ class Rendering:
     def save(self, image_path, target: Target, camera: CameraModel, truth_path=None) -> None:
         """Write the image (.png, .tif or .pgm: lossless) and optionally its
         ``circlecal.truth/1`` document, all or nothing."""
-        from pathlib import Path
 
-        from ..errors import InputError
         from ..io import encode_image, json_dumps, write_files
 
-        if Path(image_path).suffix.lower() not in (".png", ".tif", ".tiff", ".pgm"):
-            raise InputError("the rendered image must be .png, .tif or .pgm (lossless)")
+        check_render_outputs(image_path, truth_path)
         outputs: dict = {image_path: encode_image(self.image, image_path)}
         if truth_path:
             outputs[truth_path] = json_dumps(self.truth_document(target, camera))
@@ -762,3 +759,16 @@ def render(target: Target, camera: CameraModel, R: np.ndarray, t: np.ndarray,
     values = cov.values[m:m + camera.height, m:m + camera.width] if m else cov.values
     return Rendering(img, values, circle_truth(target, camera, R, t, board=board), R, t,
                      settings)
+
+
+#: The lossless image formats a rendering is written in.
+IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".pgm")
+
+
+def check_render_outputs(image_path, truth_path=None) -> None:
+    """Refuse, before rendering, an image path of another format than
+    :data:`IMAGE_EXTENSIONS` (lossless) and a truth path not ending in .json."""
+    from ..io import check_suffix
+
+    check_suffix(image_path, IMAGE_EXTENSIONS, "the rendered image (lossless)")
+    check_suffix(truth_path, (".json",), "the truth file")
