@@ -10,6 +10,7 @@ would name them instead).
 """
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -237,10 +238,10 @@ def test_fix_as_one_text_is_one_name(views):
     ({"model": 5}, "model must be a name"),
     ({"holdout": 2.5}, "holdout must be a whole number of views"),
     ({"holdout": "2"}, "holdout must be a whole number of views"),
-    ({"jobs": "2"}, "jobs must be a whole number"),
+    ({"jobs": "2"}, "--jobs (jobs) must be a whole number"),
 ])
 def test_numbers_and_names_of_the_wrong_type_are_one_line(views, options, fragment):
-    with pytest.raises(InputError, match=fragment.replace("(", r"\(")) as exc:
+    with pytest.raises(InputError, match=re.escape(fragment)) as exc:
         circlecal.calibrate(views, GRID, **options)
     assert "\n" not in str(exc.value)
 
@@ -273,3 +274,58 @@ def test_a_point_seen_once_is_a_nan_row_not_a_refused_batch():
     # a batch of which no point is supported is still refused
     with pytest.raises(InputError, match="seen by 1 camera"):
         rig.triangulate(px[:, [1]], 0.05)
+
+
+# ---------------------------------------------------------------------- rig diagnoses
+def test_a_missing_folder_is_named_and_the_same_folder_twice_is_called_that(unreadable,
+                                                                             capsys):
+    d = unreadable
+    base = ["--target", "cumcm2008", "-o", d / "rig.json"]
+    line = refused(capsys, ["rig", "--camera", d / "cam0", "--camera", d / "nowhere", *base],
+                   f"camera nowhere: {d / 'nowhere'} does not exist", [d / "rig.json"])
+    (d / "empty").mkdir()
+    refused(capsys, ["rig", "--camera", d / "cam0", "--camera", d / "empty", *base],
+            f"the folder {d / 'empty'} holds no image file")
+    refused(capsys, ["rig", "--camera", d / "cam0", "--camera", str(d / "cam1" / "*.jpg"),
+                     *base], "matches no file")
+    line = refused(capsys, ["rig", "--camera", d / "cam0", "--camera", d / "cam0", *base],
+                   f"cameras cam0 and cam1 are given the same folder {d / 'cam0'}")
+    assert "000.png" not in line.replace(str(d / "cam0"), "")  # before any image is read
+    refused(capsys, ["rig", "--camera", d / "cam0", "--camera", str(d / "cam0" / "*.png"),
+                     *base], "are given the same images")
+
+
+@pytest.fixture(scope="module")
+def line_rig():
+    from helpers import exact_rig_views
+
+    spec = {"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6,
+                     "layout": "asymmetric"}}
+    grid = target_from_dict(spec)
+    scene = rig_scene("line", grid, 10, np.random.default_rng(4))
+    return scene, exact_rig_views(scene, grid, seed=3), grid
+
+
+def test_swapped_camera_files_in_a_rig_are_called_swapped(line_rig):
+    scene, views, grid = line_rig
+    cams = scene.cameras
+    with pytest.raises(InputError, match="the camera files of cam0 and cam1 look swapped"):
+        circlecal.calibrate_rig(views, grid, camera_models={0: cams[1], 1: cams[0],
+                                                            2: cams[2]}, jobs=1)
+    # on their own cameras they are not
+    res = circlecal.calibrate_rig(views, grid, camera_models={0: cams[0], 1: cams[1],
+                                                              2: cams[2]}, jobs=1)
+    assert len(res.names) == 3
+
+
+def test_mis_paired_moments_without_a_majority_are_not_called_every_moment(line_rig):
+    """6 of 10 moments of one camera shifted: no majority agrees, and the message says so
+    (not "at every moment") and names the pairing of the moments."""
+    scene, views, grid = line_rig
+    cams = scene.cameras
+    shifted = [views[0], views[1][:4] + views[1][5:] + views[1][4:5], views[2]]
+    with pytest.raises(InputError) as exc:
+        circlecal.calibrate_rig(shifted, grid, camera_models=cams, jobs=1)
+    text = str(exc.value)
+    assert "no majority of their 10 common moments agrees" in text
+    assert "every moment" not in text and "are the moments paired right" in text

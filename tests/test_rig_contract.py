@@ -106,7 +106,7 @@ def test_names_are_checked_where_they_enter_the_api(tmp_path, line):
     with pytest.raises(InputError, match=r"camera name '\.\./x'"):
         circlecal.calibrate_rig([tmp_path / "nope0", tmp_path / "nope1"], GRID,
                                 names=["../x", "b"])
-    with pytest.raises(InputError, match="no images found"):  # the next check, for contrast
+    with pytest.raises(InputError, match="nope0 does not exist"):  # the next check
         circlecal.calibrate_rig([tmp_path / "nope0", tmp_path / "nope1"], GRID,
                                 names=["a", "b"])
     with pytest.raises(InputError, match=r"camera name 'a\.b'"):

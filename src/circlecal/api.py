@@ -292,8 +292,8 @@ def _check_jobs(jobs) -> None:
     if jobs is None:
         return
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise InputError(f"jobs must be a whole number of worker processes (1 or more), not "
-                         f"{str(jobs)[:20]!r}")
+        raise InputError(f"--jobs (jobs) must be a whole number of worker processes, at "
+                         f"least 1, not {str(jobs)[:20]!r}")
 
 
 def _fix_names(fix) -> tuple[str, ...]:
@@ -551,6 +551,7 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     from .calibration.stereo import calibrate_rig as adjust_rig
     from .detection.batch import SkippedImage
 
+    _check_jobs(jobs)
     left, right = list(left), list(right)
     if len(left) != len(right):
         raise InputError(f"{len(left)} left images but {len(right)} right images; give them "
@@ -743,7 +744,10 @@ def camera_names(cameras: Sequence) -> list[str]:
     for k, spec in enumerate(cameras):
         if isinstance(spec, (str, os.PathLike)):
             p = Path(spec)
-            folder = p if p.is_dir() else p.parent
+            # a folder names its camera; so does one that does not exist (its error then
+            # names the camera as the user wrote it); a file or a glob, its folder
+            pattern = any(ch in p.name for ch in "*?[")
+            folder = p if p.is_dir() or not (p.is_file() or pattern) else p.parent
             while folder.name and any(ch in folder.name for ch in "*?["):
                 folder = folder.parent
             out.append(folder.name or f"cam{k}")
@@ -786,6 +790,43 @@ def image_files(spec) -> list[str]:
         return sorted(str(f) for f in p.iterdir() if f.suffix.lower() in exts and f.is_file())
     found = sorted(glob(str(spec)))
     return found if found else ([str(spec)] if p.exists() else [])
+
+
+def _no_images(spec) -> str:
+    """Why a camera's folder or glob ``spec`` gives no image, naming it."""
+    p = Path(spec) if isinstance(spec, (str, os.PathLike)) else None
+    if p is None:
+        return "no images given"
+    if p.is_dir():
+        return (f"the folder {p} holds no image file (.png, .jpg, .jpeg, .tif, .tiff, .bmp, "
+                ".pgm, .ppm, .webp)")
+    if any(ch in str(p) for ch in "*?["):
+        return f"the pattern {p} matches no file"
+    return f"{p} does not exist"
+
+
+def _check_distinct_cameras(names: Sequence[str], specs: Sequence, images: list[list]
+                            ) -> None:
+    """Refuse two cameras given the same images (the same folder twice, or two globs of one
+    set of files): one camera's images cannot calibrate two cameras, and the refusal after
+    the calibration ("a camera stands at another's place") would not say why."""
+    def key(imgs):
+        if not all(isinstance(i, (str, os.PathLike)) for i in imgs):
+            return None
+        return tuple(sorted(os.path.realpath(i) for i in imgs))
+
+    seen = {}
+    for name, spec, imgs in zip(names, specs, images):
+        k = key(imgs)
+        if k is None:
+            continue
+        if k in seen:
+            other, other_spec = seen[k]
+            where = (f"the same folder {spec}" if str(spec) == str(other_spec) else
+                     f"the same images ({other_spec} and {spec})")
+            raise InputError(f"cameras {other} and {name} are given {where}: give each camera "
+                             "its own images")
+        seen[k] = (name, spec)
 
 
 def pair_moments(images: list[list], names: list[str]) -> tuple[list[str], list[list]]:
@@ -859,6 +900,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
     from .calibration.multirig import calibrate_cameras as adjust_cameras
     from .names import check_camera_names
 
+    _check_jobs(jobs)
     specs = list(cameras)
     if not 2 <= len(specs) <= MAX_CAMERAS:
         raise InputError(f"a rig has 2 to {MAX_CAMERAS} cameras, not {len(specs)}")
@@ -867,9 +909,10 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         raise InputError(f"{len(specs)} cameras need {len(specs)} names, not {len(names)}")
     target = as_target(target)
     images = [image_files(s) for s in specs]
-    for name, imgs in zip(names, images):
+    for name, spec, imgs in zip(names, specs, images):
         if not imgs:
-            raise InputError(f"camera {name}: no images found")
+            raise InputError(f"camera {name}: {_no_images(spec)}")
+    _check_distinct_cameras(names, specs, images)
     moments, table = pair_moments(images, names)
     given = [None] * len(names)
     if camera_models is not None:
@@ -905,6 +948,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         # cameras the moments do not link are refused before the slow part
         camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
                                       for row in views]))
+        _check_camera_files(names, cams, given)
         models, boards = _own_calibrations(names, cams, given, opts, auto, jobs, progress,
                                            notes, candidates)
         shape = _held_board(boards, notes)
@@ -928,8 +972,9 @@ def _given_moments(row: list) -> list[int]:
 def _distinct_moments(views: list[list], names: Sequence[str], moments: Sequence[str]
                       ) -> tuple[list[list], list[tuple[str, str]]]:
     """Per camera, its views without those that repeat one of its earlier views (the same
-    image twice, a board that did not move: :func:`~circlecal.calibration.mono.
-    duplicate_views`), and the pairs ``(camera@moment, camera@earlier moment)`` left out.
+    image twice, a board that did not move:
+    :func:`~circlecal.calibration.mono.duplicate_views`), and the pairs
+    ``(camera@moment, camera@earlier moment)`` left out.
 
     ``views`` holds per camera per moment a view or None."""
     from .calibration.mono import duplicate_views
@@ -969,6 +1014,34 @@ def _distinct_pairs(pairs: list) -> tuple[list, list[str]]:
     same = {j for j in dl if dr.get(j) == dl[j]}
     return ([p for k, p in enumerate(pairs) if k not in same],
             [f"{pairs[j][0].name}|{pairs[j][1].name}" for j in sorted(same)])
+
+
+def _check_camera_files(names: Sequence[str], cams: Sequence[CameraViews],
+                        given: Sequence) -> None:
+    """Refuse camera files given to the wrong cameras of a rig: two cameras' files (of one
+    image size) each of which explains the other camera's images far better than its own
+    (pose-fit RMS, px: :func:`~circlecal.calibration.stereo.views_fit_rms`)."""
+    from .calibration.stereo import views_fit_rms
+
+    have = [k for k, cam in enumerate(given) if cam is not None and cams[k].found]
+    fit = {}
+    for i in have:
+        for j in have:
+            if given[i].size == cams[j].size:
+                # three views tell a swap (the RMS differ by far more than views do), and
+                # keep the N^2 pose fits of a large rig short
+                fit[i, j] = views_fit_rms(given[i], cams[j].found[:3])
+    for a in have:
+        for b in have:
+            if b <= a or not all(k in fit for k in ((a, a), (b, b), (a, b), (b, a))):
+                continue  # another size: the size check names it
+            own, crossed = fit[a, a] + fit[b, b], fit[a, b] + fit[b, a]
+            if crossed < 0.5 * own:
+                raise InputError(
+                    f"the camera files of {names[a]} and {names[b]} look swapped: each "
+                    f"explains the other camera's images better than its own (pose-fit RMS "
+                    f"{crossed / 2:.3f} px against {own / 2:.3f} px); give each --camera-file "
+                    "to its own camera")
 
 
 def _check_sides(left: CameraModel, right: CameraModel, pairs: list) -> None:

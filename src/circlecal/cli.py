@@ -96,8 +96,8 @@ def cmd_target(args) -> int:
     from .api import as_target
     from .io import check_suffix
 
-    check_suffix(args.output, (".svg", ".pdf"), "a printable target")
     _guard([args.output], [args.target])
+    check_suffix(args.output, (".svg", ".pdf"), "a printable target")
     target = as_target(args.target)
     target.save(args.output)
     print(f"wrote {args.output} ({target.name}, {len(target)} circles, 1:1 mm scale)")
@@ -109,8 +109,8 @@ def cmd_render(args) -> int:
     from .simulate.render import check_render_outputs
     from .simulate.surroundings import framed_board
 
-    check_render_outputs(args.output, args.truth)
     _guard([args.output, args.truth], [args.target, args.camera, args.pose])
+    check_render_outputs(args.output, args.truth)
     target, camera = as_target(args.target), as_camera(args.camera)
     surroundings = None
     if args.board_margin is not None:
@@ -189,9 +189,9 @@ def cmd_calibrate(args) -> int:
                "global_search": args.global_search, "board": args.board}
     from .exports import format_for
 
-    # the output's format and every option that needs no image, before the slow part
-    format_for(args.output, args.format)
     _guard([args.output], [*args.images, args.target])
+    # the output's format, like every check that needs no image, before the slow part
+    format_for(args.output, args.format)
     cal, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate(
         args.images, args.target, strict=args.strict, holdout=args.holdout, jobs=args.jobs,
         progress=progress, **options))
@@ -271,9 +271,9 @@ def cmd_stereo(args) -> int:
     from .api import calibrate_rig
     from .exports import stereo_format_for
 
-    stereo_format_for(args.output, args.format)
     _guard([args.output], [*args.left, *args.right, args.target, args.left_camera,
                            args.right_camera])
+    stereo_format_for(args.output, args.format)
     res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
         args.left, args.right, args.target, left_camera=args.left_camera,
         right_camera=args.right_camera, method=args.method,
@@ -491,8 +491,8 @@ def cmd_report(args) -> int:
     from .report.reports import REPORT_EXTENSIONS, write_report
 
     output = args.output or str(Path(args.input).with_suffix(".html"))
-    check_suffix(output, REPORT_EXTENSIONS, "the report (HTML)")
     _guard([output], [args.input, args.left, args.right])
+    check_suffix(output, REPORT_EXTENSIONS, "the report (HTML)")
     print(f"wrote {write_report(args.input, output, args.left, args.right)}")
     return 0
 

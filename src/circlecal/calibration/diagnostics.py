@@ -62,8 +62,10 @@ def rational_cancellation(camera: CameraModel, reach: float) -> str | None:
 
     Examples
     --------
+    Coefficients of tens and hundreds whose ratio moves by under 1 % within the views:
+
     >>> cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5, model="rational8",
-    ...                   dist=[-31, 0, 0, 0, 733, -31.2, 0, 733.5])
+    ...                   dist=[30, 0, 0, 0, 700, 30.4, 0, 702])
     >>> rational_cancellation(cam, 0.5)[:40]
     'rational coefficients that nearly cancel'
     >>> cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5, model="rational8",
@@ -152,8 +154,8 @@ def rms_outliers(names: list[str], rms_px: np.ndarray, ratio: float = RMS_RATIO
     """Warnings for the cameras whose fit RMS is over ``ratio`` times the median of the
     other cameras' (px): for two cameras, the other one's.
 
-    >>> rms_outliers(["a", "b", "c"], np.array([0.02, 0.021, 0.075]))[0][:36]
-    'camera c: its fit RMS 0.0750 px is 3.'
+    >>> rms_outliers(["a", "b", "c"], np.array([0.02, 0.021, 0.075]))[0][:40]
+    'camera c: its fit RMS 0.0750 px is 3.7x '
     >>> rms_outliers(["a", "b"], np.array([0.02, 0.03]))
     []
     """

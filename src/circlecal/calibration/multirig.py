@@ -561,10 +561,15 @@ def _disagreement(camera: str, parent: str, pairing, rms_c: list[float],
     poor (its lens model cannot fit its images: the pose fits' median RMS, px)."""
     a = float(np.median(pairing.rotation_deg))
     t = float(np.median(pairing.translation_mm))
-    head = (f"the images of {camera} and {parent} disagree on their relative pose at every "
-            f"moment (median {a:.2f} deg and {t:.1f} mm from the most central moment's)")
+    V = len(pairing.rotation_deg)
+    # check_pairing gives up when the typical moment disagrees with the most central one:
+    # no majority agrees, which is not "every moment" (6 of 10 mis-paired is this too)
+    head = (f"the images of {camera} and {parent} disagree on their relative pose: no "
+            f"majority of their {V} common moments agrees on one (median {a:.2f} deg and "
+            f"{t:.1f} mm from the most central moment's)")
     if a >= SLIGHT_DEG:
-        return head + ": are the image lists in the same order?"
+        return (head + ": are the moments paired right (the same file name for the same "
+                "moment in every camera's folder, nothing renamed or shifted)?")
     mc, mp = float(np.median(rms_c)), float(np.median(rms_p))
     worse, rms, other = (camera, mc, mp) if mc >= mp else (parent, mp, mc)
     return (head + f"; slightly, as a lens model that cannot fit a camera bends each pose "
