@@ -108,7 +108,7 @@ def test_report_writes_html_only_under_an_html_name(unreadable, tmp_path, capsys
     png.write_bytes(b"\x89PNG old")
     for out in (tmp_path / "x.pdf", png):
         line = refused(capsys, ["report", unreadable / "cam0" / "000.png", "-o", out],
-                       "the report (HTML) must end in .html, .htm")
+                       "the report (HTML) must end in .html or .htm")
         assert "000.png" not in line
     assert png.read_bytes() == b"\x89PNG old"
     assert not (tmp_path / "x.pdf").exists()
@@ -148,7 +148,7 @@ def test_render_and_target_outputs_are_checked_before_the_work(unreadable, capsy
     refused(capsys, [*base, "-o", d / "out.png", "--truth", d / "truth.yaml"],
             "the truth file must end in .json", [d / "out.png", d / "truth.yaml"])
     refused(capsys, ["target", "cumcm2008", "-o", d / "t.png"],
-            "a printable target must end in .svg, .pdf", [d / "t.png"])
+            "a printable target must end in .svg or .pdf", [d / "t.png"])
 
 
 def test_an_output_that_is_an_input_is_refused_for_every_command(unreadable, capsys):

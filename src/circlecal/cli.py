@@ -226,17 +226,7 @@ def _print_calibration(cal, seconds: float) -> None:
                                                     "   (fixed)"))
     print("  per-view RMS px: " + ", ".join(f"{v}={r:.4f}" for v, r in
                                             zip(cal.views, cal.view_rms())))
-    unc = cal.uncertainty_summary()
-    print(f"  projection 1-sigma at the centre {unc.center_px:.4f} px, worst corner "
-          f"{unc.worst_corner_px:.4f} px (covariance: independent pixel noise)")
-    if cal.jackknife is not None:
-        j = cal.jackknife
-        print(f"  projection 1-sigma at the centre {j.center_px:.4f} px, worst corner "
-              f"{j.worst_corner_px:.4f} px (jackknife over {j.groups} groups of views: holds "
-              "under residuals correlated within views; trusted)")
-    elif cal.jackknife_missing:
-        print(f"  jackknife not run: {cal.jackknife_missing} (the covariance's sigma is the "
-              "only one)")
+    _print_uncertainty(cal)
     if cal.dropped:
         print("  outliers dropped: " + ", ".join(f"{i}:{c_}({e:.2f} px)"
                                                  for i, c_, e in cal.dropped))
@@ -251,6 +241,22 @@ def _print_calibration(cal, seconds: float) -> None:
         print(f"  leave-{len(h.left_out)}-out ({', '.join(h.left_out)}): model difference "
               f"RMS {h.rms_px:.4f} px, max {h.max_px:.4f} px; expected RMS "
               + ", ".join(f"{v:.4f} px from the {k}" for k, v in h.expected_px.items()))
+
+
+def _print_uncertainty(cal) -> None:
+    """The projection sigma by the covariance and, where it ran, the jackknife's (else why
+    it did not run)."""
+    unc = cal.uncertainty_summary()
+    print(f"  projection 1-sigma at the centre {unc.center_px:.4f} px, worst corner "
+          f"{unc.worst_corner_px:.4f} px (covariance: independent pixel noise)")
+    if cal.jackknife is not None:
+        j = cal.jackknife
+        print(f"  projection 1-sigma at the centre {j.center_px:.4f} px, worst corner "
+              f"{j.worst_corner_px:.4f} px (jackknife over {j.groups} groups of views: holds "
+              "under residuals correlated within views; trusted)")
+    elif cal.jackknife_missing:
+        print(f"  jackknife not run: {cal.jackknife_missing} (the covariance's sigma is the "
+              "only one)")
 
 
 def _print_skipped(names: list[str], reasons: list) -> None:
@@ -315,7 +321,7 @@ def cmd_rig(args) -> int:
         mrcal_file,
         rig_format_for,
     )
-    from .names import camera_reference, check_camera_names
+    from .names import check_camera_names
 
     # names and references are checked here, before any image is read
     names = check_camera_names(_names(args.names)) if args.names is not None else \
@@ -326,16 +332,7 @@ def cmd_rig(args) -> int:
     out = Path(args.output)
     outputs = ([mrcal_file(out, n) for n in names] if fmt == "mrcal" and out.is_dir()
                else [args.output])
-    models = {}
-    for item in args.camera_file or []:
-        key, _, path = item.partition("=")
-        if not path:
-            raise InputError(f"--camera-file takes CAMERA=FILE (a camera's name or number), "
-                             f"not {item!r}")
-        k = camera_reference(key, names)
-        if k in models:
-            raise InputError(f"camera {names[k]} is given two --camera-file files")
-        models[k] = path
+    models = _camera_files(args.camera_file, names)
     # what the export cannot hold is refused before any image is read; auto chooses among
     # the models it can
     check_export_options(fmt, args.model, _names(args.fix))
@@ -351,6 +348,23 @@ def cmd_rig(args) -> int:
     _print_multirig(res, seconds)
     print(f"wrote {args.output} ({fmt})")
     return 0
+
+
+def _camera_files(items, names) -> dict:
+    """``--camera-file CAMERA=FILE`` items as {0-based position: FILE}, each camera once."""
+    from .names import camera_reference
+
+    models = {}
+    for item in items or []:
+        key, _, path = item.partition("=")
+        if not path:
+            raise InputError(f"--camera-file takes CAMERA=FILE (a camera's name or number), "
+                             f"not {item!r}")
+        k = camera_reference(key, names)
+        if k in models:
+            raise InputError(f"camera {names[k]} is given two --camera-file files")
+        models[k] = path
+    return models
 
 
 def _print_multirig(res, seconds: float) -> None:

@@ -262,8 +262,9 @@ def check_suffix(path, allowed: tuple[str, ...], what: str) -> None:
     dot; compared ignoring case): a file is written in the format its name says or not at
     all. ``what`` names the output in the message."""
     if path is not None and Path(str(path)).suffix.lower() not in allowed:
-        raise InputError(f"{what} must end in {', '.join(allowed)}, not "
-                         f"{Path(str(path)).name!r}")
+        names = ", ".join(allowed[:-1]) + " or " + allowed[-1] if len(allowed) > 1 else \
+            allowed[0]
+        raise InputError(f"{what} must end in {names}, not {Path(str(path)).name!r}")
 
 
 def check_outputs(outputs, inputs=()) -> None:
