@@ -274,6 +274,11 @@ def test_a_point_seen_once_is_a_nan_row_not_a_refused_batch():
     # a batch of which no point is supported is still refused
     with pytest.raises(InputError, match="seen by 1 camera"):
         rig.triangulate(px[:, [1]], 0.05)
+    # a refusal among the supported points names the point by its number in the batch
+    far = px.copy()
+    far[0, 2] = [1e6, 1e6]
+    with pytest.raises(InputError, match="pixel of point 3 lies far outside"):
+        rig.triangulate(far, 0.05)
 
 
 # ---------------------------------------------------------------------- rig diagnoses

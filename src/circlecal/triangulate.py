@@ -20,6 +20,7 @@ both (distorted) projections w.r.t. the point.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -756,9 +757,15 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
                          "two or more")
     if np.any(count < 2):
         # a point seen once is not supported by the data: its row is NaN (0 views), and the
-        # other points of the batch are located as they would be alone
-        return _unsupported_rows(locate_views(rig, px[:, count >= 2], sigma_px, calibration),
-                                 count >= 2)
+        # other points of the batch are located as they would be alone (a refusal among them
+        # names the point by its number in the batch)
+        idx = np.flatnonzero(count >= 2)
+        try:
+            sub = locate_views(rig, px[:, idx], sigma_px, calibration)
+        except InputError as exc:
+            raise InputError(re.sub(r"point (\d+)", lambda m: f"point {idx[int(m[1]) - 1] + 1}",
+                                    str(exc))) from None
+        return _unsupported_rows(sub, count >= 2)
     rays = np.full((*px.shape[:2], 2), np.nan)
     for c, cam in enumerate(rig.cameras):
         k = np.flatnonzero(seen[c])
