@@ -249,11 +249,14 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
     """
     from .calibration import crossval, mono
 
+    images = list(images)
+    _check_holdout(holdout, len(images))
+    _check_jobs(jobs)
     target = as_target(target)
     opts, auto = _options(options)
     if not isinstance(cross_validate, bool):
         raise InputError("cross_validate must be True or False")
-    [cam] = detect_views([list(images)], target, jobs, _scaled(progress, 0.0, 0.5),
+    [cam] = detect_views([images], target, jobs, _scaled(progress, 0.0, 0.5),
                          strict=strict or not skip_missing)
     skipped = cam.skipped
     with _naming_skipped(skipped):
@@ -289,12 +292,83 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
                    cross_validation=checked)
 
 
+def _check_holdout(holdout, images: int) -> None:
+    """Refuse, before any image is read, a ``holdout`` that is not a whole number of views
+    from 0 (none) to one fewer than the images given."""
+    if isinstance(holdout, bool) or not isinstance(holdout, (int, np.integer)):
+        raise InputError(f"holdout must be a whole number of views, not "
+                         f"{type(holdout).__name__} {str(holdout)[:20]!r}")
+    if not 0 <= holdout < max(images, 1):
+        raise InputError(f"--holdout needs 0 <= K < {images} (the images given), not "
+                         f"{holdout}")
+
+
+def _check_jobs(jobs) -> None:
+    """``jobs``: None (all cores) or a whole number of worker processes, at least 1."""
+    if jobs is None:
+        return
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise InputError(f"--jobs (jobs) must be a whole number of worker processes, at "
+                         f"least 1, not {str(jobs)[:20]!r}")
+
+
 def _fix_names(fix) -> tuple[str, ...]:
     """Parameter names to fix: a sequence of names, or one text ``"k3,p1"`` as on the
-    command line (not its characters)."""
+    command line (one name or several, never its characters).
+
+    >>> _fix_names("k2"), _fix_names("k3, p1"), _fix_names(["k1"])
+    (('k2',), ('k3', 'p1'), ('k1',))
+    """
     if isinstance(fix, str):
         return tuple(n.strip() for n in fix.split(",") if n.strip())
-    return tuple(fix)
+    if fix is None:
+        return ()
+    try:
+        names = tuple(fix)
+    except TypeError:
+        raise InputError(f"fix takes parameter names (a text or a list of texts), not "
+                         f"{type(fix).__name__}") from None
+    if not all(isinstance(n, str) for n in names):
+        raise InputError("fix takes parameter names as texts, e.g. fix=\"k3\" or "
+                         "fix=[\"k3\", \"p1\"]")
+    return names
+
+
+#: The types of calibration options a caller gives (others are refused in one line, not
+#: carried into the arithmetic as a raw TypeError): numbers are int or float (not bool, not
+#: text), switches bool, names text.
+_NUMBER_OPTIONS = ("focal", "f_scale", "outlier_sigma", "tol_px")
+_SWITCH_OPTIONS = ("free_skew", "tie_fxfy", "global_search")
+_TEXT_OPTIONS = ("model", "centers", "loss", "board")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def _check_option_types(options: dict) -> None:
+    """Refuse an option of the wrong type, naming it: ``focal="700"``, ``max_rounds=2.5``,
+    ``principal_point="320,240"``, ``free_skew="no"``."""
+    for k in _NUMBER_OPTIONS:
+        v = options.get(k)
+        if v is not None and not _is_number(v):
+            raise InputError(f"{k} must be a number, not {type(v).__name__} {str(v)[:20]!r}")
+    for k in _SWITCH_OPTIONS:
+        if k in options and not isinstance(options[k], (bool, np.bool_)):
+            raise InputError(f"{k} must be True or False, not {str(options[k])[:20]!r}")
+    for k in _TEXT_OPTIONS:
+        if k in options and not isinstance(options[k], str):
+            raise InputError(f"{k} must be a name (a text), not {str(options[k])[:20]!r}")
+    mr = options.get("max_rounds")
+    if mr is not None and (isinstance(mr, bool) or not isinstance(mr, (int, np.integer))):
+        raise InputError(f"max_rounds must be a whole number, not {str(mr)[:20]!r}")
+    pp = options.get("principal_point")
+    if pp is not None:
+        if isinstance(pp, str) or not hasattr(pp, "__len__") or len(pp) != 2 or \
+                not all(_is_number(v) for v in pp):
+            raise InputError(f"principal_point must be two numbers (cx, cy), not "
+                             f"{str(pp)[:30]!r}")
+        options["principal_point"] = (float(pp[0]), float(pp[1]))
 
 
 def _options(options: dict):
@@ -303,6 +377,7 @@ def _options(options: dict):
     from .calibration.mono import CalibrationOptions
 
     options = dict(options)
+    _check_option_types(options)
     if "fix" in options:
         options["fix"] = _fix_names(options["fix"])
     auto = options.get("model", "auto") == "auto"
@@ -324,8 +399,8 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
     board model ``auto`` is chosen by the same folds where there are enough views."""
     from .calibration import mono
 
-    opts, selection, folds, start = _chosen_model(views, width, height, opts, auto, jobs,
-                                                  _scaled(progress, 0.0, 0.8), jackknife)
+    opts, selection, folds, start, why = _chosen_model(views, width, height, opts, auto, jobs,
+                                                       _scaled(progress, 0.0, 0.8), jackknife)
     # the selection's fit to all views of the chosen model and board is the calibration
     # (it ran every bias-free round with these options); else it is fitted here
     cal = None if selection is None else \
@@ -333,51 +408,97 @@ def _calibrate_views(views, width, height, opts, auto: bool, jobs, progress,
     if cal is None or cal.options != opts:
         cal = mono.calibrate(views, width, height, opts, _scaled(progress, 0.8, 0.2),
                              start=start)
-    return _with_evidence(cal, len(views), selection, folds)
+    return _with_evidence(cal, views, selection, folds, why if jackknife else None)
 
 
 def _chosen_model(views, width, height, opts, auto: bool, jobs, progress, jackknife: bool):
     """The options of the model to fit (chosen by held-out evidence when ``auto``, its board
     too when the board is ``auto``), the selection (or None), the fold fits for the
-    jackknife (or None) and the fit to all views the final fit starts from (or None)."""
+    jackknife (or None), the fit to all views the final fit starts from (or None), and why
+    there are no fold fits for the jackknife ("" where there are, or may be)."""
     from .calibration import mono
     from .calibration.selection import select_model
 
-    selection, folds, start = None, None, None
+    selection, folds, start, why = None, None, None, ""
     if auto:
         selection = select_model(views, width, height, opts, jobs=jobs, progress=progress)
-    elif jackknife and len(views) >= mono.MIN_JACKKNIFE_VIEWS:
+    elif jackknife and len(views) < mono.MIN_JACKKNIFE_VIEWS:
+        why = f"{len(views)} views; it needs {mono.MIN_JACKKNIFE_VIEWS} or more"
+    elif jackknife:
         # the named model's refits without each fold, for the jackknife of the projection
         # (and the board's choice); where the folds cannot be fitted (a model the fewer
-        # views do not determine), the calibration stands without them
+        # views do not determine), the calibration stands without them, and says so
         try:
             selection = select_model(views, width, height, opts, candidates=(opts.model,),
                                      jobs=jobs, progress=progress)
-        except InputError:
+        except InputError as exc:
             selection = None
+            why = (f"{opts.model} could not be refitted without each fold of views: "
+                   + " ".join(str(exc).split())[:200])
     if selection is not None:
         opts = replace(opts.for_model(selection.chosen), board=selection.board)
         folds = selection.chosen_fits()
         start = selection.warm_start(selection.chosen, selection.board)
         if not auto:
             selection = replace(selection, requested=selection.chosen)
-    return opts, selection, folds, start
+    return opts, selection, folds, start, why
 
 
-def _with_evidence(cal, n_views: int, selection, folds):
-    """A calibration from ``n_views`` views with its model selection, the warnings of its
-    straining coefficients and the jackknife of the fold fits (where there are enough)."""
+def _with_evidence(cal, views, selection, folds, why: str | None = None):
+    """A calibration from ``views`` with its model selection, the warnings a user
+    needs (:func:`_calibration_warnings`) and the jackknife of the fold fits (where there
+    are enough). ``why`` is None where no jackknife is wanted (a rig's own calibrations:
+    the rig's adjustment gives the uncertainty), else why the folds are missing ("" where
+    they are not); a jackknife wanted but not run is recorded with its reason."""
     from .calibration import mono
-    from .calibration.selection import straining_warnings
+    from .calibration.diagnostics import jackknife_warning
 
-    jack = None
-    if folds is not None and n_views >= mono.MIN_JACKKNIFE_VIEWS and \
-            folds[0] is not None and all(c is not None for c in folds[1]):
+    jack, missing = None, ""
+    if why is not None:
+        missing = why or _jackknife_missing(len(views), folds)
+    if why is not None and not missing:
         jack = mono.jackknife_projection(folds[0], folds[1])
-    warnings = straining_warnings(cal.camera, cal.std)
+    # a model named by the user is checked for the tangential pattern it may leave (one
+    # chosen by held-out evidence was already compared with brown5)
+    named = selection is None or selection.requested != "auto"
+    warnings = _calibration_warnings(cal, views if named else None)
+    if missing:
+        warnings.append(jackknife_warning(missing))
     if selection is not None:
         selection = replace(selection, warnings=warnings)
-    return replace(cal, model_selection=selection, warnings=warnings, jackknife=jack), selection
+    return replace(cal, model_selection=selection, warnings=warnings, jackknife=jack,
+                   jackknife_missing=missing), selection
+
+
+def _jackknife_missing(n_views: int, folds) -> str:
+    """Why the fold fits ``folds`` ((full fit, [fit without each fold]) or None) give no
+    jackknife ("" where they give one)."""
+    from .calibration import mono
+
+    if n_views < mono.MIN_JACKKNIFE_VIEWS:
+        return f"{n_views} views; it needs {mono.MIN_JACKKNIFE_VIEWS} or more"
+    if folds is None or folds[0] is None:
+        return "the chosen model's fits of the folds are not available"
+    failed = sum(c is None for c in folds[1])
+    if failed:
+        return f"the refit without {failed} of the {len(folds[1])} folds of views failed"
+    return ""
+
+
+def _calibration_warnings(cal, views=None) -> list[str]:
+    """What a user needs to know of a fit beside its numbers: coefficients that strain
+    (:func:`~circlecal.calibration.selection.straining_warnings`), rational coefficients
+    that cancel over the views' reach, and (given the ``views`` it was fitted to) a
+    tangential pattern a model without tangential terms left in its residuals
+    (:mod:`circlecal.calibration.diagnostics`)."""
+    from .calibration.diagnostics import observed_reach, rational_cancellation, tangential_warning
+    from .calibration.selection import straining_warnings
+
+    out = straining_warnings(cal.camera, cal.std)
+    found = [rational_cancellation(cal.camera, observed_reach(cal.camera, cal.observations))]
+    if views is not None:
+        found.append(tangential_warning(views, *cal.camera.size, cal))
+    return out + [w for w in found if w]
 
 
 def _mono_task(task):
@@ -446,6 +567,7 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     from .calibration.stereo import calibrate_rig as adjust_rig
     from .detection.batch import SkippedImage
 
+    _check_jobs(jobs)
     left, right = list(left), list(right)
     if len(left) != len(right):
         raise InputError(f"{len(left)} left images but {len(right)} right images; give them "
@@ -479,12 +601,28 @@ def calibrate_stereo(left: Sequence, right: Sequence, target, *, left_camera=Non
     if res.mispaired:
         notes.append("left out, their relative pose disagrees with the other pairs' "
                      "(mis-paired images?): " + ", ".join(res.mispaired))
+    notes += _rms_warnings(["left", "right"], [_rms(res.residuals_left),
+                                               _rms(res.residuals_right)])
     # the adjustment's own skips (pairs without 4 circles common to both images) keep their
     # names, the left image's, after the pairs left out here
     few = [SkippedImage(n, "fewer than 4 circles seen in both images of its pair", moment=n)
            for n in res.skipped]
     return replace(res, target=target.name, notes=notes, skipped=[*moments, *res.skipped],
                    skipped_reasons=[*skipped, *few])
+
+
+def _rms(residuals: list) -> float:
+    """The RMS (px) of per-view (N, 2) residuals (NaN for none)."""
+    r = [np.asarray(x, float).reshape(-1, 2) for x in residuals if len(x)]
+    return float(np.sqrt(np.mean(np.sum(np.vstack(r) ** 2, axis=1)))) if r else float("nan")
+
+
+def _rms_warnings(names: Sequence[str], rms_px) -> list[str]:
+    """The rig notes naming a camera whose fit RMS stands out from the others'
+    (:func:`~circlecal.calibration.diagnostics.rms_outliers`), each marked a warning."""
+    from .calibration.diagnostics import rms_outliers
+
+    return [f"warning: {w}" for w in rms_outliers(list(names), np.asarray(rms_px, float))]
 
 
 def _stereo_pairs(cams: Sequence[CameraViews]) -> tuple[list, list[str], list]:
@@ -518,14 +656,15 @@ def _stereo_pairs(cams: Sequence[CameraViews]) -> tuple[list, list[str], list]:
     return pairs, moments, skipped
 
 
-def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
+def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes,
+                      candidates=None):
     """Each camera's model: given (its size checked against its images), or calibrated from
     its own images. Returns the models and {name: BoardShape} of the calibrated ones.
 
     The lens models of all cameras are chosen together (their fold fits share the worker
     processes), then the cameras' own calibrations run side by side."""
     from .calibration.board import MIN_WARP_VIEWS
-    from .calibration.selection import CANDIDATES, select_models, shared_model
+    from .calibration.selection import select_models, shared_model
     from .parallel import parallel_map
 
     for name, found, cam in zip(names, cams, given):
@@ -544,7 +683,8 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
         # one board for all the cameras (they see one board), chosen from all their folds;
         # the rig's own adjustment gives its uncertainty: no jackknife of the mono fits
         selections = select_models([(cams[k].found, *cams[k].size) for k in todo], opts,
-                                   candidates=CANDIDATES if auto else (opts.model,),
+                                   candidates=_candidates(candidates) if auto else
+                                   (opts.model,),
                                    jobs=jobs, progress=_scaled(progress, 0.5, 0.3),
                                    labels=[f"the {names[k]} camera's own calibration"
                                            for k in todo], shared_board=True)
@@ -565,7 +705,7 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
     for k, cal in zip(order, cals):
         if isinstance(cal, InputError):
             raise InputError(f"the {names[k]} camera's own calibration: {cal}") from None
-        done[k] = _with_evidence(cal, len(cams[k].found), chosen[k][1], None)
+        done[k] = _with_evidence(cal, cams[k].found, chosen[k][1], None)
     models, boards = [], {}
     for k, (name, found, cam) in enumerate(zip(names, cams, given)):
         if cam is not None:
@@ -580,8 +720,23 @@ def _own_calibrations(names, cams, given, opts, auto, jobs, progress, notes):
                         if selection else ""))
         if selection is not None:
             notes.append(f"{name} camera's evidence:\n" + selection.table())
-        notes += [f"{name} camera: {w}" for w in cal.warnings]
+        notes += [f"warning: {name} camera: {w}" for w in cal.warnings]
     return models, boards
+
+
+def _candidates(models) -> tuple[str, ...]:
+    """The lens models ``auto`` chooses among: ``models`` (checked, in the selection's
+    simplest-first order) or all of them."""
+    from .calibration.selection import CANDIDATES
+
+    if models is None:
+        return CANDIDATES
+    models = (models,) if isinstance(models, str) else tuple(models)
+    unknown = [m for m in models if m not in CANDIDATES]
+    if unknown or not models:
+        raise InputError("candidates must be lens models among " + ", ".join(CANDIDATES)
+                         + (f", not {unknown[0]!r}" if unknown else ""))
+    return tuple(m for m in CANDIDATES if m in models)
 
 
 def _held_board(boards: dict, notes: list):
@@ -605,7 +760,10 @@ def camera_names(cameras: Sequence) -> list[str]:
     for k, spec in enumerate(cameras):
         if isinstance(spec, (str, os.PathLike)):
             p = Path(spec)
-            folder = p if p.is_dir() else p.parent
+            # a folder names its camera; so does one that does not exist (its error then
+            # names the camera as the user wrote it); a file or a glob, its folder
+            pattern = any(ch in p.name for ch in "*?[")
+            folder = p if p.is_dir() or not (p.is_file() or pattern) else p.parent
             while folder.name and any(ch in folder.name for ch in "*?["):
                 folder = folder.parent
             out.append(folder.name or f"cam{k}")
@@ -650,6 +808,43 @@ def image_files(spec) -> list[str]:
     return found if found else ([str(spec)] if p.exists() else [])
 
 
+def _no_images(spec) -> str:
+    """Why a camera's folder or glob ``spec`` gives no image, naming it."""
+    p = Path(spec) if isinstance(spec, (str, os.PathLike)) else None
+    if p is None:
+        return "no images given"
+    if p.is_dir():
+        return (f"the folder {p} holds no image file (.png, .jpg, .jpeg, .tif, .tiff, .bmp, "
+                ".pgm, .ppm, .webp)")
+    if any(ch in str(p) for ch in "*?["):
+        return f"the pattern {p} matches no file"
+    return f"{p} does not exist"
+
+
+def _check_distinct_cameras(names: Sequence[str], specs: Sequence, images: list[list]
+                            ) -> None:
+    """Refuse two cameras given the same images (the same folder twice, or two globs of one
+    set of files): one camera's images cannot calibrate two cameras, and the refusal after
+    the calibration ("a camera stands at another's place") would not say why."""
+    def key(imgs):
+        if not all(isinstance(i, (str, os.PathLike)) for i in imgs):
+            return None
+        return tuple(sorted(os.path.realpath(i) for i in imgs))
+
+    seen = {}
+    for name, spec, imgs in zip(names, specs, images):
+        k = key(imgs)
+        if k is None:
+            continue
+        if k in seen:
+            other, other_spec = seen[k]
+            where = (f"the same folder {spec}" if str(spec) == str(other_spec) else
+                     f"the same images ({other_spec} and {spec})")
+            raise InputError(f"cameras {other} and {name} are given {where}: give each camera "
+                             "its own images")
+        seen[k] = (name, spec)
+
+
 def pair_moments(images: list[list], names: list[str]) -> tuple[list[str], list[list]]:
     """The moments of N cameras' image lists: images of the same file name are one moment
     (a camera may lack some); lists whose names pair nothing are paired by position, which
@@ -685,7 +880,8 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
                       camera_models: Sequence | dict | None = None, model: str = "auto",
                       fix: Sequence[str] = (), centers: str = "exact", board: str = "auto",
                       hold_intrinsics: bool = False, strict: bool = False,
-                      jobs: int | None = None, progress: Progress | None = None):
+                      jobs: int | None = None, progress: Progress | None = None,
+                      candidates: Sequence[str] | None = None):
     """Calibrate a rig of 2 to 16 cameras from images of the target.
 
     Parameters
@@ -702,6 +898,9 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         :class:`CameraModel` or CAMERA.json held as its start; cameras not given are
         calibrated from their own images first (``model``, ``fix``, ``centers``, ``board``)
     hold_intrinsics : hold every camera's intrinsics in the joint adjustment
+    candidates : the lens models ``model="auto"`` chooses among (default all of
+        :data:`~circlecal.calibration.selection.CANDIDATES`; an export's own, e.g.
+        :data:`~circlecal.exports.EXPORT_MODELS`)
     strict : an image where the target cannot be identified is an error ``IMAGE (CAMERA
         camera): reason``; by default that camera's observation of the moment is left out
         (the other cameras' stay) and named in ``skipped`` (``camera@moment``) with its
@@ -717,6 +916,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
     from .calibration.multirig import calibrate_cameras as adjust_cameras
     from .names import check_camera_names
 
+    _check_jobs(jobs)
     specs = list(cameras)
     if not 2 <= len(specs) <= MAX_CAMERAS:
         raise InputError(f"a rig has 2 to {MAX_CAMERAS} cameras, not {len(specs)}")
@@ -725,9 +925,10 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         raise InputError(f"{len(specs)} cameras need {len(specs)} names, not {len(names)}")
     target = as_target(target)
     images = [image_files(s) for s in specs]
-    for name, imgs in zip(names, images):
+    for name, spec, imgs in zip(names, specs, images):
         if not imgs:
-            raise InputError(f"camera {name}: no images found")
+            raise InputError(f"camera {name}: {_no_images(spec)}")
+    _check_distinct_cameras(names, specs, images)
     moments, table = pair_moments(images, names)
     given = [None] * len(names)
     if camera_models is not None:
@@ -740,6 +941,7 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
             given[k] = as_camera(cam)
     fix = _fix_names(fix)
     opts, auto = _options({"model": model, "fix": fix, "centers": centers, "board": board})
+    candidates = _candidates(candidates)
     # None entries (no image of a moment) are not detected
     todo = [[img for img in row if img is not None] for row in table]
     cams = detect_views(todo, target, jobs, _scaled(progress, 0.0, 0.5), names, strict)
@@ -749,12 +951,22 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
         views.append([None if img is None else next(it) for img in row])
     skipped = _rig_skipped(table, cams, moments)
     notes = [f"skipped {s.label}: {s.reason}" for s in skipped]
+    # a camera's view repeating its own earlier one (the same file twice) is counted once,
+    # in its own calibration and in the rig, as calibrate does
+    views, repeated = _distinct_moments(views, names, moments)
+    if repeated:
+        notes.append("counted once (the same view as an earlier image of the camera): "
+                     + ", ".join(f"{a} = {b}" for a, b in repeated))
+        # each camera's own calibration sees its views as the rig does
+        cams = [replace(cam, views=[kept[m] for m in _given_moments(row)])
+                for row, cam, kept in zip(table, cams, views)]
     with _naming_skipped(skipped):
         # cameras the moments do not link are refused before the slow part
         camera_graph(names, np.array([[v is not None and len(v.ids) >= 4 for v in row]
                                       for row in views]))
+        _check_camera_files(names, cams, given)
         models, boards = _own_calibrations(names, cams, given, opts, auto, jobs, progress,
-                                           notes)
+                                           notes, candidates)
         shape = _held_board(boards, notes)
         _scaled(progress, 0.8, 0.2)("rig adjustment", 0.0)
         free = [_mono_free(m, fix, hold_intrinsics) for m in models]
@@ -762,8 +974,36 @@ def calibrate_cameras(cameras: Sequence, target, *, names: Sequence[str] | None 
     if res.dropped:
         notes.append("left out, their pose disagrees with the rest of the rig (mis-paired "
                      "images?): " + ", ".join(res.dropped))
+    notes += _rms_warnings(res.names, res.camera_rms_px())
     return replace(res, target=target.name, notes=notes,
                    skipped=[f"{s.camera}@{s.moment}" for s in skipped], skipped_reasons=skipped)
+
+
+def _given_moments(row: list) -> list[int]:
+    """The moments (indices) a camera has an image of, in order: ``row`` holds per moment
+    its image or None."""
+    return [m for m, img in enumerate(row) if img is not None]
+
+
+def _distinct_moments(views: list[list], names: Sequence[str], moments: Sequence[str]
+                      ) -> tuple[list[list], list[tuple[str, str]]]:
+    """Per camera, its views without those that repeat one of its earlier views (the same
+    image twice, a board that did not move:
+    :func:`~circlecal.calibration.mono.duplicate_views`), and the pairs
+    ``(camera@moment, camera@earlier moment)`` left out.
+
+    ``views`` holds per camera per moment a view or None."""
+    from .calibration.mono import duplicate_views
+
+    out, repeated = [], []
+    for name, row in zip(names, views):
+        seen = [m for m, v in enumerate(row) if v is not None]
+        dups = dict(duplicate_views([row[m] for m in seen]))
+        left_out = {seen[j] for j in dups}
+        out.append([None if m in left_out else v for m, v in enumerate(row)])
+        repeated += [(f"{name}@{moments[seen[j]]}", f"{name}@{moments[seen[i]]}")
+                     for j, i in sorted(dups.items())]
+    return out, repeated
 
 
 def _rig_skipped(table: list[list], cams: Sequence[CameraViews], moments: list[str]) -> list:
@@ -790,6 +1030,34 @@ def _distinct_pairs(pairs: list) -> tuple[list, list[str]]:
     same = {j for j in dl if dr.get(j) == dl[j]}
     return ([p for k, p in enumerate(pairs) if k not in same],
             [f"{pairs[j][0].name}|{pairs[j][1].name}" for j in sorted(same)])
+
+
+def _check_camera_files(names: Sequence[str], cams: Sequence[CameraViews],
+                        given: Sequence) -> None:
+    """Refuse camera files given to the wrong cameras of a rig: two cameras' files (of one
+    image size) each of which explains the other camera's images far better than its own
+    (pose-fit RMS, px: :func:`~circlecal.calibration.stereo.views_fit_rms`)."""
+    from .calibration.stereo import views_fit_rms
+
+    have = [k for k, cam in enumerate(given) if cam is not None and cams[k].found]
+    fit = {}
+    for i in have:
+        for j in have:
+            if given[i].size == cams[j].size:
+                # three views tell a swap (the RMS differ by far more than views do), and
+                # keep the N^2 pose fits of a large rig short
+                fit[i, j] = views_fit_rms(given[i], cams[j].found[:3])
+    for a in have:
+        for b in have:
+            if b <= a or not all(k in fit for k in ((a, a), (b, b), (a, b), (b, a))):
+                continue  # another size: the size check names it
+            own, crossed = fit[a, a] + fit[b, b], fit[a, b] + fit[b, a]
+            if crossed < 0.5 * own:
+                raise InputError(
+                    f"the camera files of {names[a]} and {names[b]} look swapped: each "
+                    f"explains the other camera's images better than its own (pose-fit RMS "
+                    f"{crossed / 2:.3f} px against {own / 2:.3f} px); give each --camera-file "
+                    "to its own camera")
 
 
 def _check_sides(left: CameraModel, right: CameraModel, pairs: list) -> None:

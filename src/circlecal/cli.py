@@ -94,8 +94,10 @@ def _calibrate_and_save(args, work) -> tuple:
 # ---------------------------------------------------------------------- target, render
 def cmd_target(args) -> int:
     from .api import as_target
+    from .io import check_suffix
 
     _guard([args.output], [args.target])
+    check_suffix(args.output, (".svg", ".pdf"), "a printable target")
     target = as_target(args.target)
     target.save(args.output)
     print(f"wrote {args.output} ({target.name}, {len(target)} circles, 1:1 mm scale)")
@@ -104,9 +106,11 @@ def cmd_target(args) -> int:
 
 def cmd_render(args) -> int:
     from .api import as_camera, as_target, render
+    from .simulate.render import check_render_outputs
     from .simulate.surroundings import framed_board
 
     _guard([args.output, args.truth], [args.target, args.camera, args.pose])
+    check_render_outputs(args.output, args.truth)
     target, camera = as_target(args.target), as_camera(args.camera)
     surroundings = None
     if args.board_margin is not None:
@@ -183,7 +187,11 @@ def cmd_calibrate(args) -> int:
                "loss": args.loss, "f_scale": args.f_scale,
                "outlier_sigma": None if args.keep_outliers else args.outlier_sigma,
                "global_search": args.global_search, "board": args.board}
+    from .exports import format_for
+
     _guard([args.output], [*args.images, args.target])
+    # the output's format, like every check that needs no image, before the slow part
+    format_for(args.output, args.format)
     cal, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate(
         args.images, args.target, strict=args.strict, holdout=args.holdout,
         cross_validate=args.cross_validate, jobs=args.jobs, progress=progress, **options))
@@ -218,14 +226,7 @@ def _print_calibration(cal, seconds: float) -> None:
                                                     "   (fixed)"))
     print("  per-view RMS px: " + ", ".join(f"{v}={r:.4f}" for v, r in
                                             zip(cal.views, cal.view_rms())))
-    unc = cal.uncertainty_summary()
-    print(f"  projection 1-sigma at the centre {unc.center_px:.4f} px, worst corner "
-          f"{unc.worst_corner_px:.4f} px (covariance: independent pixel noise)")
-    if cal.jackknife is not None:
-        j = cal.jackknife
-        print(f"  projection 1-sigma at the centre {j.center_px:.4f} px, worst corner "
-              f"{j.worst_corner_px:.4f} px (jackknife over {j.groups} groups of views: holds "
-              "under residuals correlated within views; trusted)")
+    _print_uncertainty(cal)
     if cal.dropped:
         print("  outliers dropped: " + ", ".join(f"{i}:{c_}({e:.2f} px)"
                                                  for i, c_, e in cal.dropped))
@@ -255,6 +256,22 @@ def _add_checks(c) -> None:
                         "more)")
 
 
+def _print_uncertainty(cal) -> None:
+    """The projection sigma by the covariance and, where it ran, the jackknife's (else why
+    it did not run)."""
+    unc = cal.uncertainty_summary()
+    print(f"  projection 1-sigma at the centre {unc.center_px:.4f} px, worst corner "
+          f"{unc.worst_corner_px:.4f} px (covariance: independent pixel noise)")
+    if cal.jackknife is not None:
+        j = cal.jackknife
+        print(f"  projection 1-sigma at the centre {j.center_px:.4f} px, worst corner "
+              f"{j.worst_corner_px:.4f} px (jackknife over {j.groups} groups of views: holds "
+              "under residuals correlated within views; trusted)")
+    elif cal.jackknife_missing:
+        print(f"  jackknife not run: {cal.jackknife_missing} (the covariance's sigma is the "
+              "only one)")
+
+
 def _print_skipped(names: list[str], reasons: list) -> None:
     """The images left out of a calibration, each with its reason (a file older than the
     reasons names them only)."""
@@ -271,9 +288,11 @@ def _print_skipped(names: list[str], reasons: list) -> None:
 # ---------------------------------------------------------------------- stereo
 def cmd_stereo(args) -> int:
     from .api import calibrate_rig
+    from .exports import stereo_format_for
 
     _guard([args.output], [*args.left, *args.right, args.target, args.left_camera,
                            args.right_camera])
+    stereo_format_for(args.output, args.format)
     res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
         args.left, args.right, args.target, left_camera=args.left_camera,
         right_camera=args.right_camera, method=args.method,
@@ -307,9 +326,15 @@ def _print_rig(res, seconds: float) -> None:
 def cmd_rig(args) -> int:
     from pathlib import Path
 
-    from .api import calibrate_rig, camera_names, image_files
-    from .exports import mrcal_file, rig_format_for
-    from .names import camera_reference, check_camera_names
+    from .api import as_camera, calibrate_rig, camera_names, image_files
+    from .exports import (
+        EXPORT_MODELS,
+        check_export_camera,
+        check_export_options,
+        mrcal_file,
+        rig_format_for,
+    )
+    from .names import check_camera_names
 
     # names and references are checked here, before any image is read
     names = check_camera_names(_names(args.names)) if args.names is not None else \
@@ -320,8 +345,30 @@ def cmd_rig(args) -> int:
     out = Path(args.output)
     outputs = ([mrcal_file(out, n) for n in names] if fmt == "mrcal" and out.is_dir()
                else [args.output])
+    models = _camera_files(args.camera_file, names)
+    # what the export cannot hold is refused before any image is read; auto chooses among
+    # the models it can
+    check_export_options(fmt, args.model, _names(args.fix))
+    for k, path in models.items():
+        check_export_camera(fmt, names[k], as_camera(path))
+    inputs = [f for spec in args.camera for f in image_files(spec)]
+    _guard(outputs, [*inputs, args.target, *models.values()])
+    res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
+        args.camera, args.target, names=names, camera_models=models or None,
+        model=args.model, fix=_names(args.fix), centers=args.centers, board=args.board,
+        hold_intrinsics=args.hold_intrinsics, strict=args.strict, jobs=args.jobs,
+        progress=progress, candidates=EXPORT_MODELS.get(fmt)))
+    _print_multirig(res, seconds)
+    print(f"wrote {args.output} ({fmt})")
+    return 0
+
+
+def _camera_files(items, names) -> dict:
+    """``--camera-file CAMERA=FILE`` items as {0-based position: FILE}, each camera once."""
+    from .names import camera_reference
+
     models = {}
-    for item in args.camera_file or []:
+    for item in items or []:
         key, _, path = item.partition("=")
         if not path:
             raise InputError(f"--camera-file takes CAMERA=FILE (a camera's name or number), "
@@ -330,16 +377,7 @@ def cmd_rig(args) -> int:
         if k in models:
             raise InputError(f"camera {names[k]} is given two --camera-file files")
         models[k] = path
-    inputs = [f for spec in args.camera for f in image_files(spec)]
-    _guard(outputs, [*inputs, args.target, *models.values()])
-    res, fmt, seconds = _calibrate_and_save(args, lambda progress: calibrate_rig(
-        args.camera, args.target, names=names, camera_models=models or None,
-        model=args.model, fix=_names(args.fix), centers=args.centers, board=args.board,
-        hold_intrinsics=args.hold_intrinsics, strict=args.strict, jobs=args.jobs,
-        progress=progress))
-    _print_multirig(res, seconds)
-    print(f"wrote {args.output} ({fmt})")
-    return 0
+    return models
 
 
 def _print_multirig(res, seconds: float) -> None:
@@ -476,10 +514,12 @@ def cmd_study(args) -> int:
 def cmd_report(args) -> int:
     from pathlib import Path
 
-    from .report.reports import write_report
+    from .io import check_suffix
+    from .report.reports import REPORT_EXTENSIONS, write_report
 
     output = args.output or str(Path(args.input).with_suffix(".html"))
     _guard([output], [args.input, args.left, args.right])
+    check_suffix(output, REPORT_EXTENSIONS, "the report (HTML)")
     print(f"wrote {write_report(args.input, output, args.left, args.right)}")
     return 0
 

@@ -347,9 +347,12 @@ class Calibration:
         ``bias-free rounds``
     warm : the final state as a :class:`WarmStart` for fits that start here (not stored in
         files)
+    jackknife_missing : why the jackknife was not run where one was wanted ("" where it ran,
+        or was not wanted): :func:`circlecal.calibrate` then trusts the covariance, and says
+        so in ``warnings``
     cross_validation : the :class:`~circlecal.calibration.crossval.CrossValidation` of two
         halves of the views, when one was run (:func:`circlecal.calibrate` with
-        ``cross_validate=True``; not stored in files)
+        ``cross_validate=True``; its summary only is stored in files)
     """
 
     camera: CameraModel
@@ -376,6 +379,7 @@ class Calibration:
     skipped_reasons: list = field(default_factory=list)
     timings: dict = field(default_factory=dict, compare=False, repr=False)
     warm: WarmStart | None = field(default=None, compare=False, repr=False)
+    jackknife_missing: str = ""
     cross_validation: object | None = field(default=None, compare=False, repr=False)
 
     @property
