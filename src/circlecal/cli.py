@@ -3,6 +3,10 @@
 
 Error contract (docs/FORMATS.md): bad input prints one line ``circlecal: error: ...`` to
 stderr, exits non-zero, prints no traceback and leaves no partial output file.
+
+Exit status: 0 success, 1 bad input, 2 usage, 70 internal error, 71 the worker processes
+failed (``--jobs 1`` runs without them), 130 Ctrl-C, 128 + N a termination signal N
+(SIGTERM 143, SIGHUP 129): each ends the worker processes and their server first.
 """
 
 from __future__ import annotations
@@ -12,11 +16,12 @@ import os
 import sys
 import time
 
-from .errors import CirclecalError, InputError
+from .errors import CirclecalError, InputError, WorkerError
 
 EXIT_USAGE = 2
 EXIT_INPUT = 1
 EXIT_INTERNAL = 70
+EXIT_WORKERS = 71  # sysexits' EX_OSERR: the worker processes failed, not the input
 MODELS = ("auto", "pinhole", "radial2", "brown5", "rational8", "fisheye")
 CENTER_METHODS = ("exact", "conic-center", "tangent", "homography", "pole-polar")
 
@@ -831,8 +836,59 @@ def _process_environment() -> None:
         os.environ.setdefault(var, "1")
 
 
+class _Terminated(KeyboardInterrupt):
+    """A termination signal (SIGTERM, SIGHUP), raised where the program runs: it takes the
+    path of Ctrl-C, which ends the worker processes on its way out."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_termination(signum, frame) -> None:
+    import signal
+
+    for sig in _termination_signals():  # a second signal must not cut the cleanup short
+        signal.signal(sig, signal.SIG_IGN)
+    raise _Terminated(signum)
+
+
+def _termination_signals() -> list:
+    """The signals that end a command as Ctrl-C does (by name: not every platform has
+    each)."""
+    import signal
+
+    return [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+
+
+def _install_signal_handlers() -> dict:
+    """Install the termination handlers; returns the previous ones (the main thread only:
+    elsewhere signals cannot be caught, and nothing is changed)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, _on_termination) for sig in _termination_signals()}
+
+
+def _restore_signal_handlers(previous: dict) -> None:
+    import signal
+
+    for sig, handler in previous.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+
+
 def main(argv: list[str] | None = None) -> int:
     _process_environment()
+    previous = _install_signal_handlers()
+    try:
+        return _main(argv)
+    finally:
+        _restore_signal_handlers(previous)
+
+
+def _main(argv: list[str] | None) -> int:
     argv = _glue_negative_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     debug = "--debug" in argv
@@ -845,14 +901,22 @@ def main(argv: list[str] | None = None) -> int:
     except _UsageError as exc:
         print(f"circlecal: error: {exc} (see circlecal --help)", file=sys.stderr)
         return EXIT_USAGE
+    except WorkerError as exc:
+        print(f"circlecal: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_WORKERS
     except CirclecalError as exc:
         print(f"circlecal: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
+    except _Terminated as exc:
+        return _terminated(exc.signum)
     except KeyboardInterrupt:
+        _end_workers()
         print("circlecal: error: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader went away (e.g. `| head`): not an error of ours
-        return _quiet_exit()
+    except BrokenPipeError as exc:
+        if _stdout_closed():  # the reader went away (e.g. `| head`): not an error of ours
+            return _quiet_exit()
+        return _internal_error(exc, debug)
     except MemoryError:
         print("circlecal: error: out of memory (is the input too large?)", file=sys.stderr)
         return EXIT_INPUT
@@ -861,11 +925,62 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: still one line, unless --debug
         if type(exc).__name__ == "LinAlgError":  # numpy's, without importing numpy here
             return _numerical_failure(exc, debug)
-        if debug:
-            raise
-        print(f"circlecal: error: internal error: {type(exc).__name__}: {_one_line(exc)} "
-              "(rerun with --debug for details)", file=sys.stderr)
-        return EXIT_INTERNAL
+        return _internal_error(exc, debug)
+
+
+def _internal_error(exc: BaseException, debug: bool) -> int:
+    if debug:
+        raise exc
+    print(f"circlecal: error: internal error: {type(exc).__name__}: {_one_line(exc)} "
+          "(rerun with --debug for details)", file=sys.stderr)
+    return EXIT_INTERNAL
+
+
+def _end_workers() -> None:
+    """End the worker processes and their server, if any ran (a signal may come between two
+    pools, when only the server is left)."""
+    if "circlecal.parallel" in sys.modules:
+        sys.modules["circlecal.parallel"].end_workers()
+
+
+def _terminated(signum: int) -> int:
+    """The end of a command stopped by a termination signal: workers ended, one line (if
+    stderr still has a reader: after SIGHUP the terminal may be gone), 128 + the signal."""
+    import signal
+
+    _end_workers()
+    try:
+        print(f"circlecal: error: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+    except (OSError, ValueError):
+        pass
+    return 128 + signum
+
+
+def _stdout_closed() -> bool:
+    """Whether standard output is a pipe or socket whose reader went away: only then is a
+    BrokenPipeError the quiet end of ``| head``. Any other BrokenPipeError (a pipe of the
+    worker processes, of the resource tracker) is a failure to report."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # replaced by an object without a file
+        fd = None
+    if fd is not None and hasattr(select, "poll"):
+        try:
+            poll = select.poll()
+            poll.register(fd, select.POLLOUT)
+            # a pipe's write end with no reader polls POLLERR; a socket's, POLLHUP
+            return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poll.poll(0))
+        except (OSError, ValueError):
+            pass
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return True
+    except (OSError, ValueError):
+        return False
+    return False
 
 
 def _run(args) -> int:

@@ -29,3 +29,8 @@ class ViewRefused(TargetNotFound):
     view cannot orient, two copies of the target, or circles the rest of the image
     contradicts (not the target's size, a larger printed grid). A property of this view, not
     of the input: another view of the same target may be identified."""
+
+
+class WorkerError(CirclecalError):
+    """The worker processes could not start or broke (not a fault of the input): the same
+    work runs in one process with ``jobs=1`` (``--jobs 1``)."""

@@ -14,6 +14,12 @@ import types
 from collections.abc import Callable, Sequence
 
 
+def _pool_failures() -> tuple:
+    from concurrent.futures.process import BrokenProcessPool
+
+    return (OSError, EOFError, BrokenProcessPool)
+
+
 def default_jobs() -> int:
     """The cores this process may use."""
     try:
@@ -81,8 +87,16 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
     preload : modules the worker server imports once, before the workers start
 
     An exception of a task is raised in the caller: the first one in input order.
+
+    Raises
+    ------
+    WorkerError where the pool cannot start or breaks (an OSError at its start, its resource
+    tracker or a pipe failing, a worker ended abruptly); the workers and their server are
+    ended first. On KeyboardInterrupt (and the command line's termination signals, raised as
+    one) the queued tasks are dropped and the workers and their server ended before it
+    propagates.
     """
-    from .errors import InputError
+    from .errors import InputError, WorkerError
 
     items = list(items)
     n = len(items)
@@ -98,7 +112,8 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
             out.append(fn(x))
         return out
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     # forkserver: workers start from a clean process, never from a copy of one whose threads
     # (OpenCV's, BLAS's) may hold locks
@@ -112,9 +127,9 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
     ctx.set_forkserver_preload(list(preload))
     results: list = [None] * n
     errors: dict[int, BaseException] = {}
-    pool = ProcessPoolExecutor(max_workers=min(jobs, n), mp_context=ctx,
-                               initializer=_worker_init, initargs=(_warnings_are_errors(),))
+    pool = None
     try:
+        pool = _start_pool(min(jobs, n), ctx)
         # a task defined in the caller's script needs that script in the workers
         hide = _main_module_hidden() if getattr(fn, "__module__", "") != "__main__" else \
             contextlib.nullcontext()
@@ -124,17 +139,139 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
             k = futures[fut]
             try:
                 results[k] = fut.result()
+            except BrokenProcessPool:
+                raise
             except Exception as exc:  # re-raised below, the first in input order
                 errors[k] = exc
             if progress:
                 progress(labels[k], done / n)
+    except _pool_failures() as exc:
+        # the pool itself failed (its processes could not start, its resource tracker or a
+        # pipe broke, a worker died): not an error of any task, so one message that says so,
+        # never the bare OSError (a BrokenPipeError would pass for "the reader of stdout
+        # went away")
+        _end_pool(pool)
+        raise WorkerError(f"worker processes failed: {type(exc).__name__}: "
+                          f"{' '.join(str(exc).split()) or 'no detail'}; try --jobs 1") \
+            from exc
     except BaseException:
-        # Ctrl-C or a broken pool: drop the queued tasks and end the workers now
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
+        # Ctrl-C, a termination signal (the command line raises it as KeyboardInterrupt):
+        # drop the queued tasks and end the workers and their server now
+        _end_pool(pool)
         raise
     pool.shutdown()
     if errors:
         raise errors[min(errors)]
     return results
+
+
+def _start_pool(workers: int, ctx):
+    """The process pool of ``workers`` workers on the multiprocessing context ``ctx``."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(_warnings_are_errors(),))
+
+
+def _end_pool(pool) -> None:
+    """Drop a pool's queued tasks and end its workers and the worker server, at once."""
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                proc.terminate()
+    end_workers()
+
+
+def end_workers(timeout: float = 1.0) -> None:
+    """End every worker process of this process and the worker server (multiprocessing's
+    forkserver), within about ``timeout`` seconds.
+
+    The forkserver outlives the pools it serves, and a worker is its child, not ours: after a
+    termination signal both would otherwise keep running (and hold the caller's pipes). The
+    workers are found through ``/proc`` (Linux) before the server goes, since they are then
+    re-parented out of reach; the resource tracker is left alone: it ends by itself when this
+    process does, after it has freed the pools' semaphores.
+    """
+    import signal
+
+    tracker = _resource_tracker_pid()
+    doomed = [pid for pid in descendants(os.getpid()) if pid != tracker]
+    _stop_forkserver()
+    for pid in doomed:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGTERM)
+    import time
+
+    deadline = time.monotonic() + timeout
+    while doomed and time.monotonic() < deadline:
+        doomed = [pid for pid in doomed if _alive(pid)]
+        if doomed:
+            time.sleep(0.02)
+    for pid in doomed:  # a worker that ignored SIGTERM (blocked in a native call)
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _stop_forkserver() -> None:
+    """End multiprocessing's forkserver, if this process started one (its internals: the
+    server's pid and the pipe whose closing tells it to stop)."""
+    import signal
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    pid = getattr(server, "_forkserver_pid", None)
+    if not pid:
+        return
+    with contextlib.suppress(OSError):
+        os.kill(pid, signal.SIGTERM)  # it waits in select(), where SIGTERM ends it at once
+    stop = getattr(server, "_stop", None)
+    if stop is not None:  # reap it, close its pipe, remove its socket: a later pool starts anew
+        with contextlib.suppress(OSError, ChildProcessError, AttributeError, TypeError):
+            stop()
+
+
+def _resource_tracker_pid() -> int | None:
+    from multiprocessing import resource_tracker
+
+    return getattr(getattr(resource_tracker, "_resource_tracker", None), "_pid", None)
+
+
+def descendants(pid: int) -> list[int]:
+    """The living processes below ``pid`` (children, theirs, ...), from ``/proc``; empty where
+    there is no ``/proc``."""
+    parent: dict[int, int] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    for name in entries:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat", "rb") as fh:
+                fields = fh.read().rsplit(b")", 1)[1].split()
+        except (OSError, IndexError):
+            continue  # ended meanwhile
+        if fields and fields[0] != b"Z":  # a zombie has ended already
+            parent[int(name)] = int(fields[1])
+    out, frontier = [], [pid]
+    while frontier:
+        p = frontier.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out.extend(kids)
+        frontier.extend(kids)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process runs (not a zombie)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except (OSError, IndexError):
+        try:
+            os.kill(pid, 0)
+        except OSError:
+            return False
+        return not os.path.isdir("/proc/self")  # no /proc to tell a zombie apart
