@@ -872,6 +872,19 @@ def load_multirig(path):
     return MultiRig.load(path)
 
 
+def load_any_rig(path):
+    """The rig of any RIG.json, read once: a :class:`~circlecal.triangulate.Rig` for
+    circlecal.rig/1 (two cameras, ``locate --left/--right``), a
+    :class:`~circlecal.triangulate.MultiRig` for circlecal.rig/2."""
+    from .exports import multirig_from_document, rig_from_document
+    from .io import read_json
+
+    doc = read_json(path, "rig file")
+    if isinstance(doc, dict) and doc.get("schema") == "circlecal.rig/1":
+        return rig_from_document(doc)
+    return multirig_from_document(doc)
+
+
 def load_camera(path) -> CameraModel:
     """The :class:`CameraModel` of a CAMERA.json (circlecal.camera/1)."""
     return as_camera(Path(path))

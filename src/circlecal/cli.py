@@ -353,13 +353,10 @@ def _print_multirig(res, seconds: float) -> None:
 
 
 # ---------------------------------------------------------------------- locate, rectify
-def _locate_views(args) -> int:
-    """locate with a pixel per camera (``--view NAME=X,Y``), any rig file."""
-    from .api import load_multirig
-    from .io import json_dumps
+def _view_arguments(args, rig) -> dict:
+    """The pixels of ``--view CAMERA=X,Y``: camera position -> [(x, y)]."""
     from .names import camera_reference
 
-    rig = load_multirig(args.rig)
     pixels = {}
     for item in args.view:
         name, _, xy = item.partition("=")
@@ -369,56 +366,101 @@ def _locate_views(args) -> int:
         if c in pixels:
             raise InputError(f"camera {rig.names[c]} is given twice")
         pixels[c] = [_floats(xy, 2, f"--view {name}")]
-    res = rig.triangulate(pixels, args.sigma_px)
-    if args.json:
-        from .triangulate import view_pixels
+    return pixels
 
-        sys.stdout.write(json_dumps(res.to_document(view_pixels(rig, pixels), args.sigma_px)))
+
+def _locate_views(args, rig) -> int:
+    """locate with a pixel per camera (``--view NAME=X,Y``, any rig file) or a CSV of x,y per
+    camera (a rig/2 file)."""
+    from .io import json_dumps, read_view_pixels
+    from .triangulate import check_on_image, view_pixels
+
+    if args.csv:
+        read = read_view_pixels(args.csv, rig.names)
+        px, rows = read.pixels, [str(n) for n in read.lines]
+    else:
+        px, rows = view_pixels(rig, _view_arguments(args, rig)), None
+    check_on_image(rig.cameras, rig.names, px, rows)
+    res = rig.triangulate(px, args.sigma_px)
+    res.check_supported(args.allow_inconsistent, rows)
+    if args.json:
+        sys.stdout.write(json_dumps(res.to_document(px, args.sigma_px)))
         return 0
-    x, sd = res.points[0], res.std[0]
-    print(f"point ({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) mm, sd ({sd[0]:.4f}, {sd[1]:.4f}, "
-          f"{sd[2]:.4f}) mm ({rig.names[0]} camera frame, sigma {args.sigma_px} px), from "
-          f"{res.views[0]} views; sd from {res.uncertainty}")
-    for c in sorted(pixels):
-        flag = "  outlier, left out" if res.outlier[0] == rig.names[c] else ""
-        print(f"  {rig.names[c]:<10} residual {res.residuals_px[0, c]:.4f} px{flag}")
-    if not res.consistent[0]:
-        print(f"  the views disagree beyond the noise (chi2 {res.chi2[0]:.1f}): check the "
-              "pixels' correspondence")
+    if rows is None:
+        _print_view_point(res, rig.names, args.sigma_px)
+        return 0
+    print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
+          f"{'sd Z':>7}   residual px " + " / ".join(rig.names) + f"   ({rig.names[0]} "
+          f"camera frame, sigma {args.sigma_px} px; sd from {res.uncertainty})")
+    for k, row in enumerate(rows):
+        x, sd = res.points[k], res.std[k]
+        resid = " / ".join("-" if r != r else f"{r:.4f}" for r in res.residuals_px[k])  # NaN
+        flags = ([f"outlier {res.outlier[k]} left out"] if res.outlier[k] else []) + \
+            ([f"INCONSISTENT (chi2 {res.chi2[k]:.4g} > {res.chi2_limit[k]:.4g})"]
+             if res.inconsistent[k] else [])
+        print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
+              f"{sd[2]:7.4f}   {resid}" + ("   " + "; ".join(flags) if flags else ""))
     return 0
 
 
-def cmd_locate(args) -> int:
-    from .api import load_rig
-    from .io import json_dumps, read_pixel_pairs
+def _print_view_point(res, names, sigma_px) -> None:
+    x, sd = res.points[0], res.std[0]
+    print(f"point ({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) mm, sd ({sd[0]:.4f}, {sd[1]:.4f}, "
+          f"{sd[2]:.4f}) mm ({names[0]} camera frame, sigma {sigma_px} px), from "
+          f"{res.views[0]} views; sd from {res.uncertainty}")
+    for c in range(len(names)):
+        if res.residuals_px[0, c] != res.residuals_px[0, c]:  # NaN: not seen by this camera
+            continue
+        flag = "  outlier, left out" if res.outlier[0] == names[c] else ""
+        print(f"  {names[c]:<10} residual {res.residuals_px[0, c]:.4f} px{flag}")
+    if res.inconsistent[0]:
+        print(f"  INCONSISTENT, given by --allow-inconsistent: {res.inconsistency(0)}; check "
+              "the pixels' correspondence")
 
-    if args.view:
-        if args.csv or args.left or args.right:
-            raise InputError("give --view CAMERA=X,Y per camera, or --left/--right/--csv, "
-                             "not both")
-        return _locate_views(args)
+
+def cmd_locate(args) -> int:
+    from .api import load_any_rig
+    from .io import json_dumps, read_pixel_pairs
+    from .triangulate import MultiRig, check_on_image
+
+    if args.view and (args.csv or args.left or args.right):
+        raise InputError("give --view CAMERA=X,Y per camera, or --left/--right/--csv, "
+                         "not both")
     if args.csv and (args.left or args.right):
         raise InputError("give --left X,Y and --right X,Y, or --csv FILE, not both")
-    rig = load_rig(args.rig)
+    if not (args.view or args.csv or (args.left and args.right)):
+        raise InputError("give --left X,Y and --right X,Y, --view CAMERA=X,Y per camera, or "
+                         "--csv FILE")
+    rig = load_any_rig(args.rig)
+    if args.view or isinstance(rig, MultiRig):
+        if args.left or args.right:
+            raise InputError("--left/--right need a circlecal.rig/1 file; give --view "
+                             "CAMERA=X,Y per camera")
+        return _locate_views(args, rig if isinstance(rig, MultiRig) else
+                             MultiRig.from_rig(rig))
     if args.csv:
         pairs = read_pixel_pairs(args.csv)
-        left, right, rows = pairs.left, pairs.right, pairs.lines
-    elif args.left and args.right:
+        left, right, rows = pairs.left, pairs.right, [str(n) for n in pairs.lines]
+    else:
         left, right = [_floats(args.left, 2, "--left")], [_floats(args.right, 2, "--right")]
         rows = ["-"]
-    else:
-        raise InputError("give --left X,Y and --right X,Y, or --csv FILE")
+    check_on_image([rig.left, rig.right], ["left", "right"], [left, right],
+                   rows if args.csv else None)
     res = rig.triangulate(left, right, args.sigma_px)
+    res.check_supported(args.allow_inconsistent, rows if args.csv else None)
     if args.json:
         sys.stdout.write(json_dumps(res.to_document(left, right, args.sigma_px)))
         return 0
     print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
           f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {args.sigma_px} px; sd "
           f"from {res.uncertainty})")
-    for row, x, sd, el, er in zip(rows, res.points, res.std, res.reprojection_left,
-                                  res.reprojection_right):
+    for k, (row, x, sd, el, er) in enumerate(zip(rows, res.points, res.std,
+                                                 res.reprojection_left,
+                                                 res.reprojection_right)):
+        flag = f"   INCONSISTENT (chi2 {res.chi2[k]:.4g} > {res.chi2_limit[k]:.4g})" \
+            if res.inconsistent[k] else ""
         print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
-              f"{sd[2]:7.4f}   {el:.4f} / {er:.4f}")
+              f"{sd[2]:7.4f}   {el:.4f} / {er:.4f}{flag}")
     return 0
 
 
@@ -692,9 +734,22 @@ def _parser_locate(sub) -> None:
                          "outlier view named")
     lo.add_argument("--left", help="left pixel X,Y")
     lo.add_argument("--right", help="right pixel X,Y")
-    lo.add_argument("--csv", help="CSV file of xl,yl,xr,yr rows instead")
+    lo.add_argument("--csv", help="CSV file of points instead, one per row: xl,yl,xr,yr for "
+                                  "a rig/1 file; for a rig/2 file x,y of each camera in the "
+                                  "rig's order (x_<cam1>,y_<cam1>,x_<cam2>,y_<cam2>,...), "
+                                  "both fields empty where a camera did not see the point; "
+                                  "an optional header line, # comments")
     lo.add_argument("--sigma-px", type=float, default=0.05,
-                    help="pixel noise for the point covariance (default 0.05)")
+                    help="pixel noise for the point covariance and the consistency test "
+                         "(default 0.05)")
+    lo.add_argument("--allow-inconsistent", action="store_true",
+                    help="give a point whose views disagree beyond the noise anyway, flagged "
+                         "INCONSISTENT in text and \"inconsistent\": true in JSON (by "
+                         "default it is refused: the chi2 of its reprojection residuals at "
+                         "--sigma-px above the 99.9 %% point of chi2 with 2N-3 degrees of "
+                         "freedom, N views). A pixel off its image or a point beyond the "
+                         "rig's reach (100x its largest baseline from every camera) is "
+                         "refused either way")
     lo.add_argument("--json", action="store_true", help="print one JSON document")
     lo.set_defaults(func=cmd_locate)
 

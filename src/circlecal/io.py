@@ -353,10 +353,48 @@ def read_pixel_pairs(path: str | os.PathLike) -> PixelPairs:
     a header only when none of its fields is a number (a line of numbers is always data, and
     a bad line is an error naming its number, never dropped).
     """
+    rows, lines = _read_pixel_rows(path, 2, "xl,yl,xr,yr", missing=False)
+    return PixelPairs(rows[:, :2], rows[:, 2:], lines)
+
+
+@dataclass(frozen=True)
+class ViewPixels:
+    """Pixels of points in the cameras of a rig, read from a CSV file.
+
+    Attributes
+    ----------
+    pixels : (N, P, 2) raw pixels per camera per point, NaN where a camera did not see one
+    lines : (P,) the file's line number of each point (1-based)
+    """
+
+    pixels: np.ndarray
+    lines: list[int]
+
+
+def read_view_pixels(path: str | os.PathLike, names: list[str]) -> ViewPixels:
+    """Pixels of points in N cameras from a CSV file: per row ``x,y`` of each camera in the
+    rig's order (``x_<name1>,y_<name1>,x_<name2>,...``, 2N fields), both fields empty (or
+    ``nan``) where that camera did not see the point: ``xl,yl,xr,yr`` for a two-camera rig.
+
+    The rows are read as :func:`read_pixel_pairs` reads its own (byte-order mark, ``#``
+    lines, blank lines, an optional header line with no number).
+    """
+    cols = ",".join(f"x_{n},y_{n}" for n in names)
+    rows, lines = _read_pixel_rows(path, len(names), cols, missing=True)
+    return ViewPixels(rows.reshape(len(rows), len(names), 2).transpose(1, 0, 2), lines)
+
+
+def _read_pixel_rows(path, cameras: int, columns: str, missing: bool
+                     ) -> tuple[np.ndarray, list[int]]:
+    """(P, 2 cameras) numbers of a CSV file's data rows and their line numbers; ``missing``:
+    an empty field (or nan) is NaN, where a camera did not see the point."""
     import csv
 
     path = Path(path)
     _check_size(path, MAX_JSON_BYTES, "CSV file")
+    width = 2 * cameras
+    what = f"{width} numbers {columns}" if len(columns) <= 60 else f"{width} numbers (x,y " \
+        f"per camera)"
     rows, lines = [], []
     first = True
     try:
@@ -365,17 +403,19 @@ def read_pixel_pairs(path: str | os.PathLike) -> PixelPairs:
                 if not row or not "".join(row).strip() or row[0].strip().startswith("#"):
                     continue
                 try:
-                    vals = [float(v) for v in row]
+                    vals = [float(v) if (v.strip() or not missing) else np.nan for v in row]
                 except ValueError:
                     if first and not any(_is_number(v) for v in row):
                         first = False
                         continue  # a header
-                    raise InputError(f"{path}: line {k + 1} is not 4 numbers "
-                                     "xl,yl,xr,yr") from None
+                    raise InputError(f"{path}: line {k + 1} is not {what}") from None
                 first = False
-                if len(vals) != 4 or not np.all(np.isfinite(vals)):
-                    raise InputError(f"{path}: line {k + 1} needs 4 finite numbers "
-                                     "xl,yl,xr,yr")
+                # NaN only where a camera may be missing, never infinity
+                bad = ~np.isfinite(vals) if not missing else np.isinf(vals)
+                if len(vals) != width or np.any(bad):
+                    raise InputError(f"{path}: line {k + 1} needs {width} finite numbers "
+                                     f"{columns}" + (" (empty where a camera did not see "
+                                                     "the point)" if missing else ""))
                 rows.append(vals)
                 lines.append(k + 1)
     except UnicodeDecodeError:
@@ -385,9 +425,8 @@ def read_pixel_pairs(path: str | os.PathLike) -> PixelPairs:
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not rows:
-        raise InputError(f"{path} holds no point pairs")
-    a = np.array(rows)
-    return PixelPairs(a[:, :2], a[:, 2:], lines)
+        raise InputError(f"{path} holds no point " + ("rows" if missing else "pairs"))
+    return np.array(rows, float), lines
 
 
 def _is_number(text: str) -> bool:

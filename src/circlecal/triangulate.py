@@ -315,8 +315,155 @@ def correct_correspondences(F: np.ndarray, ul: np.ndarray, ur: np.ndarray
     return out_l, out_r
 
 
+
+# ---------------------------------------------------------------------- what data support
+#: The quantile of chi-square above which a point's views disagree beyond the pixel noise.
+CONSISTENCY_QUANTILE = 0.999
+#: A point farther from every camera than this many times the rig's largest baseline is
+#: beyond the rig's reach: its depth rests on a parallax of under about 0.6 degrees, and a
+#: far-off point is usually a pixel pair that does not correspond.
+REACH_BASELINES = 100.0
+
+
+def chi2_limit(views) -> np.ndarray:
+    """The chi-square value of :data:`CONSISTENCY_QUANTILE` for points seen in ``views``
+    cameras (``2 views - 3`` degrees of freedom: two coordinates per view, three of the
+    point; at least one)."""
+    from scipy.stats import chi2 as chi2_dist
+
+    return chi2_dist.ppf(CONSISTENCY_QUANTILE, np.maximum(2 * np.asarray(views) - 3, 1))
+
+
+def camera_centres(R: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(N, 3) the cameras' optical centres ``-R_c^T T_c`` in the reference frame, mm, of
+    extrinsics ``X_c = R_c X_ref + T_c`` ((N, 3, 3) and (N, 3))."""
+    return -np.einsum("nji,nj->ni", R, T)
+
+
+def reach_mm(centres: np.ndarray) -> float:
+    """The rig's plausible reach, mm: :data:`REACH_BASELINES` times its largest baseline
+    (the largest distance between two of the optical centres ``centres``, (N, 3) mm)."""
+    d = np.linalg.norm(centres[:, None] - centres[None], axis=2)
+    return REACH_BASELINES * float(d.max())
+
+
+def nearest_range_mm(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(P,) each point's distance from the nearest optical centre, mm (both in one frame)."""
+    return np.linalg.norm(points[:, None] - centres[None], axis=2).min(axis=1)
+
+
+def off_image(camera: CameraModel, px: np.ndarray) -> np.ndarray:
+    """(P,) whether raw pixels (P, 2) lie off the camera's image: outside
+    ``[-0.5, width - 0.5] x [-0.5, height - 0.5]``, the pixels' extent (centres at integers);
+    NaN (not seen) is not off the image."""
+    px = np.asarray(px, float).reshape(-1, 2)
+    lim = np.array(camera.size, float) - 0.5
+    with np.errstate(invalid="ignore"):
+        return np.any((px < -0.5) | (px > lim), axis=1)
+
+
+def check_on_image(cameras, names, pixels, rows=None) -> None:
+    """Refuse a pixel off its camera's image (:func:`off_image`), before any triangulation:
+    no camera saw it there, and the point it would give is no point of the scene.
+
+    Parameters
+    ----------
+    cameras, names : the rig's cameras and their names
+    pixels : (N, P, 2) raw pixels per camera, NaN where a camera did not see a point
+    rows : a label per point for the message (default: its number from 1)
+
+    Raises
+    ------
+    InputError naming the camera, the point and the pixel.
+    """
+    pixels = np.asarray(pixels, float)
+    for c, cam in enumerate(cameras):
+        off = off_image(cam, pixels[c])
+        if off.any():
+            k = int(np.argmax(off))
+            label = f"point {k + 1}" if rows is None else f"row {rows[k]}"
+            x, y = pixels[c, k]
+            raise InputError(f"{label}: the {names[c]} pixel ({x:g}, {y:g}) lies outside its "
+                             f"{cam.width}x{cam.height} image (x in -0.5..{cam.width - 0.5:g}, "
+                             f"y in -0.5..{cam.height - 0.5:g})")
+
+
+class _Support:
+    """What a triangulation's data support, for :class:`Located` and :class:`LocatedViews`:
+    each holds ``chi2``, ``chi2_limit``, ``off_image``, ``range_mm``, ``reach_mm`` and
+    ``sigma_px``."""
+
+    @property
+    def inconsistent(self) -> np.ndarray:
+        """(P,) the views disagree beyond the pixel noise: ``chi2`` above ``chi2_limit``
+        (never with sigma 0, where no noise is stated to judge by)."""
+        return np.asarray(self.chi2) > np.asarray(self.chi2_limit)
+
+    @property
+    def beyond_reach(self) -> np.ndarray:
+        """(P,) the point lies farther from every camera than the rig's reach."""
+        return np.asarray(self.range_mm) > self.reach_mm
+
+    def unsupported(self, k: int) -> list[str]:
+        """Why point ``k`` (0-based) is not supported by its data, each reason one phrase
+        (empty when it is)."""
+        out = []
+        if self.off_image[k]:
+            out.append("a pixel lies outside its camera's image")
+        if self.beyond_reach[k]:
+            out.append(f"it lies {self.range_mm[k]:.4g} mm from the nearest camera, beyond "
+                       f"the rig's reach ({REACH_BASELINES:g} times its largest baseline, "
+                       f"{self.reach_mm:.4g} mm)")
+        if self.inconsistent[k]:
+            out.append(self.inconsistency(k))
+        return out
+
+    def inconsistency(self, k: int) -> str:
+        """The phrase that says how point ``k``'s views disagree."""
+        dof = int(self.chi2_dof[k])
+        return (f"its views are inconsistent: the reprojection residuals' chi2 "
+                f"{self.chi2[k]:.4g} (sigma {self.sigma_px:g} px) is above "
+                f"{self.chi2_limit[k]:.4g}, the {100 * CONSISTENCY_QUANTILE:g} % point of "
+                f"chi2 with {dof} degree"
+                f"{'s' if dof != 1 else ''} of freedom")
+
+    def _support_document(self, k: int) -> dict:
+        """Point ``k``'s support, for its JSON record."""
+        return {"chi2": float(self.chi2[k]), "chi2_limit": float(self.chi2_limit[k]),
+                "inconsistent": bool(self.inconsistent[k]), "range_mm": float(self.range_mm[k]),
+                "beyond_reach": bool(self.beyond_reach[k]), "off_image": bool(self.off_image[k])}
+
+    def check_supported(self, allow_inconsistent: bool = False, rows=None) -> None:
+        """Refuse the first point its data do not support: a pixel off its image, a point
+        beyond the rig's reach, or (unless ``allow_inconsistent``) views that disagree
+        beyond the noise.
+
+        Parameters
+        ----------
+        allow_inconsistent : give inconsistent points anyway (they stay flagged in
+            ``inconsistent``)
+        rows : a label per point for the message (default: its number from 1)
+
+        Raises
+        ------
+        InputError naming the point and why, with the chi-square value where the views
+        disagree.
+        """
+        for k in range(len(self.points)):
+            why = self.unsupported(k)
+            if allow_inconsistent and self.inconsistent[k]:
+                why = why[:-1]
+            if why:
+                label = f"point {k + 1}" if rows is None else f"row {rows[k]}"
+                hint = "; check the pixels' correspondence, or --allow-inconsistent gives " \
+                    "it anyway, flagged" if self.inconsistent[k] and len(why) == 1 and \
+                    not self.off_image[k] and not self.beyond_reach[k] else ""
+                raise InputError(f"{label} is not supported by its data: "
+                                 + "; ".join(why) + hint)
+
+
 @dataclass(frozen=True)
-class Located:
+class Located(_Support):
     """Triangulated points.
 
     Attributes
@@ -328,6 +475,14 @@ class Located:
     method : "optimal" or "linear"
     uncertainty : what the covariance holds: ``pixel noise and the calibration's
         covariance``, or ``pixel noise only`` (with the reason)
+    chi2 : (N,) both reprojection errors squared over sigma^2 (1 degree of freedom; 0 with
+        sigma 0)
+    chi2_limit : (N,) its :data:`CONSISTENCY_QUANTILE` point: above it the point is
+        ``inconsistent``
+    off_image : (N,) a pixel lies off its image
+    range_mm : (N,) the distance from the nearer camera, mm; ``beyond_reach`` above
+        ``reach_mm`` (:func:`reach_mm`)
+    sigma_px : the pixel noise stated, px
     """
 
     points: np.ndarray
@@ -336,6 +491,18 @@ class Located:
     covariance: np.ndarray
     method: str
     uncertainty: str = "pixel noise only"
+    chi2: np.ndarray | None = None
+    chi2_limit: np.ndarray | None = None
+    off_image: np.ndarray | None = None
+    range_mm: np.ndarray | None = None
+    reach_mm: float = np.inf
+    sigma_px: float = 0.05
+
+    @property
+    def chi2_dof(self) -> np.ndarray:
+        """(N,) the degrees of freedom of ``chi2``: one (four pixel coordinates, three of the
+        point)."""
+        return np.ones(len(self.points), int)
 
     @property
     def std(self) -> np.ndarray:
@@ -353,7 +520,8 @@ class Located:
                         "reprojection_px": [float(self.reprojection_left[k]),
                                             float(self.reprojection_right[k])],
                         "std_mm": self.std[k].tolist(),
-                        "covariance_mm2": self.covariance[k].tolist()})
+                        "covariance_mm2": self.covariance[k].tolist(),
+                        **self._support_document(k)})
         return {"schema": "circlecal.points/1", "frame": "left camera, mm",
                 "sigma_px": sigma_px, "method": self.method, "uncertainty": self.uncertainty,
                 "points": pts}
@@ -415,9 +583,16 @@ def locate(rig: Rig, left_px: np.ndarray, right_px: np.ndarray, sigma_px: float 
     if with_calibration:
         cov = cov + _calibration_covariance(MultiRig.from_rig(rig), X, Hinv,
                                             np.ones((2, len(X)), bool))
-    return Located(X, np.linalg.norm(pl - left_px, axis=1), np.linalg.norm(pr - right_px, axis=1),
-                   cov, method, _uncertainty(rig.covariance is not None and
-                                             len(rig.parameters) > 0, calibration))
+    el, er = np.linalg.norm(pl - left_px, axis=1), np.linalg.norm(pr - right_px, axis=1)
+    centres = camera_centres(np.stack([np.eye(3), rig.R]), np.stack([np.zeros(3), rig.T]))
+    return Located(X, el, er, cov, method,
+                   _uncertainty(rig.covariance is not None and len(rig.parameters) > 0,
+                                calibration),
+                   chi2=(el**2 + er**2) / sigma_px**2 if sigma_px > 0 else np.zeros(len(X)),
+                   chi2_limit=chi2_limit(np.full(len(X), 2)),
+                   off_image=off_image(rig.left, left_px) | off_image(rig.right, right_px),
+                   range_mm=nearest_range_mm(X, centres), reach_mm=reach_mm(centres),
+                   sigma_px=float(sigma_px))
 
 
 def _uncertainty(has_covariance: bool, calibration: bool) -> str:
@@ -533,7 +708,7 @@ class MultiRig:
 
 
 @dataclass(frozen=True)
-class LocatedViews:
+class LocatedViews(_Support):
     """Points triangulated from 2..N cameras.
 
     Attributes
@@ -553,6 +728,12 @@ class LocatedViews:
         always True with sigma 0)
     uncertainty : what the covariance holds: ``pixel noise and the calibration's
         covariance``, or ``pixel noise only`` (with the reason)
+    chi2_limit : (P,) the :data:`CONSISTENCY_QUANTILE` point of chi2 for the views used:
+        above it the point is ``inconsistent`` (``consistent`` is its negation)
+    off_image : (P,) a pixel lies off its camera's image
+    range_mm : (P,) the distance from the nearest camera, mm; ``beyond_reach`` above
+        ``reach_mm`` (:func:`reach_mm`)
+    sigma_px : the pixel noise stated, px
     """
 
     names: list[str]
@@ -564,6 +745,16 @@ class LocatedViews:
     outlier: list
     consistent: np.ndarray
     uncertainty: str = "pixel noise only"
+    chi2_limit: np.ndarray | None = None
+    off_image: np.ndarray | None = None
+    range_mm: np.ndarray | None = None
+    reach_mm: float = np.inf
+    sigma_px: float = 0.05
+
+    @property
+    def chi2_dof(self) -> np.ndarray:
+        """(P,) the degrees of freedom of ``chi2``: 2V - 3 for V views used (at least 1)."""
+        return np.maximum(2 * np.asarray(self.views) - 3, 1)
 
     @property
     def std(self) -> np.ndarray:
@@ -583,7 +774,8 @@ class LocatedViews:
                         "residuals_px": {self.names[c]: float(self.residuals_px[k, c])
                                          for c in seen},
                         "views": int(self.views[k]), "chi2": float(self.chi2[k]),
-                        "consistent": bool(self.consistent[k]), "outlier": self.outlier[k]})
+                        "consistent": bool(self.consistent[k]), "outlier": self.outlier[k],
+                        **self._support_document(k)})
         return {"schema": "circlecal.points/2", "frame": f"{self.names[0]} camera, mm",
                 "sigma_px": sigma_px, "method": "maximum likelihood (Gauss-Newton)",
                 "uncertainty": self.uncertainty, "points": pts}
@@ -706,7 +898,6 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     InputError for a point in fewer than two views, pixels outside an image or a lens
     model's domain, or a point behind a camera.
     """
-    from scipy.stats import chi2 as chi2_dist
 
     if not (np.isfinite(sigma_px) and sigma_px >= 0):
         raise InputError("the pixel sigma must be a non-negative number")
@@ -749,7 +940,7 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     outlier = [None] * len(X)
     if sigma_px > 0:
         chi2 = np.nansum(res**2, axis=1) / sigma_px**2
-        limit = chi2_dist.ppf(0.999, np.maximum(2 * count - 3, 1))
+        limit = chi2_limit(count)
         for k in np.flatnonzero((chi2 > limit) & (count >= 3)):
             best = None
             for c in np.flatnonzero(seen[:, k]):
@@ -759,7 +950,7 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
                 rest = float(np.nansum(rk**2)) / sigma_px**2
                 if best is None or rest < best[0]:
                     best = (rest, c)
-            if best[0] <= chi2_dist.ppf(0.999, max(2 * (count[k] - 1) - 3, 1)):
+            if best[0] <= chi2_limit(count[k] - 1):
                 use[best[1], k] = False
                 outlier[k] = rig.names[best[1]]
         if any(o is not None for o in outlier):
@@ -780,8 +971,8 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     used_res = np.where(use.T, full, np.nan)
     chi2 = np.nansum(used_res**2, axis=1) / sigma_px**2 if sigma_px > 0 else \
         np.zeros(len(X))
-    consistent = chi2 <= chi2_dist.ppf(0.999, np.maximum(2 * views - 3, 1)) \
-        if sigma_px > 0 else np.ones(len(X), bool)
+    limit = chi2_limit(views)
+    consistent = chi2 <= limit
     try:
         Hinv = np.linalg.inv(H)
     except np.linalg.LinAlgError:
@@ -791,5 +982,10 @@ def locate_views(rig: MultiRig, pixels, sigma_px: float = 0.05,
     has = rig.covariance is not None and len(rig.parameters) > 0
     if calibration and has:
         cov = cov + _calibration_covariance(rig, X, Hinv, use)
+    centres = camera_centres(rig.R, rig.T)
+    outside = np.zeros(len(X), bool)
+    for c, cam in enumerate(rig.cameras):
+        outside |= off_image(cam, px[c])
     return LocatedViews(list(rig.names), X, cov, full, views, chi2, outlier, consistent,
-                        _uncertainty(has, calibration))
+                        _uncertainty(has, calibration), limit, outside,
+                        nearest_range_mm(X, centres), reach_mm(centres), float(sigma_px))
