@@ -402,3 +402,25 @@ def test_calibrate_options(workdir, opts):
     rc = contract(args, [workdir / "blank.png"], [out])
     assert rc != 0  # a blank image never calibrates
     assert math.isfinite(1.0)
+
+
+view_csv_line = st.one_of(
+    st.lists(st.one_of(numbers.map(str), st.just(""), st.just("nan")), min_size=1,
+             max_size=8).map(",".join),
+    st.text(max_size=20), st.just("x_cam0,y_cam0,x_cam1,y_cam1,x_cam2,y_cam2"),
+    st.just("# comment"),
+    st.lists(st.one_of(st.floats(0, 1279).map(lambda x: f"{x:.3f}"), st.just("")),
+             min_size=6, max_size=6).map(",".join))
+
+
+@given(lines=st.lists(view_csv_line, max_size=5), bom=st.booleans(),
+       allow=st.booleans())
+def test_locate_csv_for_n_views(workdir, rig2_file, lines, bom, allow):
+    """The N-view CSV of a rig/2 file (x,y per camera, empty where a camera did not see the
+    point): a table of points or one error line, never a crash."""
+    rig = _write(workdir / "rig2_csv.json", rig2_file)
+    path = workdir / "views.csv"
+    path.write_bytes(("\ufeff" if bom else "").encode() + "\n".join(lines).encode(
+        "utf-8", "surrogatepass"))
+    contract(["locate", rig, "--csv", path, *(["--allow-inconsistent"] if allow else [])],
+             [path, rig], [])
