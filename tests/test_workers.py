@@ -75,14 +75,21 @@ def test_a_termination_signal_ends_the_workers_and_their_server(tmp_path, signum
 
 def test_the_workers_end_when_a_signal_comes_between_pools(tmp_path):
     """After a pool has finished, its forkserver still runs: ending the workers ends it too
-    (the signal may come while the main process adjusts)."""
+    (the signal may come while the main process adjusts), and nothing else: a child process
+    of the program that calls circlecal is left alone."""
     assert parallel.parallel_map(abs, [-1, -2, -3], jobs=2) == [1, 2, 3]
     from multiprocessing import forkserver
 
     pid = forkserver._forkserver._forkserver_pid
     assert pid is not None and parallel._alive(pid)
-    parallel.end_workers()
-    assert not parallel._alive(pid) and forkserver._forkserver._forkserver_pid is None
+    own = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        parallel.end_workers()
+        assert not parallel._alive(pid) and forkserver._forkserver._forkserver_pid is None
+        assert own.poll() is None
+    finally:
+        own.kill()
+        own.wait()
     # and a later pool starts a new server
     assert parallel.parallel_map(abs, [-4, -5], jobs=2) == [4, 5]
 

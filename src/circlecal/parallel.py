@@ -145,6 +145,7 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
                 errors[k] = exc
             if progress:
                 progress(labels[k], done / n)
+        pool.shutdown()  # its end may fail as its start may (a pipe, the resource tracker)
     except _pool_failures() as exc:
         # the pool itself failed (its processes could not start, its resource tracker or a
         # pipe broke, a worker died): not an error of any task, so one message that says so,
@@ -159,7 +160,6 @@ def parallel_map(fn: Callable, items: Sequence, jobs: int | None = None,
         # drop the queued tasks and end the workers and their server now
         _end_pool(pool)
         raise
-    pool.shutdown()
     if errors:
         raise errors[min(errors)]
     return results
@@ -184,25 +184,26 @@ def _end_pool(pool) -> None:
 
 
 def end_workers(timeout: float = 1.0) -> None:
-    """End every worker process of this process and the worker server (multiprocessing's
-    forkserver), within about ``timeout`` seconds.
+    """End the worker server (multiprocessing's forkserver) this process started and every
+    worker it forked, within about ``timeout`` seconds.
 
     The forkserver outlives the pools it serves, and a worker is its child, not ours: after a
     termination signal both would otherwise keep running (and hold the caller's pipes). The
-    workers are found through ``/proc`` (Linux) before the server goes, since they are then
-    re-parented out of reach; the resource tracker is left alone: it ends by itself when this
-    process does, after it has freed the pools' semaphores.
+    workers are found through ``/proc`` (Linux) as the server's descendants before the server
+    goes, since they are then re-parented out of reach. Nothing else is touched: not the
+    resource tracker (it ends by itself when this process does, after it has freed the pools'
+    semaphores), nor any other child of a program that calls circlecal. A pool running in
+    another thread of this process loses its workers too (they share the server).
     """
     import signal
+    import time
 
-    tracker = _resource_tracker_pid()
-    doomed = [pid for pid in descendants(os.getpid()) if pid != tracker]
+    server = _forkserver_pid()
+    doomed = descendants(server) if server else []
     _stop_forkserver()
     for pid in doomed:
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGTERM)
-    import time
-
     deadline = time.monotonic() + timeout
     while doomed and time.monotonic() < deadline:
         doomed = [pid for pid in doomed if _alive(pid)]
@@ -213,6 +214,14 @@ def end_workers(timeout: float = 1.0) -> None:
             os.kill(pid, signal.SIGKILL)
 
 
+def _forkserver_pid() -> int | None:
+    """The pid of the forkserver this process started, if it runs (multiprocessing's
+    internals)."""
+    from multiprocessing import forkserver
+
+    return getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
+
+
 def _stop_forkserver() -> None:
     """End multiprocessing's forkserver, if this process started one (its internals: the
     server's pid and the pipe whose closing tells it to stop)."""
@@ -220,7 +229,7 @@ def _stop_forkserver() -> None:
     from multiprocessing import forkserver
 
     server = getattr(forkserver, "_forkserver", None)
-    pid = getattr(server, "_forkserver_pid", None)
+    pid = _forkserver_pid()
     if not pid:
         return
     with contextlib.suppress(OSError):
@@ -229,12 +238,6 @@ def _stop_forkserver() -> None:
     if stop is not None:  # reap it, close its pipe, remove its socket: a later pool starts anew
         with contextlib.suppress(OSError, ChildProcessError, AttributeError, TypeError):
             stop()
-
-
-def _resource_tracker_pid() -> int | None:
-    from multiprocessing import resource_tracker
-
-    return getattr(getattr(resource_tracker, "_resource_tracker", None), "_pid", None)
 
 
 def descendants(pid: int) -> list[int]:
