@@ -450,9 +450,15 @@ def cmd_locate(args) -> int:
     res.check_supported(args.allow_inconsistent, rows if args.csv else None)
     if args.json:
         sys.stdout.write(json_dumps(res.to_document(left, right, args.sigma_px)))
-        return 0
+    else:
+        _print_located(res, rows, args.sigma_px)
+    return 0
+
+
+def _print_located(res, rows: list[str], sigma_px: float) -> None:
+    """The table of points located from pixel pairs (rig/1)."""
     print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
-          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {args.sigma_px} px; sd "
+          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {sigma_px} px; sd "
           f"from {res.uncertainty})")
     for k, (row, x, sd, el, er) in enumerate(zip(rows, res.points, res.std,
                                                  res.reprojection_left,
@@ -461,7 +467,6 @@ def cmd_locate(args) -> int:
             if res.inconsistent[k] else ""
         print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
               f"{sd[2]:7.4f}   {el:.4f} / {er:.4f}{flag}")
-    return 0
 
 
 def cmd_rectify(args) -> int:
