@@ -329,9 +329,12 @@ def chi2_limit(views) -> np.ndarray:
     """The chi-square value of :data:`CONSISTENCY_QUANTILE` for points seen in ``views``
     cameras (``2 views - 3`` degrees of freedom: two coordinates per view, three of the
     point; at least one)."""
-    from scipy.stats import chi2 as chi2_dist
+    # scipy.special's inverse of the upper tail: the same numbers as scipy.stats.chi2.ppf,
+    # without loading scipy.stats (a second of a single locate's run)
+    from scipy.special import chdtri
 
-    return chi2_dist.ppf(CONSISTENCY_QUANTILE, np.maximum(2 * np.asarray(views) - 3, 1))
+    dof = np.maximum(2 * np.asarray(views) - 3, 1).astype(float)
+    return chdtri(dof, 1.0 - CONSISTENCY_QUANTILE)
 
 
 def camera_centres(R: np.ndarray, T: np.ndarray) -> np.ndarray:
