@@ -732,7 +732,7 @@ def _parser_locate(sub) -> None:
                                     "maximum-likelihood point from 2..N views, in the "
                                     "reference camera's frame, with the calibration's "
                                     "uncertainty in its sigma.")
-    lo.add_argument("rig", help="RIG.json (circlecal.rig/1, or rig/2 with --view)")
+    lo.add_argument("rig", help="RIG.json (circlecal.rig/1, or rig/2 with --view or --csv)")
     lo.add_argument("--view", action="append", metavar="CAMERA=X,Y",
                     help="a pixel in one camera (its name or number, from 1), repeated for 2..N "
                          "cameras: the maximum-likelihood point, each view's residual, an "
@@ -743,7 +743,10 @@ def _parser_locate(sub) -> None:
                                   "a rig/1 file; for a rig/2 file x,y of each camera in the "
                                   "rig's order (x_<cam1>,y_<cam1>,x_<cam2>,y_<cam2>,...), "
                                   "both fields empty where a camera did not see the point; "
-                                  "an optional header line, # comments")
+                                  "an optional header line, # comments. Prints per point its "
+                                  "CSV line, X Y Z and their sd (mm), and each camera's "
+                                  "reprojection residual (px; - where unseen), then any flag "
+                                  "(outlier left out, INCONSISTENT)")
     lo.add_argument("--sigma-px", type=float, default=0.05,
                     help="pixel noise for the point covariance and the consistency test "
                          "(default 0.05)")
