@@ -181,3 +181,19 @@ def test_a_closed_stdout_is_still_a_quiet_exit(tmp_path):
                        env={**os.environ, "PYTHONPATH": SRC}, executable="/bin/bash")
     assert r.stderr == "rc 141\n", r.stderr
     assert len(r.stdout) == 10
+
+
+def test_a_failing_resource_tracker_is_one_error_line(tmp_path, capsys, monkeypatch):
+    """The real pool's start, with multiprocessing's resource tracker failing as it does for
+    an unprivileged user in some containers (its pipe broken): one line, exit 71."""
+    from multiprocessing import resource_tracker
+
+    def broken():
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(resource_tracker._resource_tracker, "ensure_running", broken)
+    rc = main(_calibrate_args(tmp_path))
+    _, err = capsys.readouterr()
+    assert rc == 71, err
+    assert err.startswith("circlecal: error: worker processes failed: BrokenPipeError") and \
+        err.count("\n") == 1 and err.rstrip().endswith("try --jobs 1"), err
