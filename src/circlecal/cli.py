@@ -3,6 +3,10 @@
 
 Error contract (docs/FORMATS.md): bad input prints one line ``circlecal: error: ...`` to
 stderr, exits non-zero, prints no traceback and leaves no partial output file.
+
+Exit status: 0 success, 1 bad input, 2 usage, 70 internal error, 71 the worker processes
+failed (``--jobs 1`` runs without them), 130 Ctrl-C, 128 + N a termination signal N
+(SIGTERM 143, SIGHUP 129): each ends the worker processes and their server first.
 """
 
 from __future__ import annotations
@@ -12,11 +16,12 @@ import os
 import sys
 import time
 
-from .errors import CirclecalError, InputError
+from .errors import CirclecalError, InputError, WorkerError
 
 EXIT_USAGE = 2
 EXIT_INPUT = 1
 EXIT_INTERNAL = 70
+EXIT_WORKERS = 71  # sysexits' EX_OSERR: the worker processes failed, not the input
 MODELS = ("auto", "pinhole", "radial2", "brown5", "rational8", "fisheye")
 CENTER_METHODS = ("exact", "conic-center", "tangent", "homography", "pole-polar")
 
@@ -399,13 +404,10 @@ def _print_multirig(res, seconds: float) -> None:
 
 
 # ---------------------------------------------------------------------- locate, rectify
-def _locate_views(args) -> int:
-    """locate with a pixel per camera (``--view NAME=X,Y``), any rig file."""
-    from .api import load_multirig
-    from .io import json_dumps
+def _view_arguments(args, rig) -> dict:
+    """The pixels of ``--view CAMERA=X,Y``: camera position -> [(x, y)]."""
     from .names import camera_reference
 
-    rig = load_multirig(args.rig)
     pixels = {}
     for item in args.view:
         name, _, xy = item.partition("=")
@@ -415,57 +417,107 @@ def _locate_views(args) -> int:
         if c in pixels:
             raise InputError(f"camera {rig.names[c]} is given twice")
         pixels[c] = [_floats(xy, 2, f"--view {name}")]
-    res = rig.triangulate(pixels, args.sigma_px)
-    if args.json:
-        from .triangulate import view_pixels
+    return pixels
 
-        sys.stdout.write(json_dumps(res.to_document(view_pixels(rig, pixels), args.sigma_px)))
+
+def _locate_views(args, rig) -> int:
+    """locate with a pixel per camera (``--view NAME=X,Y``, any rig file) or a CSV of x,y per
+    camera (a rig/2 file)."""
+    from .io import json_dumps, read_view_pixels
+    from .triangulate import check_on_image, view_pixels
+
+    if args.csv:
+        read = read_view_pixels(args.csv, rig.names)
+        px, rows = read.pixels, [str(n) for n in read.lines]
+    else:
+        px, rows = view_pixels(rig, _view_arguments(args, rig)), None
+    check_on_image(rig.cameras, rig.names, px, rows)
+    res = rig.triangulate(px, args.sigma_px)
+    res.check_supported(args.allow_inconsistent, rows)
+    if args.json:
+        sys.stdout.write(json_dumps(res.to_document(px, args.sigma_px)))
         return 0
+    if rows is None:
+        _print_view_point(res, rig.names, args.sigma_px)
+        return 0
+    print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
+          f"{'sd Z':>7}   residual px " + " / ".join(rig.names) + f"   ({rig.names[0]} "
+          f"camera frame, sigma {args.sigma_px} px; sd from {res.uncertainty})")
+    for k, row in enumerate(rows):
+        x, sd = res.points[k], res.std[k]
+        resid = " / ".join("-" if r != r else f"{r:.4f}" for r in res.residuals_px[k])  # NaN
+        flags = ([f"outlier {res.outlier[k]} left out"] if res.outlier[k] else []) + \
+            ([f"INCONSISTENT (chi2 {res.chi2[k]:.4g} > {res.chi2_limit[k]:.4g})"]
+             if res.inconsistent[k] else [])
+        print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
+              f"{sd[2]:7.4f}   {resid}" + ("   " + "; ".join(flags) if flags else ""))
+    return 0
+
+
+def _print_view_point(res, names, sigma_px) -> None:
     x, sd = res.points[0], res.std[0]
     print(f"point ({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) mm, sd ({sd[0]:.4f}, {sd[1]:.4f}, "
-          f"{sd[2]:.4f}) mm ({rig.names[0]} camera frame, sigma {args.sigma_px} px), from "
+          f"{sd[2]:.4f}) mm ({names[0]} camera frame, sigma {sigma_px} px), from "
           f"{res.views[0]} views; sd from {res.uncertainty}")
-    for c in sorted(pixels):
-        flag = "  outlier, left out" if res.outlier[0] == rig.names[c] else ""
-        print(f"  {rig.names[c]:<10} residual {res.residuals_px[0, c]:.4f} px{flag}")
-    if not res.consistent[0]:
-        print(f"  the views disagree beyond the noise (chi2 {res.chi2[0]:.1f}): check the "
-              "pixels' correspondence")
-    return 0
+    for c in range(len(names)):
+        if res.residuals_px[0, c] != res.residuals_px[0, c]:  # NaN: not seen by this camera
+            continue
+        flag = "  outlier, left out" if res.outlier[0] == names[c] else ""
+        print(f"  {names[c]:<10} residual {res.residuals_px[0, c]:.4f} px{flag}")
+    if res.inconsistent[0]:
+        print(f"  INCONSISTENT, given by --allow-inconsistent: {res.inconsistency(0)}; check "
+              "the pixels' correspondence")
 
 
 def cmd_locate(args) -> int:
-    from .api import load_rig
+    from .api import load_any_rig
     from .io import json_dumps, read_pixel_pairs
+    from .triangulate import MultiRig, check_on_image
 
-    if args.view:
-        if args.csv or args.left or args.right:
-            raise InputError("give --view CAMERA=X,Y per camera, or --left/--right/--csv, "
-                             "not both")
-        return _locate_views(args)
+    if args.view and (args.csv or args.left or args.right):
+        raise InputError("give --view CAMERA=X,Y per camera, or --left/--right/--csv, "
+                         "not both")
     if args.csv and (args.left or args.right):
         raise InputError("give --left X,Y and --right X,Y, or --csv FILE, not both")
-    rig = load_rig(args.rig)
+    if not (args.view or args.csv or (args.left and args.right)):
+        raise InputError("give --left X,Y and --right X,Y, --view CAMERA=X,Y per camera, or "
+                         "--csv FILE")
+    rig = load_any_rig(args.rig)
+    if args.view or isinstance(rig, MultiRig):
+        if args.left or args.right:
+            raise InputError("--left/--right need a circlecal.rig/1 file; give --view "
+                             "CAMERA=X,Y per camera")
+        return _locate_views(args, rig if isinstance(rig, MultiRig) else
+                             MultiRig.from_rig(rig))
     if args.csv:
         pairs = read_pixel_pairs(args.csv)
-        left, right, rows = pairs.left, pairs.right, pairs.lines
-    elif args.left and args.right:
+        left, right, rows = pairs.left, pairs.right, [str(n) for n in pairs.lines]
+    else:
         left, right = [_floats(args.left, 2, "--left")], [_floats(args.right, 2, "--right")]
         rows = ["-"]
-    else:
-        raise InputError("give --left X,Y and --right X,Y, or --csv FILE")
+    check_on_image([rig.left, rig.right], ["left", "right"], [left, right],
+                   rows if args.csv else None)
     res = rig.triangulate(left, right, args.sigma_px)
+    res.check_supported(args.allow_inconsistent, rows if args.csv else None)
     if args.json:
         sys.stdout.write(json_dumps(res.to_document(left, right, args.sigma_px)))
-        return 0
-    print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
-          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {args.sigma_px} px; sd "
-          f"from {res.uncertainty})")
-    for row, x, sd, el, er in zip(rows, res.points, res.std, res.reprojection_left,
-                                  res.reprojection_right):
-        print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
-              f"{sd[2]:7.4f}   {el:.4f} / {er:.4f}")
+    else:
+        _print_located(res, rows, args.sigma_px)
     return 0
+
+
+def _print_located(res, rows: list[str], sigma_px: float) -> None:
+    """The table of points located from pixel pairs (rig/1)."""
+    print(f"{'row':>5} {'X mm':>11} {'Y mm':>11} {'Z mm':>11}   {'sd X':>7} {'sd Y':>7} "
+          f"{'sd Z':>7}   reproj L/R px   (left camera frame, sigma {sigma_px} px; sd "
+          f"from {res.uncertainty})")
+    for k, (row, x, sd, el, er) in enumerate(zip(rows, res.points, res.std,
+                                                 res.reprojection_left,
+                                                 res.reprojection_right)):
+        flag = f"   INCONSISTENT (chi2 {res.chi2[k]:.4g} > {res.chi2_limit[k]:.4g})" \
+            if res.inconsistent[k] else ""
+        print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
+              f"{sd[2]:7.4f}   {el:.4f} / {er:.4f}{flag}")
 
 
 def cmd_rectify(args) -> int:
@@ -732,16 +784,32 @@ def _parser_locate(sub) -> None:
                                     "maximum-likelihood point from 2..N views, in the "
                                     "reference camera's frame, with the calibration's "
                                     "uncertainty in its sigma.")
-    lo.add_argument("rig", help="RIG.json (circlecal.rig/1, or rig/2 with --view)")
+    lo.add_argument("rig", help="RIG.json (circlecal.rig/1, or rig/2 with --view or --csv)")
     lo.add_argument("--view", action="append", metavar="CAMERA=X,Y",
                     help="a pixel in one camera (its name or number, from 1), repeated for 2..N "
                          "cameras: the maximum-likelihood point, each view's residual, an "
                          "outlier view named")
     lo.add_argument("--left", help="left pixel X,Y")
     lo.add_argument("--right", help="right pixel X,Y")
-    lo.add_argument("--csv", help="CSV file of xl,yl,xr,yr rows instead")
+    lo.add_argument("--csv", help="CSV file of points instead, one per row: xl,yl,xr,yr for "
+                                  "a rig/1 file; for a rig/2 file x,y of each camera in the "
+                                  "rig's order (x_<cam1>,y_<cam1>,x_<cam2>,y_<cam2>,...), "
+                                  "both fields empty where a camera did not see the point; "
+                                  "an optional header line, # comments. Prints per point its "
+                                  "CSV line, X Y Z and their sd (mm), and each camera's "
+                                  "reprojection residual (px; - where unseen), then any flag "
+                                  "(outlier left out, INCONSISTENT)")
     lo.add_argument("--sigma-px", type=float, default=0.05,
-                    help="pixel noise for the point covariance (default 0.05)")
+                    help="pixel noise for the point covariance and the consistency test "
+                         "(default 0.05)")
+    lo.add_argument("--allow-inconsistent", action="store_true",
+                    help="give a point whose views disagree beyond the noise anyway, flagged "
+                         "INCONSISTENT in text and \"inconsistent\": true in JSON (by "
+                         "default it is refused: the chi2 of its reprojection residuals at "
+                         "--sigma-px above the 99.9 %% point of chi2 with 2N-3 degrees of "
+                         "freedom, N views). A pixel off its image or a point beyond the "
+                         "rig's reach (100x its largest baseline from every camera) is "
+                         "refused either way")
     lo.add_argument("--json", action="store_true", help="print one JSON document")
     lo.set_defaults(func=cmd_locate)
 
@@ -883,8 +951,59 @@ def _process_environment() -> None:
         os.environ.setdefault(var, "1")
 
 
+class _Terminated(KeyboardInterrupt):
+    """A termination signal (SIGTERM, SIGHUP), raised where the program runs: it takes the
+    path of Ctrl-C, which ends the worker processes on its way out."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_termination(signum, frame) -> None:
+    import signal
+
+    for sig in _termination_signals():  # a second signal must not cut the cleanup short
+        signal.signal(sig, signal.SIG_IGN)
+    raise _Terminated(signum)
+
+
+def _termination_signals() -> list:
+    """The signals that end a command as Ctrl-C does (by name: not every platform has
+    each)."""
+    import signal
+
+    return [getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n)]
+
+
+def _install_signal_handlers() -> dict:
+    """Install the termination handlers; returns the previous ones (the main thread only:
+    elsewhere signals cannot be caught, and nothing is changed)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, _on_termination) for sig in _termination_signals()}
+
+
+def _restore_signal_handlers(previous: dict) -> None:
+    import signal
+
+    for sig, handler in previous.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+
+
 def main(argv: list[str] | None = None) -> int:
     _process_environment()
+    previous = _install_signal_handlers()
+    try:
+        return _main(argv)
+    finally:
+        _restore_signal_handlers(previous)
+
+
+def _main(argv: list[str] | None) -> int:
     argv = _glue_negative_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     debug = "--debug" in argv
@@ -897,14 +1016,22 @@ def main(argv: list[str] | None = None) -> int:
     except _UsageError as exc:
         print(f"circlecal: error: {exc} (see circlecal --help)", file=sys.stderr)
         return EXIT_USAGE
+    except WorkerError as exc:
+        print(f"circlecal: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_WORKERS
     except CirclecalError as exc:
         print(f"circlecal: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
+    except _Terminated as exc:
+        return _terminated(exc.signum)
     except KeyboardInterrupt:
+        _end_workers()
         print("circlecal: error: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader went away (e.g. `| head`): not an error of ours
-        return _quiet_exit()
+    except BrokenPipeError as exc:
+        if _stdout_closed():  # the reader went away (e.g. `| head`): not an error of ours
+            return _quiet_exit()
+        return _internal_error(exc, debug)
     except MemoryError:
         print("circlecal: error: out of memory (is the input too large?)", file=sys.stderr)
         return EXIT_INPUT
@@ -913,11 +1040,62 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: still one line, unless --debug
         if type(exc).__name__ == "LinAlgError":  # numpy's, without importing numpy here
             return _numerical_failure(exc, debug)
-        if debug:
-            raise
-        print(f"circlecal: error: internal error: {type(exc).__name__}: {_one_line(exc)} "
-              "(rerun with --debug for details)", file=sys.stderr)
-        return EXIT_INTERNAL
+        return _internal_error(exc, debug)
+
+
+def _internal_error(exc: BaseException, debug: bool) -> int:
+    if debug:
+        raise exc
+    print(f"circlecal: error: internal error: {type(exc).__name__}: {_one_line(exc)} "
+          "(rerun with --debug for details)", file=sys.stderr)
+    return EXIT_INTERNAL
+
+
+def _end_workers() -> None:
+    """End the worker processes and their server, if any ran (a signal may come between two
+    pools, when only the server is left)."""
+    if "circlecal.parallel" in sys.modules:
+        sys.modules["circlecal.parallel"].end_workers()
+
+
+def _terminated(signum: int) -> int:
+    """The end of a command stopped by a termination signal: workers ended, one line (if
+    stderr still has a reader: after SIGHUP the terminal may be gone), 128 + the signal."""
+    import signal
+
+    _end_workers()
+    try:
+        print(f"circlecal: error: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+    except (OSError, ValueError):
+        pass
+    return 128 + signum
+
+
+def _stdout_closed() -> bool:
+    """Whether standard output is a pipe or socket whose reader went away: only then is a
+    BrokenPipeError the quiet end of ``| head``. Any other BrokenPipeError (a pipe of the
+    worker processes, of the resource tracker) is a failure to report."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # replaced by an object without a file
+        fd = None
+    if fd is not None and hasattr(select, "poll"):
+        try:
+            poll = select.poll()
+            poll.register(fd, select.POLLOUT)
+            # a pipe's write end with no reader polls POLLERR; a socket's, POLLHUP
+            return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poll.poll(0))
+        except (OSError, ValueError):
+            pass
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return True
+    except (OSError, ValueError):
+        return False
+    return False
 
 
 def _run(args) -> int:
