@@ -793,8 +793,8 @@ class LocatedViews(_Support):
 
 def _unsupported_rows(res: LocatedViews, supported: np.ndarray) -> LocatedViews:
     """``res`` (the points ``supported``) spread back to every point: NaN points,
-    covariances, residuals and chi2, 0 views, not consistent, where a point is not
-    supported (seen by fewer than two cameras)."""
+    covariances, residuals, chi2, its limit and range, 0 views, not consistent and on its
+    image, where a point is not supported (seen by fewer than two cameras)."""
     P, N = len(supported), len(res.names)
     idx = np.flatnonzero(supported)
 
@@ -811,7 +811,11 @@ def _unsupported_rows(res: LocatedViews, supported: np.ndarray) -> LocatedViews:
                    covariance=spread(res.covariance, np.nan),
                    residuals_px=spread(res.residuals_px.reshape(-1, N), np.nan),
                    views=spread(res.views, 0), chi2=spread(res.chi2, np.nan),
-                   outlier=outlier, consistent=spread(res.consistent, False))
+                   outlier=outlier, consistent=spread(res.consistent, False),
+                   chi2_limit=None if res.chi2_limit is None else
+                   spread(res.chi2_limit, np.nan),
+                   off_image=None if res.off_image is None else spread(res.off_image, False),
+                   range_mm=None if res.range_mm is None else spread(res.range_mm, np.nan))
 
 
 def view_pixels(rig: MultiRig, pixels) -> np.ndarray:
