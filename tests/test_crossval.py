@@ -128,6 +128,27 @@ def test_the_covariance_predicts_the_halves_difference_on_white_noise():
     assert 0.67 <= np.median(ratios) <= 1.5
 
 
+def test_the_halves_do_not_depend_on_the_order_of_the_images():
+    """The same views given in another order give the same halves and the same numbers."""
+    views, _ = exact_views(TRUE, n=10, seed=6, noise=0.05)
+    full = _full(views)
+    one = crossval.cross_validate(full, views, _halves_fit(full))
+    other = crossval.cross_validate(full, views[::-1], _halves_fit(full))
+    assert one.halves == other.halves
+    np.testing.assert_allclose(one.difference_px, other.difference_px, atol=1e-9)
+
+
+def test_halves_that_cannot_fit_the_board_are_refused():
+    """Each half is fitted with the board model of all the views: one height per circle from
+    halves of 6 views (a free board needs 10) is refused before any calibration."""
+    with pytest.raises(InputError, match="halves of 6 views cannot fit the board model free"):
+        crossval.check_board("free", 12)
+    crossval.check_board("free", 20)
+    crossval.check_board("flat", 8)
+    with pytest.raises(InputError, match="needs 6 views"):
+        crossval.check_board("warp", 10)
+
+
 def test_too_few_views_are_refused():
     views, _ = exact_views(TRUE, n=7, seed=1)
     with pytest.raises(InputError, match="at least 8 views"):

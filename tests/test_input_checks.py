@@ -170,12 +170,14 @@ def test_the_holdout_range_is_checked_before_detection(unreadable, capsys):
     d = unreadable
     line = refused(capsys, ["calibrate", d / "cam0" / "000.png", d / "cam1" / "000.png",
                             "--target", "cumcm2008", "--holdout", "2", "-o", d / "c.json"],
-                   "--holdout needs 0 <= K < 2", [d / "c.json"])
+                   "--holdout K must leave 4 views or more", [d / "c.json"])
     assert "000.png" not in line
     with pytest.raises(InputError, match="holdout must be a whole number"):
         circlecal.calibrate([d / "cam0" / "000.png"] * 3, "cumcm2008", holdout=2.5)
-    with pytest.raises(InputError, match="0 <= K < 3"):
-        circlecal.calibrate([d / "cam0" / "000.png"] * 3, "cumcm2008", holdout=-1)
+    with pytest.raises(InputError, match="1 <= K <= 2 with 6 views"):
+        circlecal.calibrate([d / "cam0" / "000.png"] * 6, "cumcm2008", holdout=-1)
+    with pytest.raises(InputError, match="1 <= K <= 2 with 6 views"):
+        circlecal.calibrate([d / "cam0" / "000.png"] * 6, "cumcm2008", holdout=3)
 
 
 def test_what_an_export_cannot_hold_is_refused_before_any_image_is_read(unreadable, capsys):

@@ -269,8 +269,11 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
         duplicates = [(views[j].name, views[i].name) for j, i in dups]
         views = [v for k, v in enumerate(views) if k not in repeated]
         w, h = cam.size
+        # (the checks that the views decide, before the calibration, not after it)
+        _check_holdout(holdout, len(views))
         if cross_validate:
-            crossval.check_view_count(len(views))  # (before the calibration, not after it)
+            crossval.check_view_count(len(views))
+            crossval.check_board(opts.board, len(views))
         cal = _calibrate_views(views, w, h, opts, auto, jobs, _scaled(progress, 0.5, 0.45))[0]
         held = None
         if holdout:
@@ -292,15 +295,22 @@ def calibrate(images: Sequence, target, *, strict: bool = False, skip_missing: b
                    cross_validation=checked)
 
 
+#: Fewest views a leave-K-out refit may keep: fewer do not determine a lens with distortion
+#: (the halves of a cross-validation need as many).
+MIN_REFIT_VIEWS = 4
+
+
 def _check_holdout(holdout, images: int) -> None:
-    """Refuse, before any image is read, a ``holdout`` that is not a whole number of views
-    from 0 (none) to one fewer than the images given."""
+    """Refuse, before any image is read (and again once the views are known), a ``holdout``
+    that is not a whole number of views from 0 (none) to as many as leave
+    :data:`MIN_REFIT_VIEWS` for the refit."""
     if isinstance(holdout, bool) or not isinstance(holdout, (int, np.integer)):
         raise InputError(f"holdout must be a whole number of views, not "
                          f"{type(holdout).__name__} {str(holdout)[:20]!r}")
-    if not 0 <= holdout < max(images, 1):
-        raise InputError(f"--holdout needs 0 <= K < {images} (the images given), not "
-                         f"{holdout}")
+    if holdout and not 0 < holdout <= images - MIN_REFIT_VIEWS:
+        raise InputError(f"--holdout K must leave {MIN_REFIT_VIEWS} views or more for the "
+                         f"refit: 1 <= K <= {max(images - MIN_REFIT_VIEWS, 0)} with {images} "
+                         f"views, not {holdout}")
 
 
 def _check_jobs(jobs) -> None:

@@ -94,6 +94,7 @@ class CrossValidation:
     predicted_px : per sigma kind, (N,) the difference it predicts, px: "covariance"
         (:func:`lens_map_std`), and "jackknife" (``sqrt(s_a^2 + s_b^2)`` of the halves'
         jackknife maps) where both halves ran one
+    notes : why a prediction is missing (a half's jackknife not run, and why)
     """
 
     halves: tuple[list[str], list[str]]
@@ -101,6 +102,7 @@ class CrossValidation:
     inner: np.ndarray
     difference_px: np.ndarray
     predicted_px: dict[str, np.ndarray]
+    notes: tuple[str, ...] = ()
 
     def observed_rms(self, region: str = "whole") -> float:
         """RMS of the observed difference over ``region`` ("inner" or "whole"), px."""
@@ -128,13 +130,16 @@ class CrossValidation:
         kinds = list(self.predicted_px)
         a, b = self.halves
         lines = [f"cross-validation: two halves of {len(a)} and {len(b)} views, balanced in "
-                 "pose; their lens maps compared with the rotation fitted",
+                 "pose; their lens maps compared with the rotation fitted (one split: a "
+                 "single draw, whose ratios vary between splits)",
                  f"  {'region':<13} {'observed RMS':>13}" +
-                 "".join(f" {'predicted (' + k + ')':>26}" for k in kinds)]
+                 "".join(f" {'predicted (' + k + ')':>26}" for k in kinds) +
+                 "   (predicted / observed: below 1, the sigma is too small)"]
         for region, label in (("inner", f"inner {INNER_SHARE:.0%}"), ("whole", "whole image")):
             cells = "".join(f" {self.predicted_rms(k, region):13.4f} px "
                             f"({self.ratio(k, region):5.2f}x)" for k in kinds)
             lines.append(f"  {label:<13} {self.observed_rms(region):10.4f} px{cells}")
+        lines += [f"  {n}" for n in self.notes]
         return "\n".join(lines)
 
 
@@ -207,6 +212,21 @@ def check_view_count(views: int) -> None:
                          f"halves of {MIN_HALF_VIEWS}); there are {views}")
 
 
+def check_board(board: str, views: int) -> None:
+    """Refuse a cross-validation whose halves (of about ``views / 2``) cannot fit the board
+    model named for all the views: each half is fitted with the same board, and one height
+    per circle needs :data:`~circlecal.calibration.selection.MIN_FREE_VIEWS`, a warp
+    :data:`~circlecal.calibration.board.MIN_WARP_VIEWS`."""
+    from .board import MIN_WARP_VIEWS
+    from .selection import MIN_FREE_VIEWS
+
+    need = {"free": MIN_FREE_VIEWS, "warp": MIN_WARP_VIEWS}.get(board)
+    if need is not None and views // 2 < need:
+        raise InputError(f"cross-validation: halves of {views // 2} views cannot fit the "
+                         f"board model {board} (it needs {need} views); give {2 * need} "
+                         "views or more, or another --board")
+
+
 def cross_validate(full, views: list, calibrate_views: Callable[[list], object]
                    ) -> CrossValidation:
     """Calibrate two disjoint halves of ``views`` and compare them (see the module).
@@ -227,6 +247,10 @@ def cross_validate(full, views: list, calibrate_views: Callable[[list], object]
     from .mono import model_difference, pixel_grid
 
     check_view_count(len(views))
+    check_board(full.options.board, len(views))
+    # the views in a canonical order (by name, then as given): the greedy pairing, and so the
+    # halves, do not depend on the order the images were given
+    views = [views[k] for k in sorted(range(len(views)), key=lambda k: (views[k].name, k))]
     pose = {name: k for k, name in enumerate(full.views)}
     at = [pose[v.name] for v in views]
     R = np.array([rotation_matrix(full.rvecs[k]) for k in at])
@@ -246,9 +270,15 @@ def cross_validate(full, views: list, calibrate_views: Callable[[list], object]
     inner = (np.abs(grid[:, 0] - (W - 1) / 2) <= INNER_SHARE * W / 2) & \
         (np.abs(grid[:, 1] - (H - 1) / 2) <= INNER_SHARE * H / 2)
     predicted = {"covariance": lens_map_std(a, b, grid)}
+    notes = []
     if a.jackknife is not None and b.jackknife is not None:
         # (the jackknife is evaluated on the same grid)
         predicted["jackknife"] = np.hypot(a.jackknife.std_px, b.jackknife.std_px)
+    else:
+        notes = [f"no jackknife prediction: half {k} ran none"
+                 + (f" ({h.jackknife_missing})" if getattr(h, "jackknife_missing", "") else "")
+                 for k, h in ((1, a), (2, b)) if h.jackknife is None]
     return CrossValidation(([views[k].name for k in first], [views[k].name for k in second]),
                            grid, inner, model_difference(a.camera, b.camera, grid,
-                                                         fit_rotation=True), predicted)
+                                                         fit_rotation=True), predicted,
+                           tuple(notes))
