@@ -230,6 +230,16 @@ def test_locate_csv_for_n_views(rig2, capsys, tmp_path):
     assert rc == 0 and out.strip().splitlines()[3].endswith(")") and "INCONSISTENT" in out
     (tmp_path / "h.csv").write_text(",".join(rows[0].split(",")[:5]) + ",\n")
     refused(capsys, ["locate", path, "--csv", tmp_path / "h.csv"], "one coordinate")
+    # a row seen by one camera among triangulated ones: flagged, with its reason in JSON
+    parts = rows[2].split(",")
+    (tmp_path / "o.csv").write_text(rows[0] + "\n" + ",".join([*parts[:2], "", "", "", ""])
+                                    + "\n")
+    rc, out, _ = run(capsys, "locate", path, "--csv", tmp_path / "o.csv")
+    assert rc == 0 and "NOT TRIANGULATED" in out.strip().splitlines()[2]
+    assert "NOT TRIANGULATED" not in out.strip().splitlines()[1]
+    rc, out, _ = run(capsys, "locate", path, "--csv", tmp_path / "o.csv", "--json")
+    one = json.loads(out)["points"][1]
+    assert one["point_mm"] is None and "seen by 1 camera" in one["not_triangulated"]
     # --left/--right need a rig/1 file
     refused(capsys, ["locate", path, "--left", "1,2", "--right", "3,4"], "rig/1")
 

@@ -448,7 +448,8 @@ def _locate_views(args, rig) -> int:
         resid = " / ".join("-" if r != r else f"{r:.4f}" for r in res.residuals_px[k])  # NaN
         flags = ([f"outlier {res.outlier[k]} left out"] if res.outlier[k] else []) + \
             ([f"INCONSISTENT (chi2 {res.chi2[k]:.4g} > {res.chi2_limit[k]:.4g})"]
-             if res.inconsistent[k] else [])
+             if res.inconsistent[k] else []) + \
+            (["NOT TRIANGULATED: seen by fewer than two cameras"] if res.views[k] == 0 else [])
         print(f"{row:>5} {x[0]:11.4f} {x[1]:11.4f} {x[2]:11.4f}   {sd[0]:7.4f} {sd[1]:7.4f} "
               f"{sd[2]:7.4f}   {resid}" + ("   " + "; ".join(flags) if flags else ""))
     return 0

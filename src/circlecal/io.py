@@ -439,6 +439,10 @@ def _read_pixel_rows(path, cameras: int, columns: str, missing: bool
                     raise InputError(f"{path}: line {k + 1} needs {width} finite numbers "
                                      f"{columns}" + (" (empty where a camera did not see "
                                                      "the point)" if missing else ""))
+                gone = np.isnan(np.asarray(vals).reshape(-1, 2))
+                if np.any(gone[:, 0] != gone[:, 1]):
+                    raise InputError(f"{path}: line {k + 1} gives one coordinate of a pixel: "
+                                     "give both, or leave both fields empty")
                 rows.append(vals)
                 lines.append(k + 1)
     except UnicodeDecodeError:

@@ -775,7 +775,9 @@ class LocatedViews(_Support):
                 pts.append({"pixels": {self.names[c]: pixels[c, k].tolist() for c in seen},
                             "point_mm": None, "std_mm": None, "covariance_mm2": None,
                             "residuals_px": {}, "views": 0, "chi2": None,
-                            "consistent": False, "outlier": None})
+                            "consistent": False, "outlier": None,
+                            "not_triangulated": f"seen by {len(seen)} camera(s); "
+                                                "triangulation needs two or more"})
                 continue
             pts.append({"pixels": {self.names[c]: pixels[c, k].tolist() for c in seen},
                         "point_mm": self.points[k].tolist(),
