@@ -489,9 +489,13 @@ def test_types_and_ranges_are_strict(tmp_path, capsys):
         refused(capsys, args, fragment, [tmp_path / "o.png"])
     # what is right still reads: a camera file, a rig/1 with a covariance
     assert circlecal.load_camera(tmp_path / "cam.json").size == (320, 240)
-    ok = _rig1(covariance={"parameters": ["left.fx", "rig.tx"], "matrix": [[1.0, 0], [0, 1]]})
+    pose = ["rig.rx", "rig.ry", "rig.rz", "rig.tx", "rig.ty", "rig.tz"]
+    ok = _rig1(covariance={"parameters": ["left.fx", *pose], "matrix": np.eye(7).tolist()})
     rc, out, _ = run(capsys, *locate_with(ok))
     assert rc == 0 and "calibration's covariance" in out
+    # a covariance that leaves out the right camera's pose would give it as exact: refused
+    part = _rig1(covariance={"parameters": ["left.fx", "rig.tx"], "matrix": np.eye(2).tolist()})
+    refused(capsys, locate_with(part), "leaves out camera right's pose (rx, ry, rz, ty, tz)")
 
 
 def test_an_inconsistent_rig2_file_is_refused_by_locate_and_report(line, tmp_path, capsys):
@@ -557,3 +561,13 @@ def test_a_calibration_file_is_read_strictly(tmp_path):
         (tmp_path / "c.json").write_text(json.dumps(doc))
         with pytest.raises(InputError, match=fragment):
             Calibration.load(tmp_path / "c.json")
+
+
+@pytest.mark.parametrize("names, shown", [("a,", "''"), (" a,b", "' a'")])
+def test_names_are_taken_as_typed_not_stripped_or_dropped(names, shown, tmp_path, capsys):
+    """An empty field or one with spaces in --names is refused by name, not dropped or
+    stripped into another camera's name."""
+    line = refused(capsys, ["rig", "--camera", tmp_path / "a", "--camera", tmp_path / "b",
+                            "--names", names, "--target", "cumcm2008", "-o",
+                            tmp_path / "r.json"], f"camera name {shown}")
+    assert "letters, digits" in line

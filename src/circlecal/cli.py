@@ -342,7 +342,8 @@ def cmd_rig(args) -> int:
     from .names import check_camera_names
 
     # names and references are checked here, before any image is read
-    names = check_camera_names(_names(args.names)) if args.names is not None else \
+    # (every field a name as typed: an empty one or one with spaces is refused, not dropped)
+    names = check_camera_names(tuple(args.names.split(","))) if args.names is not None else \
         camera_names(args.camera)
     if len(names) != len(args.camera):
         raise InputError(f"--names gives {len(names)} names for {len(args.camera)} cameras")

@@ -514,7 +514,22 @@ def _camera_covariance(section, names: list[str], aliases: dict[str, int] | None
                      MAX_COVARIANCE_PARAMETERS)
     M = array(section.get("matrix"), "the rig file's covariance matrix",
               (len(params), len(params)))
-    return camera_covariance(M, params, names, aliases)
+    cov, keys = camera_covariance(M, params, names, aliases)
+    # every camera's pose but the reference's is estimated by a rig calibration: a file whose
+    # covariance leaves one out would give that camera's pose as exact, and every sigma
+    # located through it would say "the calibration's covariance" while holding none of it
+    from .names import EXTRINSIC_NAMES
+    from .triangulate import check_covariance
+
+    if cov is not None:
+        check_covariance(cov, keys, names)  # (a matrix that is no covariance named first)
+    held = set(keys)
+    for c in range(1, len(names)):
+        missing = [n for n in EXTRINSIC_NAMES if (c, n) not in held]
+        if cov is not None and missing:
+            raise InputError(f"the rig file's covariance leaves out camera {names[c]}'s pose "
+                             f"({', '.join(missing)}); a rig calibration estimates it")
+    return cov, keys
 
 
 def rig_opencv_yaml(rig, rms_px: float | None = None) -> str:
