@@ -336,3 +336,22 @@ def test_mis_paired_moments_without_a_majority_are_not_called_every_moment(line_
     text = str(exc.value)
     assert "no majority of their 10 common moments agrees" in text
     assert "every moment" not in text and "are the moments paired right" in text
+
+
+def test_a_missing_or_empty_image_is_refused_before_any_detection(tmp_path, monkeypatch):
+    """A batch with a missing or empty image fails before any image is detected (it used to
+    be named after detecting all the others)."""
+    import circlecal.detection.batch as batch
+    from circlecal.datasets import image_set
+
+    photos = [str(p) for p in image_set("boofcv-circle-asym")]
+    (tmp_path / "empty.png").write_bytes(b"")
+    detected = []
+    real = batch.detect_images
+    monkeypatch.setattr(batch, "detect_images",
+                        lambda *a, **k: detected.append(1) or real(*a, **k))
+    for bad, fragment in ((tmp_path / "none.png", "does not exist"),
+                          (tmp_path / "empty.png", "is empty")):
+        with pytest.raises(InputError, match=fragment):
+            circlecal.calibrate([*photos, bad], "cumcm2008", jobs=1)
+    assert detected == []

@@ -153,12 +153,14 @@ def detect_views(cameras: Sequence[Sequence], target, jobs: int | None = None,
     be read, or of another size, is an error either way.
     """
     from .detection.batch import detect_images
+    from .io import check_image_files
 
     target = as_target(target)
     known = {(c, k): _as_view(img, target, k) for c, group in enumerate(cameras)
              for k, img in enumerate(group)}
     todo = [(c, k, img) for c, group in enumerate(cameras) for k, img in enumerate(group)
             if known[c, k] is None]
+    check_image_files(img for _, _, img in todo)
     found = detect_images([img for _, _, img in todo], target, jobs, progress)
     for (c, k, _), r in zip(todo, found):
         known[c, k] = (r.name, r.view, r.size, r.reason)

@@ -42,6 +42,19 @@ def _check_size(path: Path, limit: int, what: str) -> None:
         raise InputError(f"{what} {path} is {size} bytes; the limit is {limit}")
 
 
+def check_image_files(items) -> None:
+    """Refuse, before any image is decoded, an image path that does not exist, is no file,
+    is empty or over :data:`MAX_IMAGE_BYTES` (items that are no path, such as arrays, are
+    left to their own checks): a batch then fails in a moment, not after detecting every
+    other image."""
+    for item in items:
+        if isinstance(item, (str, os.PathLike)):
+            p = Path(item)
+            _check_size(p, MAX_IMAGE_BYTES, "image")
+            if p.stat().st_size == 0:
+                raise InputError(f"image {p} is empty")
+
+
 def read_json(path: str | os.PathLike, what: str = "file") -> Any:
     """Parse a JSON file, with a size limit and one-line errors, under the strict rules of
     :func:`circlecal.documents.parse_json` (no repeated keys, bounded nesting and numbers,
