@@ -553,38 +553,15 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
             break
         if np.count_nonzero(active) > 0.5 * n:
             # most points still moving (the first steps): the whole arrays, not gathered
-            # copies (each point's arithmetic is its own, so the values are the same)
-            xy, res, err, active = _newton_step_all(camera, xd, xy, res, err, active, scale,
-                                                    tol_px)
+            # copies (each point's arithmetic is its own, so the values are the same; the
+            # inactive points' values, NaN among them, are computed and dropped unheard)
+            xy, res, err, active = _newton_step(camera, xd, xy, res, err, active, scale,
+                                                tol_px, quiet=True)
             continue
         idx = np.nonzero(active)[0]
-        _, J, _ = distort(xy[idx], camera.dist, jacobians=True, coefficient_jacobian=False,
-                          model=camera.model)
-        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-        r = res[idx]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.stack([(J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det,
-                             (-J[:, 1, 0] * r[:, 0] + J[:, 0, 0] * r[:, 1]) / det], axis=1)
-        lam = np.ones(len(idx))
-        base = err[idx]
-        new_xy = xy[idx] - step
-        new_res = distort(new_xy, camera.dist, model=camera.model) - xd[idx]
-        new_err = np.linalg.norm(new_res, axis=1) * scale
-        for _ in range(20):  # halve the steps that did not reduce the residual
-            worse = ~((new_err < base) | (new_err <= tol_px)) & (lam > 1e-6)
-            if not worse.any():
-                break
-            lam[worse] *= 0.5
-            new_xy[worse] = xy[idx[worse]] - lam[worse, None] * step[worse]
-            new_res[worse] = distort(new_xy[worse], camera.dist, model=camera.model) - \
-                xd[idx[worse]]
-            new_err[worse] = np.linalg.norm(new_res[worse], axis=1) * scale
-        improved = (new_err < base) | (new_err <= tol_px)
-        upd = idx[improved]
-        xy[upd], res[upd], err[upd] = new_xy[improved], new_res[improved], new_err[improved]
-        stalled = idx[~improved]
-        active[stalled] = False
-        active[upd] = np.isfinite(err[upd]) & (err[upd] > tol_px)
+        xy[idx], res[idx], err[idx], active[idx] = _newton_step(
+            camera, xd[idx], xy[idx], res[idx], err[idx], np.ones(len(idx), bool), scale,
+            tol_px, quiet=False)
     converged = np.isfinite(err) & (err <= tol_px)
     r_ok = np.hypot(xy[:, 0], xy[:, 1]) < valid_radius(camera.dist, model=camera.model)
     _, J, _ = distort(np.nan_to_num(xy), camera.dist, jacobians=True,
@@ -596,19 +573,22 @@ def undistort(camera: CameraModel, uv: np.ndarray, tol_px: float = 1e-10,
     return xy, valid
 
 
-def _newton_step_all(camera: CameraModel, xd, xy, res, err, active, scale: float,
-                     tol_px: float):
-    """One step of :func:`undistort`'s damped Newton iteration computed for all points at
-    once and kept for the ``active`` ones, as its gathered branch makes it for each: the new
-    ``xy, res, err, active``."""
-    with np.errstate(invalid="ignore", over="ignore"):
+def _newton_step(camera: CameraModel, xd, xy, res, err, active, scale: float, tol_px: float,
+                 quiet: bool):
+    """One step of :func:`undistort`'s damped Newton iteration on ``distort(xy) = xd``, kept
+    for the ``active`` points (the others stay as they are): the new ``xy, res, err,
+    active``. A point whose step, halved up to 20 times, does not lower its residual stops.
+    ``quiet``: the inactive points' invalid values and overflows raise no warning."""
+    ignore = {"invalid": "ignore", "over": "ignore"} if quiet else {}
+    with np.errstate(**ignore):
         _, J, _ = distort(xy, camera.dist, jacobians=True, coefficient_jacobian=False,
                           model=camera.model)
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", **({"over": "ignore"} if quiet else {})):
         step = np.stack([(J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det,
                          (-J[:, 1, 0] * res[:, 0] + J[:, 0, 0] * res[:, 1]) / det], axis=1)
-        lam = np.ones(len(xy))
+    lam = np.ones(len(xy))
+    with np.errstate(**ignore):
         new_xy = xy - step
         new_res = distort(new_xy, camera.dist, model=camera.model) - xd
         new_err = np.linalg.norm(new_res, axis=1) * scale
