@@ -1,5 +1,7 @@
 """Helpers shared by several test modules (no test module imports another's)."""
 
+from pathlib import Path
+
 import numpy as np
 
 from circlecal.calibration.mono import CalibrationView
@@ -47,3 +49,40 @@ def exact_rig_views(scene, target, noise=0.02, seed=0):
                                        scene.cameras[c].size))
         out.append(row)
     return out
+
+
+def run(capsys, *args):
+    """The CLI in this process: (exit code, stdout, stderr)."""
+    from circlecal.cli import main
+
+    rc = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def refused(capsys, args, fragment="", outputs=()):
+    """The contract for a refused input; returns the error line."""
+    rc, _, err = run(capsys, *args)
+    lines = err.strip().splitlines()
+    assert rc in (1, 2), (rc, err)
+    assert len(lines) == 1 and lines[0].startswith("circlecal: error: "), err
+    assert fragment in lines[0], lines[0]
+    assert "Traceback" not in err and "Warning" not in err and "internal error" not in err
+    for p in outputs:
+        assert not Path(p).exists(), f"{p} was written"
+    return lines[0]
+
+
+def exact_line_rig():
+    """A rig as `circlecal rig` calibrates it: three cameras in a line calibrated from exact
+    views of a 4x11 grid (its graph, observations, board poses and covariance all present),
+    the :class:`~circlecal.calibration.multirig.RigCalibration`."""
+    from circlecal.calibration.multirig import calibrate_cameras
+    from circlecal.simulate.rigs import rig_scene
+
+    grid = target_from_dict({"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6,
+                                      "layout": "asymmetric"}})
+    scene = rig_scene("line", grid, 5, np.random.default_rng(4))
+    return calibrate_cameras(scene.cameras, scene.names, exact_rig_views(scene, grid),
+                             [f"m{m}" for m in range(5)],
+                             [("fx", "fy", "cx", "cy", "k1", "k2")] * 3)

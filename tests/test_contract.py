@@ -15,7 +15,7 @@ import pytest
 
 import circlecal
 from circlecal.cli import main
-from helpers import GRID, TRUE, exact_views
+from helpers import GRID, TRUE, exact_views, run
 
 CAMERA = {"schema": "circlecal.camera/1", "width": 320, "height": 240, "model": "brown5",
           "K": [[400, 0, 159.5], [0, 400, 119.5], [0, 0, 1]], "dist": [-0.1, 0.01, 0, 0, 0]}
@@ -27,11 +27,6 @@ def _digest(paths) -> dict:
             for p in paths if Path(p).is_file()}
 
 
-def run(capsys, *args):
-    """The CLI in this process: (exit code, stdout, stderr)."""
-    rc = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def assert_refused(capsys, args, fragment="", inputs=(), outputs=()):

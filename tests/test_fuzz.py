@@ -226,20 +226,10 @@ def test_rig2_files_and_views(workdir, doc, views):
 
 @pytest.fixture(scope="module")
 def rig2_file(workdir):
-    """A rig/2 document as `circlecal rig` writes it: three cameras calibrated from exact
-    views of a grid (its graph, observations, board poses and covariance all present)."""
-    from circlecal.calibration.multirig import calibrate_cameras
-    from circlecal.simulate.rigs import rig_scene
-    from circlecal.targets import target_from_dict
-    from helpers import exact_rig_views
+    """A rig/2 document as `circlecal rig` writes it (:func:`helpers.exact_line_rig`)."""
+    from helpers import exact_line_rig
 
-    grid = target_from_dict({"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6,
-                                      "layout": "asymmetric"}})
-    scene = rig_scene("line", grid, 5, np.random.default_rng(4))
-    res = calibrate_cameras(scene.cameras, scene.names, exact_rig_views(scene, grid),
-                            [f"m{m}" for m in range(5)],
-                            [("fx", "fy", "cx", "cy", "k1", "k2")] * 3)
-    return res.to_document()
+    return exact_line_rig().to_document()
 
 
 # changes to a sound rig/2 document: a camera renamed, dropped or left in the graph alone, a

@@ -11,41 +11,20 @@ would name them instead).
 
 import json
 import re
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 import circlecal
-from circlecal.cli import main
 from circlecal.errors import InputError
 from circlecal.simulate.rigs import rig_scene
 from circlecal.targets import target_from_dict
 from circlecal.triangulate import MultiRig
-from helpers import GRID, TRUE, exact_views
+from helpers import GRID, TRUE, exact_views, refused
 
 CAMERA = {"schema": "circlecal.camera/1", "width": 320, "height": 240, "model": "brown5",
           "K": [[400, 0, 159.5], [0, 400, 119.5], [0, 0, 1]], "dist": [-0.1, 0.01, 0, 0, 0]}
-
-
-def run(capsys, *args):
-    rc = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def refused(capsys, args, fragment="", outputs=()):
-    """The contract for a refused input; returns the error line."""
-    rc, _, err = run(capsys, *args)
-    lines = err.strip().splitlines()
-    assert rc in (1, 2), (rc, err)
-    assert len(lines) == 1 and lines[0].startswith("circlecal: error: "), err
-    assert fragment in lines[0], lines[0]
-    assert "Traceback" not in err and "Warning" not in err and "internal error" not in err
-    for p in outputs:
-        assert not Path(p).exists(), f"{p} was written"
-    return lines[0]
 
 
 @pytest.fixture

@@ -10,27 +10,18 @@ import numpy as np
 import pytest
 from scipy.stats import chi2 as chi2_dist
 
-from circlecal.calibration.multirig import calibrate_cameras
 from circlecal.camera import CameraModel
-from circlecal.cli import build_parser, main
+from circlecal.cli import build_parser
 from circlecal.errors import InputError
 from circlecal.io import read_view_pixels
-from circlecal.simulate.rigs import rig_scene
-from circlecal.targets import target_from_dict
 from circlecal.triangulate import MultiRig, Rig, check_on_image, reach_mm
-from helpers import exact_rig_views
+from helpers import exact_line_rig, run
 
 PINHOLE = {"schema": "circlecal.camera/1", "width": 640, "height": 480, "model": "pinhole",
            "K": [[800, 0, 319.5], [0, 800, 239.5], [0, 0, 1]], "dist": [0, 0, 0, 0, 0]}
 RIG1 = {"schema": "circlecal.rig/1", "R": np.eye(3).tolist(), "T": [-100, 0, 0],
         "left": PINHOLE, "right": PINHOLE}
 CAM = CameraModel(640, 480, 800.0, 800.0, 319.5, 239.5)
-
-
-def run(capsys, *args):
-    rc = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def refused(capsys, args, *fragments):
@@ -48,12 +39,7 @@ def refused(capsys, args, *fragments):
 @pytest.fixture(scope="module")
 def rig2(tmp_path_factory):
     """A rig/2 file of three cameras in a line (calibrated from exact views) and its rig."""
-    grid = target_from_dict({"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6,
-                                      "layout": "asymmetric"}})
-    scene = rig_scene("line", grid, 5, np.random.default_rng(4))
-    res = calibrate_cameras(scene.cameras, scene.names, exact_rig_views(scene, grid),
-                            [f"m{m}" for m in range(5)],
-                            [("fx", "fy", "cx", "cy", "k1", "k2")] * 3)
+    res = exact_line_rig()
     path = tmp_path_factory.mktemp("rig2") / "rig.json"
     path.write_text(json.dumps(res.to_document()))
     return path, res.rig

@@ -20,7 +20,6 @@ import circlecal
 from circlecal.api import camera_names
 from circlecal.calibration.multirig import calibrate_cameras
 from circlecal.calibration.stereo import calibrate_rig as calibrate_stereo
-from circlecal.cli import main
 from circlecal.documents import MAX_DEPTH, nesting_depth, parse_json
 from circlecal.errors import InputError
 from circlecal.exports import kalibr_camchain, mrcal_file, multirig_opencv_yaml, yaml_quoted
@@ -28,33 +27,13 @@ from circlecal.names import camera_reference, check_camera_names, covariance_key
 from circlecal.simulate.rigs import rig_scene
 from circlecal.targets import target_from_dict
 from circlecal.triangulate import MultiRig, Rig
-from helpers import exact_rig_views
+from helpers import exact_rig_views, refused, run
 
 SPEC = {"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric"}}
 GRID = target_from_dict(SPEC)
 BROWN = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")
 CAMERA = {"schema": "circlecal.camera/1", "width": 320, "height": 240, "model": "brown5",
           "K": [[400, 0, 159.5], [0, 400, 119.5], [0, 0, 1]], "dist": [-0.1, 0.01, 0, 0, 0]}
-
-
-def run(capsys, *args):
-    """The CLI in this process: (exit code, stdout, stderr)."""
-    rc = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def refused(capsys, args, fragment="", outputs=()):
-    """The contract for a refused input; returns the error line."""
-    rc, _, err = run(capsys, *args)
-    lines = err.strip().splitlines()
-    assert rc in (1, 2), (rc, err)
-    assert len(lines) == 1 and lines[0].startswith("circlecal: error: "), err
-    assert fragment in lines[0], lines[0]
-    assert "Traceback" not in err and "Warning" not in err and "internal error" not in err
-    for p in outputs:
-        assert not Path(p).exists(), f"{p} was written"
-    return lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -23,12 +23,12 @@ from circlecal.calibration.diagnostics import (
 )
 from circlecal.calibration.mono import Calibration
 from circlecal.camera import CameraModel
-from circlecal.cli import main
 from circlecal.io import encode_image
 from circlecal.rotations import axis_angle_matrix
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.scenes import rig_views
 from circlecal.targets import target_from_dict
+from helpers import run
 
 GRID = {"rows": 4, "cols": 11, "spacing": 20, "radius": 6, "layout": "asymmetric"}
 LEFT = CameraModel(640, 480, 600, 600, 320.5, 240.5, 0, np.array([-0.1, 0.02]), "radial2")
@@ -41,10 +41,6 @@ STRONG = CameraModel(640, 480, 605, 603, 318.5, 242.5, 0,
 FAST = {"psf_sigma": 0.7, "read_noise": 0.5, "supersample": 4}
 
 
-def run(capsys, *args):
-    rc = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 @pytest.fixture(scope="module")
