@@ -13,44 +13,23 @@ import pytest
 import yaml
 from scipy.optimize import least_squares
 
-from circlecal.calibration.mono import CalibrationView
 from circlecal.calibration.multirig import calibrate_cameras, camera_graph, initial_extrinsics
 from circlecal.calibration.stereo import calibrate_rig as calibrate_stereo
 from circlecal.camera import CameraModel
 from circlecal.cli import main
-from circlecal.conics import fit_ellipse_direct
 from circlecal.errors import InputError
 from circlecal.exports import kalibr_camchain, mrcal_cameramodel, multirig_opencv_yaml
 from circlecal.io import encode_image
 from circlecal.rotations import axis_angle_matrix, rotation_angle_deg
 from circlecal.simulate.render import RenderSettings, render
 from circlecal.simulate.rigs import rig_scene
-from circlecal.simulate.scenes import exact_edge_points
 from circlecal.targets import target_from_dict
 from circlecal.triangulate import MultiRig, Rig
+from helpers import exact_rig_views
 
 SPEC = {"grid": {"rows": 11, "cols": 4, "spacing": 20, "radius": 6, "layout": "asymmetric"}}
 GRID = target_from_dict(SPEC)
 BROWN = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")
-
-
-def _views(scene, noise=0.02, seed=0):
-    """Per camera per moment a view from the exact edge points (None where not seen)."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for c in range(len(scene.names)):
-        row = []
-        for m in range(len(scene.poses)):
-            if not scene.seen[c, m]:
-                row.append(None)
-                continue
-            e = exact_edge_points(GRID, scene.cameras[c], *scene.camera_pose(c, m),
-                                  noise_px=noise, rng=rng)
-            row.append(CalibrationView(f"m{m}", list(GRID.ids), GRID.points3d, e,
-                                       [np.ones(len(x)) for x in e],
-                                       [fit_ellipse_direct(x) for x in e]))
-        out.append(row)
-    return out
 
 
 def _centres(R, T):
@@ -63,7 +42,7 @@ def ring():
     rng = np.random.default_rng(5)
     start = [CameraModel.from_vector(c.intrinsics * (1 + 1e-3 * rng.normal(size=13)), c.width,
                                      c.height, "brown5") for c in scene.cameras]
-    res = calibrate_cameras(start, scene.names, _views(scene), [f"m{m}" for m in
+    res = calibrate_cameras(start, scene.names, exact_rig_views(scene, GRID), [f"m{m}" for m in
                                                                 range(len(scene.poses))],
                             [BROWN] * 4)
     return scene, res
@@ -120,7 +99,7 @@ def test_ring_rig_recovers_every_camera_within_its_sigma(ring):
 
 def test_two_camera_case_equals_the_stereo_calibration():
     scene = rig_scene("line", GRID, 8, np.random.default_rng(4))
-    views = _views(scene, seed=3)
+    views = exact_rig_views(scene, GRID, seed=3)
     both = [m for m in range(8) if scene.seen[0, m] and scene.seen[1, m]]
     pairs = [(views[0][m], views[1][m]) for m in both]
     a, b = scene.cameras[0], scene.cameras[1]
@@ -137,7 +116,7 @@ def test_two_camera_case_equals_the_stereo_calibration():
 
 def test_same_camera_twice_is_refused():
     scene = rig_scene("line", GRID, 6, np.random.default_rng(6))
-    views = _views(scene, seed=1)
+    views = exact_rig_views(scene, GRID, seed=1)
     with pytest.raises(InputError, match="stand at one place"):
         calibrate_cameras([scene.cameras[0]] * 2, ["a", "b"], [views[0], views[0]],
                           [str(m) for m in range(6)], [(), ()])
@@ -397,7 +376,7 @@ def test_a_camera_whose_lens_model_folds_over_is_named(monkeypatch):
 
     monkeypatch.setattr(multirig, "solve_pose", refuse)
     with pytest.raises(InputError, match=r"^camera cam2 \(brown5 model\): some image points"):
-        calibrate_cameras(scene.cameras, scene.names, _views(scene),
+        calibrate_cameras(scene.cameras, scene.names, exact_rig_views(scene, GRID),
                           [f"m{m}" for m in range(len(scene.poses))], [BROWN] * 3)
 
 
