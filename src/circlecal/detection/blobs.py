@@ -315,11 +315,18 @@ def _holds_any(blob: Blob, centers: list[np.ndarray]) -> bool:
     """Whether any of the points ``centers`` (pixels) lies inside ``blob``'s ellipse."""
     if not centers:
         return False
-    d = np.asarray(centers, float) - blob.center
-    c, s = math.cos(blob.angle), math.sin(blob.angle)
-    u = (c * d[:, 0] + s * d[:, 1]) / blob.axes[0]
-    v = (-s * d[:, 0] + c * d[:, 1]) / blob.axes[1]
-    return bool(np.any(u * u + v * v < 1.0))
+    return bool(np.any(_inside_ellipse(np.asarray(centers, float) - blob.center,
+                                       math.cos(blob.angle), math.sin(blob.angle),
+                                       blob.axes[0], blob.axes[1])))
+
+
+def _inside_ellipse(d: np.ndarray, c, s, a, b) -> np.ndarray:
+    """Whether offsets ``d`` ((N, 2) px from an ellipse's centre) lie inside the ellipse of
+    semi-axes ``a``, ``b`` whose a axis has the direction ``(c, s)`` (scalars, or one per
+    offset)."""
+    u = (c * d[:, 0] + s * d[:, 1]) / a
+    v = (-s * d[:, 0] + c * d[:, 1]) / b
+    return u * u + v * v < 1.0
 
 
 def _ellipse_box(blob: Blob) -> tuple[float, float, float, float]:
@@ -351,10 +358,9 @@ def _unheld(blobs: list[Blob]) -> list[bool]:
     pair = held != holder
     holder, held = holder[pair], held[pair]
     d = centers.take(held, axis=0) - centers.take(holder, axis=0)
-    c, s = np.cos(ang).take(holder), np.sin(ang).take(holder)
-    u = (c * d[:, 0] + s * d[:, 1]) / a.take(holder)
-    v = (-s * d[:, 0] + c * d[:, 1]) / axes[:, 1].take(holder)
-    holds = np.bincount(holder, u * u + v * v < 1.0, len(blobs)) > 0
+    inside = _inside_ellipse(d, np.cos(ang).take(holder), np.sin(ang).take(holder),
+                             a.take(holder), axes[:, 1].take(holder))
+    holds = np.bincount(holder, inside, len(blobs)) > 0
     return (~holds).tolist()
 
 
